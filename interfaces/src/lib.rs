@@ -1,0 +1,14 @@
+//! The interfaces every SAR service shares: message types ([`messages`]), topic names
+//! and delivery settings ([`topics`]), the iceoryx2 transport ([`ipc`]), the deployment
+//! configuration ([`config`]) and process plumbing ([`logging`], [`time`]).
+//!
+//! This is the only crate all services depend on; nothing here knows any service's logic.
+
+pub mod config;
+pub mod ipc;
+pub mod logging;
+pub mod messages;
+pub mod time;
+pub mod topics;
+
+pub use iceoryx2_bb_container::vector::{StaticVec, Vector};

@@ -1,0 +1,500 @@
+//! Every message the pipeline carries between processes.
+//!
+//! Invariant: each type is `#[repr(C)]`, fixed-size and pointer-free, so it can live in
+//! iceoryx2 shared memory as it is; the same types derive serde for JSON (`sar echo`),
+//! MCAP and Zenoh. Variable-length lists are `StaticVec`s with a fixed capacity (serde
+//! writes only the used part). Pixel data is not here: frames are a `[u8]` slice carried
+//! with a [`FrameHeader`]. Type names carry a version (`.v1`); changing a layout means a
+//! new version, so an old and a new process never read each other's bytes by mistake.
+//!
+//! Times (`*_ns`) are nanoseconds of the mission clock: the simulator's clock in
+//! simulation, `CLOCK_MONOTONIC` on the vehicle. Algorithms read them from messages,
+//! never from the wall clock, so a lock-step replay reproduces a run.
+
+use iceoryx2::prelude::{PlacementDefault, ZeroCopySend};
+use iceoryx2_bb_container::vector::StaticVec;
+use serde::{Deserialize, Serialize};
+
+/// Most detections one frame can carry (YOLO after NMS rarely passes 20 on our scenes).
+pub const MAX_DETECTIONS: usize = 64;
+/// Most ROIs one snapshot can carry; the tracker refuses to create more and says so.
+pub const MAX_ROIS: usize = 128;
+/// Most points of the pending route a planner status carries (the rest is summarised).
+pub const MAX_ROUTE_POINTS: usize = 64;
+
+/// Implements `PlacementDefault` by writing `Default::default()`: for small types where
+/// constructing the value on the stack is free, and for enums, which the derive refuses.
+macro_rules! placement_via_default {
+    ($($t:ty),+ $(,)?) => {$(
+        impl PlacementDefault for $t {
+            unsafe fn placement_default(ptr: *mut Self) {
+                // SAFETY: the caller hands us valid, aligned, writable memory for one Self.
+                unsafe { ptr.write(Self::default()) }
+            }
+        }
+    )+};
+}
+
+/// A C-layout enum usable in shared memory, serialised by variant name in snake_case.
+macro_rules! shm_enum {
+    ($(#[$meta:meta])* $name:ident : $type_name:literal { $($(#[$vmeta:meta])* $variant:ident = $value:expr),+ $(,)? } default $default:ident) => {
+        $(#[$meta])*
+        #[repr(C)]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ZeroCopySend)]
+        #[serde(rename_all = "snake_case")]
+        #[type_name($type_name)]
+        pub enum $name {
+            $($(#[$vmeta])* $variant = $value),+
+        }
+        impl Default for $name {
+            fn default() -> Self {
+                Self::$default
+            }
+        }
+        placement_via_default!($name);
+    };
+}
+
+// ---------------------------------------------------------------------------------------
+// Geometry
+// ---------------------------------------------------------------------------------------
+
+/// A point or vector in the local North-East-Down frame about home, in metres
+/// (or metres per second for velocities).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::Ned.v1")]
+pub struct Ned {
+    pub north: f64,
+    pub east: f64,
+    pub down: f64,
+}
+
+impl Ned {
+    pub const fn new(north: f64, east: f64, down: f64) -> Self {
+        Self { north, east, down }
+    }
+
+    /// Horizontal distance to `other`, ignoring height.
+    pub fn horizontal_distance(&self, other: &Ned) -> f64 {
+        (self.north - other.north).hypot(self.east - other.east)
+    }
+}
+
+/// A WGS84 position: latitude and longitude in degrees, altitude above mean sea level in m.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::GeoPoint.v1")]
+pub struct GeoPoint {
+    pub lat_deg: f64,
+    pub lon_deg: f64,
+    pub alt_m: f64,
+}
+
+/// A unit quaternion (Hamilton, w first) rotating body-frame vectors into NED,
+/// the convention of MAVLink's ATTITUDE_QUATERNION.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::Quaternion.v1")]
+pub struct Quaternion {
+    pub w: f64,
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+}
+
+impl Default for Quaternion {
+    fn default() -> Self {
+        Self { w: 1.0, x: 0.0, y: 0.0, z: 0.0 }
+    }
+}
+
+/// A point on the ground in the local frame (north, east), metres.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::GroundPoint.v1")]
+pub struct GroundPoint {
+    pub north: f32,
+    pub east: f32,
+}
+
+placement_via_default!(Ned, GeoPoint, Quaternion, GroundPoint);
+
+// ---------------------------------------------------------------------------------------
+// Camera frames
+// ---------------------------------------------------------------------------------------
+
+shm_enum! {
+    /// Layout of the pixel bytes that follow a [`FrameHeader`].
+    PixelFormat: "sar::PixelFormat.v1" {
+        Rgb8 = 0,
+        Bgr8 = 1,
+        Gray8 = 2,
+        Yuyv = 3,
+    } default Rgb8
+}
+
+impl PixelFormat {
+    /// Bytes one pixel takes in this format (YUYV packs two pixels in four bytes).
+    pub fn bytes_per_pixel(self) -> usize {
+        match self {
+            PixelFormat::Rgb8 | PixelFormat::Bgr8 => 3,
+            PixelFormat::Gray8 => 1,
+            PixelFormat::Yuyv => 2,
+        }
+    }
+}
+
+/// The header carried with every frame; the pixels are the sample's `[u8]` payload,
+/// `stride * height` bytes.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::FrameHeader.v1")]
+pub struct FrameHeader {
+    /// Counts frames of one camera from 0; a gap means frames were dropped.
+    pub sequence: u64,
+    /// Mission-clock time the exposure was taken; the tracker looks up the pose at it.
+    pub capture_time_ns: u64,
+    /// `CLOCK_MONOTONIC` time the frame was handed to the transport, for latency figures.
+    pub publish_time_ns: u64,
+    pub width: u32,
+    pub height: u32,
+    /// Bytes per row, at least `width * bytes_per_pixel`.
+    pub stride: u32,
+    pub pixel_format: PixelFormat,
+    pub camera_id: u32,
+    pub reserved: u32,
+}
+
+impl FrameHeader {
+    /// Bytes of pixel data this header describes.
+    pub fn payload_len(&self) -> usize {
+        self.stride as usize * self.height as usize
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Detections
+// ---------------------------------------------------------------------------------------
+
+/// An axis-aligned box in pixels of the original frame.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::BoundingBox.v1")]
+pub struct BoundingBox {
+    pub x1: f32,
+    pub y1: f32,
+    pub x2: f32,
+    pub y2: f32,
+}
+
+/// One detected object.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::Detection.v1")]
+pub struct Detection {
+    pub bbox: BoundingBox,
+    pub class_id: u32,
+    pub score: f32,
+}
+
+/// Where the time of one inference went, in microseconds.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::InferenceTimings.v1")]
+pub struct InferenceTimings {
+    pub preprocess_us: f32,
+    pub forward_us: f32,
+    pub postprocess_us: f32,
+    /// From the frame's publish time to these detections being published.
+    pub end_to_end_us: f32,
+}
+
+placement_via_default!(BoundingBox, Detection, InferenceTimings);
+
+/// All detections of one frame.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[type_name("sar::Detections.v1")]
+pub struct Detections {
+    pub frame_sequence: u64,
+    pub capture_time_ns: u64,
+    pub camera_id: u32,
+    pub image_width: u32,
+    pub image_height: u32,
+    pub timings: InferenceTimings,
+    pub items: StaticVec<Detection, MAX_DETECTIONS>,
+}
+
+// ---------------------------------------------------------------------------------------
+// Regions of interest
+// ---------------------------------------------------------------------------------------
+
+shm_enum! {
+    /// Life of an ROI: seen once (tentative), confirmed after M hits in N frames,
+    /// visited when the planner has serviced it.
+    RoiState: "sar::RoiState.v1" {
+        Tentative = 0,
+        Confirmed = 1,
+        Visited = 2,
+    } default Tentative
+}
+
+/// A possible victim on the ground.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::Roi.v1")]
+pub struct Roi {
+    /// Stable for the life of the mission, never reused, from 1.
+    pub id: u32,
+    pub state: RoiState,
+    pub position_ned: Ned,
+    pub position_geo: GeoPoint,
+    /// Horizontal position covariance (north, east), m², row-major 2x2.
+    pub covariance: [f32; 4],
+    /// Fused detector confidence, 0..1.
+    pub confidence: f32,
+    pub class_id: u32,
+    pub hits: u32,
+    pub first_seen_ns: u64,
+    pub last_seen_ns: u64,
+}
+
+placement_via_default!(Roi);
+
+/// The tracker's full list of ROIs: a snapshot, so a late or restarted subscriber is
+/// consistent after one message.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[type_name("sar::RoiArray.v1")]
+pub struct RoiArray {
+    pub stamp_ns: u64,
+    /// Increments with every change; a subscriber can tell a repeat from news.
+    pub revision: u64,
+    pub items: StaticVec<Roi, MAX_ROIS>,
+}
+
+// ---------------------------------------------------------------------------------------
+// Vehicle
+// ---------------------------------------------------------------------------------------
+
+shm_enum! {
+    /// The autopilot's flight mode, decoded from PX4's custom mode.
+    FlightMode: "sar::FlightMode.v1" {
+        Unknown = 0,
+        Manual = 1,
+        Altitude = 2,
+        Position = 3,
+        Hold = 4,
+        Mission = 5,
+        ReturnToLaunch = 6,
+        Land = 7,
+        Takeoff = 8,
+        Offboard = 9,
+    } default Unknown
+}
+
+shm_enum! {
+    /// Whether the vehicle is on the ground or flying (MAVLink's MAV_LANDED_STATE).
+    LandedState: "sar::LandedState.v1" {
+        Unknown = 0,
+        OnGround = 1,
+        InAir = 2,
+        Takeoff = 3,
+        Landing = 4,
+    } default Unknown
+}
+
+shm_enum! {
+    /// GNSS fix quality (MAVLink's GPS_FIX_TYPE, folded).
+    GpsFix: "sar::GpsFix.v1" {
+        NoFix = 0,
+        Fix2d = 1,
+        Fix3d = 2,
+        Dgps = 3,
+        RtkFloat = 4,
+        RtkFixed = 5,
+    } default NoFix
+}
+
+shm_enum! {
+    /// State of the MAVLink link to the autopilot as the bridge sees it.
+    LinkStatus: "sar::LinkStatus.v1" {
+        NeverConnected = 0,
+        Connected = 1,
+        Lost = 2,
+    } default NeverConnected
+}
+
+/// Everything the rest of the stack knows about the vehicle, published by the bridge.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::VehicleState.v1")]
+pub struct VehicleState {
+    pub stamp_ns: u64,
+    pub position_ned: Ned,
+    pub position_geo: GeoPoint,
+    pub velocity_ned: Ned,
+    pub attitude: Quaternion,
+    pub battery_percent: f32,
+    pub battery_voltage: f32,
+    pub armed: bool,
+    pub home_valid: bool,
+    pub satellites: u8,
+    pub flight_mode: FlightMode,
+    pub landed_state: LandedState,
+    pub gps_fix: GpsFix,
+    pub home: GeoPoint,
+    pub link: LinkStatus,
+    /// Mission-clock time of the last heartbeat heard from the autopilot.
+    pub last_heartbeat_ns: u64,
+}
+
+placement_via_default!(VehicleState);
+
+shm_enum! {
+    /// What a setpoint is for, so the bridge and the recorder can tell sweep from service.
+    SetpointPurpose: "sar::SetpointPurpose.v1" {
+        Hold = 0,
+        Sweep = 1,
+        ServiceRoi = 2,
+        ReturnHome = 3,
+    } default Hold
+}
+
+/// The planner's continuous output: where to fly now. Streamed by the bridge to the
+/// autopilot as offboard position setpoints.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::Setpoint.v1")]
+pub struct Setpoint {
+    pub stamp_ns: u64,
+    pub position: Ned,
+    pub yaw_rad: f32,
+    /// Cruise speed to use on the way, m/s; 0 means the autopilot's default.
+    pub speed_m_s: f32,
+    pub purpose: SetpointPurpose,
+    /// The ROI flown to when `purpose` is `ServiceRoi`, else 0.
+    pub roi_id: u32,
+}
+
+placement_via_default!(Setpoint);
+
+shm_enum! {
+    /// A discrete request to the autopilot.
+    CommandKind: "sar::CommandKind.v1" {
+        Arm = 0,
+        Disarm = 1,
+        Takeoff = 2,
+        StartOffboard = 3,
+        Hold = 4,
+        ReturnToLaunch = 5,
+        Land = 6,
+    } default Hold
+}
+
+shm_enum! {
+    /// Who asked for a command; the bridge lets the failsafe override everyone.
+    CommandSource: "sar::CommandSource.v1" {
+        Operator = 0,
+        Planner = 1,
+        Failsafe = 2,
+        Supervisor = 3,
+    } default Operator
+}
+
+/// A discrete vehicle command (arm, take off, mode changes).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::VehicleCommand.v1")]
+pub struct VehicleCommand {
+    pub stamp_ns: u64,
+    /// Counts commands of one source, so an acknowledgement can name what it answers.
+    pub sequence: u64,
+    pub kind: CommandKind,
+    pub source: CommandSource,
+    /// Takeoff altitude above home, m (for `Takeoff`).
+    pub altitude_m: f32,
+}
+
+placement_via_default!(VehicleCommand);
+
+// ---------------------------------------------------------------------------------------
+// Safety and planning
+// ---------------------------------------------------------------------------------------
+
+shm_enum! {
+    FailsafeLevel: "sar::FailsafeLevel.v1" {
+        Nominal = 0,
+        Warning = 1,
+        Critical = 2,
+    } default Nominal
+}
+
+shm_enum! {
+    /// What the failsafe demands; anything but `None` overrides the planner.
+    FailsafeAction: "sar::FailsafeAction.v1" {
+        None = 0,
+        Hold = 1,
+        ReturnToLaunch = 2,
+        Land = 3,
+    } default None
+}
+
+shm_enum! {
+    FailsafeReason: "sar::FailsafeReason.v1" {
+        None = 0,
+        GeofenceBreach = 1,
+        LinkLoss = 2,
+        BatteryLow = 3,
+        BatteryCritical = 4,
+        GpsLoss = 5,
+        ProcessLoss = 6,
+    } default None
+}
+
+/// The failsafe's decision, published on every change and periodically.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::FailsafeState.v1")]
+pub struct FailsafeState {
+    pub stamp_ns: u64,
+    pub level: FailsafeLevel,
+    pub action: FailsafeAction,
+    pub reason: FailsafeReason,
+    /// Mission-clock time the current level and action were entered.
+    pub since_ns: u64,
+}
+
+placement_via_default!(FailsafeState);
+
+shm_enum! {
+    /// The planner's mode (the paper's SWEEP/SERVICE plus the way home).
+    PlannerMode: "sar::PlannerMode.v1" {
+        Idle = 0,
+        Sweep = 1,
+        Service = 2,
+        Return = 3,
+        Done = 4,
+    } default Idle
+}
+
+/// What the planner is doing and intends to do next.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[type_name("sar::PlannerStatus.v1")]
+pub struct PlannerStatus {
+    pub stamp_ns: u64,
+    pub mode: PlannerMode,
+    pub target: Ned,
+    /// The ROI being flown to in `Service`, else 0.
+    pub target_roi_id: u32,
+    pub sweep_index: u32,
+    pub sweep_total: u32,
+    pub pending_rois: u32,
+    pub visited_rois: u32,
+    /// Time the last re-plan took, µs.
+    pub replan_us: f32,
+    /// The pending route from the current target on (first `MAX_ROUTE_POINTS` points).
+    pub route: StaticVec<GroundPoint, MAX_ROUTE_POINTS>,
+}

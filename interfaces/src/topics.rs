@@ -1,0 +1,175 @@
+//! The one place topic names and their delivery settings are defined.
+//!
+//! Invariant: every message type has exactly one topic, named `sar/<area>/<what>/v<N>`
+//! with the same version as its type name, and every process opens a topic with the
+//! settings written here, so iceoryx2 never refuses an open for mismatched settings.
+
+use crate::messages::*;
+use iceoryx2::prelude::{PlacementDefault, ZeroCopySend};
+use serde::{Serialize, de::DeserializeOwned};
+use std::fmt::Debug;
+
+/// Delivery settings of one topic.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TopicSpec {
+    pub name: &'static str,
+    /// Samples a subscriber may hold unread before the oldest is dropped. Topics where a
+    /// loss matters (ROIs, commands) get a deep buffer; state topics a shallow one.
+    pub buffer: usize,
+    /// Samples a new subscriber receives on connecting (snapshots: the last one).
+    pub history: usize,
+    pub max_publishers: usize,
+    pub max_subscribers: usize,
+}
+
+impl TopicSpec {
+    const fn new(name: &'static str, buffer: usize, history: usize) -> Self {
+        Self { name, buffer, history, max_publishers: 4, max_subscribers: 16 }
+    }
+}
+
+/// A message type that travels on its own topic.
+pub trait Message:
+    ZeroCopySend + PlacementDefault + Debug + Serialize + DeserializeOwned + Send + 'static
+{
+    const TOPIC: TopicSpec;
+}
+
+pub const FRAMES: &str = "sar/camera/frames/v1";
+pub const DETECTIONS: &str = "sar/inference/detections/v1";
+pub const ROIS: &str = "sar/tracker/rois/v1";
+pub const VEHICLE_STATE: &str = "sar/vehicle/state/v1";
+pub const VEHICLE_COMMAND: &str = "sar/vehicle/command/v1";
+pub const SETPOINT: &str = "sar/planner/setpoint/v1";
+pub const PLANNER_STATUS: &str = "sar/planner/status/v1";
+pub const FAILSAFE_STATE: &str = "sar/failsafe/state/v1";
+
+/// Frames are few and large: two in a subscriber's queue is plenty, an old frame is
+/// worth less than a new one, and a restarted consumer wants the next, not a backlog.
+pub const FRAMES_SPEC: TopicSpec = TopicSpec::new(FRAMES, 2, 0);
+
+impl Message for Detections {
+    const TOPIC: TopicSpec = TopicSpec::new(DETECTIONS, 16, 0);
+}
+impl Message for RoiArray {
+    const TOPIC: TopicSpec = TopicSpec::new(ROIS, 16, 1);
+}
+impl Message for VehicleState {
+    const TOPIC: TopicSpec = TopicSpec::new(VEHICLE_STATE, 64, 1);
+}
+impl Message for VehicleCommand {
+    const TOPIC: TopicSpec = TopicSpec::new(VEHICLE_COMMAND, 32, 0);
+}
+impl Message for Setpoint {
+    const TOPIC: TopicSpec = TopicSpec::new(SETPOINT, 16, 1);
+}
+impl Message for PlannerStatus {
+    const TOPIC: TopicSpec = TopicSpec::new(PLANNER_STATUS, 8, 1);
+}
+impl Message for FailsafeState {
+    const TOPIC: TopicSpec = TopicSpec::new(FAILSAFE_STATE, 16, 1);
+}
+
+/// Every topic of the interfaces, frames first.
+pub const ALL: &[&str] = &[
+    FRAMES,
+    DETECTIONS,
+    ROIS,
+    VEHICLE_STATE,
+    VEHICLE_COMMAND,
+    SETPOINT,
+    PLANNER_STATUS,
+    FAILSAFE_STATE,
+];
+
+/// Runs `$body` with `$t` bound to the message type of topic `$name` (not frames);
+/// evaluates to `None` for a name that is no message topic.
+#[macro_export]
+macro_rules! with_message_type {
+    ($name:expr, $t:ident => $body:expr) => {{
+        use $crate::messages::*;
+        match $name {
+            $crate::topics::DETECTIONS => {
+                type $t = Detections;
+                Some($body)
+            }
+            $crate::topics::ROIS => {
+                type $t = RoiArray;
+                Some($body)
+            }
+            $crate::topics::VEHICLE_STATE => {
+                type $t = VehicleState;
+                Some($body)
+            }
+            $crate::topics::VEHICLE_COMMAND => {
+                type $t = VehicleCommand;
+                Some($body)
+            }
+            $crate::topics::SETPOINT => {
+                type $t = Setpoint;
+                Some($body)
+            }
+            $crate::topics::PLANNER_STATUS => {
+                type $t = PlannerStatus;
+                Some($body)
+            }
+            $crate::topics::FAILSAFE_STATE => {
+                type $t = FailsafeState;
+                Some($body)
+            }
+            _ => None,
+        }
+    }};
+}
+
+/// Resolves what a user typed to a topic name: the full name, or a unique suffix
+/// without the version (`rois`, `vehicle/state`).
+pub fn resolve(user: &str) -> Result<&'static str, String> {
+    let user = user.trim_matches('/');
+    if let Some(t) = ALL.iter().find(|t| **t == user) {
+        return Ok(t);
+    }
+    let matches: Vec<&'static str> = ALL
+        .iter()
+        .copied()
+        .filter(|t| {
+            let unversioned = t.rsplit_once('/').map(|(head, _)| head).unwrap_or(t);
+            unversioned.ends_with(&format!("/{user}")) || unversioned == user
+        })
+        .collect();
+    match matches.as_slice() {
+        [one] => Ok(one),
+        [] => Err(format!("no topic named `{user}`; topics are: {}", ALL.join(", "))),
+        many => Err(format!("`{user}` is ambiguous: {}", many.join(", "))),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_message_topic_has_a_type_and_a_version_matching_it() {
+        for name in ALL.iter().filter(|n| **n != FRAMES) {
+            let type_name = with_message_type!(*name, T => unsafe { <T as ZeroCopySend>::type_name() })
+                .unwrap_or_else(|| panic!("{name} has no type"));
+            let topic_version = name.rsplit('/').next().unwrap();
+            assert!(
+                type_name.ends_with(&format!(".{topic_version}")),
+                "{name} carries {type_name}"
+            );
+            let spec = with_message_type!(*name, T => T::TOPIC).unwrap();
+            assert_eq!(spec.name, *name);
+        }
+    }
+
+    #[test]
+    fn short_names_resolve_and_unknown_ones_are_named() {
+        assert_eq!(resolve("rois").unwrap(), ROIS);
+        assert_eq!(resolve("vehicle/state").unwrap(), VEHICLE_STATE);
+        assert_eq!(resolve("/sar/camera/frames/v1/").unwrap(), FRAMES);
+        let err = resolve("bogus").unwrap_err();
+        assert!(err.contains("bogus") && err.contains(ROIS), "{err}");
+        assert!(resolve("vehicle").is_err());
+    }
+}
