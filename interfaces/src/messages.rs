@@ -498,3 +498,8 @@ pub struct PlannerStatus {
     /// The pending route from the current target on (first `MAX_ROUTE_POINTS` points).
     pub route: StaticVec<GroundPoint, MAX_ROUTE_POINTS>,
 }
+
+/// The checksum `sar echo` prints for a frame's pixels and tests compare: CRC-32 (IEEE).
+pub fn pixel_checksum(pixels: &[u8]) -> u32 {
+    crc32fast::hash(pixels)
+}

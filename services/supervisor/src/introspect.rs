@@ -1,0 +1,196 @@
+//! `sar topics`, `sar echo` and `sar pub`: look at and poke the live bus, as `ros2 topic`
+//! does. Messages are printed and parsed as the interfaces' serde JSON.
+
+use anyhow::{Context, bail};
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use sar_interfaces::ipc::{Bus, config};
+use sar_interfaces::messages::{FrameHeader, pixel_checksum};
+use sar_interfaces::time::monotonic_ns;
+use sar_interfaces::topics::{self, FRAMES, Message};
+use sar_interfaces::with_message_type;
+use serde::Serialize;
+use std::time::{Duration, Instant};
+
+#[derive(Debug, Serialize)]
+struct TopicRow {
+    name: String,
+    pattern: String,
+    publishers: Option<usize>,
+    subscribers: Option<usize>,
+    nodes: Vec<String>,
+}
+
+/// Publishers and subscribers of a pub-sub service, if it is one of ours.
+fn port_counts(bus: &Bus, name: &str) -> Option<(usize, usize)> {
+    let service_name = ServiceName::new(name).ok()?;
+    let builder = bus.node().service_builder(&service_name);
+    if name == FRAMES || name.starts_with("sar/bench/") {
+        let s = builder.publish_subscribe::<[u8]>().user_header::<FrameHeader>().open().ok()?;
+        let d = s.dynamic_config();
+        return Some((d.number_of_publishers(), d.number_of_subscribers()));
+    }
+    with_message_type!(name, T => {
+        let s = builder.publish_subscribe::<T>().open().ok()?;
+        let d = s.dynamic_config();
+        (d.number_of_publishers(), d.number_of_subscribers())
+    })
+}
+
+pub fn topics(json: bool) -> anyhow::Result<()> {
+    let cfg = config()?;
+    let mut rows = Vec::new();
+    ipc::Service::list(&cfg, |details| {
+        let name = details.static_details.name().to_string();
+        let pattern = format!("{}", details.static_details.messaging_pattern());
+        let nodes = details
+            .dynamic_details
+            .map(|d| {
+                d.nodes
+                    .iter()
+                    .map(|n| match n {
+                        NodeState::Alive(v) => v
+                            .details()
+                            .as_ref()
+                            .map(|d| d.name().to_string())
+                            .unwrap_or_else(|| "?".into()),
+                        NodeState::Dead(_) => "(dead)".into(),
+                        NodeState::Inaccessible(_) => "(inaccessible)".into(),
+                        NodeState::Undefined(_) => "(undefined)".into(),
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        rows.push(TopicRow { name, pattern, publishers: None, subscribers: None, nodes });
+        CallbackProgression::Continue
+    })
+    .map_err(|e| anyhow::anyhow!("listing iceoryx2 services: {e:?}"))?;
+    // Events share their topic's name; show the pub-sub side, which carries the data.
+    rows.retain(|r| !r.pattern.to_lowercase().contains("event"));
+    rows.sort_by(|a, b| a.name.cmp(&b.name));
+    let bus = Bus::new("sar-topics")?;
+    for r in &mut rows {
+        if let Some((p, s)) = port_counts(&bus, &r.name) {
+            r.publishers = Some(p);
+            r.subscribers = Some(s);
+        }
+        r.nodes.retain(|n| n != "sar-topics");
+        r.nodes.sort();
+        r.nodes.dedup();
+    }
+    if json {
+        println!("{}", serde_json::json!({ "topics": rows }));
+        return Ok(());
+    }
+    if rows.is_empty() {
+        println!("no live topics (is `sar up` running, with the same SAR_IPC_NAMESPACE?)");
+        return Ok(());
+    }
+    let opt = |v: Option<usize>| v.map(|v| v.to_string()).unwrap_or_else(|| "-".into());
+    println!("{:<34} {:>4} {:>4}  nodes", "topic", "pubs", "subs");
+    for r in rows {
+        println!("{:<34} {:>4} {:>4}  {}", r.name, opt(r.publishers), opt(r.subscribers), r.nodes.join(", "));
+    }
+    Ok(())
+}
+
+/// Prints messages of `topic` as they arrive until `count`, a signal, or `timeout` with
+/// nothing received (an error, so scripts notice a silent topic).
+pub fn echo(topic: &str, count: Option<u64>, json: bool, timeout: Option<f64>) -> anyhow::Result<()> {
+    let name = topics::resolve(topic).map_err(anyhow::Error::msg)?;
+    let bus = Bus::new("sar-echo")?;
+    let timeout = timeout.map(Duration::from_secs_f64);
+    if name == FRAMES {
+        let sub = bus.frame_subscriber()?;
+        return echo_loop(&bus, name, count, timeout, || {
+            Ok(sub.recv_timeout(Duration::from_millis(100))?.map(|s| {
+                let h = *s.user_header();
+                let latency_us = monotonic_ns().saturating_sub(h.publish_time_ns) as f64 / 1e3;
+                let checksum = pixel_checksum(s.payload());
+                if json {
+                    serde_json::json!({ "header": h, "bytes": s.payload().len(), "checksum": checksum, "latency_us": latency_us })
+                        .to_string()
+                } else {
+                    format!(
+                        "frame {} {}x{} {:?} {} bytes crc32 {checksum:08x} latency {latency_us:.0} us",
+                        h.sequence,
+                        h.width,
+                        h.height,
+                        h.pixel_format,
+                        s.payload().len()
+                    )
+                }
+            }))
+        });
+    }
+    with_message_type!(name, T => echo_messages::<T>(&bus, count, json, timeout)).expect("resolved topic")
+}
+
+fn echo_messages<T: Message>(bus: &Bus, count: Option<u64>, json: bool, timeout: Option<Duration>) -> anyhow::Result<()> {
+    let sub = bus.subscriber::<T>()?;
+    echo_loop(bus, T::TOPIC.name, count, timeout, || {
+        Ok(match sub.recv_timeout(Duration::from_millis(100))? {
+            Some(s) if json => Some(serde_json::to_string(s.payload())?),
+            Some(s) => Some(format!("{}\n---", serde_json::to_string_pretty(s.payload())?)),
+            None => None,
+        })
+    })
+}
+
+fn echo_loop(
+    bus: &Bus,
+    name: &str,
+    count: Option<u64>,
+    timeout: Option<Duration>,
+    mut next: impl FnMut() -> anyhow::Result<Option<String>>,
+) -> anyhow::Result<()> {
+    let mut seen = 0u64;
+    let mut last = Instant::now();
+    while count.is_none_or(|c| seen < c) && bus.wait(Duration::ZERO) {
+        match next()? {
+            Some(line) => {
+                println!("{line}");
+                seen += 1;
+                last = Instant::now();
+            }
+            None => {
+                if let Some(t) = timeout
+                    && last.elapsed() > t
+                {
+                    bail!("no message on {name} for {:.1} s ({seen} received)", t.as_secs_f64());
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Publishes the JSON message `text` on `topic` `count` times at `rate_hz`, then keeps the
+/// publisher alive `linger` so late subscribers still get it from the topic's history.
+pub fn publish(topic: &str, text: &str, count: u64, rate_hz: f64, linger: f64) -> anyhow::Result<()> {
+    let name = topics::resolve(topic).map_err(anyhow::Error::msg)?;
+    if name == FRAMES {
+        bail!("frames cannot be published from JSON; run sar-camera");
+    }
+    let bus = Bus::new("sar-pub")?;
+    with_message_type!(name, T => publish_as::<T>(&bus, text, count, rate_hz, linger)).expect("resolved topic")
+}
+
+fn publish_as<T: Message + Clone>(bus: &Bus, text: &str, count: u64, rate_hz: f64, linger: f64) -> anyhow::Result<()> {
+    let mut de = serde_json::Deserializer::from_str(text);
+    let msg: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        anyhow::anyhow!("message for {}: field `{path}`: {}", T::TOPIC.name, e.into_inner())
+    })?;
+    let publisher = bus.publisher::<T>()?;
+    let period = Duration::from_secs_f64(1.0 / rate_hz.max(1e-3));
+    for i in 0..count {
+        publisher.publish_copy(&msg).with_context(|| format!("message {i}"))?;
+        if i + 1 < count && !bus.wait(period) {
+            break;
+        }
+    }
+    eprintln!("published {count} message(s) on {}", T::TOPIC.name);
+    bus.wait(Duration::from_secs_f64(linger));
+    Ok(())
+}

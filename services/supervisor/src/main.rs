@@ -1,0 +1,141 @@
+//! `sar`: the user's entry point to the SAR stack.
+
+mod bench_ipc;
+mod introspect;
+mod sim;
+mod up;
+
+use clap::{Parser, Subcommand};
+use sar_interfaces::config::SarConfig;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "sar", version, about = "Search-and-rescue autonomy stack")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Launch, watch and restart the services of a manifest until SIGINT/SIGTERM.
+    Up {
+        #[arg(long, default_value = "deploy/launch.toml")]
+        manifest: PathBuf,
+    },
+    /// Run a complete simulated mission and print what happened.
+    Sim {
+        #[arg(long, default_value = "deploy/sim.toml")]
+        manifest: PathBuf,
+        /// Configuration the services use (the manifest passes it to them too).
+        #[arg(long, default_value = "deploy/sar.toml")]
+        config: PathBuf,
+        /// Seconds to run.
+        #[arg(long, default_value_t = 15.0)]
+        duration: f64,
+    },
+    /// List the live topics with their publishers, subscribers and nodes.
+    Topics {
+        #[arg(long)]
+        json: bool,
+    },
+    /// Print the messages of a topic as they arrive.
+    Echo {
+        /// Full name (sar/tracker/rois/v1) or a short one (rois, vehicle/state).
+        topic: String,
+        /// Stop after this many messages.
+        #[arg(long)]
+        count: Option<u64>,
+        /// One JSON object a line.
+        #[arg(long)]
+        json: bool,
+        /// Fail if nothing arrives for this many seconds.
+        #[arg(long)]
+        timeout: Option<f64>,
+    },
+    /// Publish a message given as JSON (as `sar echo --json` prints it).
+    Pub {
+        topic: String,
+        message: String,
+        #[arg(long, default_value_t = 1)]
+        count: u64,
+        #[arg(long, default_value_t = 10.0)]
+        rate: f64,
+        /// Seconds to stay up after the last message, for late subscribers.
+        #[arg(long, default_value_t = 0.5)]
+        linger: f64,
+    },
+    /// Check a configuration file or print the defaults.
+    Config {
+        #[command(subcommand)]
+        action: ConfigCmd,
+    },
+    /// Benchmarks that print figures.
+    Bench {
+        #[command(subcommand)]
+        which: BenchCmd,
+    },
+}
+
+#[derive(Subcommand)]
+enum ConfigCmd {
+    /// Load FILE as the services would and report the first problem.
+    Check { file: PathBuf },
+    /// Print every setting with its default value.
+    Defaults,
+}
+
+#[derive(Subcommand)]
+enum BenchCmd {
+    /// Frame hop latency: iceoryx2 zero-copy versus a Unix socket copy.
+    Ipc {
+        #[arg(long, default_value_t = 300)]
+        samples: u64,
+        /// Payload sizes in bytes (default 65536, 921600, 4 MiB, 8 MiB).
+        #[arg(long, value_delimiter = ',')]
+        sizes: Option<Vec<usize>>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The sending side of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcPeer {
+        #[arg(long)]
+        transport: bench_ipc::Transport,
+        #[arg(long)]
+        bytes: usize,
+        #[arg(long)]
+        samples: u64,
+        #[arg(long)]
+        socket: PathBuf,
+    },
+}
+
+fn main() {
+    sar_interfaces::logging::init("sar");
+    let result = match Cli::parse().command {
+        Cmd::Up { manifest } => up::up(&manifest),
+        Cmd::Sim { manifest, config, duration } => sim::sim(&manifest, Some(&config), Duration::from_secs_f64(duration)),
+        Cmd::Topics { json } => introspect::topics(json),
+        Cmd::Echo { topic, count, json, timeout } => introspect::echo(&topic, count, json, timeout),
+        Cmd::Pub { topic, message, count, rate, linger } => introspect::publish(&topic, &message, count, rate, linger),
+        Cmd::Config { action: ConfigCmd::Check { file } } => SarConfig::load(&file)
+            .map(|_| println!("{}: OK", file.display()))
+            .map_err(Into::into),
+        Cmd::Config { action: ConfigCmd::Defaults } => {
+            print!("{}", SarConfig::defaults_toml());
+            Ok(())
+        }
+        Cmd::Bench { which: BenchCmd::Ipc { samples, sizes, json } } => {
+            bench_ipc::run(sizes.as_deref().unwrap_or(bench_ipc::DEFAULT_SIZES), samples, json)
+        }
+        Cmd::Bench { which: BenchCmd::IpcPeer { transport, bytes, samples, socket } } => {
+            bench_ipc::peer(transport, bytes, samples, &socket)
+        }
+    };
+    if let Err(e) = result {
+        eprintln!("sar: error: {e:#}");
+        std::process::exit(1);
+    }
+}
