@@ -46,7 +46,13 @@ pub struct CameraConfig {
 
 impl Default for CameraConfig {
     fn default() -> Self {
-        Self { source: FrameSourceKind::Pattern, width: 640, height: 480, fps: 10.0, camera_id: 0 }
+        Self {
+            source: FrameSourceKind::Pattern,
+            width: 640,
+            height: 480,
+            fps: 10.0,
+            camera_id: 0,
+        }
     }
 }
 
@@ -56,7 +62,13 @@ pub enum ConfigError {
     #[error("{path}: cannot read: {source}")]
     Read { path: PathBuf, source: std::io::Error },
     #[error("{path}:{line}:{column}: {field}: {message}")]
-    Invalid { path: PathBuf, line: usize, column: usize, field: String, message: String },
+    Invalid {
+        path: PathBuf,
+        line: usize,
+        column: usize,
+        field: String,
+        message: String,
+    },
 }
 
 impl ConfigError {
@@ -72,14 +84,19 @@ impl ConfigError {
 impl SarConfig {
     /// Reads and checks `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ConfigError::Read { path: path.to_owned(), source })?;
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
         Self::parse(&text, path)
     }
 
     /// The file named by `explicit`, else by `$SAR_CONFIG`, else the defaults.
     pub fn load_or_default(explicit: Option<&Path>) -> Result<Self, ConfigError> {
-        match explicit.map(Path::to_owned).or_else(|| std::env::var_os(CONFIG_ENV).map(PathBuf::from)) {
+        match explicit
+            .map(Path::to_owned)
+            .or_else(|| std::env::var_os(CONFIG_ENV).map(PathBuf::from))
+        {
             Some(path) => Self::load(&path),
             None => Ok(Self::default()),
         }
@@ -89,7 +106,13 @@ impl SarConfig {
     pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
         let located = |span: Option<std::ops::Range<usize>>, field: String, message: String| {
             let (line, column) = span.map(|s| line_column(text, s.start)).unwrap_or((0, 0));
-            ConfigError::Invalid { path: path.to_owned(), line, column, field, message }
+            ConfigError::Invalid {
+                path: path.to_owned(),
+                line,
+                column,
+                field,
+                message,
+            }
         };
         let de = toml::de::Deserializer::parse(text)
             .map_err(|e| located(e.span(), "(syntax)".into(), e.message().trim().to_string()))?;
@@ -98,9 +121,9 @@ impl SarConfig {
             let inner = e.into_inner();
             located(inner.span(), field, inner.message().trim().to_string())
         })?;
-        config.validate().map_err(|(field, message)| {
-            located(find_key(text, &field), field, message)
-        })?;
+        config
+            .validate()
+            .map_err(|(field, message)| located(find_key(text, &field), field, message))?;
         Ok(config)
     }
 
@@ -110,7 +133,10 @@ impl SarConfig {
         positive("camera.width", c.width as f64)?;
         positive("camera.height", c.height as f64)?;
         if !(c.fps > 0.0 && c.fps <= 240.0) {
-            return Err(("camera.fps".into(), format!("{} is out of range: use more than 0 and at most 240", c.fps)));
+            return Err((
+                "camera.fps".into(),
+                format!("{} is out of range: use more than 0 and at most 240", c.fps),
+            ));
         }
         Ok(())
     }
@@ -122,7 +148,11 @@ impl SarConfig {
 }
 
 fn positive(field: &str, v: f64) -> Result<(), (String, String)> {
-    if v > 0.0 { Ok(()) } else { Err((field.into(), format!("{v} must be greater than 0"))) }
+    if v > 0.0 {
+        Ok(())
+    } else {
+        Err((field.into(), format!("{v} must be greater than 0")))
+    }
 }
 
 fn line_column(text: &str, offset: usize) -> (usize, usize) {
@@ -142,9 +172,7 @@ fn find_key(text: &str, dotted: &str) -> Option<std::ops::Range<usize>> {
         let trimmed = line.trim();
         if trimmed.starts_with('[') {
             in_section = trimmed.trim_matches(|c| c == '[' || c == ']').trim() == section;
-        } else if in_section
-            && trimmed.split('=').next().map(str::trim) == Some(key)
-        {
+        } else if in_section && trimmed.split('=').next().map(str::trim) == Some(key) {
             let start = offset + line.find(key).unwrap_or(0);
             return Some(start..start + key.len());
         }

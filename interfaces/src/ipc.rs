@@ -34,7 +34,10 @@ pub struct IpcError {
 
 fn err(context: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcError {
     let context = context.into();
-    move |e| IpcError { context, detail: format!("{e:?}") }
+    move |e| IpcError {
+        context,
+        detail: format!("{e:?}"),
+    }
 }
 
 macro_rules! ctx {
@@ -118,7 +121,10 @@ impl Bus {
         self.node.wait(timeout).is_ok()
     }
 
-    fn event(&self, name: &str) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
+    fn event(
+        &self,
+        name: &str,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
         let service_name = ctx!(ServiceName::new(name), "topic name `{name}`")?;
         ctx!(
             self.node
@@ -134,8 +140,16 @@ impl Bus {
     pub fn publisher<T: Message>(&self) -> Result<Publisher<T>, IpcError> {
         let spec = T::TOPIC;
         let service = self.pubsub::<T>(&spec)?;
-        let port = ctx!(service.publisher_builder().create(), "publisher on `{}`", spec.name)?;
-        let notifier = ctx!(self.event(spec.name)?.notifier_builder().create(), "notifier on `{}`", spec.name)?;
+        let port = ctx!(
+            service.publisher_builder().create(),
+            "publisher on `{}`",
+            spec.name
+        )?;
+        let notifier = ctx!(
+            self.event(spec.name)?.notifier_builder().create(),
+            "notifier on `{}`",
+            spec.name
+        )?;
         Ok(Publisher { port, notifier })
     }
 
@@ -147,7 +161,11 @@ impl Bus {
             "subscriber on `{}`",
             spec.name
         )?;
-        let listener = ctx!(self.event(spec.name)?.listener_builder().create(), "listener on `{}`", spec.name)?;
+        let listener = ctx!(
+            self.event(spec.name)?.listener_builder().create(),
+            "listener on `{}`",
+            spec.name
+        )?;
         Ok(Subscriber { port, listener })
     }
 
@@ -174,8 +192,10 @@ impl Bus {
         &self,
         name: &str,
         spec: &TopicSpec,
-    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], FrameHeader>, IpcError>
-    {
+    ) -> Result<
+        iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], FrameHeader>,
+        IpcError,
+    > {
         let service_name = ctx!(ServiceName::new(name), "topic name `{name}`")?;
         ctx!(
             self.node
@@ -207,8 +227,15 @@ impl Bus {
                 .create(),
             "frame publisher on `{name}` ({max_bytes} bytes)"
         )?;
-        let notifier = ctx!(self.event(name)?.notifier_builder().create(), "notifier on `{name}`")?;
-        Ok(FramePublisher { port, notifier, max_bytes })
+        let notifier = ctx!(
+            self.event(name)?.notifier_builder().create(),
+            "notifier on `{name}`"
+        )?;
+        Ok(FramePublisher {
+            port,
+            notifier,
+            max_bytes,
+        })
     }
 
     pub fn frame_subscriber(&self) -> Result<FrameSubscriber, IpcError> {
@@ -218,10 +245,16 @@ impl Bus {
     pub fn frame_subscriber_on(&self, name: &str) -> Result<FrameSubscriber, IpcError> {
         let service = self.frame_service(name, &FRAMES_SPEC)?;
         let port = ctx!(
-            service.subscriber_builder().buffer_size(FRAMES_SPEC.buffer).create(),
+            service
+                .subscriber_builder()
+                .buffer_size(FRAMES_SPEC.buffer)
+                .create(),
             "frame subscriber on `{name}`"
         )?;
-        let listener = ctx!(self.event(name)?.listener_builder().create(), "listener on `{name}`")?;
+        let listener = ctx!(
+            self.event(name)?.listener_builder().create(),
+            "listener on `{name}`"
+        )?;
         Ok(FrameSubscriber { port, listener })
     }
 }
@@ -308,7 +341,10 @@ impl FramePublisher {
         let len = header.payload_len();
         if len > self.max_bytes {
             return Err(IpcError {
-                context: format!("frame {}x{} stride {}", header.width, header.height, header.stride),
+                context: format!(
+                    "frame {}x{} stride {}",
+                    header.width, header.height, header.stride
+                ),
                 detail: format!("{len} bytes exceed the publisher's {} bytes", self.max_bytes),
             });
         }

@@ -24,7 +24,13 @@ pub struct TopicSpec {
 
 impl TopicSpec {
     const fn new(name: &'static str, buffer: usize, history: usize) -> Self {
-        Self { name, buffer, history, max_publishers: 4, max_subscribers: 16 }
+        Self {
+            name,
+            buffer,
+            history,
+            max_publishers: 4,
+            max_subscribers: 16,
+        }
     }
 }
 

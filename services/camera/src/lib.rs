@@ -42,12 +42,20 @@ impl TestPattern {
         for (y, row) in out.chunks_exact_mut(w * 3).take(h).enumerate() {
             let green = ((y * 255) / h.max(1)) as u8;
             for (x, px) in row.chunks_exact_mut(3).enumerate() {
-                let bit = if y < block && x / block < 64 { Some((sequence >> (63 - x / block)) & 1) } else { None };
+                let bit = if y < block && x / block < 64 {
+                    Some((sequence >> (63 - x / block)) & 1)
+                } else {
+                    None
+                };
                 let rgb = match bit {
                     Some(1) => [255, 255, 255],
                     Some(_) => [0, 0, 0],
                     None if x.abs_diff(bar) < 8 => [255, 32, 32],
-                    None => [((x * 255) / w.max(1)) as u8 ^ shift, green, shift.wrapping_add((x + y) as u8)],
+                    None => [
+                        ((x * 255) / w.max(1)) as u8 ^ shift,
+                        green,
+                        shift.wrapping_add((x + y) as u8),
+                    ],
                 };
                 px.copy_from_slice(&rgb);
             }

@@ -12,7 +12,10 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
-#[command(name = "sar-camera", about = "Publishes camera frames through iceoryx2 shared memory")]
+#[command(
+    name = "sar-camera",
+    about = "Publishes camera frames through iceoryx2 shared memory"
+)]
 struct Args {
     /// Configuration file (default: $SAR_CONFIG, else built-in defaults).
     #[arg(long)]
@@ -62,7 +65,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             ..Default::default()
         };
         let mut render_result = Ok(());
-        publisher.publish(header, |pixels| render_result = source.render(sequence, header.capture_time_ns, pixels))?;
+        publisher.publish(header, |pixels| {
+            render_result = source.render(sequence, header.capture_time_ns, pixels)
+        })?;
         render_result?;
         sequence += 1;
         if last_report.elapsed() >= Duration::from_secs(10) {

@@ -45,8 +45,12 @@ fn topic(bytes: usize) -> String {
     format!("sar/bench/ipc/{bytes}")
 }
 
-fn ack_service(bus: &Bus, bytes: usize) -> anyhow::Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, u64, ()>> {
-    let name = ServiceName::new(&format!("sar/bench/ipc_ack/{bytes}")).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+fn ack_service(
+    bus: &Bus,
+    bytes: usize,
+) -> anyhow::Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, u64, ()>> {
+    let name =
+        ServiceName::new(&format!("sar/bench/ipc_ack/{bytes}")).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     bus.node()
         .service_builder(&name)
         .publish_subscribe::<u64>()
@@ -62,7 +66,14 @@ fn spawn_peer(transport: Transport, bytes: usize, samples: u64, socket: &Path) -
         Transport::UnixSocket => "unix_socket",
     };
     Command::new(exe)
-        .args(["bench", "ipc-peer", "--transport", t, "--bytes", &bytes.to_string()])
+        .args([
+            "bench",
+            "ipc-peer",
+            "--transport",
+            t,
+            "--bytes",
+            &bytes.to_string(),
+        ])
         .args(["--samples", &samples.to_string(), "--socket"])
         .arg(socket)
         .spawn()
@@ -81,7 +92,10 @@ fn finish_peer(mut child: Child) -> anyhow::Result<()> {
 fn measure_iceoryx2(bytes: usize, samples: u64) -> anyhow::Result<Vec<f64>> {
     let bus = Bus::new("bench-ipc-rx")?;
     let frames = bus.frame_subscriber_on(&topic(bytes))?;
-    let acks = ack_service(&bus, bytes)?.publisher_builder().create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let acks = ack_service(&bus, bytes)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let child = spawn_peer(Transport::Iceoryx2, bytes, samples, Path::new("-"))?;
     let mut latencies = Vec::with_capacity(samples as usize);
     let mut expected = 0u64;
@@ -107,7 +121,8 @@ fn measure_iceoryx2(bytes: usize, samples: u64) -> anyhow::Result<Vec<f64>> {
             latencies.push(t1.saturating_sub(h.publish_time_ns) as f64 / 1e3);
         }
         drop(sample);
-        acks.send_copy(h.sequence).map_err(|e| anyhow::anyhow!("ack: {e:?}"))?;
+        acks.send_copy(h.sequence)
+            .map_err(|e| anyhow::anyhow!("ack: {e:?}"))?;
         expected += 1;
     }
     finish_peer(child)?;
@@ -117,13 +132,28 @@ fn measure_iceoryx2(bytes: usize, samples: u64) -> anyhow::Result<Vec<f64>> {
 fn peer_iceoryx2(bytes: usize, samples: u64) -> anyhow::Result<()> {
     let bus = Bus::new("bench-ipc-tx")?;
     let frames = bus.frame_publisher_on(&topic(bytes), bytes)?;
-    let acks = ack_service(&bus, bytes)?.subscriber_builder().buffer_size(4).create().map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let header = FrameHeader { width: bytes as u32, height: 1, stride: bytes as u32, ..Default::default() };
+    let acks = ack_service(&bus, bytes)?
+        .subscriber_builder()
+        .buffer_size(4)
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let header = FrameHeader {
+        width: bytes as u32,
+        height: 1,
+        stride: bytes as u32,
+        ..Default::default()
+    };
     for seq in 0..WARMUP + samples {
         let mut sent_at = Instant::now() - RESEND_AFTER;
         'wait_ack: loop {
             if sent_at.elapsed() >= RESEND_AFTER {
-                frames.publish(FrameHeader { sequence: seq, ..header }, |px| px.fill(seq as u8))?;
+                frames.publish(
+                    FrameHeader {
+                        sequence: seq,
+                        ..header
+                    },
+                    |px| px.fill(seq as u8),
+                )?;
                 sent_at = Instant::now();
             }
             while let Some(ack) = acks.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
@@ -215,13 +245,23 @@ pub fn run(sizes: &[usize], samples: u64, json: bool) -> anyhow::Result<()> {
             }
             .with_context(|| format!("{transport:?} at {bytes} bytes"))?;
             let stats = LatencyStats::from_us(&lat).expect("samples > 0");
-            rows.push(Row { transport, bytes, stats });
+            rows.push(Row {
+                transport,
+                bytes,
+                stats,
+            });
         }
     }
     let ratios: Vec<(usize, f64)> = sizes
         .iter()
         .map(|&b| {
-            let p50 = |t| rows.iter().find(|r| r.bytes == b && r.transport == t).unwrap().stats.p50_us;
+            let p50 = |t| {
+                rows.iter()
+                    .find(|r| r.bytes == b && r.transport == t)
+                    .unwrap()
+                    .stats
+                    .p50_us
+            };
             (b, p50(Transport::UnixSocket) / p50(Transport::Iceoryx2).max(1e-3))
         })
         .collect();
@@ -233,15 +273,30 @@ pub fn run(sizes: &[usize], samples: u64, json: bool) -> anyhow::Result<()> {
                 "p50_us": r.stats.p50_us, "p99_us": r.stats.p99_us, "max_us": r.stats.max_us})
             })
             .collect();
-        let ratios: Vec<_> = ratios.iter().map(|(b, r)| serde_json::json!({"bytes": b, "p50_ratio": r})).collect();
+        let ratios: Vec<_> = ratios
+            .iter()
+            .map(|(b, r)| serde_json::json!({"bytes": b, "p50_ratio": r}))
+            .collect();
         println!("{}", serde_json::json!({ "results": results, "ratios": ratios }));
         return Ok(());
     }
-    println!("frame hop between two processes, one-way latency, {samples} samples per row (receivers polling)");
-    println!("{:>9}  {:<12} {:>10} {:>10} {:>10}", "bytes", "transport", "p50 us", "p99 us", "max us");
+    println!(
+        "frame hop between two processes, one-way latency, {samples} samples per row (receivers polling)"
+    );
+    println!(
+        "{:>9}  {:<12} {:>10} {:>10} {:>10}",
+        "bytes", "transport", "p50 us", "p99 us", "max us"
+    );
     for r in &rows {
-        let t = if r.transport == Transport::Iceoryx2 { "iceoryx2" } else { "unix_socket" };
-        println!("{:>9}  {:<12} {:>10.1} {:>10.1} {:>10.1}", r.bytes, t, r.stats.p50_us, r.stats.p99_us, r.stats.max_us);
+        let t = if r.transport == Transport::Iceoryx2 {
+            "iceoryx2"
+        } else {
+            "unix_socket"
+        };
+        println!(
+            "{:>9}  {:<12} {:>10.1} {:>10.1} {:>10.1}",
+            r.bytes, t, r.stats.p50_us, r.stats.p99_us, r.stats.max_us
+        );
     }
     for (b, r) in ratios {
         println!("{b:>9}  iceoryx2 is {r:.0}x faster than the socket copy (p50)");

@@ -26,7 +26,11 @@ fn port_counts(bus: &Bus, name: &str) -> Option<(usize, usize)> {
     let service_name = ServiceName::new(name).ok()?;
     let builder = bus.node().service_builder(&service_name);
     if name == FRAMES || name.starts_with("sar/bench/") {
-        let s = builder.publish_subscribe::<[u8]>().user_header::<FrameHeader>().open().ok()?;
+        let s = builder
+            .publish_subscribe::<[u8]>()
+            .user_header::<FrameHeader>()
+            .open()
+            .ok()?;
         let d = s.dynamic_config();
         return Some((d.number_of_publishers(), d.number_of_subscribers()));
     }
@@ -61,7 +65,13 @@ pub fn topics(json: bool) -> anyhow::Result<()> {
                     .collect()
             })
             .unwrap_or_default();
-        rows.push(TopicRow { name, pattern, publishers: None, subscribers: None, nodes });
+        rows.push(TopicRow {
+            name,
+            pattern,
+            publishers: None,
+            subscribers: None,
+            nodes,
+        });
         CallbackProgression::Continue
     })
     .map_err(|e| anyhow::anyhow!("listing iceoryx2 services: {e:?}"))?;
@@ -89,7 +99,13 @@ pub fn topics(json: bool) -> anyhow::Result<()> {
     let opt = |v: Option<usize>| v.map(|v| v.to_string()).unwrap_or_else(|| "-".into());
     println!("{:<34} {:>4} {:>4}  nodes", "topic", "pubs", "subs");
     for r in rows {
-        println!("{:<34} {:>4} {:>4}  {}", r.name, opt(r.publishers), opt(r.subscribers), r.nodes.join(", "));
+        println!(
+            "{:<34} {:>4} {:>4}  {}",
+            r.name,
+            opt(r.publishers),
+            opt(r.subscribers),
+            r.nodes.join(", ")
+        );
     }
     Ok(())
 }
@@ -126,7 +142,12 @@ pub fn echo(topic: &str, count: Option<u64>, json: bool, timeout: Option<f64>) -
     with_message_type!(name, T => echo_messages::<T>(&bus, count, json, timeout)).expect("resolved topic")
 }
 
-fn echo_messages<T: Message>(bus: &Bus, count: Option<u64>, json: bool, timeout: Option<Duration>) -> anyhow::Result<()> {
+fn echo_messages<T: Message>(
+    bus: &Bus,
+    count: Option<u64>,
+    json: bool,
+    timeout: Option<Duration>,
+) -> anyhow::Result<()> {
     let sub = bus.subscriber::<T>()?;
     echo_loop(bus, T::TOPIC.name, count, timeout, || {
         Ok(match sub.recv_timeout(Duration::from_millis(100))? {
@@ -157,7 +178,10 @@ fn echo_loop(
                 if let Some(t) = timeout
                     && last.elapsed() > t
                 {
-                    bail!("no message on {name} for {:.1} s ({seen} received)", t.as_secs_f64());
+                    bail!(
+                        "no message on {name} for {:.1} s ({seen} received)",
+                        t.as_secs_f64()
+                    );
                 }
             }
         }
@@ -173,24 +197,52 @@ pub fn publish(topic: &str, text: &str, count: u64, rate_hz: f64, linger: f64) -
         bail!("frames cannot be published from JSON; run sar-camera");
     }
     let bus = Bus::new("sar-pub")?;
-    with_message_type!(name, T => publish_as::<T>(&bus, text, count, rate_hz, linger)).expect("resolved topic")
+    with_message_type!(name, T => publish_as::<T>(&bus, text, count, rate_hz, linger))
+        .expect("resolved topic")
 }
 
-fn publish_as<T: Message + Clone>(bus: &Bus, text: &str, count: u64, rate_hz: f64, linger: f64) -> anyhow::Result<()> {
+fn parse_message<T: Message>(text: &str) -> anyhow::Result<T> {
     let mut de = serde_json::Deserializer::from_str(text);
-    let msg: T = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let path = e.path().to_string();
-        anyhow::anyhow!("message for {}: field `{path}`: {}", T::TOPIC.name, e.into_inner())
-    })?;
+        anyhow::anyhow!(
+            "message for {}: field `{path}`: {}",
+            T::TOPIC.name,
+            e.into_inner()
+        )
+    })
+}
+
+fn publish_as<T: Message + Clone>(
+    bus: &Bus,
+    text: &str,
+    count: u64,
+    rate_hz: f64,
+    linger: f64,
+) -> anyhow::Result<()> {
+    // `-` reads one JSON message a line from stdin, each published once, in order.
+    let messages: Vec<T> = if text == "-" {
+        std::io::stdin()
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| l.as_ref().map_or(true, |l| !l.trim().is_empty()))
+            .map(|(i, l)| parse_message::<T>(&l?).with_context(|| format!("stdin line {}", i + 1)))
+            .collect::<anyhow::Result<_>>()?
+    } else {
+        let msg = parse_message::<T>(text)?;
+        (0..count).map(|_| msg.clone()).collect()
+    };
     let publisher = bus.publisher::<T>()?;
     let period = Duration::from_secs_f64(1.0 / rate_hz.max(1e-3));
-    for i in 0..count {
-        publisher.publish_copy(&msg).with_context(|| format!("message {i}"))?;
-        if i + 1 < count && !bus.wait(period) {
+    for (i, msg) in messages.iter().enumerate() {
+        publisher
+            .publish_copy(msg)
+            .with_context(|| format!("message {i}"))?;
+        if i + 1 < messages.len() && !bus.wait(period) {
             break;
         }
     }
-    eprintln!("published {count} message(s) on {}", T::TOPIC.name);
+    eprintln!("published {} message(s) on {}", messages.len(), T::TOPIC.name);
     bus.wait(Duration::from_secs_f64(linger));
     Ok(())
 }

@@ -44,7 +44,10 @@ mod tests {
     fn percentiles_use_nearest_rank() {
         let v: Vec<f64> = (1..=100).map(f64::from).collect();
         let s = LatencyStats::from_us(&v).unwrap();
-        assert_eq!((s.p50_us, s.p99_us, s.max_us, s.samples), (50.0, 99.0, 100.0, 100));
+        assert_eq!(
+            (s.p50_us, s.p99_us, s.max_us, s.samples),
+            (50.0, 99.0, 100.0, 100)
+        );
         assert_eq!(LatencyStats::from_us(&[7.0]).unwrap().p99_us, 7.0);
         assert!(LatencyStats::from_us(&[]).is_none());
     }

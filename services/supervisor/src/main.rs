@@ -57,6 +57,7 @@ enum Cmd {
     /// Publish a message given as JSON (as `sar echo --json` prints it).
     Pub {
         topic: String,
+        /// The message as JSON, or `-` for one JSON message a line from stdin.
         message: String,
         #[arg(long, default_value_t = 1)]
         count: u64,
@@ -116,23 +117,52 @@ fn main() {
     sar_interfaces::logging::init("sar");
     let result = match Cli::parse().command {
         Cmd::Up { manifest } => up::up(&manifest),
-        Cmd::Sim { manifest, config, duration } => sim::sim(&manifest, Some(&config), Duration::from_secs_f64(duration)),
+        Cmd::Sim {
+            manifest,
+            config,
+            duration,
+        } => sim::sim(&manifest, Some(&config), Duration::from_secs_f64(duration)),
         Cmd::Topics { json } => introspect::topics(json),
-        Cmd::Echo { topic, count, json, timeout } => introspect::echo(&topic, count, json, timeout),
-        Cmd::Pub { topic, message, count, rate, linger } => introspect::publish(&topic, &message, count, rate, linger),
-        Cmd::Config { action: ConfigCmd::Check { file } } => SarConfig::load(&file)
+        Cmd::Echo {
+            topic,
+            count,
+            json,
+            timeout,
+        } => introspect::echo(&topic, count, json, timeout),
+        Cmd::Pub {
+            topic,
+            message,
+            count,
+            rate,
+            linger,
+        } => introspect::publish(&topic, &message, count, rate, linger),
+        Cmd::Config {
+            action: ConfigCmd::Check { file },
+        } => SarConfig::load(&file)
             .map(|_| println!("{}: OK", file.display()))
             .map_err(Into::into),
-        Cmd::Config { action: ConfigCmd::Defaults } => {
+        Cmd::Config {
+            action: ConfigCmd::Defaults,
+        } => {
             print!("{}", SarConfig::defaults_toml());
             Ok(())
         }
-        Cmd::Bench { which: BenchCmd::Ipc { samples, sizes, json } } => {
-            bench_ipc::run(sizes.as_deref().unwrap_or(bench_ipc::DEFAULT_SIZES), samples, json)
-        }
-        Cmd::Bench { which: BenchCmd::IpcPeer { transport, bytes, samples, socket } } => {
-            bench_ipc::peer(transport, bytes, samples, &socket)
-        }
+        Cmd::Bench {
+            which: BenchCmd::Ipc { samples, sizes, json },
+        } => bench_ipc::run(
+            sizes.as_deref().unwrap_or(bench_ipc::DEFAULT_SIZES),
+            samples,
+            json,
+        ),
+        Cmd::Bench {
+            which:
+                BenchCmd::IpcPeer {
+                    transport,
+                    bytes,
+                    samples,
+                    socket,
+                },
+        } => bench_ipc::peer(transport, bytes, samples, &socket),
     };
     if let Err(e) = result {
         eprintln!("sar: error: {e:#}");

@@ -102,9 +102,14 @@ pub enum ManifestError {
 
 impl Manifest {
     pub fn load(path: &Path) -> Result<Self, ManifestError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|source| ManifestError::Read { path: path.to_owned(), source })?;
-        Self::parse(&text).map_err(|message| ManifestError::Invalid { path: path.to_owned(), message })
+        let text = std::fs::read_to_string(path).map_err(|source| ManifestError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text).map_err(|message| ManifestError::Invalid {
+            path: path.to_owned(),
+            message,
+        })
     }
 
     pub fn parse(text: &str) -> Result<Self, String> {
@@ -124,9 +129,14 @@ impl Manifest {
         let mut seen = HashMap::new();
         for (i, s) in self.services.iter().enumerate() {
             let valid_name = !s.name.is_empty()
-                && s.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+                && s.name
+                    .chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
             if !valid_name {
-                return Err(format!("service[{i}].name `{}`: use letters, digits, - or _", s.name));
+                return Err(format!(
+                    "service[{i}].name `{}`: use letters, digits, - or _",
+                    s.name
+                ));
             }
             if seen.insert(s.name.as_str(), i).is_some() {
                 return Err(format!("service[{i}].name: `{}` is listed twice", s.name));
@@ -138,17 +148,23 @@ impl Manifest {
                     s.name
                 ));
             }
-            if r.max_crashes == 0 || !(r.window_s > 0.0) || !(r.stable_after_s >= 0.0) {
-                return Err(format!("service `{}`: restart.max_crashes and restart.window_s must be > 0", s.name));
+            if r.max_crashes == 0 || !is_positive(r.window_s) || !is_non_negative(r.stable_after_s) {
+                return Err(format!(
+                    "service `{}`: restart.max_crashes and restart.window_s must be > 0",
+                    s.name
+                ));
             }
         }
-        if !(self.supervisor.grace_period_s >= 0.0) {
+        if !is_non_negative(self.supervisor.grace_period_s) {
             return Err("supervisor.grace_period_s must be >= 0".into());
         }
         for s in &self.services {
             for d in &s.depends_on {
                 if !seen.contains_key(d.as_str()) {
-                    return Err(format!("service `{}`: depends_on names `{d}`, which is not in the manifest", s.name));
+                    return Err(format!(
+                        "service `{}`: depends_on names `{d}`, which is not in the manifest",
+                        s.name
+                    ));
                 }
             }
         }
@@ -158,13 +174,21 @@ impl Manifest {
     /// Indices of the services in an order where each comes after everything it depends
     /// on; ties keep manifest order, so the order is stable and predictable.
     pub fn start_order(&self) -> Result<Vec<usize>, String> {
-        let index: HashMap<&str, usize> =
-            self.services.iter().enumerate().map(|(i, s)| (s.name.as_str(), i)).collect();
+        let index: HashMap<&str, usize> = self
+            .services
+            .iter()
+            .enumerate()
+            .map(|(i, s)| (s.name.as_str(), i))
+            .collect();
         let mut placed = vec![false; self.services.len()];
         let mut order = Vec::with_capacity(self.services.len());
         while order.len() < self.services.len() {
             let next = (0..self.services.len()).find(|&i| {
-                !placed[i] && self.services[i].depends_on.iter().all(|d| index.get(d.as_str()).is_some_and(|&j| placed[j]))
+                !placed[i]
+                    && self.services[i]
+                        .depends_on
+                        .iter()
+                        .all(|d| index.get(d.as_str()).is_some_and(|&j| placed[j]))
             });
             match next {
                 Some(i) => {
@@ -186,6 +210,14 @@ impl Manifest {
     pub fn grace_period(&self) -> Duration {
         Duration::from_secs_f64(self.supervisor.grace_period_s)
     }
+}
+
+fn is_positive(v: f64) -> bool {
+    v.is_finite() && v > 0.0
+}
+
+fn is_non_negative(v: f64) -> bool {
+    v.is_finite() && v >= 0.0
 }
 
 #[cfg(test)]
@@ -216,7 +248,12 @@ restart = { mode = "on-failure", max_crashes = 3 }
     #[test]
     fn parses_and_orders_dependencies_first() {
         let m = Manifest::parse(GOOD).unwrap();
-        let names: Vec<&str> = m.start_order().unwrap().iter().map(|&i| m.services[i].name.as_str()).collect();
+        let names: Vec<&str> = m
+            .start_order()
+            .unwrap()
+            .iter()
+            .map(|&i| m.services[i].name.as_str())
+            .collect();
         assert_eq!(names, ["tracker", "bridge", "planner"]);
         assert_eq!(m.services[1].env["RUST_LOG"], "debug");
         assert_eq!(m.services[2].restart.mode, RestartMode::OnFailure);
@@ -243,12 +280,15 @@ depends_on = ["a"]
 
     #[test]
     fn unknown_dependency_and_field_are_named() {
-        let e = Manifest::parse("[[service]]\nname = \"a\"\nbinary = \"x\"\ndepends_on = [\"zz\"]\n").unwrap_err();
+        let e = Manifest::parse("[[service]]\nname = \"a\"\nbinary = \"x\"\ndepends_on = [\"zz\"]\n")
+            .unwrap_err();
         assert!(e.contains("`zz`"), "{e}");
         let e = Manifest::parse("[[service]]\nname = \"a\"\nbinary = \"x\"\nrestrat = {}\n").unwrap_err();
         assert!(e.contains("restrat"), "{e}");
-        let e = Manifest::parse("[[service]]\nname = \"a\"\nbinary = \"x\"\n[[service]]\nname = \"a\"\nbinary = \"y\"\n")
-            .unwrap_err();
+        let e = Manifest::parse(
+            "[[service]]\nname = \"a\"\nbinary = \"x\"\n[[service]]\nname = \"a\"\nbinary = \"y\"\n",
+        )
+        .unwrap_err();
         assert!(e.contains("twice"), "{e}");
     }
 

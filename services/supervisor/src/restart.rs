@@ -63,7 +63,11 @@ pub struct RestartTracker {
 
 impl RestartTracker {
     pub fn new(policy: RestartPolicy) -> Self {
-        Self { policy, crashes: VecDeque::new(), consecutive: 0 }
+        Self {
+            policy,
+            crashes: VecDeque::new(),
+            consecutive: 0,
+        }
     }
 
     /// Crashes counted in the current window.
@@ -85,7 +89,11 @@ impl RestartTracker {
         if exit.is_crash() {
             let window = Duration::from_secs_f64(p.window_s);
             self.crashes.push_back(now);
-            while self.crashes.front().is_some_and(|&t| now.duration_since(t) > window) {
+            while self
+                .crashes
+                .front()
+                .is_some_and(|&t| now.duration_since(t) > window)
+            {
                 self.crashes.pop_front();
             }
             if wanted && self.crashes.len() as u32 >= p.max_crashes {
@@ -100,7 +108,10 @@ impl RestartTracker {
         if !wanted {
             return Decision::Finished;
         }
-        let delay = p.backoff_initial_ms.saturating_mul(1u64 << self.consecutive.min(20)).min(p.backoff_max_ms);
+        let delay = p
+            .backoff_initial_ms
+            .saturating_mul(1u64 << self.consecutive.min(20))
+            .min(p.backoff_max_ms);
         self.consecutive = self.consecutive.saturating_add(1);
         Decision::RestartAfter(Duration::from_millis(delay))
     }
@@ -111,15 +122,30 @@ mod tests {
     use super::*;
 
     fn policy() -> RestartPolicy {
-        RestartPolicy { max_crashes: 4, window_s: 10.0, backoff_initial_ms: 100, backoff_max_ms: 500, ..Default::default() }
+        RestartPolicy {
+            max_crashes: 4,
+            window_s: 10.0,
+            backoff_initial_ms: 100,
+            backoff_max_ms: 500,
+            ..Default::default()
+        }
     }
 
     #[test]
     fn backoff_doubles_and_is_capped() {
-        let mut t = RestartTracker::new(RestartPolicy { max_crashes: 100, ..policy() });
+        let mut t = RestartTracker::new(RestartPolicy {
+            max_crashes: 100,
+            ..policy()
+        });
         let t0 = Instant::now();
         let delays: Vec<Decision> = (0..5)
-            .map(|i| t.on_exit(ExitKind::Signalled(9), Duration::from_millis(50), t0 + Duration::from_millis(i)))
+            .map(|i| {
+                t.on_exit(
+                    ExitKind::Signalled(9),
+                    Duration::from_millis(50),
+                    t0 + Duration::from_millis(i),
+                )
+            })
             .collect();
         let ms = |d: u64| Decision::RestartAfter(Duration::from_millis(d));
         assert_eq!(delays, [ms(100), ms(200), ms(400), ms(500), ms(500)]);
@@ -160,13 +186,28 @@ mod tests {
     fn modes_decide_on_clean_exits() {
         let now = Instant::now();
         let run = Duration::from_secs(1);
-        let mut on_failure = RestartTracker::new(RestartPolicy { mode: RestartMode::OnFailure, ..policy() });
+        let mut on_failure = RestartTracker::new(RestartPolicy {
+            mode: RestartMode::OnFailure,
+            ..policy()
+        });
         assert_eq!(on_failure.on_exit(ExitKind::Clean, run, now), Decision::Finished);
-        assert!(matches!(on_failure.on_exit(ExitKind::Failed(2), run, now), Decision::RestartAfter(_)));
-        let mut never = RestartTracker::new(RestartPolicy { mode: RestartMode::Never, ..policy() });
-        assert_eq!(never.on_exit(ExitKind::Signalled(9), run, now), Decision::Finished);
+        assert!(matches!(
+            on_failure.on_exit(ExitKind::Failed(2), run, now),
+            Decision::RestartAfter(_)
+        ));
+        let mut never = RestartTracker::new(RestartPolicy {
+            mode: RestartMode::Never,
+            ..policy()
+        });
+        assert_eq!(
+            never.on_exit(ExitKind::Signalled(9), run, now),
+            Decision::Finished
+        );
         let mut always = RestartTracker::new(policy());
-        assert!(matches!(always.on_exit(ExitKind::Clean, run, now), Decision::RestartAfter(_)));
+        assert!(matches!(
+            always.on_exit(ExitKind::Clean, run, now),
+            Decision::RestartAfter(_)
+        ));
         assert_eq!(always.crashes_in_window(), 0);
     }
 }

@@ -141,7 +141,10 @@ impl Slot {
         self.state = match self.tracker.on_exit(exit, ran_for, now) {
             Decision::RestartAfter(delay) => {
                 tracing::warn!(service = %name, "{exit} after {:.1} s; restarting in {} ms", ran_for.as_secs_f64(), delay.as_millis());
-                SlotState::Restarting { at: now + delay, died: now }
+                SlotState::Restarting {
+                    at: now + delay,
+                    died: now,
+                }
             }
             Decision::Finished => {
                 tracing::info!(service = %name, "{exit}; not restarting");
@@ -198,7 +201,9 @@ impl Slot {
                 }
             };
             match status {
-                Some(status) => tracing::info!(service = %name, "stopped ({})", ExitKind::from_status(status)),
+                Some(status) => {
+                    tracing::info!(service = %name, "stopped ({})", ExitKind::from_status(status))
+                }
                 None => {
                     tracing::warn!(service = %name, "did not stop within {:.1} s; sending SIGKILL", grace.as_secs_f64());
                     signal_group(child, libc::SIGKILL);
@@ -216,7 +221,12 @@ impl Slot {
             SlotState::Done(s) => s.clone(),
             _ => FinalState::Stopped,
         };
-        ServiceReport { name: self.spec.name.clone(), starts: self.starts, crashes: self.crashes, final_state }
+        ServiceReport {
+            name: self.spec.name.clone(),
+            starts: self.starts,
+            crashes: self.crashes,
+            final_state,
+        }
     }
 }
 

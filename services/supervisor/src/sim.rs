@@ -49,7 +49,9 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
     while start.elapsed() < duration && !stop.load(Ordering::SeqCst) {
         if let Some(frame) = frames.recv_timeout(Duration::from_millis(100))? {
             let h = *frame.user_header();
-            check.latencies_us.push(monotonic_ns().saturating_sub(h.publish_time_ns) as f64 / 1e3);
+            check
+                .latencies_us
+                .push(monotonic_ns().saturating_sub(h.publish_time_ns) as f64 / 1e3);
             check.received += 1;
             if let Some(prev) = last_seq
                 && h.sequence > prev + 1
@@ -58,19 +60,27 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
             }
             last_seq = Some(h.sequence);
             pattern.fill(h.sequence, &mut expected);
-            if frame.payload().len() == expected.len() && pixel_checksum(frame.payload()) == pixel_checksum(&expected) {
+            if frame.payload().len() == expected.len()
+                && pixel_checksum(frame.payload()) == pixel_checksum(&expected)
+            {
                 check.intact += 1;
             } else {
                 check.corrupt += 1;
             }
         }
         if last_progress.elapsed() >= Duration::from_secs(5) {
-            eprintln!("  {:.0} s: {} frames checked", start.elapsed().as_secs_f64(), check.received);
+            eprintln!(
+                "  {:.0} s: {} frames checked",
+                start.elapsed().as_secs_f64(),
+                check.received
+            );
             last_progress = Instant::now();
         }
     }
     stop.store(true, Ordering::SeqCst);
-    let reports = runner.join().map_err(|_| anyhow::anyhow!("supervisor thread panicked"))?;
+    let reports = runner
+        .join()
+        .map_err(|_| anyhow::anyhow!("supervisor thread panicked"))?;
 
     println!("\nservices:");
     for r in &reports {
@@ -79,17 +89,30 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
             FinalState::Finished(how) => format!("finished ({how})"),
             FinalState::GaveUp(why) => format!("GAVE UP: {why}"),
         };
-        println!("  {:<12} starts {}  crashes {}  {state}", r.name, r.starts, r.crashes);
+        println!(
+            "  {:<12} starts {}  crashes {}  {state}",
+            r.name, r.starts, r.crashes
+        );
     }
-    println!("camera pipeline ({}x{} RGB8 through iceoryx2 shared memory):", config.camera.width, config.camera.height);
+    println!(
+        "camera pipeline ({}x{} RGB8 through iceoryx2 shared memory):",
+        config.camera.width, config.camera.height
+    );
     println!(
         "  frames received {}  intact {}  corrupt {}  missed {}",
         check.received, check.intact, check.corrupt, check.gaps
     );
     if let Some(s) = LatencyStats::from_us(&check.latencies_us) {
-        println!("  hop latency p50 {:.0} us  p99 {:.0} us  max {:.0} us", s.p50_us, s.p99_us, s.max_us);
+        println!(
+            "  hop latency p50 {:.0} us  p99 {:.0} us  max {:.0} us",
+            s.p50_us, s.p99_us, s.max_us
+        );
     }
-    let ok = check.received > 0 && check.corrupt == 0 && !reports.iter().any(|r| matches!(r.final_state, FinalState::GaveUp(_)));
+    let ok = check.received > 0
+        && check.corrupt == 0
+        && !reports
+            .iter()
+            .any(|r| matches!(r.final_state, FinalState::GaveUp(_)));
     println!("result: {}", if ok { "OK" } else { "FAILED" });
     if !ok {
         anyhow::bail!("the simulated run failed (see above)");

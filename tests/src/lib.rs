@@ -1,0 +1,162 @@
+//! Helpers for tests that run the stack's real binaries as separate processes.
+//!
+//! Every test gets its own iceoryx2 namespace, so tests run in parallel without seeing
+//! each other's topics. Binaries are the release build beside the test executable
+//! (`cargo build --release --workspace` first; the README's test command does).
+
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::sync::mpsc::{Receiver, channel};
+use std::time::{Duration, Instant};
+
+/// The path of one of the workspace's binaries.
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/release/deps/<test> -> target/release/<name>
+    let dir = exe.parent().and_then(|d| d.parent()).expect("target dir");
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} is missing: build the binaries first (cargo build --release --workspace)",
+        path.display()
+    );
+    path
+}
+
+/// The repository root (for deploy/ files).
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_owned()
+}
+
+/// A fresh IPC namespace for one test.
+pub fn namespace() -> String {
+    static N: AtomicU32 = AtomicU32::new(0);
+    format!("t{}_{}", std::process::id(), N.fetch_add(1, Ordering::SeqCst))
+}
+
+/// A command for binary `name` in namespace `ns`.
+pub fn command(name: &str, ns: &str) -> Command {
+    let mut c = Command::new(bin(name));
+    c.env(sar_interfaces::ipc::NAMESPACE_ENV, ns)
+        .env("RUST_LOG", "info")
+        .current_dir(repo_root());
+    c
+}
+
+/// A running child whose stdout and stderr lines arrive on channels, killed on drop.
+pub struct Proc {
+    pub child: Child,
+    pub stdout: Receiver<String>,
+    pub stderr: Receiver<String>,
+}
+
+impl Proc {
+    pub fn spawn(mut cmd: Command) -> Proc {
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        let mut child = cmd.spawn().expect("spawn");
+        let stdout = lines(child.stdout.take().unwrap(), false);
+        let stderr = lines(child.stderr.take().unwrap(), true);
+        Proc {
+            child,
+            stdout,
+            stderr,
+        }
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    /// Waits up to `timeout` for a stderr line containing every one of `needles`.
+    pub fn wait_stderr(&self, needles: &[&str], timeout: Duration) -> Option<String> {
+        wait_line(&self.stderr, needles, timeout)
+    }
+
+    /// Waits for exit up to `timeout`; `None` if still running.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    pub fn signal(&self, sig: i32) {
+        unsafe { libc::kill(self.pid(), sig) };
+    }
+
+    /// All stdout lines until the process exits (or `timeout`).
+    pub fn collect_stdout(&mut self, timeout: Duration) -> Vec<String> {
+        let end = Instant::now() + timeout;
+        let mut out = Vec::new();
+        loop {
+            let left = end.saturating_duration_since(Instant::now());
+            match self.stdout.recv_timeout(left) {
+                Ok(l) => out.push(l),
+                Err(_) => break,
+            }
+        }
+        out
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn lines(stream: impl std::io::Read + Send + 'static, echo: bool) -> Receiver<String> {
+    let (tx, rx) = channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stream).lines() {
+            let Ok(line) = line else { break };
+            if echo {
+                eprintln!("    | {line}");
+            }
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+pub fn wait_line(rx: &Receiver<String>, needles: &[&str], timeout: Duration) -> Option<String> {
+    let end = Instant::now() + timeout;
+    loop {
+        let left = end.checked_duration_since(Instant::now())?;
+        let line = rx.recv_timeout(left).ok()?;
+        if needles.iter().all(|n| line.contains(n)) {
+            return Some(line);
+        }
+    }
+}
+
+/// Whether a process with this pid exists (zombies included).
+pub fn alive(pid: i32) -> bool {
+    unsafe { libc::kill(pid, 0) == 0 }
+}
+
+/// The value after `key=` in a log line (`pid=123`).
+pub fn field(line: &str, key: &str) -> Option<String> {
+    let start = line.find(&format!("{key}="))? + key.len() + 1;
+    Some(
+        line[start..]
+            .split(|c: char| c.is_whitespace() || c == ',')
+            .next()?
+            .trim_matches('"')
+            .to_string(),
+    )
+}

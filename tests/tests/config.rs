@@ -1,0 +1,48 @@
+//! A bad configuration is refused at start, by the real service, with the field named.
+
+use sar_system_tests::*;
+
+fn run_camera_with(config: &str) -> (bool, String) {
+    let ns = namespace();
+    let path = std::env::temp_dir().join(format!("sar-config-{ns}.toml"));
+    std::fs::write(&path, config).unwrap();
+    let out = command("sar-camera", &ns)
+        .arg("--config")
+        .arg(&path)
+        .args(["--count", "1"])
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn unknown_field_is_refused_with_file_line_and_field() {
+    let (ok, err) = run_camera_with("[camera]\nwidth = 640\nframe_rate = 5\n");
+    assert!(!ok);
+    assert!(
+        err.contains("camera.frame_rate") && err.contains("unknown field"),
+        "{err}"
+    );
+    assert!(err.contains(".toml:3:"), "{err}");
+}
+
+#[test]
+fn wrong_type_is_refused_with_the_field_named() {
+    let (ok, err) = run_camera_with("[camera]\nfps = \"fast\"\n");
+    assert!(!ok);
+    assert!(err.contains("camera.fps") && err.contains(".toml:2:"), "{err}");
+}
+
+#[test]
+fn the_shipped_config_runs_and_the_checker_agrees() {
+    let (ok, err) = run_camera_with(&std::fs::read_to_string(repo_root().join("deploy/sar.toml")).unwrap());
+    assert!(ok, "{err}");
+    let out = command("sar", &namespace())
+        .args(["config", "check", "deploy/sar.toml"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+}

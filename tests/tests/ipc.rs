@@ -1,0 +1,164 @@
+//! Frames and ROI arrays between real processes through iceoryx2 shared memory.
+
+use sar_camera::TestPattern;
+use sar_interfaces::StaticVec;
+use sar_interfaces::Vector;
+use sar_interfaces::messages::{GeoPoint, Ned, Roi, RoiArray, RoiState, pixel_checksum};
+use sar_system_tests::*;
+use std::io::Write;
+use std::process::Stdio;
+use std::time::Duration;
+
+#[test]
+fn frames_arrive_intact_and_in_order_across_processes() {
+    let ns = namespace();
+    let mut echo = command("sar", &ns);
+    echo.args(["echo", "frames", "--json", "--count", "40", "--timeout", "20"]);
+    let mut echo = Proc::spawn(echo);
+    // The subscriber exists before the first frame, so none is missed.
+    std::thread::sleep(Duration::from_millis(500));
+    let mut camera = command("sar-camera", &ns);
+    camera.args(["--fps", "30", "--count", "400"]);
+    let _camera = Proc::spawn(camera);
+
+    let lines = echo.collect_stdout(Duration::from_secs(30));
+    assert_eq!(
+        echo.wait_exit(Duration::from_secs(5)).map(|s| s.success()),
+        Some(true)
+    );
+    assert_eq!(lines.len(), 40, "{lines:?}");
+    let pattern = TestPattern::new(640, 480);
+    let mut expected = vec![0u8; 640 * 480 * 3];
+    let mut last = None;
+    for line in &lines {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let seq = v["header"]["sequence"].as_u64().unwrap();
+        assert_eq!(v["header"]["width"], 640);
+        assert_eq!(v["header"]["height"], 480);
+        assert_eq!(v["bytes"], 640 * 480 * 3);
+        if let Some(prev) = last {
+            assert_eq!(seq, prev + 1, "frames out of order or lost");
+        }
+        last = Some(seq);
+        pattern.fill(seq, &mut expected);
+        assert_eq!(
+            v["checksum"].as_u64().unwrap() as u32,
+            pixel_checksum(&expected),
+            "frame {seq} damaged"
+        );
+    }
+}
+
+fn roi_array(revision: u64, n: u32) -> RoiArray {
+    let mut items = StaticVec::new();
+    for id in 1..=n {
+        let f = id as f64 + revision as f64 * 0.001;
+        items
+            .push(Roi {
+                id,
+                state: if id % 3 == 0 {
+                    RoiState::Confirmed
+                } else {
+                    RoiState::Tentative
+                },
+                position_ned: Ned::new(f * 3.5, -f * 1.25, 0.0),
+                position_geo: GeoPoint {
+                    lat_deg: 47.397742 + f * 1e-5,
+                    lon_deg: 8.545594 - f * 1e-5,
+                    alt_m: 488.0,
+                },
+                covariance: [1.5, 0.1, 0.1, 2.5],
+                confidence: 0.5 + (id % 5) as f32 * 0.1,
+                class_id: 0,
+                hits: id,
+                first_seen_ns: revision * 1_000_000,
+                last_seen_ns: revision * 1_000_000 + id as u64,
+            })
+            .unwrap();
+    }
+    RoiArray {
+        stamp_ns: revision * 1000,
+        revision,
+        items,
+    }
+}
+
+#[test]
+fn roi_arrays_arrive_intact_and_in_order_across_processes() {
+    let ns = namespace();
+    let mut echo = command("sar", &ns);
+    echo.args(["echo", "rois", "--json", "--count", "20", "--timeout", "20"]);
+    let mut echo = Proc::spawn(echo);
+    std::thread::sleep(Duration::from_millis(500));
+
+    let sent: Vec<RoiArray> = (0..20).map(|r| roi_array(r, 100 + r as u32)).collect();
+    let mut publisher = command("sar", &ns);
+    publisher
+        .args(["pub", "rois", "-", "--rate", "50"])
+        .stdin(Stdio::piped());
+    let mut publisher = publisher.spawn().unwrap();
+    {
+        let mut stdin = publisher.stdin.take().unwrap();
+        for a in &sent {
+            writeln!(stdin, "{}", serde_json::to_string(a).unwrap()).unwrap();
+        }
+    }
+    assert!(publisher.wait().unwrap().success());
+
+    let lines = echo.collect_stdout(Duration::from_secs(20));
+    assert_eq!(lines.len(), 20);
+    for (line, want) in lines.iter().zip(&sent) {
+        let got: RoiArray = serde_json::from_str(line).unwrap();
+        if &got != want {
+            let diff = got.items.iter().zip(want.items.iter()).find(|(a, b)| a != b);
+            panic!(
+                "revision {} changed in transit: first differing ROI {diff:?}",
+                want.revision
+            );
+        }
+        assert_eq!(got.items.len(), 100 + want.revision as usize);
+    }
+}
+
+#[test]
+fn a_malformed_message_is_refused_with_the_field_named() {
+    let ns = namespace();
+    let out = command("sar", &ns)
+        .args(["pub", "rois", r#"{"stamp_ns":1,"revision":"two","items":[]}"#])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("revision"), "{err}");
+}
+
+#[test]
+fn ipc_benchmark_reports_both_transports_as_json() {
+    let ns = namespace();
+    let out = command("sar", &ns)
+        .args([
+            "bench",
+            "ipc",
+            "--samples",
+            "30",
+            "--sizes",
+            "65536,921600",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 4);
+    for r in results {
+        assert!(["iceoryx2", "unix_socket"].contains(&r["transport"].as_str().unwrap()));
+        assert_eq!(r["samples"], 30);
+        let (p50, p99, max) = (
+            r["p50_us"].as_f64().unwrap(),
+            r["p99_us"].as_f64().unwrap(),
+            r["max_us"].as_f64().unwrap(),
+        );
+        assert!(p50 > 0.0 && p50 <= p99 && p99 <= max, "{r}");
+    }
+}
