@@ -5,9 +5,11 @@
 //! This is the only crate all services depend on; nothing here knows any service's logic.
 
 pub mod config;
+pub mod geo;
 pub mod ipc;
 pub mod logging;
 pub mod messages;
+pub mod scenario;
 pub mod time;
 pub mod topics;
 

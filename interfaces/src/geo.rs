@@ -1,0 +1,261 @@
+//! Geodesy and plane geometry every service shares: WGS84 ↔ local NED about home, and
+//! polygons (the geofence) in the local frame.
+//!
+//! WGS84 ↔ NED goes through ECEF on the WGS84 ellipsoid (the `map_3d` crate: small, no
+//! dependencies, the textbook transforms), so it stays exact far from home where a
+//! flat-earth approximation drifts by metres per kilometre. Invariant: `to_geo(to_ned(p))`
+//! returns `p` to well under a millimetre anywhere within the mission area.
+
+use crate::messages::{GeoPoint, Ned};
+use map_3d::Ellipsoid;
+use serde::{Deserialize, Serialize};
+
+/// The local North-East-Down frame with its origin at `home`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LocalFrame {
+    pub home: GeoPoint,
+}
+
+impl LocalFrame {
+    pub fn new(home: GeoPoint) -> Self {
+        Self { home }
+    }
+
+    pub fn to_ned(&self, p: &GeoPoint) -> Ned {
+        let (n, e, d) = map_3d::geodetic2ned(
+            p.lat_deg.to_radians(),
+            p.lon_deg.to_radians(),
+            p.alt_m,
+            self.home.lat_deg.to_radians(),
+            self.home.lon_deg.to_radians(),
+            self.home.alt_m,
+            Ellipsoid::WGS84,
+        );
+        Ned::new(n, e, d)
+    }
+
+    pub fn to_geo(&self, p: &Ned) -> GeoPoint {
+        let (lat, lon, alt) = map_3d::ned2geodetic(
+            p.north,
+            p.east,
+            p.down,
+            self.home.lat_deg.to_radians(),
+            self.home.lon_deg.to_radians(),
+            self.home.alt_m,
+            Ellipsoid::WGS84,
+        );
+        GeoPoint {
+            lat_deg: lat.to_degrees(),
+            lon_deg: lon.to_degrees(),
+            alt_m: alt,
+        }
+    }
+}
+
+/// A point in the horizontal plane of the local frame: north and east, metres.
+pub type Point2 = [f64; 2];
+
+/// A simple polygon (no self-intersections) in the local frame, vertices in order,
+/// not repeated at the end. The geofence.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Polygon {
+    pub vertices: Vec<Point2>,
+}
+
+impl Polygon {
+    pub fn new(vertices: Vec<Point2>) -> Self {
+        Self { vertices }
+    }
+
+    /// Checks the polygon is usable as a fence: at least 3 vertices, finite, non-zero
+    /// area, no two edges crossing.
+    pub fn validate(&self) -> Result<(), String> {
+        let v = &self.vertices;
+        if v.len() < 3 {
+            return Err(format!(
+                "a polygon needs at least 3 vertices, this one has {}",
+                v.len()
+            ));
+        }
+        if v.iter().flatten().any(|c| !c.is_finite()) {
+            return Err("a vertex is not a finite number".into());
+        }
+        if self.area().abs() < 1.0 {
+            return Err("the polygon encloses no area".into());
+        }
+        let n = v.len();
+        for i in 0..n {
+            for j in i + 1..n {
+                let adjacent = j == i + 1 || (i == 0 && j == n - 1);
+                if !adjacent && segments_cross(v[i], v[(i + 1) % n], v[j], v[(j + 1) % n]) {
+                    return Err(format!("edges {i} and {j} cross each other"));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Signed area (positive when the vertices run anticlockwise in (north, east)).
+    pub fn area(&self) -> f64 {
+        let v = &self.vertices;
+        (0..v.len())
+            .map(|i| {
+                let (a, b) = (v[i], v[(i + 1) % v.len()]);
+                a[0] * b[1] - b[0] * a[1]
+            })
+            .sum::<f64>()
+            / 2.0
+    }
+
+    /// Whether `p` is inside or on the boundary (within 1 mm).
+    pub fn contains(&self, p: Point2) -> bool {
+        if self.distance_to_boundary(p) < 1e-3 {
+            return true;
+        }
+        let v = &self.vertices;
+        let mut inside = false;
+        let mut j = v.len() - 1;
+        for i in 0..v.len() {
+            let (a, b) = (v[i], v[j]);
+            if (a[1] > p[1]) != (b[1] > p[1]) && p[0] < (b[0] - a[0]) * (p[1] - a[1]) / (b[1] - a[1]) + a[0] {
+                inside = !inside;
+            }
+            j = i;
+        }
+        inside
+    }
+
+    /// Distance from `p` to the nearest edge.
+    pub fn distance_to_boundary(&self, p: Point2) -> f64 {
+        let v = &self.vertices;
+        (0..v.len())
+            .map(|i| point_segment_distance(p, v[i], v[(i + 1) % v.len()]))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The axis-aligned bounding box: (min north, min east), (max north, max east).
+    pub fn bounds(&self) -> (Point2, Point2) {
+        let mut lo = [f64::INFINITY; 2];
+        let mut hi = [f64::NEG_INFINITY; 2];
+        for p in &self.vertices {
+            for k in 0..2 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        (lo, hi)
+    }
+}
+
+/// Distance from `p` to the segment `a`–`b`.
+pub fn point_segment_distance(p: Point2, a: Point2, b: Point2) -> f64 {
+    let d = [b[0] - a[0], b[1] - a[1]];
+    let len2 = d[0] * d[0] + d[1] * d[1];
+    let t = if len2 == 0.0 {
+        0.0
+    } else {
+        (((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / len2).clamp(0.0, 1.0)
+    };
+    let q = [a[0] + t * d[0], a[1] + t * d[1]];
+    (p[0] - q[0]).hypot(p[1] - q[1])
+}
+
+fn orient(a: Point2, b: Point2, c: Point2) -> f64 {
+    (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+}
+
+/// Whether segments `p1`–`p2` and `q1`–`q2` properly cross (touching at an end point
+/// does not count).
+pub fn segments_cross(p1: Point2, p2: Point2, q1: Point2, q2: Point2) -> bool {
+    let d1 = orient(q1, q2, p1);
+    let d2 = orient(q1, q2, p2);
+    let d3 = orient(p1, p2, q1);
+    let d4 = orient(p1, p2, q2);
+    ((d1 > 0.0 && d2 < 0.0) || (d1 < 0.0 && d2 > 0.0)) && ((d3 > 0.0 && d4 < 0.0) || (d3 < 0.0 && d4 > 0.0))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HOME: GeoPoint = GeoPoint {
+        lat_deg: 47.397742,
+        lon_deg: 8.545594,
+        alt_m: 488.0,
+    };
+
+    #[test]
+    fn round_trip_is_exact_far_from_home() {
+        let f = LocalFrame::new(HOME);
+        for ned in [
+            Ned::new(0.0, 0.0, 0.0),
+            Ned::new(400.0, 600.0, -40.0),
+            Ned::new(-5000.0, 3000.0, -120.0),
+        ] {
+            let back = f.to_ned(&f.to_geo(&ned));
+            assert!(
+                (back.north - ned.north).abs() < 1e-6 && (back.east - ned.east).abs() < 1e-6,
+                "{back:?}"
+            );
+            assert!((back.down - ned.down).abs() < 1e-6);
+        }
+    }
+
+    // Reference values below were computed independently (Python, closed-form
+    // geodetic -> ECEF and an iterated ECEF -> geodetic), not with this code.
+
+    #[test]
+    fn one_degree_of_latitude_projects_onto_the_tangent_plane() {
+        let f = LocalFrame::new(GeoPoint {
+            lat_deg: 47.0,
+            lon_deg: 8.0,
+            alt_m: 0.0,
+        });
+        let n = f.to_ned(&GeoPoint {
+            lat_deg: 48.0,
+            lon_deg: 8.0,
+            alt_m: 0.0,
+        });
+        assert!((n.north - 111_174.941_782).abs() < 1e-3, "{n:?}");
+        assert!((n.down - 970.237_354).abs() < 1e-3, "{n:?}");
+        assert!(n.east.abs() < 1e-6);
+        // A flat-earth conversion (R * dlat) would be off by tens of metres here.
+        let flat = 6_371_000.0 * 1f64.to_radians();
+        assert!((n.north - flat).abs() > 10.0);
+    }
+
+    #[test]
+    fn a_kilometre_east_of_home_lands_where_ecef_says() {
+        let f = LocalFrame::new(HOME);
+        let g = f.to_geo(&Ned::new(0.0, 1000.0, 0.0));
+        assert!((g.lat_deg - 47.397_741_234_771).abs() < 1e-9, "{g:?}");
+        assert!((g.lon_deg - 8.558_839_820_899).abs() < 1e-9, "{g:?}");
+        assert!((g.alt_m - 488.078_244_527).abs() < 1e-6, "{g:?}");
+    }
+
+    #[test]
+    fn polygon_containment_and_validation() {
+        let square = Polygon::new(vec![[0.0, 0.0], [0.0, 10.0], [10.0, 10.0], [10.0, 0.0]]);
+        square.validate().unwrap();
+        assert!(square.contains([5.0, 5.0]));
+        assert!(square.contains([0.0, 0.0]));
+        assert!(!square.contains([10.5, 5.0]));
+        assert_eq!(square.area().abs(), 100.0);
+        // An L-shape: the notch is outside.
+        let l = Polygon::new(vec![
+            [0.0, 0.0],
+            [0.0, 10.0],
+            [5.0, 10.0],
+            [5.0, 5.0],
+            [10.0, 5.0],
+            [10.0, 0.0],
+        ]);
+        l.validate().unwrap();
+        assert!(!l.contains([8.0, 8.0]));
+        assert!(l.contains([8.0, 2.0]));
+        let bow_tie = Polygon::new(vec![[0.0, 0.0], [10.0, 20.0], [10.0, 0.0], [0.0, 10.0]]);
+        assert!(bow_tie.validate().unwrap_err().contains("cross"));
+        assert!(Polygon::new(vec![[0.0, 0.0], [1.0, 1.0]]).validate().is_err());
+    }
+}

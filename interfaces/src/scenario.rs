@@ -1,0 +1,349 @@
+//! The scenario file (TOML): the world a simulated mission flies in, and the mission's
+//! area and flight parameters (geofence, home, altitude, speed) that the planner and
+//! failsafe use on the real vehicle too.
+//!
+//! Invariant: a scenario that loads has a valid fence containing home, positive flight
+//! parameters, victims inside the fence, and faults with ordered times. Victims drawn
+//! from a seed are the same on every machine (ChaCha8).
+
+use crate::geo::{LocalFrame, Point2, Polygon};
+use crate::messages::GeoPoint;
+use rand::{Rng, SeedableRng};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    /// Seeds everything random in the world (victims, textures).
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    pub home: GeoPoint,
+    pub geofence: Geofence,
+    #[serde(default)]
+    pub flight: Flight,
+    #[serde(default)]
+    pub camera: ScenarioCamera,
+    #[serde(default)]
+    pub battery: BatteryModel,
+    #[serde(default)]
+    pub victims: Victims,
+    #[serde(default, rename = "fault")]
+    pub faults: Vec<Fault>,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+/// The fence, in local metres about home (`polygon`, (north, east) pairs) or in degrees
+/// (`latlon`, (lat, lon) pairs). Exactly one of the two.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Geofence {
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub polygon: Option<Vec<Point2>>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latlon: Option<Vec<Point2>>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Flight {
+    /// Mission altitude above home, m. Default 40.
+    pub altitude_m: f64,
+    /// Cruise speed, m/s. Default 5 (the paper's).
+    pub speed_m_s: f64,
+    /// Altitude above home for the way back, m. Default 50.
+    pub rtl_altitude_m: f64,
+}
+
+impl Default for Flight {
+    fn default() -> Self {
+        Self {
+            altitude_m: 40.0,
+            speed_m_s: 5.0,
+            rtl_altitude_m: 50.0,
+        }
+    }
+}
+
+/// The camera as the world sees it: optics and mount.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScenarioCamera {
+    /// Horizontal field of view, degrees. Default 69 (Raspberry Pi Camera Module 3 wide-ish).
+    pub hfov_deg: f64,
+    /// Mount pitch below the horizon, degrees; -90 looks straight down. Default -90.
+    pub mount_pitch_deg: f64,
+    /// Overlap between neighbouring sweep legs' footprints, 0..1. Default 0.2.
+    pub side_overlap: f64,
+}
+
+impl Default for ScenarioCamera {
+    fn default() -> Self {
+        Self {
+            hfov_deg: 69.0,
+            mount_pitch_deg: -90.0,
+            side_overlap: 0.2,
+        }
+    }
+}
+
+/// A simple battery: drains with time and faster with speed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatteryModel {
+    /// Charge at take-off, %. Default 100.
+    pub initial_percent: f64,
+    /// Drain while hovering, % per minute. Default 3 (about 30 min endurance).
+    pub hover_drain_pct_per_min: f64,
+    /// Extra drain per m/s of horizontal speed, % per minute. Default 0.2.
+    pub speed_drain_pct_per_min_per_m_s: f64,
+    /// Cell count of the pack (voltage model). Default 4.
+    pub cells: u32,
+}
+
+impl Default for BatteryModel {
+    fn default() -> Self {
+        Self {
+            initial_percent: 100.0,
+            hover_drain_pct_per_min: 3.0,
+            speed_drain_pct_per_min_per_m_s: 0.2,
+            cells: 4,
+        }
+    }
+}
+
+/// Victims: drawn at random inside the fence (`count` with the scenario seed), or given.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Victims {
+    pub count: usize,
+    /// Explicit positions (north, east) in metres; added to the random ones.
+    pub at: Vec<Point2>,
+}
+
+/// An injected fault, at scenario times in seconds from the start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
+pub enum Fault {
+    /// No MAVLink traffic either way between `start_s` and `end_s`.
+    LinkLoss { start_s: f64, end_s: f64 },
+    /// The battery loses `percent` at once at `at_s`.
+    BatteryDrain { at_s: f64, percent: f64 },
+    /// No GNSS fix between `start_s` and `end_s`.
+    GpsLoss { start_s: f64, end_s: f64 },
+    /// The supervisor's test harness SIGKILLs `service` at `at_s`.
+    ProcessKill { at_s: f64, service: String },
+}
+
+impl Fault {
+    /// Whether an interval fault of this kind is active at scenario time `t`.
+    pub fn active(&self, t: f64) -> bool {
+        match *self {
+            Fault::LinkLoss { start_s, end_s } | Fault::GpsLoss { start_s, end_s } => {
+                t >= start_s && t < end_s
+            }
+            _ => false,
+        }
+    }
+}
+
+/// A victim in the world.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Victim {
+    pub id: u32,
+    pub position: Point2,
+    /// Heading of the body, radians (for rendering).
+    pub heading_rad: f64,
+    /// Lying (true) or standing.
+    pub lying: bool,
+}
+
+impl Scenario {
+    pub fn load(path: &Path) -> Result<Self, String> {
+        let text =
+            std::fs::read_to_string(path).map_err(|e| format!("{}: cannot read: {e}", path.display()))?;
+        Self::parse(&text).map_err(|e| format!("{}: {e}", path.display()))
+    }
+
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let de = toml::de::Deserializer::parse(text).map_err(|e| e.to_string())?;
+        let s: Scenario = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            format!("{path}: {}", e.into_inner().message())
+        })?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// The paper's scenario, built in (also shipped as `deploy/scenarios/paper.toml`).
+    pub fn paper_default() -> Self {
+        Self::parse(include_str!("../../deploy/scenarios/paper.toml")).expect("the shipped scenario is valid")
+    }
+
+    pub fn frame(&self) -> LocalFrame {
+        LocalFrame::new(self.home)
+    }
+
+    /// The fence in the local frame.
+    pub fn fence(&self) -> Polygon {
+        match (&self.geofence.polygon, &self.geofence.latlon) {
+            (Some(p), _) => Polygon::new(p.clone()),
+            (None, Some(ll)) => {
+                let f = self.frame();
+                Polygon::new(
+                    ll.iter()
+                        .map(|[lat, lon]| {
+                            let n = f.to_ned(&GeoPoint {
+                                lat_deg: *lat,
+                                lon_deg: *lon,
+                                alt_m: self.home.alt_m,
+                            });
+                            [n.north, n.east]
+                        })
+                        .collect(),
+                )
+            }
+            (None, None) => Polygon::new(vec![]),
+        }
+    }
+
+    fn validate(&self) -> Result<(), String> {
+        match (&self.geofence.polygon, &self.geofence.latlon) {
+            (Some(_), Some(_)) => return Err("geofence: give `polygon` or `latlon`, not both".into()),
+            (None, None) => return Err("geofence: give `polygon` (metres) or `latlon` (degrees)".into()),
+            _ => {}
+        }
+        let fence = self.fence();
+        fence.validate().map_err(|e| format!("geofence: {e}"))?;
+        if !fence.contains([0.0, 0.0]) {
+            return Err("geofence: home (0, 0) is outside the fence".into());
+        }
+        let f = &self.flight;
+        for (name, v) in [
+            ("flight.altitude_m", f.altitude_m),
+            ("flight.speed_m_s", f.speed_m_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{name}: {v} must be greater than 0"));
+            }
+        }
+        if f.rtl_altitude_m < f.altitude_m * 0.5 {
+            return Err("flight.rtl_altitude_m: must be at least half the mission altitude".into());
+        }
+        let c = &self.camera;
+        if !(c.hfov_deg > 1.0 && c.hfov_deg < 179.0) {
+            return Err(format!(
+                "camera.hfov_deg: {} is out of range (1..179)",
+                c.hfov_deg
+            ));
+        }
+        if !(0.0..0.95).contains(&c.side_overlap) {
+            return Err(format!(
+                "camera.side_overlap: {} is out of range (0..0.95)",
+                c.side_overlap
+            ));
+        }
+        for (i, p) in self.victims.at.iter().enumerate() {
+            if !fence.contains(*p) {
+                return Err(format!(
+                    "victims.at[{i}]: ({}, {}) is outside the fence",
+                    p[0], p[1]
+                ));
+            }
+        }
+        for (i, fault) in self.faults.iter().enumerate() {
+            if let Fault::LinkLoss { start_s, end_s } | Fault::GpsLoss { start_s, end_s } = fault
+                && !(start_s >= &0.0 && end_s > start_s)
+            {
+                return Err(format!("fault[{i}]: needs 0 <= start_s < end_s"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Every victim: the explicit ones, then `count` drawn uniformly inside the fence.
+    pub fn victims(&self) -> Vec<Victim> {
+        let fence = self.fence();
+        let (lo, hi) = fence.bounds();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(self.seed);
+        let mut out: Vec<Victim> = Vec::new();
+        let next = |position: Point2, rng: &mut rand_chacha::ChaCha8Rng| Victim {
+            id: 0,
+            position,
+            heading_rad: rng.random_range(0.0..std::f64::consts::TAU),
+            lying: rng.random_bool(0.7),
+        };
+        for p in &self.victims.at {
+            out.push(next(*p, &mut rng));
+        }
+        while out.len() < self.victims.at.len() + self.victims.count {
+            let p = [rng.random_range(lo[0]..hi[0]), rng.random_range(lo[1]..hi[1])];
+            if fence.contains(p) {
+                out.push(next(p, &mut rng));
+            }
+        }
+        for (i, v) in out.iter_mut().enumerate() {
+            v.id = i as u32 + 1;
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_paper_scenario_loads_with_its_numbers() {
+        let s = Scenario::paper_default();
+        let (lo, hi) = s.fence().bounds();
+        assert_eq!((hi[0] - lo[0], hi[1] - lo[1]), (400.0, 600.0));
+        assert_eq!(s.flight.speed_m_s, 5.0);
+        let v = s.victims();
+        assert_eq!(v.len(), 25);
+        assert!(v.iter().all(|v| s.fence().contains(v.position)));
+        assert_eq!(v, s.victims(), "victims are deterministic");
+    }
+
+    #[test]
+    fn bad_scenarios_are_refused_with_the_field_named() {
+        let base = "name = \"x\"\nhome = { lat_deg = 47.0, lon_deg = 8.0, alt_m = 400.0 }\n";
+        let e =
+            Scenario::parse(&format!("{base}[geofence]\npolygon = [[0.0,0.0],[0.0,10.0]]\n")).unwrap_err();
+        assert!(e.contains("geofence") && e.contains("3 vertices"), "{e}");
+        let e = Scenario::parse(&format!(
+            "{base}[geofence]\npolygon = [[1.0,1.0],[1.0,10.0],[10.0,10.0]]\n"
+        ))
+        .unwrap_err();
+        assert!(e.contains("home"), "{e}");
+        let fence = "[geofence]\npolygon = [[0.0,0.0],[0.0,100.0],[100.0,100.0],[100.0,0.0]]\n";
+        let e = Scenario::parse(&format!("{base}{fence}[flight]\nspeed = 3\n")).unwrap_err();
+        assert!(e.contains("flight.speed"), "{e}");
+        let e = Scenario::parse(&format!(
+            "{base}{fence}[[fault]]\nkind = \"link_loss\"\nstart_s = 5.0\nend_s = 2.0\n"
+        ))
+        .unwrap_err();
+        assert!(e.contains("fault[0]"), "{e}");
+        let ok = Scenario::parse(&format!(
+            "{base}{fence}[victims]\nat = [[50.0, 50.0]]\n[[fault]]\nkind = \"battery_drain\"\nat_s = 3.0\npercent = 40.0\n"
+        ))
+        .unwrap();
+        assert_eq!(ok.victims().len(), 1);
+    }
+
+    #[test]
+    fn latlon_fence_is_converted_to_local_metres() {
+        let s = Scenario::parse(
+            "name = \"ll\"\nhome = { lat_deg = 47.0, lon_deg = 8.0, alt_m = 400.0 }\n[geofence]\n\
+             latlon = [[46.999, 7.999], [46.999, 8.001], [47.001, 8.001], [47.001, 7.999]]\n",
+        )
+        .unwrap();
+        let (lo, hi) = s.fence().bounds();
+        assert!((hi[0] - lo[0] - 222.4).abs() < 1.0, "{lo:?} {hi:?}");
+        assert!((hi[1] - lo[1] - 151.7).abs() < 1.0, "{lo:?} {hi:?}");
+    }
+}
