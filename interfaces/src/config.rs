@@ -16,6 +16,8 @@ pub const CONFIG_ENV: &str = "SAR_CONFIG";
 #[serde(deny_unknown_fields, default)]
 pub struct SarConfig {
     pub camera: CameraConfig,
+    pub px4_bridge: Px4BridgeConfig,
+    pub failsafe: FailsafePolicy,
 }
 
 /// Where camera frames come from.
@@ -53,6 +55,79 @@ impl Default for CameraConfig {
             fps: 10.0,
             camera_id: 0,
         }
+    }
+}
+
+/// `[px4_bridge]`: the link to the autopilot.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Px4BridgeConfig {
+    /// `udpin:HOST:PORT` (PX4 SITL: `udpin:0.0.0.0:14540`), `udpout:HOST:PORT`,
+    /// `udp:BIND->PEER` or `serial:/dev/ttyAMA0:921600`. Default `udpin:0.0.0.0:14540`.
+    pub link: String,
+    /// Our MAVLink system id. Default 1 (the vehicle's own system, as a companion).
+    pub system_id: u8,
+    /// Our component id. Default 191 (MAV_COMP_ID_ONBOARD_COMPUTER).
+    pub component_id: u8,
+    /// The autopilot's system id. Default 1.
+    pub target_system: u8,
+    /// The autopilot's component id. Default 1.
+    pub target_component: u8,
+    /// Offboard setpoint stream rate, Hz (PX4 needs at least 2). Default 20.
+    pub setpoint_rate_hz: f64,
+    /// Setpoints streamed before asking for offboard, s. Default 0.5.
+    pub offboard_priming_s: f64,
+    /// No frame from the autopilot for this long means the link is lost, s. Default 0.6.
+    pub link_timeout_s: f64,
+    /// Wait for a COMMAND_ACK this long before retrying, s. Default 0.5.
+    pub command_timeout_s: f64,
+    /// Retries after the first attempt. Default 3.
+    pub command_retries: u32,
+    /// Forward the raw MAVLink stream to a ground station, e.g. `udpout:127.0.0.1:14550`
+    /// for QGroundControl. Default: off.
+    pub gcs_forward: Option<String>,
+    /// Write the failsafe parameters of `[failsafe]` to PX4 at start. Default false
+    /// (only read and report differences).
+    pub set_failsafe_params: bool,
+}
+
+impl Default for Px4BridgeConfig {
+    fn default() -> Self {
+        Self {
+            link: "udpin:0.0.0.0:14540".into(),
+            system_id: 1,
+            component_id: 191,
+            target_system: 1,
+            target_component: 1,
+            setpoint_rate_hz: 20.0,
+            offboard_priming_s: 0.5,
+            link_timeout_s: 0.6,
+            command_timeout_s: 0.5,
+            command_retries: 3,
+            gcs_forward: None,
+            set_failsafe_params: false,
+        }
+    }
+}
+
+/// `[failsafe]`: the mission's safety policy (the paper's section 3.2). The bridge also
+/// checks PX4's own failsafe parameters against it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FailsafePolicy {
+    /// After losing the link, hold this long, then return home, s. Default 10.
+    pub link_loss_rth_after_s: f64,
+    /// Battery warning, %. Default 20.
+    pub battery_warn_percent: f64,
+    /// Battery auto-land, %. Default 15.
+    pub battery_land_percent: f64,
+    /// Offboard setpoints may stop this long before PX4 leaves offboard, s. Default 1.
+    pub offboard_loss_s: f64,
+}
+
+impl Default for FailsafePolicy {
+    fn default() -> Self {
+        Self { link_loss_rth_after_s: 10.0, battery_warn_percent: 20.0, battery_land_percent: 15.0, offboard_loss_s: 1.0 }
     }
 }
 
@@ -138,12 +213,43 @@ impl SarConfig {
                 format!("{} is out of range: use more than 0 and at most 240", c.fps),
             ));
         }
+        let b = &self.px4_bridge;
+        if let Err(e) = validate_link(&b.link) {
+            return Err(("px4_bridge.link".into(), e));
+        }
+        if let Some(fwd) = &b.gcs_forward
+            && let Err(e) = validate_link(fwd)
+        {
+            return Err(("px4_bridge.gcs_forward".into(), e));
+        }
+        if !(b.setpoint_rate_hz >= 2.0 && b.setpoint_rate_hz <= 100.0) {
+            return Err(("px4_bridge.setpoint_rate_hz".into(), "use 2 to 100 Hz (PX4 needs at least 2)".into()));
+        }
+        positive("px4_bridge.link_timeout_s", b.link_timeout_s)?;
+        positive("px4_bridge.command_timeout_s", b.command_timeout_s)?;
+        let f = &self.failsafe;
+        positive("failsafe.link_loss_rth_after_s", f.link_loss_rth_after_s)?;
+        positive("failsafe.offboard_loss_s", f.offboard_loss_s)?;
+        if !(0.0 < f.battery_land_percent && f.battery_land_percent < f.battery_warn_percent && f.battery_warn_percent < 100.0) {
+            return Err((
+                "failsafe.battery_land_percent".into(),
+                "needs 0 < battery_land_percent < battery_warn_percent < 100".into(),
+            ));
+        }
         Ok(())
     }
 
     /// The defaults as TOML, every section written out.
     pub fn defaults_toml() -> String {
         toml::to_string_pretty(&SarConfig::default()).expect("defaults serialise")
+    }
+}
+
+/// Checks the form of a link address (the bridge parses it fully).
+fn validate_link(s: &str) -> Result<(), String> {
+    match s.split_once(':') {
+        Some(("udpin" | "udpout" | "udp" | "serial", rest)) if !rest.is_empty() => Ok(()),
+        _ => Err(format!("`{s}` is no link address: use udpin:HOST:PORT, udpout:HOST:PORT, udp:BIND->PEER or serial:PATH:BAUD")),
     }
 }
 

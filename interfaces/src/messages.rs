@@ -424,6 +424,59 @@ pub struct VehicleCommand {
 
 placement_via_default!(VehicleCommand);
 
+shm_enum! {
+    /// How the autopilot answered a command.
+    CommandOutcome: "sar::CommandOutcome.v1" {
+        Accepted = 0,
+        /// Refused (MAVLink DENIED, UNSUPPORTED, FAILED or TEMPORARILY_REJECTED).
+        Refused = 1,
+        /// No acknowledgement after every retry.
+        TimedOut = 2,
+        /// Replaced by a newer command or by a failsafe before it was answered.
+        Superseded = 3,
+    } default Accepted
+}
+
+/// The answer to one [`VehicleCommand`], published by the bridge.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::CommandResult.v1")]
+pub struct CommandResult {
+    pub stamp_ns: u64,
+    /// The `sequence` of the command answered.
+    pub sequence: u64,
+    pub kind: CommandKind,
+    pub source: CommandSource,
+    pub outcome: CommandOutcome,
+    /// The raw MAV_RESULT when the autopilot answered, else 255.
+    pub mav_result: u8,
+    pub attempts: u8,
+}
+
+placement_via_default!(CommandResult);
+
+/// Health of the link to the autopilot, published by the bridge about once a second and
+/// on every change of status.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::LinkReport.v1")]
+pub struct LinkReport {
+    pub stamp_ns: u64,
+    pub status: LinkStatus,
+    /// How many times the link was lost since start.
+    pub losses: u32,
+    pub frames_in: u64,
+    pub frames_out: u64,
+    pub bytes_in: u64,
+    /// Bytes that were not part of a valid, known frame: counted and dropped.
+    pub garbage_bytes: u64,
+    pub malformed_chunks: u64,
+    /// Milliseconds since the last frame from the autopilot.
+    pub silence_ms: u32,
+}
+
+placement_via_default!(LinkReport);
+
 // ---------------------------------------------------------------------------------------
 // Safety and planning
 // ---------------------------------------------------------------------------------------

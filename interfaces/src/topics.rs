@@ -46,6 +46,8 @@ pub const DETECTIONS: &str = "sar/inference/detections/v1";
 pub const ROIS: &str = "sar/tracker/rois/v1";
 pub const VEHICLE_STATE: &str = "sar/vehicle/state/v1";
 pub const VEHICLE_COMMAND: &str = "sar/vehicle/command/v1";
+pub const COMMAND_RESULT: &str = "sar/vehicle/command_result/v1";
+pub const LINK_REPORT: &str = "sar/vehicle/link/v1";
 pub const SETPOINT: &str = "sar/planner/setpoint/v1";
 pub const PLANNER_STATUS: &str = "sar/planner/status/v1";
 pub const FAILSAFE_STATE: &str = "sar/failsafe/state/v1";
@@ -66,6 +68,12 @@ impl Message for VehicleState {
 impl Message for VehicleCommand {
     const TOPIC: TopicSpec = TopicSpec::new(VEHICLE_COMMAND, 32, 0);
 }
+impl Message for CommandResult {
+    const TOPIC: TopicSpec = TopicSpec::new(COMMAND_RESULT, 32, 0);
+}
+impl Message for LinkReport {
+    const TOPIC: TopicSpec = TopicSpec::new(LINK_REPORT, 8, 1);
+}
 impl Message for Setpoint {
     const TOPIC: TopicSpec = TopicSpec::new(SETPOINT, 16, 1);
 }
@@ -83,6 +91,8 @@ pub const ALL: &[&str] = &[
     ROIS,
     VEHICLE_STATE,
     VEHICLE_COMMAND,
+    COMMAND_RESULT,
+    LINK_REPORT,
     SETPOINT,
     PLANNER_STATUS,
     FAILSAFE_STATE,
@@ -109,6 +119,14 @@ macro_rules! with_message_type {
             }
             $crate::topics::VEHICLE_COMMAND => {
                 type $t = VehicleCommand;
+                Some($body)
+            }
+            $crate::topics::COMMAND_RESULT => {
+                type $t = CommandResult;
+                Some($body)
+            }
+            $crate::topics::LINK_REPORT => {
+                type $t = LinkReport;
                 Some($body)
             }
             $crate::topics::SETPOINT => {
