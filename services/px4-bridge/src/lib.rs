@@ -7,3 +7,7 @@
 pub mod codec;
 pub mod link;
 pub mod px4;
+pub mod bridge;
+pub mod commands;
+pub mod params;
+pub mod telemetry;

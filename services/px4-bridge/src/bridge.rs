@@ -1,0 +1,395 @@
+//! The bridge as a pure state machine: fed MAVLink from the autopilot, commands,
+//! setpoints and failsafe states from the bus, and the time; it answers with MAVLink to
+//! send and reports to publish. `main.rs` only moves bytes and samples.
+//!
+//! Invariants: while a failsafe action is in force, no planner or operator command that
+//! would take control back (arm, take off, offboard) is forwarded, and the offboard stream
+//! stops driving the vehicle; offboard is only requested after setpoints have streamed
+//! for `offboard_priming_s` (PX4 refuses otherwise).
+
+use crate::commands::{CommandQueue, Finished, Outgoing};
+use crate::params::{ParamCheck, ParamReport, policy_params};
+use crate::px4;
+use crate::telemetry::{LinkEvent, TelemetryTracker};
+use mavlink::MavHeader;
+use mavlink::dialects::common::{
+    HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState, MavType,
+    PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+};
+use sar_interfaces::config::{FailsafePolicy, Px4BridgeConfig};
+use sar_interfaces::messages::{
+    CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode, Ned,
+    Setpoint, VehicleCommand,
+};
+
+/// Something the bridge wants the rest of the stack (or the log) to know.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Report {
+    Command(CommandResult),
+    Link(LinkEvent),
+    Param(ParamReport),
+    /// A failsafe action was handed to the autopilot.
+    Failsafe(FailsafeAction),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Offboard {
+    Off,
+    /// Streaming setpoints since `since_ns`, to ask for offboard afterwards.
+    Priming { since_ns: u64, request: VehicleCommand },
+    /// The mode change was sent; streaming continues.
+    Requested,
+    Active,
+}
+
+pub struct Bridge {
+    cfg: Px4BridgeConfig,
+    pub telemetry: TelemetryTracker,
+    commands: CommandQueue,
+    params: ParamCheck,
+    setpoint: Option<Setpoint>,
+    /// Where to hold when offboard starts before the planner has said anything.
+    hold_point: Option<Ned>,
+    offboard: Offboard,
+    failsafe_applied: FailsafeAction,
+    setpoint_period_ns: u64,
+    next_setpoint_ns: u64,
+    next_heartbeat_ns: u64,
+    boot_ns: Option<u64>,
+    reports: Vec<Report>,
+}
+
+impl Bridge {
+    pub fn new(cfg: Px4BridgeConfig, policy: &FailsafePolicy) -> Self {
+        Self {
+            telemetry: TelemetryTracker::new(cfg.target_system, cfg.target_component, cfg.link_timeout_s),
+            commands: CommandQueue::new(cfg.command_timeout_s, cfg.command_retries, cfg.target_system, cfg.target_component),
+            params: ParamCheck::new(policy_params(policy), cfg.set_failsafe_params, cfg.target_system, cfg.target_component),
+            setpoint_period_ns: (1e9 / cfg.setpoint_rate_hz) as u64,
+            cfg,
+            setpoint: None,
+            hold_point: None,
+            offboard: Offboard::Off,
+            failsafe_applied: FailsafeAction::None,
+            next_setpoint_ns: 0,
+            next_heartbeat_ns: 0,
+            boot_ns: None,
+            reports: Vec::new(),
+        }
+    }
+
+    /// Reports gathered since the last call.
+    pub fn take_reports(&mut self) -> Vec<Report> {
+        std::mem::take(&mut self.reports)
+    }
+
+    pub fn offboard_streaming(&self) -> bool {
+        self.offboard != Offboard::Off
+    }
+
+    pub fn on_mavlink(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) {
+        if let Some(e) = self.telemetry.apply(header.system_id, header.component_id, msg, now_ns) {
+            self.reports.push(Report::Link(e));
+        }
+        if header.system_id != self.cfg.target_system as u32 {
+            return;
+        }
+        match msg {
+            MavMessage::COMMAND_ACK(ack) => {
+                if let Some(done) = self.commands.on_ack(ack, now_ns) {
+                    self.finish(done);
+                }
+            }
+            MavMessage::PARAM_VALUE(v) => {
+                if let Some(r) = self.params.on_value(v, now_ns) {
+                    self.reports.push(Report::Param(r));
+                }
+            }
+            MavMessage::HEARTBEAT(_) => {
+                // PX4 leaves offboard by itself (offboard loss, RC override): follow it.
+                let mode = self.telemetry.state.flight_mode;
+                if self.offboard == Offboard::Active && mode != FlightMode::Offboard {
+                    tracing::warn!("autopilot left offboard for {mode:?}");
+                    self.offboard = Offboard::Off;
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn finish(&mut self, done: Finished) {
+        let r = done.result;
+        if r.kind == CommandKind::StartOffboard && matches!(self.offboard, Offboard::Requested) {
+            self.offboard = if r.outcome == CommandOutcome::Accepted { Offboard::Active } else { Offboard::Off };
+        }
+        self.reports.push(Report::Command(r));
+    }
+
+    pub fn on_setpoint(&mut self, sp: Setpoint) {
+        self.setpoint = Some(sp);
+    }
+
+    fn refuse(&mut self, cmd: &VehicleCommand, now_ns: u64) {
+        self.reports.push(Report::Command(CommandResult {
+            stamp_ns: now_ns,
+            sequence: cmd.sequence,
+            kind: cmd.kind,
+            source: cmd.source,
+            outcome: CommandOutcome::Refused,
+            mav_result: 255,
+            attempts: 0,
+        }));
+    }
+
+    pub fn on_command(&mut self, cmd: VehicleCommand, now_ns: u64) {
+        let takes_control = matches!(cmd.kind, CommandKind::Arm | CommandKind::Takeoff | CommandKind::StartOffboard);
+        if self.failsafe_applied != FailsafeAction::None && cmd.source != CommandSource::Failsafe && takes_control {
+            tracing::warn!(
+                "refusing {:?} from {:?}: failsafe {:?} is in force",
+                cmd.kind,
+                cmd.source,
+                self.failsafe_applied
+            );
+            self.refuse(&cmd, now_ns);
+            return;
+        }
+        let nan = f32::NAN;
+        let (command, params) = match cmd.kind {
+            CommandKind::Arm => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            CommandKind::Disarm => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7]),
+            CommandKind::Takeoff => {
+                let s = &self.telemetry.state;
+                if !s.home_valid {
+                    tracing::warn!("refusing takeoff: the autopilot has not reported home yet");
+                    self.refuse(&cmd, now_ns);
+                    return;
+                }
+                // PX4 takes the takeoff altitude above mean sea level.
+                let amsl = (s.home.alt_m + cmd.altitude_m as f64) as f32;
+                (MavCmd::MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, amsl])
+            }
+            CommandKind::StartOffboard => {
+                self.hold_point = Some(self.telemetry.state.position_ned);
+                self.offboard = Offboard::Priming { since_ns: now_ns, request: cmd };
+                return;
+            }
+            CommandKind::Hold => {
+                self.offboard = Offboard::Off;
+                let (main, sub) = px4::encode_mode(FlightMode::Hold);
+                (MavCmd::MAV_CMD_DO_SET_MODE, [1.0, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0])
+            }
+            CommandKind::ReturnToLaunch => {
+                self.offboard = Offboard::Off;
+                (MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7])
+            }
+            CommandKind::Land => {
+                self.offboard = Offboard::Off;
+                (MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, nan, nan, nan, nan])
+            }
+        };
+        self.commands.submit(Outgoing { request: cmd, command, params });
+    }
+
+    /// Obeys the failsafe: a new action cancels whatever was queued and is sent at once.
+    pub fn on_failsafe(&mut self, fs: &FailsafeState, now_ns: u64) {
+        if fs.action == self.failsafe_applied {
+            return;
+        }
+        self.failsafe_applied = fs.action;
+        let kind = match fs.action {
+            FailsafeAction::None => return,
+            FailsafeAction::Hold => CommandKind::Hold,
+            FailsafeAction::ReturnToLaunch => CommandKind::ReturnToLaunch,
+            FailsafeAction::Land => CommandKind::Land,
+        };
+        for done in self.commands.clear(now_ns) {
+            self.finish(done);
+        }
+        self.offboard = Offboard::Off;
+        self.reports.push(Report::Failsafe(fs.action));
+        self.on_command(
+            VehicleCommand { stamp_ns: fs.stamp_ns, sequence: 0, kind, source: CommandSource::Failsafe, altitude_m: 0.0 },
+            now_ns,
+        );
+    }
+
+    fn heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn setpoint_message(&self, now_ns: u64) -> MavMessage {
+        let (target, yaw) = match (&self.setpoint, self.failsafe_applied) {
+            (Some(sp), FailsafeAction::None) => (sp.position, sp.yaw_rad),
+            _ => (self.hold_point.unwrap_or(self.telemetry.state.position_ned), f32::NAN),
+        };
+        let local = self.telemetry.to_px4_local(&target);
+        let mut mask = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
+            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+        if yaw.is_nan() {
+            mask |= PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE;
+        }
+        let boot = self.boot_ns.unwrap_or(now_ns);
+        MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+            time_boot_ms: (now_ns.saturating_sub(boot) / 1_000_000) as u32,
+            x: local.north as f32,
+            y: local.east as f32,
+            z: local.down as f32,
+            yaw: if yaw.is_nan() { 0.0 } else { yaw },
+            type_mask: mask,
+            target_system: self.cfg.target_system,
+            target_component: self.cfg.target_component,
+            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+            ..Default::default()
+        })
+    }
+
+    /// Everything due at monotonic `now_ns`: heartbeat, setpoint stream, command sends and
+    /// retries, parameter reads.
+    pub fn tick(&mut self, now_ns: u64) -> Vec<MavMessage> {
+        self.boot_ns.get_or_insert(now_ns);
+        let mut out = Vec::new();
+        if now_ns >= self.next_heartbeat_ns {
+            out.push(Self::heartbeat());
+            self.next_heartbeat_ns = now_ns + 1_000_000_000;
+        }
+        if let Some(e) = self.telemetry.tick(now_ns) {
+            self.reports.push(Report::Link(e));
+        }
+        if self.offboard != Offboard::Off && now_ns >= self.next_setpoint_ns {
+            out.push(self.setpoint_message(now_ns));
+            self.next_setpoint_ns = now_ns + self.setpoint_period_ns;
+        }
+        if let Offboard::Priming { since_ns, request } = self.offboard
+            && now_ns.saturating_sub(since_ns) as f64 >= self.cfg.offboard_priming_s * 1e9
+        {
+            let (main, sub) = px4::encode_mode(FlightMode::Offboard);
+            self.commands.submit(Outgoing {
+                request,
+                command: MavCmd::MAV_CMD_DO_SET_MODE,
+                params: [1.0, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0],
+            });
+            self.offboard = Offboard::Requested;
+        }
+        let (send, done) = self.commands.poll(now_ns);
+        if let Some(done) = done {
+            self.finish(done);
+        }
+        if let Some(long) = send {
+            out.push(MavMessage::COMMAND_LONG(long));
+        }
+        if self.telemetry.state.link == sar_interfaces::messages::LinkStatus::Connected {
+            let (msgs, reports) = self.params.poll(now_ns);
+            out.extend(msgs);
+            self.reports.extend(reports.into_iter().map(Report::Param));
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::*;
+
+    const MS: u64 = 1_000_000;
+
+    fn px4() -> MavHeader {
+        MavHeader { system_id: 1, component_id: 1, sequence: 0 }
+    }
+
+    fn cmd(kind: CommandKind, source: CommandSource, sequence: u64) -> VehicleCommand {
+        VehicleCommand { stamp_ns: 0, sequence, kind, source, altitude_m: 40.0 }
+    }
+
+    fn longs(out: &[MavMessage]) -> Vec<COMMAND_LONG_DATA> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::COMMAND_LONG(c) => Some(c.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    fn bridge() -> Bridge {
+        let mut b = Bridge::new(Px4BridgeConfig::default(), &FailsafePolicy::default());
+        let home = MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: 473_977_420,
+            longitude: 85_455_940,
+            altitude: 488_000,
+            ..Default::default()
+        });
+        b.on_mavlink(&px4(), &home, 0);
+        b
+    }
+
+    #[test]
+    fn offboard_is_requested_only_after_priming_the_stream() {
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 3), 0);
+        let mut streamed = 0;
+        let mut mode_request_at = None;
+        for t in (0..1000).step_by(10) {
+            let out = b.tick(t * MS);
+            streamed += out.iter().filter(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))).count();
+            if let Some(c) = longs(&out).first() {
+                assert_eq!(c.command, MavCmd::MAV_CMD_DO_SET_MODE);
+                assert_eq!((c.param2, c.param3), (6.0, 0.0));
+                mode_request_at.get_or_insert(t);
+            }
+        }
+        let at = mode_request_at.expect("offboard was requested");
+        assert!(at >= 500, "requested after {at} ms of streaming");
+        assert!(streamed >= 18, "{streamed} setpoints in 1 s at 20 Hz");
+        b.on_mavlink(
+            &px4(),
+            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_DO_SET_MODE,
+                result: MavResult::MAV_RESULT_ACCEPTED,
+            }),
+            1000 * MS,
+        );
+        let reports = b.take_reports();
+        assert!(reports.iter().any(|r| matches!(r, Report::Command(c) if c.sequence == 3 && c.outcome == CommandOutcome::Accepted)));
+        assert_eq!(b.offboard, Offboard::Active);
+    }
+
+    #[test]
+    fn takeoff_altitude_is_sent_above_mean_sea_level() {
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::Takeoff, CommandSource::Operator, 1), 0);
+        let c = longs(&b.tick(0)).pop().unwrap();
+        assert_eq!(c.command, MavCmd::MAV_CMD_NAV_TAKEOFF);
+        assert_eq!(c.param7, 528.0);
+    }
+
+    #[test]
+    fn failsafe_overrides_the_planner() {
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
+        b.on_setpoint(Setpoint { position: Ned::new(100.0, 0.0, -40.0), ..Default::default() });
+        b.tick(0);
+        let fs = FailsafeState { action: FailsafeAction::ReturnToLaunch, ..Default::default() };
+        b.on_failsafe(&fs, 10 * MS);
+        let out = b.tick(10 * MS);
+        let c = longs(&out).pop().expect("RTL sent at once");
+        assert_eq!(c.command, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH);
+        assert!(!b.offboard_streaming());
+        b.take_reports();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 2), 20 * MS);
+        let reports = b.take_reports();
+        assert!(matches!(&reports[..], [Report::Command(c)] if c.outcome == CommandOutcome::Refused && c.sequence == 2));
+        assert!(!b.offboard_streaming());
+    }
+}

@@ -1,0 +1,274 @@
+//! Folds the autopilot's telemetry into one [`VehicleState`], and watches the link.
+//!
+//! Invariant: positions in the state are NED about *home* (from HOME_POSITION), computed
+//! from WGS84 through ECEF, whatever origin PX4's own local frame has; `px4_offset` is
+//! what must be added to a home-NED point to get PX4's local NED (for setpoints).
+
+use crate::px4;
+use mavlink::dialects::common::{
+    GpsFixType, MavLandedState, MavMessage, MavModeFlag, MavType,
+};
+use sar_interfaces::geo::LocalFrame;
+use sar_interfaces::messages::{
+    FlightMode, GeoPoint, GpsFix, LandedState, LinkStatus, Ned, Quaternion, VehicleState,
+};
+
+/// A change of link status worth telling the rest of the stack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkEvent {
+    Connected,
+    Lost,
+    Recovered,
+}
+
+#[derive(Debug, Clone)]
+pub struct TelemetryTracker {
+    pub state: VehicleState,
+    frame: Option<LocalFrame>,
+    /// Home in PX4's local frame (HOME_POSITION x, y, z).
+    home_local: Ned,
+    /// Mission-clock ns of the autopilot's boot time base, from time_boot_ms / time_usec.
+    link_timeout_ns: u64,
+    /// Our monotonic ns of the last frame from the autopilot.
+    last_rx_ns: Option<u64>,
+    pub losses: u32,
+    target_system: u8,
+    target_component: u8,
+}
+
+fn ms_to_ns(ms: u32) -> u64 {
+    ms as u64 * 1_000_000
+}
+
+impl TelemetryTracker {
+    pub fn new(target_system: u8, target_component: u8, link_timeout_s: f64) -> Self {
+        Self {
+            state: VehicleState::default(),
+            frame: None,
+            home_local: Ned::default(),
+            link_timeout_ns: (link_timeout_s * 1e9) as u64,
+            last_rx_ns: None,
+            losses: 0,
+            target_system,
+            target_component,
+        }
+    }
+
+    pub fn home_frame(&self) -> Option<LocalFrame> {
+        self.frame
+    }
+
+    /// Converts a point in NED about home to PX4's local NED.
+    pub fn to_px4_local(&self, p: &Ned) -> Ned {
+        Ned::new(p.north + self.home_local.north, p.east + self.home_local.east, p.down + self.home_local.down)
+    }
+
+    /// Applies one message from (system, component) received at monotonic `now_ns`.
+    /// Returns a link event when this message ends a silence. Messages from other systems
+    /// or components (a camera, a gimbal) are ignored.
+    pub fn apply(&mut self, system: u32, component: u8, msg: &MavMessage, now_ns: u64) -> Option<LinkEvent> {
+        if system != self.target_system as u32 || component != self.target_component {
+            return None;
+        }
+        let event = match self.state.link {
+            LinkStatus::NeverConnected => Some(LinkEvent::Connected),
+            LinkStatus::Lost => Some(LinkEvent::Recovered),
+            LinkStatus::Connected => None,
+        };
+        self.state.link = LinkStatus::Connected;
+        self.last_rx_ns = Some(now_ns);
+        let s = &mut self.state;
+        match msg {
+            MavMessage::HEARTBEAT(hb) => {
+                if hb.mavtype == MavType::MAV_TYPE_GCS {
+                    return event;
+                }
+                s.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
+                s.flight_mode = if hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) {
+                    px4::decode_mode(hb.custom_mode)
+                } else {
+                    FlightMode::Unknown
+                };
+                s.last_heartbeat_ns = s.stamp_ns;
+            }
+            MavMessage::GLOBAL_POSITION_INT(g) => {
+                s.stamp_ns = s.stamp_ns.max(ms_to_ns(g.time_boot_ms));
+                s.position_geo = GeoPoint {
+                    lat_deg: g.lat as f64 * 1e-7,
+                    lon_deg: g.lon as f64 * 1e-7,
+                    alt_m: g.alt as f64 * 1e-3,
+                };
+                s.velocity_ned = Ned::new(g.vx as f64 * 0.01, g.vy as f64 * 0.01, g.vz as f64 * 0.01);
+                if let Some(f) = &self.frame {
+                    s.position_ned = f.to_ned(&s.position_geo);
+                }
+            }
+            MavMessage::LOCAL_POSITION_NED(l) => {
+                s.stamp_ns = s.stamp_ns.max(ms_to_ns(l.time_boot_ms));
+                // Until home is known, PX4's local frame is the best NED we have.
+                if self.frame.is_none() {
+                    s.position_ned = Ned::new(l.x as f64, l.y as f64, l.z as f64);
+                }
+                s.velocity_ned = Ned::new(l.vx as f64, l.vy as f64, l.vz as f64);
+            }
+            MavMessage::ATTITUDE_QUATERNION(a) => {
+                s.stamp_ns = s.stamp_ns.max(ms_to_ns(a.time_boot_ms));
+                s.attitude = Quaternion { w: a.q1 as f64, x: a.q2 as f64, y: a.q3 as f64, z: a.q4 as f64 };
+            }
+            MavMessage::BATTERY_STATUS(b) => {
+                if b.battery_remaining >= 0 {
+                    s.battery_percent = b.battery_remaining as f32;
+                }
+                let cells: u32 = b.voltages.iter().take_while(|&&v| v != u16::MAX).map(|&v| v as u32).sum();
+                if cells > 0 {
+                    s.battery_voltage = cells as f32 / 1000.0;
+                }
+            }
+            MavMessage::SYS_STATUS(st) => {
+                if st.voltage_battery != u16::MAX {
+                    s.battery_voltage = st.voltage_battery as f32 / 1000.0;
+                }
+                if st.battery_remaining >= 0 {
+                    s.battery_percent = st.battery_remaining as f32;
+                }
+            }
+            MavMessage::GPS_RAW_INT(g) => {
+                s.gps_fix = match g.fix_type {
+                    GpsFixType::GPS_FIX_TYPE_2D_FIX => GpsFix::Fix2d,
+                    GpsFixType::GPS_FIX_TYPE_3D_FIX => GpsFix::Fix3d,
+                    GpsFixType::GPS_FIX_TYPE_DGPS => GpsFix::Dgps,
+                    GpsFixType::GPS_FIX_TYPE_RTK_FLOAT => GpsFix::RtkFloat,
+                    GpsFixType::GPS_FIX_TYPE_RTK_FIXED => GpsFix::RtkFixed,
+                    _ => GpsFix::NoFix,
+                };
+                s.satellites = if g.satellites_visible == u8::MAX { 0 } else { g.satellites_visible };
+            }
+            MavMessage::HOME_POSITION(h) => {
+                let home = GeoPoint {
+                    lat_deg: h.latitude as f64 * 1e-7,
+                    lon_deg: h.longitude as f64 * 1e-7,
+                    alt_m: h.altitude as f64 * 1e-3,
+                };
+                self.home_local = Ned::new(h.x as f64, h.y as f64, h.z as f64);
+                if !s.home_valid || s.home != home {
+                    s.home = home;
+                    s.home_valid = true;
+                    let frame = LocalFrame::new(home);
+                    s.position_ned = frame.to_ned(&s.position_geo);
+                    self.frame = Some(frame);
+                }
+            }
+            MavMessage::EXTENDED_SYS_STATE(e) => {
+                s.landed_state = match e.landed_state {
+                    MavLandedState::MAV_LANDED_STATE_ON_GROUND => LandedState::OnGround,
+                    MavLandedState::MAV_LANDED_STATE_IN_AIR => LandedState::InAir,
+                    MavLandedState::MAV_LANDED_STATE_TAKEOFF => LandedState::Takeoff,
+                    MavLandedState::MAV_LANDED_STATE_LANDING => LandedState::Landing,
+                    _ => LandedState::Unknown,
+                };
+            }
+            _ => {}
+        }
+        event
+    }
+
+    /// Checks for silence at monotonic `now_ns`; `Some(Lost)` once when the link goes quiet.
+    pub fn tick(&mut self, now_ns: u64) -> Option<LinkEvent> {
+        let last = self.last_rx_ns?;
+        if self.state.link == LinkStatus::Connected && now_ns.saturating_sub(last) > self.link_timeout_ns {
+            self.state.link = LinkStatus::Lost;
+            self.losses += 1;
+            return Some(LinkEvent::Lost);
+        }
+        None
+    }
+
+    /// Milliseconds since the last frame (0 before the first).
+    pub fn silence_ms(&self, now_ns: u64) -> u32 {
+        self.last_rx_ns.map(|t| (now_ns.saturating_sub(t) / 1_000_000).min(u32::MAX as u64) as u32).unwrap_or(0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mavlink::dialects::common::*;
+
+    const S: u64 = 1_000_000_000;
+
+    fn home_msg() -> MavMessage {
+        MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: 473_977_420,
+            longitude: 85_455_940,
+            altitude: 488_000,
+            x: 1.0,
+            y: -2.0,
+            z: 0.5,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn global_position_becomes_ned_about_home_and_setpoints_shift_to_px4_local() {
+        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        assert_eq!(t.apply(1, 1, &home_msg(), 0), Some(LinkEvent::Connected));
+        let frame = t.home_frame().unwrap();
+        let target = Ned::new(300.0, 500.0, -40.0);
+        let g = frame.to_geo(&target);
+        t.apply(
+            1,
+            1,
+            &MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: 12_000,
+                lat: (g.lat_deg * 1e7).round() as i32,
+                lon: (g.lon_deg * 1e7).round() as i32,
+                alt: (g.alt_m * 1e3).round() as i32,
+                vx: 500,
+                ..Default::default()
+            }),
+            1,
+        );
+        let p = t.state.position_ned;
+        // 1e-7 degrees is about 1 cm.
+        assert!(p.horizontal_distance(&target) < 0.02 && (p.down - target.down).abs() < 0.01, "{p:?}");
+        assert_eq!(t.state.velocity_ned.north, 5.0);
+        assert_eq!(t.state.stamp_ns, 12 * S);
+        assert_eq!(t.to_px4_local(&Ned::new(10.0, 10.0, -40.0)), Ned::new(11.0, 8.0, -39.5));
+    }
+
+    #[test]
+    fn heartbeat_decodes_armed_and_px4_mode() {
+        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        t.apply(
+            1,
+            1,
+            &MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: px4::custom_mode(6, 0),
+                mavtype: MavType::MAV_TYPE_QUADROTOR,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                system_status: MavState::MAV_STATE_ACTIVE,
+                mavlink_version: 3,
+            }),
+            0,
+        );
+        assert!(t.state.armed);
+        assert_eq!(t.state.flight_mode, FlightMode::Offboard);
+        // Another component (a camera) of the same system does not speak for the autopilot.
+        assert_eq!(t.apply(1, 100, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()), 0), None);
+        assert!(t.state.armed);
+    }
+
+    #[test]
+    fn silence_is_reported_once_and_recovery_after_it() {
+        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        assert_eq!(t.tick(10 * S), None, "no link yet, nothing to lose");
+        t.apply(1, 1, &home_msg(), S);
+        assert_eq!(t.tick(S + S / 2), None);
+        assert_eq!(t.tick(S + 7 * S / 10), Some(LinkEvent::Lost));
+        assert_eq!(t.tick(3 * S), None);
+        assert_eq!(t.state.link, LinkStatus::Lost);
+        assert_eq!(t.apply(1, 1, &home_msg(), 4 * S), Some(LinkEvent::Recovered));
+        assert_eq!(t.losses, 1);
+    }
+}
