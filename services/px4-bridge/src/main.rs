@@ -1,1 +1,177 @@
-fn main() {}
+//! `sar-px4-bridge`: moves bytes between the autopilot link and the bridge logic, and
+//! samples between the bus and the bridge logic. Optionally forwards the raw MAVLink
+//! stream to a ground station both ways.
+
+use anyhow::Context;
+use clap::Parser;
+use sar_interfaces::config::SarConfig;
+use sar_interfaces::ipc::Bus;
+use sar_interfaces::messages::{
+    CommandResult, FailsafeState, LinkReport, Setpoint, VehicleCommand, VehicleState,
+};
+use sar_interfaces::time::monotonic_ns;
+use sar_px4_bridge::bridge::{Bridge, Report};
+use sar_px4_bridge::codec::{Decoder, Encoder};
+use sar_px4_bridge::link::{Link, LinkAddress};
+use sar_px4_bridge::params::ParamReport;
+use sar_px4_bridge::telemetry::LinkEvent;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "sar-px4-bridge", about = "Bridges PX4 (MAVLink) and the SAR bus")]
+struct Args {
+    /// Configuration file (default: $SAR_CONFIG, else built-in defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override `px4_bridge.link` (e.g. serial:/dev/ttyAMA0:921600).
+    #[arg(long)]
+    link: Option<String>,
+}
+
+fn main() {
+    sar_interfaces::logging::init("px4-bridge");
+    if let Err(e) = run(Args::parse()) {
+        tracing::error!("{e:#}");
+        std::process::exit(1);
+    }
+}
+
+const STATE_PERIOD_NS: u64 = 20_000_000;
+const LINK_REPORT_PERIOD_NS: u64 = 1_000_000_000;
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let config = SarConfig::load_or_default(args.config.as_deref())?;
+    let mut cfg = config.px4_bridge.clone();
+    if let Some(l) = args.link {
+        cfg.link = l;
+    }
+    let address: LinkAddress = cfg.link.parse().map_err(anyhow::Error::msg).context("px4_bridge.link")?;
+    let mut link = Link::open(&address).with_context(|| format!("opening {address}"))?;
+    let mut gcs = match &cfg.gcs_forward {
+        Some(a) => {
+            let a: LinkAddress = a.parse().map_err(anyhow::Error::msg).context("px4_bridge.gcs_forward")?;
+            Some(Link::open(&a).with_context(|| format!("opening the ground-station forward {a}"))?)
+        }
+        None => None,
+    };
+    let mut decoder = if link.is_stream() { Decoder::stream() } else { Decoder::datagram() };
+    let mut encoder = Encoder::new(cfg.system_id, cfg.component_id);
+
+    let bus = Bus::new("px4-bridge")?;
+    let state_pub = bus.publisher::<VehicleState>()?;
+    let result_pub = bus.publisher::<CommandResult>()?;
+    let link_pub = bus.publisher::<LinkReport>()?;
+    let commands = bus.subscriber::<VehicleCommand>()?;
+    let setpoints = bus.subscriber::<Setpoint>()?;
+    let failsafe = bus.subscriber::<FailsafeState>()?;
+    tracing::info!(link = %address, "bridging");
+
+    let mut bridge = Bridge::new(cfg.clone(), &config.failsafe);
+    let mut buf = vec![0u8; 4096];
+    let mut frames_out = 0u64;
+    let mut next_state_ns = 0u64;
+    let mut next_link_report_ns = 0u64;
+    let mut state_dirty = false;
+    let mut last_garbage = 0u64;
+    while bus.wait(Duration::ZERO) {
+        // The link read is the loop's sleep: it returns as soon as the autopilot speaks.
+        let n = link.recv(&mut buf, Duration::from_millis(5)).context("reading the autopilot link")?;
+        let now = monotonic_ns();
+        if n > 0 {
+            if let Some(g) = gcs.as_mut() {
+                let _ = g.send(&buf[..n]);
+            }
+            for (header, msg) in decoder.decode(&buf[..n]) {
+                bridge.on_mavlink(&header, &msg, now);
+                state_dirty = true;
+            }
+            if decoder.stats.garbage_bytes > last_garbage {
+                tracing::warn!(
+                    garbage_bytes = decoder.stats.garbage_bytes,
+                    malformed_chunks = decoder.stats.malformed_chunks,
+                    "dropped bytes that were no valid MAVLink frame"
+                );
+                last_garbage = decoder.stats.garbage_bytes;
+            }
+        }
+        if let Some(g) = gcs.as_mut() {
+            // The ground station's commands reach the autopilot unchanged.
+            let mut gbuf = [0u8; 2048];
+            let gn = g.recv(&mut gbuf, Duration::from_micros(1)).unwrap_or(0);
+            if gn > 0 {
+                link.send(&gbuf[..gn])?;
+            }
+        }
+        while let Some(c) = commands.try_recv()? {
+            tracing::info!(kind = ?c.kind, source = ?c.source, sequence = c.sequence, "command");
+            bridge.on_command(*c, now);
+        }
+        while let Some(sp) = setpoints.try_recv()? {
+            bridge.on_setpoint(*sp);
+        }
+        while let Some(fs) = failsafe.try_recv()? {
+            bridge.on_failsafe(&fs, now);
+        }
+        for msg in bridge.tick(now) {
+            if link.send(&encoder.encode(&msg))? {
+                frames_out += 1;
+            }
+        }
+        let mut link_changed = false;
+        for report in bridge.take_reports() {
+            match report {
+                Report::Command(r) => {
+                    match r.outcome {
+                        sar_interfaces::messages::CommandOutcome::Accepted => {
+                            tracing::info!(kind = ?r.kind, sequence = r.sequence, attempts = r.attempts, "accepted")
+                        }
+                        outcome => tracing::warn!(
+                            kind = ?r.kind,
+                            sequence = r.sequence,
+                            mav_result = r.mav_result,
+                            attempts = r.attempts,
+                            "command {outcome:?}"
+                        ),
+                    }
+                    result_pub.publish_copy(&r)?;
+                }
+                Report::Link(e) => {
+                    link_changed = true;
+                    match e {
+                        LinkEvent::Lost => tracing::warn!("link to the autopilot lost"),
+                        LinkEvent::Recovered => tracing::info!("link to the autopilot recovered"),
+                        LinkEvent::Connected => tracing::info!("autopilot connected"),
+                    }
+                }
+                Report::Param(p @ ParamReport::Differs { .. }) | Report::Param(p @ ParamReport::NoAnswer { .. }) => {
+                    tracing::warn!("{p}")
+                }
+                Report::Param(p) => tracing::info!("{p}"),
+                Report::Failsafe(a) => tracing::warn!("failsafe {a:?}: handed to the autopilot"),
+            }
+        }
+        if (state_dirty && now >= next_state_ns) || link_changed {
+            state_pub.publish_copy(&bridge.telemetry.state)?;
+            next_state_ns = now + STATE_PERIOD_NS;
+            state_dirty = false;
+        }
+        if now >= next_link_report_ns || link_changed {
+            let s = decoder.stats;
+            link_pub.publish_copy(&LinkReport {
+                stamp_ns: now,
+                status: bridge.telemetry.state.link,
+                losses: bridge.telemetry.losses,
+                frames_in: s.frames,
+                frames_out,
+                bytes_in: s.bytes_in,
+                garbage_bytes: s.garbage_bytes,
+                malformed_chunks: s.malformed_chunks,
+                silence_ms: bridge.telemetry.silence_ms(now),
+            })?;
+            next_link_report_ns = now + LINK_REPORT_PERIOD_NS;
+        }
+    }
+    tracing::info!("stopped");
+    Ok(())
+}

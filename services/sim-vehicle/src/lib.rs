@@ -1,1 +1,65 @@
+//! The simulated vehicle's logic: point-mass dynamics and battery ([`dynamics`]) and a
+//! PX4-like autopilot around them ([`autopilot`]), plus the scenario's faults over time
+//! ([`faults`]). `main.rs` puts it behind a UDP socket on PX4 SITL's ports.
 
+pub mod autopilot;
+pub mod dynamics;
+
+/// Scenario faults at a sim time.
+pub mod faults {
+    use sar_interfaces::scenario::Fault;
+
+    /// Tracks which one-shot faults have fired.
+    #[derive(Debug, Clone)]
+    pub struct FaultClock {
+        faults: Vec<Fault>,
+        fired: Vec<bool>,
+    }
+
+    impl FaultClock {
+        pub fn new(faults: &[Fault]) -> Self {
+            Self { faults: faults.to_vec(), fired: vec![false; faults.len()] }
+        }
+
+        pub fn link_down(&self, t: f64) -> bool {
+            self.faults.iter().any(|f| matches!(f, Fault::LinkLoss { .. }) && f.active(t))
+        }
+
+        pub fn gps_lost(&self, t: f64) -> bool {
+            self.faults.iter().any(|f| matches!(f, Fault::GpsLoss { .. }) && f.active(t))
+        }
+
+        /// Battery drops that became due by `t`, each returned once.
+        pub fn battery_drops(&mut self, t: f64) -> Vec<f64> {
+            let mut out = Vec::new();
+            for (f, fired) in self.faults.iter().zip(self.fired.iter_mut()) {
+                if let Fault::BatteryDrain { at_s, percent } = f
+                    && !*fired
+                    && t >= *at_s
+                {
+                    *fired = true;
+                    out.push(*percent);
+                }
+            }
+            out
+        }
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn windows_and_one_shots() {
+            let mut c = FaultClock::new(&[
+                Fault::LinkLoss { start_s: 2.0, end_s: 4.0 },
+                Fault::BatteryDrain { at_s: 3.0, percent: 30.0 },
+            ]);
+            assert!(!c.link_down(1.9) && c.link_down(2.0) && c.link_down(3.9) && !c.link_down(4.0));
+            assert!(c.battery_drops(2.9).is_empty());
+            assert_eq!(c.battery_drops(3.5), vec![30.0]);
+            assert!(c.battery_drops(10.0).is_empty());
+            assert!(!c.gps_lost(3.0));
+        }
+    }
+}
