@@ -25,4 +25,17 @@ if ((${#need_apt[@]})); then
         DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
     fi
 fi
+# Independent test peers from PyPI (pinned): pymavlink speaks MAVLink from outside our code.
+python_peers=("pymavlink==2.4.50")
+missing_py=()
+for spec in "${python_peers[@]}"; do
+    name="${spec%%==*}"; want="${spec##*==}"
+    have="$(python3 -c "import importlib.metadata as m; print(m.version('$name'))" 2>/dev/null || true)"
+    [ "$have" = "$want" ] || missing_py+=("$spec")
+done
+if ((${#missing_py[@]})); then
+    echo "setup: installing ${missing_py[*]}"
+    python3 -m pip install --quiet --disable-pip-version-check "${missing_py[@]}"
+fi
+
 echo "setup: ready"

@@ -127,7 +127,12 @@ pub struct FailsafePolicy {
 
 impl Default for FailsafePolicy {
     fn default() -> Self {
-        Self { link_loss_rth_after_s: 10.0, battery_warn_percent: 20.0, battery_land_percent: 15.0, offboard_loss_s: 1.0 }
+        Self {
+            link_loss_rth_after_s: 10.0,
+            battery_warn_percent: 20.0,
+            battery_land_percent: 15.0,
+            offboard_loss_s: 1.0,
+        }
     }
 }
 
@@ -223,14 +228,20 @@ impl SarConfig {
             return Err(("px4_bridge.gcs_forward".into(), e));
         }
         if !(b.setpoint_rate_hz >= 2.0 && b.setpoint_rate_hz <= 100.0) {
-            return Err(("px4_bridge.setpoint_rate_hz".into(), "use 2 to 100 Hz (PX4 needs at least 2)".into()));
+            return Err((
+                "px4_bridge.setpoint_rate_hz".into(),
+                "use 2 to 100 Hz (PX4 needs at least 2)".into(),
+            ));
         }
         positive("px4_bridge.link_timeout_s", b.link_timeout_s)?;
         positive("px4_bridge.command_timeout_s", b.command_timeout_s)?;
         let f = &self.failsafe;
         positive("failsafe.link_loss_rth_after_s", f.link_loss_rth_after_s)?;
         positive("failsafe.offboard_loss_s", f.offboard_loss_s)?;
-        if !(0.0 < f.battery_land_percent && f.battery_land_percent < f.battery_warn_percent && f.battery_warn_percent < 100.0) {
+        if !(0.0 < f.battery_land_percent
+            && f.battery_land_percent < f.battery_warn_percent
+            && f.battery_warn_percent < 100.0)
+        {
             return Err((
                 "failsafe.battery_land_percent".into(),
                 "needs 0 < battery_land_percent < battery_warn_percent < 100".into(),
@@ -249,7 +260,9 @@ impl SarConfig {
 fn validate_link(s: &str) -> Result<(), String> {
     match s.split_once(':') {
         Some(("udpin" | "udpout" | "udp" | "serial", rest)) if !rest.is_empty() => Ok(()),
-        _ => Err(format!("`{s}` is no link address: use udpin:HOST:PORT, udpout:HOST:PORT, udp:BIND->PEER or serial:PATH:BAUD")),
+        _ => Err(format!(
+            "`{s}` is no link address: use udpin:HOST:PORT, udpout:HOST:PORT, udp:BIND->PEER or serial:PATH:BAUD"
+        )),
     }
 }
 

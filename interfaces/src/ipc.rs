@@ -49,19 +49,24 @@ macro_rules! ctx {
 /// The iceoryx2 configuration for this process: defaults, with the file prefix set by
 /// `SAR_IPC_NAMESPACE` so two stacks on one machine never see each other.
 pub fn config() -> Result<Config, IpcError> {
+    config_in(std::env::var(NAMESPACE_ENV).ok().as_deref())
+}
+
+/// The iceoryx2 configuration for namespace `ns` (`None` or empty: the default one).
+pub fn config_in(ns: Option<&str>) -> Result<Config, IpcError> {
     let mut cfg = Config::default();
-    if let Ok(ns) = std::env::var(NAMESPACE_ENV)
+    if let Some(ns) = ns
         && !ns.is_empty()
     {
         let valid = ns.len() <= 32 && ns.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_');
         if !valid {
             return Err(IpcError {
-                context: format!("{NAMESPACE_ENV}={ns}"),
+                context: format!("IPC namespace `{ns}`"),
                 detail: "use at most 32 letters, digits or underscores".into(),
             });
         }
         let prefix = format!("sar_{ns}_");
-        cfg.global.prefix = ctx!(FileName::new(prefix.as_bytes()), "{NAMESPACE_ENV}={ns}")?;
+        cfg.global.prefix = ctx!(FileName::new(prefix.as_bytes()), "IPC namespace `{ns}`")?;
     }
     Ok(cfg)
 }
@@ -70,10 +75,13 @@ pub fn config() -> Result<Config, IpcError> {
 /// or crashed), so its service names can be reused at once. Returns how many dead nodes
 /// were cleaned.
 pub fn cleanup_dead_nodes() -> Result<usize, IpcError> {
-    let cfg = config()?;
+    cleanup_dead_nodes_in(&config()?)
+}
+
+fn cleanup_dead_nodes_in(cfg: &Config) -> Result<usize, IpcError> {
     let mut cleaned = 0;
     ctx!(
-        Node::<Svc>::list(&cfg, |state| {
+        Node::<Svc>::list(cfg, |state| {
             if let NodeState::Dead(view) = state {
                 let name = view.details().as_ref().map(|d| d.name().to_string());
                 match view.try_remove_stale_resources() {
@@ -100,8 +108,17 @@ impl Bus {
     /// Joins the bus as `service` after cleaning up any dead nodes. iceoryx2's own
     /// SIGINT/SIGTERM handling is on: [`Bus::wait`] returns `false` on a signal.
     pub fn new(service: &str) -> Result<Self, IpcError> {
-        let cfg = config()?;
-        if let Err(e) = cleanup_dead_nodes() {
+        Self::with_config(service, config()?)
+    }
+
+    /// Joins the bus of namespace `ns` regardless of the environment (tests, tools that
+    /// watch several stacks).
+    pub fn in_namespace(service: &str, ns: &str) -> Result<Self, IpcError> {
+        Self::with_config(service, config_in(Some(ns))?)
+    }
+
+    fn with_config(service: &str, cfg: Config) -> Result<Self, IpcError> {
+        if let Err(e) = cleanup_dead_nodes_in(&cfg) {
             tracing::warn!("{e}");
         }
         let name = ctx!(NodeName::new(service), "node name `{service}`")?;

@@ -160,3 +160,50 @@ pub fn field(line: &str, key: &str) -> Option<String> {
             .to_string(),
     )
 }
+
+/// A UDP port on 127.0.0.1 that was free a moment ago.
+pub fn free_udp_port() -> u16 {
+    std::net::UdpSocket::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A scratch directory for one test.
+pub fn scratch(ns: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sar-test-{ns}"));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Writes `deploy/sar.toml` with `extra` appended (later keys override nothing: use it to
+/// add sections the shipped file does not have) and the bridge's link replaced by `link`.
+pub fn config_with_link(dir: &std::path::Path, link: &str) -> PathBuf {
+    let shipped = std::fs::read_to_string(repo_root().join("deploy/sar.toml")).unwrap();
+    let text = shipped.replace("link = \"udpin:0.0.0.0:14540\"", &format!("link = \"{link}\""));
+    assert_ne!(
+        text, shipped,
+        "deploy/sar.toml no longer has the default link line"
+    );
+    let path = dir.join("sar.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Receives from `sub` until `pred` holds for a message or `timeout` passes.
+pub fn wait_for<T: sar_interfaces::topics::Message + Clone>(
+    sub: &sar_interfaces::ipc::Subscriber<T>,
+    timeout: Duration,
+    mut pred: impl FnMut(&T) -> bool,
+) -> Option<T> {
+    let end = Instant::now() + timeout;
+    while Instant::now() < end {
+        if let Some(s) = sub.recv_timeout(Duration::from_millis(50)).unwrap()
+            && pred(s.payload())
+        {
+            return Some(s.payload().clone());
+        }
+    }
+    None
+}

@@ -18,8 +18,8 @@ use mavlink::dialects::common::{
 };
 use sar_interfaces::config::{FailsafePolicy, Px4BridgeConfig};
 use sar_interfaces::messages::{
-    CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode, Ned,
-    Setpoint, VehicleCommand,
+    CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode,
+    Ned, Setpoint, VehicleCommand,
 };
 
 /// Something the bridge wants the rest of the stack (or the log) to know.
@@ -36,7 +36,10 @@ pub enum Report {
 enum Offboard {
     Off,
     /// Streaming setpoints since `since_ns`, to ask for offboard afterwards.
-    Priming { since_ns: u64, request: VehicleCommand },
+    Priming {
+        since_ns: u64,
+        request: VehicleCommand,
+    },
     /// The mode change was sent; streaming continues.
     Requested,
     Active,
@@ -63,8 +66,18 @@ impl Bridge {
     pub fn new(cfg: Px4BridgeConfig, policy: &FailsafePolicy) -> Self {
         Self {
             telemetry: TelemetryTracker::new(cfg.target_system, cfg.target_component, cfg.link_timeout_s),
-            commands: CommandQueue::new(cfg.command_timeout_s, cfg.command_retries, cfg.target_system, cfg.target_component),
-            params: ParamCheck::new(policy_params(policy), cfg.set_failsafe_params, cfg.target_system, cfg.target_component),
+            commands: CommandQueue::new(
+                cfg.command_timeout_s,
+                cfg.command_retries,
+                cfg.target_system,
+                cfg.target_component,
+            ),
+            params: ParamCheck::new(
+                policy_params(policy),
+                cfg.set_failsafe_params,
+                cfg.target_system,
+                cfg.target_component,
+            ),
             setpoint_period_ns: (1e9 / cfg.setpoint_rate_hz) as u64,
             cfg,
             setpoint: None,
@@ -88,7 +101,10 @@ impl Bridge {
     }
 
     pub fn on_mavlink(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) {
-        if let Some(e) = self.telemetry.apply(header.system_id, header.component_id, msg, now_ns) {
+        if let Some(e) = self
+            .telemetry
+            .apply(header.system_id, header.component_id, msg, now_ns)
+        {
             self.reports.push(Report::Link(e));
         }
         if header.system_id != self.cfg.target_system as u32 {
@@ -120,7 +136,11 @@ impl Bridge {
     fn finish(&mut self, done: Finished) {
         let r = done.result;
         if r.kind == CommandKind::StartOffboard && matches!(self.offboard, Offboard::Requested) {
-            self.offboard = if r.outcome == CommandOutcome::Accepted { Offboard::Active } else { Offboard::Off };
+            self.offboard = if r.outcome == CommandOutcome::Accepted {
+                Offboard::Active
+            } else {
+                Offboard::Off
+            };
         }
         self.reports.push(Report::Command(r));
     }
@@ -142,8 +162,14 @@ impl Bridge {
     }
 
     pub fn on_command(&mut self, cmd: VehicleCommand, now_ns: u64) {
-        let takes_control = matches!(cmd.kind, CommandKind::Arm | CommandKind::Takeoff | CommandKind::StartOffboard);
-        if self.failsafe_applied != FailsafeAction::None && cmd.source != CommandSource::Failsafe && takes_control {
+        let takes_control = matches!(
+            cmd.kind,
+            CommandKind::Arm | CommandKind::Takeoff | CommandKind::StartOffboard
+        );
+        if self.failsafe_applied != FailsafeAction::None
+            && cmd.source != CommandSource::Failsafe
+            && takes_control
+        {
             tracing::warn!(
                 "refusing {:?} from {:?}: failsafe {:?} is in force",
                 cmd.kind,
@@ -155,7 +181,10 @@ impl Bridge {
         }
         let nan = f32::NAN;
         let (command, params) = match cmd.kind {
-            CommandKind::Arm => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            CommandKind::Arm => (
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            ),
             CommandKind::Disarm => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7]),
             CommandKind::Takeoff => {
                 let s = &self.telemetry.state;
@@ -170,13 +199,19 @@ impl Bridge {
             }
             CommandKind::StartOffboard => {
                 self.hold_point = Some(self.telemetry.state.position_ned);
-                self.offboard = Offboard::Priming { since_ns: now_ns, request: cmd };
+                self.offboard = Offboard::Priming {
+                    since_ns: now_ns,
+                    request: cmd,
+                };
                 return;
             }
             CommandKind::Hold => {
                 self.offboard = Offboard::Off;
                 let (main, sub) = px4::encode_mode(FlightMode::Hold);
-                (MavCmd::MAV_CMD_DO_SET_MODE, [1.0, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0])
+                (
+                    MavCmd::MAV_CMD_DO_SET_MODE,
+                    [1.0, main as f32, sub as f32, 0.0, 0.0, 0.0, 0.0],
+                )
             }
             CommandKind::ReturnToLaunch => {
                 self.offboard = Offboard::Off;
@@ -187,7 +222,11 @@ impl Bridge {
                 (MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, nan, nan, nan, nan])
             }
         };
-        self.commands.submit(Outgoing { request: cmd, command, params });
+        self.commands.submit(Outgoing {
+            request: cmd,
+            command,
+            params,
+        });
     }
 
     /// Obeys the failsafe: a new action cancels whatever was queued and is sent at once.
@@ -208,7 +247,13 @@ impl Bridge {
         self.offboard = Offboard::Off;
         self.reports.push(Report::Failsafe(fs.action));
         self.on_command(
-            VehicleCommand { stamp_ns: fs.stamp_ns, sequence: 0, kind, source: CommandSource::Failsafe, altitude_m: 0.0 },
+            VehicleCommand {
+                stamp_ns: fs.stamp_ns,
+                sequence: 0,
+                kind,
+                source: CommandSource::Failsafe,
+                altitude_m: 0.0,
+            },
             now_ns,
         );
     }
@@ -227,7 +272,10 @@ impl Bridge {
     fn setpoint_message(&self, now_ns: u64) -> MavMessage {
         let (target, yaw) = match (&self.setpoint, self.failsafe_applied) {
             (Some(sp), FailsafeAction::None) => (sp.position, sp.yaw_rad),
-            _ => (self.hold_point.unwrap_or(self.telemetry.state.position_ned), f32::NAN),
+            _ => (
+                self.hold_point.unwrap_or(self.telemetry.state.position_ned),
+                f32::NAN,
+            ),
         };
         let local = self.telemetry.to_px4_local(&target);
         let mut mask = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
@@ -306,11 +354,21 @@ mod tests {
     const MS: u64 = 1_000_000;
 
     fn px4() -> MavHeader {
-        MavHeader { system_id: 1, component_id: 1, sequence: 0 }
+        MavHeader {
+            system_id: 1,
+            component_id: 1,
+            sequence: 0,
+        }
     }
 
     fn cmd(kind: CommandKind, source: CommandSource, sequence: u64) -> VehicleCommand {
-        VehicleCommand { stamp_ns: 0, sequence, kind, source, altitude_m: 40.0 }
+        VehicleCommand {
+            stamp_ns: 0,
+            sequence,
+            kind,
+            source,
+            altitude_m: 40.0,
+        }
     }
 
     fn longs(out: &[MavMessage]) -> Vec<COMMAND_LONG_DATA> {
@@ -342,7 +400,10 @@ mod tests {
         let mut mode_request_at = None;
         for t in (0..1000).step_by(10) {
             let out = b.tick(t * MS);
-            streamed += out.iter().filter(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_))).count();
+            streamed += out
+                .iter()
+                .filter(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
+                .count();
             if let Some(c) = longs(&out).first() {
                 assert_eq!(c.command, MavCmd::MAV_CMD_DO_SET_MODE);
                 assert_eq!((c.param2, c.param3), (6.0, 0.0));
@@ -361,7 +422,9 @@ mod tests {
             1000 * MS,
         );
         let reports = b.take_reports();
-        assert!(reports.iter().any(|r| matches!(r, Report::Command(c) if c.sequence == 3 && c.outcome == CommandOutcome::Accepted)));
+        assert!(reports.iter().any(
+            |r| matches!(r, Report::Command(c) if c.sequence == 3 && c.outcome == CommandOutcome::Accepted)
+        ));
         assert_eq!(b.offboard, Offboard::Active);
     }
 
@@ -378,18 +441,29 @@ mod tests {
     fn failsafe_overrides_the_planner() {
         let mut b = bridge();
         b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
-        b.on_setpoint(Setpoint { position: Ned::new(100.0, 0.0, -40.0), ..Default::default() });
+        b.on_setpoint(Setpoint {
+            position: Ned::new(100.0, 0.0, -40.0),
+            ..Default::default()
+        });
         b.tick(0);
-        let fs = FailsafeState { action: FailsafeAction::ReturnToLaunch, ..Default::default() };
+        let fs = FailsafeState {
+            action: FailsafeAction::ReturnToLaunch,
+            ..Default::default()
+        };
         b.on_failsafe(&fs, 10 * MS);
         let out = b.tick(10 * MS);
         let c = longs(&out).pop().expect("RTL sent at once");
         assert_eq!(c.command, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH);
         assert!(!b.offboard_streaming());
         b.take_reports();
-        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 2), 20 * MS);
+        b.on_command(
+            cmd(CommandKind::StartOffboard, CommandSource::Planner, 2),
+            20 * MS,
+        );
         let reports = b.take_reports();
-        assert!(matches!(&reports[..], [Report::Command(c)] if c.outcome == CommandOutcome::Refused && c.sequence == 2));
+        assert!(
+            matches!(&reports[..], [Report::Command(c)] if c.outcome == CommandOutcome::Refused && c.sequence == 2)
+        );
         assert!(!b.offboard_streaming());
     }
 }

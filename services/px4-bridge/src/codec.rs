@@ -36,11 +36,19 @@ pub struct Decoder {
 
 impl Decoder {
     pub fn datagram() -> Self {
-        Self { stream: false, pending: Vec::new(), stats: CodecStats::default() }
+        Self {
+            stream: false,
+            pending: Vec::new(),
+            stats: CodecStats::default(),
+        }
     }
 
     pub fn stream() -> Self {
-        Self { stream: true, pending: Vec::new(), stats: CodecStats::default() }
+        Self {
+            stream: true,
+            pending: Vec::new(),
+            stats: CodecStats::default(),
+        }
     }
 
     /// Decodes everything complete in `chunk` (plus what an earlier chunk left pending).
@@ -65,7 +73,11 @@ impl Decoder {
             };
             match MavMessage::parse(version, raw.message_id(), raw.payload()) {
                 Ok(msg) => out.push((
-                    MavHeader { system_id: raw.system_id(), component_id: raw.component_id(), sequence: raw.sequence() },
+                    MavHeader {
+                        system_id: raw.system_id(),
+                        component_id: raw.component_id(),
+                        sequence: raw.sequence(),
+                    },
                     msg,
                 )),
                 Err(_) => self.stats.undecodable += 1,
@@ -104,7 +116,11 @@ fn unconsumed_tail<'a>(buf: &'a [u8], last_frame: Option<&[u8]>, stream: bool) -
         return &[];
     }
     let end = match last_frame {
-        Some(f) => buf.windows(f.len()).rposition(|w| w == f).map(|i| i + f.len()).unwrap_or(buf.len()),
+        Some(f) => buf
+            .windows(f.len())
+            .rposition(|w| w == f)
+            .map(|i| i + f.len())
+            .unwrap_or(buf.len()),
         None => 0,
     };
     let len = buf.len();
@@ -132,11 +148,19 @@ pub struct Encoder {
 
 impl Encoder {
     pub fn new(system_id: u8, component_id: u8) -> Self {
-        Self { system_id, component_id, sequence: 0 }
+        Self {
+            system_id,
+            component_id,
+            sequence: 0,
+        }
     }
 
     pub fn encode(&mut self, msg: &MavMessage) -> Vec<u8> {
-        let header = MavHeader { system_id: self.system_id as u32, component_id: self.component_id, sequence: self.sequence };
+        let header = MavHeader {
+            system_id: self.system_id as u32,
+            component_id: self.component_id,
+            sequence: self.sequence,
+        };
         self.sequence = self.sequence.wrapping_add(1);
         let mut raw = MAVLinkV2MessageRaw::new();
         raw.serialize_message(header, msg);
@@ -184,7 +208,11 @@ mod tests {
         let mut dec = Decoder::datagram();
         assert!(dec.decode(&bad).is_empty());
         assert_eq!(dec.stats.garbage_bytes, n as u64);
-        assert_eq!(dec.decode(&heartbeat(&mut enc)).len(), 1, "the next frame still decodes");
+        assert_eq!(
+            dec.decode(&heartbeat(&mut enc)).len(),
+            1,
+            "the next frame still decodes"
+        );
     }
 
     #[test]

@@ -59,8 +59,7 @@ impl CommandQueue {
     /// Drops every queued and in-flight command (a failsafe takes over); each is reported
     /// as superseded.
     pub fn clear(&mut self, now_ns: u64) -> Vec<Finished> {
-        self
-            .in_flight
+        self.in_flight
             .take()
             .map(|f| (f.out, f.attempts))
             .into_iter()
@@ -96,7 +95,11 @@ impl CommandQueue {
     fn start_next(&mut self, now_ns: u64) -> Option<COMMAND_LONG_DATA> {
         let out = self.queue.pop_front()?;
         let msg = self.long(&out, 0);
-        self.in_flight = Some(InFlight { out, attempts: 1, deadline_ns: now_ns + self.timeout_ns });
+        self.in_flight = Some(InFlight {
+            out,
+            attempts: 1,
+            deadline_ns: now_ns + self.timeout_ns,
+        });
         Some(msg)
     }
 
@@ -160,14 +163,21 @@ mod tests {
 
     fn arm(seq: u64) -> Outgoing {
         Outgoing {
-            request: VehicleCommand { sequence: seq, kind: CommandKind::Arm, ..Default::default() },
+            request: VehicleCommand {
+                sequence: seq,
+                kind: CommandKind::Arm,
+                ..Default::default()
+            },
             command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
             params: [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         }
     }
 
     fn ack(result: MavResult) -> COMMAND_ACK_DATA {
-        COMMAND_ACK_DATA { command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, result }
+        COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            result,
+        }
     }
 
     #[test]
@@ -205,7 +215,10 @@ mod tests {
         q.submit(arm(2));
         q.poll(0);
         // An ack for another command is not ours.
-        let other = COMMAND_ACK_DATA { command: MavCmd::MAV_CMD_NAV_LAND, result: MavResult::MAV_RESULT_DENIED };
+        let other = COMMAND_ACK_DATA {
+            command: MavCmd::MAV_CMD_NAV_LAND,
+            result: MavResult::MAV_RESULT_DENIED,
+        };
         assert!(q.on_ack(&other, MS).is_none());
         assert!(q.on_ack(&ack(MavResult::MAV_RESULT_IN_PROGRESS), MS).is_none());
         let done = q.on_ack(&ack(MavResult::MAV_RESULT_DENIED), 2 * MS).unwrap();

@@ -4,10 +4,10 @@
 //! parameter check ([`params`]), and the bridge itself ([`bridge`]): a pure state machine
 //! fed with MAVLink messages, bus messages and the time, returning what to send.
 
-pub mod codec;
-pub mod link;
-pub mod px4;
 pub mod bridge;
+pub mod codec;
 pub mod commands;
+pub mod link;
 pub mod params;
+pub mod px4;
 pub mod telemetry;

@@ -31,7 +31,9 @@ fn socket_addr(s: &str, what: &str) -> Result<SocketAddr, String> {
 impl std::str::FromStr for LinkAddress {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        let (scheme, rest) = s.split_once(':').ok_or_else(|| format!("link `{s}`: expected SCHEME:ADDRESS"))?;
+        let (scheme, rest) = s
+            .split_once(':')
+            .ok_or_else(|| format!("link `{s}`: expected SCHEME:ADDRESS"))?;
         match scheme {
             "udpin" => Ok(LinkAddress::UdpIn(socket_addr(rest, "udpin address")?)),
             "udpout" => Ok(LinkAddress::UdpOut(socket_addr(rest, "udpout address")?)),
@@ -39,14 +41,26 @@ impl std::str::FromStr for LinkAddress {
                 let (bind, peer) = rest
                     .split_once("->")
                     .ok_or_else(|| format!("link `{s}`: expected udp:BIND_HOST:PORT->PEER_HOST:PORT"))?;
-                Ok(LinkAddress::UdpPeer { bind: socket_addr(bind, "bind address")?, peer: socket_addr(peer, "peer address")? })
+                Ok(LinkAddress::UdpPeer {
+                    bind: socket_addr(bind, "bind address")?,
+                    peer: socket_addr(peer, "peer address")?,
+                })
             }
             "serial" => {
-                let (path, baud) = rest.rsplit_once(':').ok_or_else(|| format!("link `{s}`: expected serial:PATH:BAUD"))?;
-                let baud = baud.parse().map_err(|_| format!("link `{s}`: baud `{baud}` is not a number"))?;
-                Ok(LinkAddress::Serial { path: path.to_string(), baud })
+                let (path, baud) = rest
+                    .rsplit_once(':')
+                    .ok_or_else(|| format!("link `{s}`: expected serial:PATH:BAUD"))?;
+                let baud = baud
+                    .parse()
+                    .map_err(|_| format!("link `{s}`: baud `{baud}` is not a number"))?;
+                Ok(LinkAddress::Serial {
+                    path: path.to_string(),
+                    baud,
+                })
             }
-            other => Err(format!("link `{s}`: unknown scheme `{other}` (udpin, udpout, udp, serial)")),
+            other => Err(format!(
+                "link `{s}`: unknown scheme `{other}` (udpin, udpout, udp, serial)"
+            )),
         }
     }
 }
@@ -63,7 +77,11 @@ impl std::fmt::Display for LinkAddress {
 }
 
 enum Transport {
-    Udp { socket: UdpSocket, peer: Option<SocketAddr>, reply_to_sender: bool },
+    Udp {
+        socket: UdpSocket,
+        peer: Option<SocketAddr>,
+        reply_to_sender: bool,
+    },
     Serial(Box<dyn serialport::SerialPort>),
 }
 
@@ -76,16 +94,26 @@ pub struct Link {
 impl Link {
     pub fn open(address: &LinkAddress) -> io::Result<Self> {
         let transport = match address {
-            LinkAddress::UdpIn(bind) => {
-                Transport::Udp { socket: UdpSocket::bind(bind)?, peer: None, reply_to_sender: true }
-            }
+            LinkAddress::UdpIn(bind) => Transport::Udp {
+                socket: UdpSocket::bind(bind)?,
+                peer: None,
+                reply_to_sender: true,
+            },
             LinkAddress::UdpOut(peer) => {
-                let any: SocketAddr = if peer.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }.parse().unwrap();
-                Transport::Udp { socket: UdpSocket::bind(any)?, peer: Some(*peer), reply_to_sender: false }
+                let any: SocketAddr = if peer.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }
+                    .parse()
+                    .unwrap();
+                Transport::Udp {
+                    socket: UdpSocket::bind(any)?,
+                    peer: Some(*peer),
+                    reply_to_sender: false,
+                }
             }
-            LinkAddress::UdpPeer { bind, peer } => {
-                Transport::Udp { socket: UdpSocket::bind(bind)?, peer: Some(*peer), reply_to_sender: false }
-            }
+            LinkAddress::UdpPeer { bind, peer } => Transport::Udp {
+                socket: UdpSocket::bind(bind)?,
+                peer: Some(*peer),
+                reply_to_sender: false,
+            },
             LinkAddress::Serial { path, baud } => Transport::Serial(
                 serialport::new(path, *baud)
                     .timeout(Duration::from_millis(10))
@@ -93,7 +121,10 @@ impl Link {
                     .map_err(|e| io::Error::other(format!("{path}: {e}")))?,
             ),
         };
-        Ok(Self { transport, address: address.clone() })
+        Ok(Self {
+            transport,
+            address: address.clone(),
+        })
     }
 
     /// Whether bytes arrive as a stream (frames may split across reads).
@@ -112,7 +143,11 @@ impl Link {
     pub fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
         let timeout = timeout.max(Duration::from_millis(1));
         match &mut self.transport {
-            Transport::Udp { socket, peer, reply_to_sender } => {
+            Transport::Udp {
+                socket,
+                peer,
+                reply_to_sender,
+            } => {
                 socket.set_read_timeout(Some(timeout))?;
                 match socket.recv_from(buf) {
                     Ok((n, from)) => {
@@ -121,7 +156,15 @@ impl Link {
                         }
                         Ok(n)
                     }
-                    Err(e) if matches!(e.kind(), io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut) => Ok(0),
+                    // A signal (SIGTERM on shutdown) interrupts the wait; the caller's loop decides.
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+                        ) =>
+                    {
+                        Ok(0)
+                    }
                     // A previous send to a closed port reports here on Linux; not a failure of ours.
                     Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(0),
                     Err(e) => Err(e),
@@ -131,7 +174,9 @@ impl Link {
                 port.set_timeout(timeout).map_err(io::Error::other)?;
                 match port.read(buf) {
                     Ok(n) => Ok(n),
-                    Err(e) if e.kind() == io::ErrorKind::TimedOut => Ok(0),
+                    Err(e) if matches!(e.kind(), io::ErrorKind::TimedOut | io::ErrorKind::Interrupted) => {
+                        Ok(0)
+                    }
                     Err(e) => Err(e),
                 }
             }
@@ -164,17 +209,38 @@ mod tests {
 
     #[test]
     fn addresses_parse_and_bad_ones_say_why() {
-        assert_eq!("udpin:0.0.0.0:14540".parse::<LinkAddress>().unwrap().to_string(), "udpin:0.0.0.0:14540");
         assert_eq!(
-            "udp:127.0.0.1:14580->127.0.0.1:14540".parse::<LinkAddress>().unwrap(),
-            LinkAddress::UdpPeer { bind: "127.0.0.1:14580".parse().unwrap(), peer: "127.0.0.1:14540".parse().unwrap() }
+            "udpin:0.0.0.0:14540".parse::<LinkAddress>().unwrap().to_string(),
+            "udpin:0.0.0.0:14540"
+        );
+        assert_eq!(
+            "udp:127.0.0.1:14580->127.0.0.1:14540"
+                .parse::<LinkAddress>()
+                .unwrap(),
+            LinkAddress::UdpPeer {
+                bind: "127.0.0.1:14580".parse().unwrap(),
+                peer: "127.0.0.1:14540".parse().unwrap()
+            }
         );
         assert_eq!(
             "serial:/dev/ttyAMA0:921600".parse::<LinkAddress>().unwrap(),
-            LinkAddress::Serial { path: "/dev/ttyAMA0".into(), baud: 921600 }
+            LinkAddress::Serial {
+                path: "/dev/ttyAMA0".into(),
+                baud: 921600
+            }
         );
-        assert!("tcp:1.2.3.4:5".parse::<LinkAddress>().unwrap_err().contains("unknown scheme"));
-        assert!("serial:/dev/ttyS0:fast".parse::<LinkAddress>().unwrap_err().contains("baud"));
+        assert!(
+            "tcp:1.2.3.4:5"
+                .parse::<LinkAddress>()
+                .unwrap_err()
+                .contains("unknown scheme")
+        );
+        assert!(
+            "serial:/dev/ttyS0:fast"
+                .parse::<LinkAddress>()
+                .unwrap_err()
+                .contains("baud")
+        );
     }
 
     #[test]
@@ -194,7 +260,9 @@ mod tests {
 
     #[test]
     fn a_missing_serial_port_is_a_clear_error() {
-        let e = Link::open(&"serial:/dev/does-not-exist:921600".parse().unwrap()).err().unwrap();
+        let e = Link::open(&"serial:/dev/does-not-exist:921600".parse().unwrap())
+            .err()
+            .unwrap();
         assert!(e.to_string().contains("/dev/does-not-exist"), "{e}");
     }
 }

@@ -46,16 +46,27 @@ fn run(args: Args) -> anyhow::Result<()> {
     if let Some(l) = args.link {
         cfg.link = l;
     }
-    let address: LinkAddress = cfg.link.parse().map_err(anyhow::Error::msg).context("px4_bridge.link")?;
+    let address: LinkAddress = cfg
+        .link
+        .parse()
+        .map_err(anyhow::Error::msg)
+        .context("px4_bridge.link")?;
     let mut link = Link::open(&address).with_context(|| format!("opening {address}"))?;
     let mut gcs = match &cfg.gcs_forward {
         Some(a) => {
-            let a: LinkAddress = a.parse().map_err(anyhow::Error::msg).context("px4_bridge.gcs_forward")?;
+            let a: LinkAddress = a
+                .parse()
+                .map_err(anyhow::Error::msg)
+                .context("px4_bridge.gcs_forward")?;
             Some(Link::open(&a).with_context(|| format!("opening the ground-station forward {a}"))?)
         }
         None => None,
     };
-    let mut decoder = if link.is_stream() { Decoder::stream() } else { Decoder::datagram() };
+    let mut decoder = if link.is_stream() {
+        Decoder::stream()
+    } else {
+        Decoder::datagram()
+    };
     let mut encoder = Encoder::new(cfg.system_id, cfg.component_id);
 
     let bus = Bus::new("px4-bridge")?;
@@ -74,9 +85,12 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut next_link_report_ns = 0u64;
     let mut state_dirty = false;
     let mut last_garbage = 0u64;
+    let mut next_garbage_warning_ns = 0u64;
     while bus.wait(Duration::ZERO) {
         // The link read is the loop's sleep: it returns as soon as the autopilot speaks.
-        let n = link.recv(&mut buf, Duration::from_millis(5)).context("reading the autopilot link")?;
+        let n = link
+            .recv(&mut buf, Duration::from_millis(5))
+            .context("reading the autopilot link")?;
         let now = monotonic_ns();
         if n > 0 {
             if let Some(g) = gcs.as_mut() {
@@ -86,11 +100,12 @@ fn run(args: Args) -> anyhow::Result<()> {
                 bridge.on_mavlink(&header, &msg, now);
                 state_dirty = true;
             }
-            if decoder.stats.garbage_bytes > last_garbage {
+            if decoder.stats.garbage_bytes > last_garbage && now >= next_garbage_warning_ns {
+                next_garbage_warning_ns = now + 5_000_000_000;
                 tracing::warn!(
                     garbage_bytes = decoder.stats.garbage_bytes,
                     malformed_chunks = decoder.stats.malformed_chunks,
-                    "dropped bytes that were no valid MAVLink frame"
+                    "dropped bytes that were no valid MAVLink frame (reported at most every 5 s)"
                 );
                 last_garbage = decoder.stats.garbage_bytes;
             }
@@ -144,7 +159,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                         LinkEvent::Connected => tracing::info!("autopilot connected"),
                     }
                 }
-                Report::Param(p @ ParamReport::Differs { .. }) | Report::Param(p @ ParamReport::NoAnswer { .. }) => {
+                Report::Param(p @ ParamReport::Differs { .. })
+                | Report::Param(p @ ParamReport::NoAnswer { .. }) => {
                     tracing::warn!("{p}")
                 }
                 Report::Param(p) => tracing::info!("{p}"),

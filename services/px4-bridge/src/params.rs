@@ -20,8 +20,16 @@ pub struct ParamSpec {
 /// PX4's parameters behind the paper's fail-safes.
 pub fn policy_params(p: &FailsafePolicy) -> Vec<ParamSpec> {
     vec![
-        ParamSpec { name: "GF_ACTION", want: ParamValue::Int(3), meaning: "return home on a geofence breach".into() },
-        ParamSpec { name: "NAV_DLL_ACT", want: ParamValue::Int(2), meaning: "return home on data-link loss".into() },
+        ParamSpec {
+            name: "GF_ACTION",
+            want: ParamValue::Int(3),
+            meaning: "return home on a geofence breach".into(),
+        },
+        ParamSpec {
+            name: "NAV_DLL_ACT",
+            want: ParamValue::Int(2),
+            meaning: "return home on data-link loss".into(),
+        },
         ParamSpec {
             name: "COM_DL_LOSS_T",
             want: ParamValue::Int(p.link_loss_rth_after_s.round() as i32),
@@ -47,17 +55,37 @@ pub fn policy_params(p: &FailsafePolicy) -> Vec<ParamSpec> {
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum ParamReport {
-    Matches { name: String, value: ParamValue },
-    Differs { name: String, have: ParamValue, want: ParamValue, meaning: String },
-    Set { name: String, value: ParamValue },
-    NoAnswer { name: String },
+    Matches {
+        name: String,
+        value: ParamValue,
+    },
+    Differs {
+        name: String,
+        have: ParamValue,
+        want: ParamValue,
+        meaning: String,
+    },
+    Set {
+        name: String,
+        value: ParamValue,
+    },
+    NoAnswer {
+        name: String,
+    },
 }
 
 impl std::fmt::Display for ParamReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            ParamReport::Matches { name, value } => write!(f, "PX4 {name} = {value} matches the mission policy"),
-            ParamReport::Differs { name, have, want, meaning } => write!(
+            ParamReport::Matches { name, value } => {
+                write!(f, "PX4 {name} = {value} matches the mission policy")
+            }
+            ParamReport::Differs {
+                name,
+                have,
+                want,
+                meaning,
+            } => write!(
                 f,
                 "PX4 {name} = {have} differs from the mission policy {want} ({meaning}); \
                  set px4_bridge.set_failsafe_params = true to write it"
@@ -98,7 +126,14 @@ fn same(a: ParamValue, b: ParamValue) -> bool {
 impl ParamCheck {
     pub fn new(specs: Vec<ParamSpec>, set: bool, target_system: u8, target_component: u8) -> Self {
         let status = specs.iter().map(|_| Status::Unread { attempts: 0 }).collect();
-        Self { specs, status, set, next_ns: 0, target_system, target_component }
+        Self {
+            specs,
+            status,
+            set,
+            next_ns: 0,
+            target_system,
+            target_component,
+        }
     }
 
     pub fn finished(&self) -> bool {
@@ -115,7 +150,9 @@ impl ParamCheck {
         for (spec, status) in self.specs.iter().zip(self.status.iter_mut()) {
             match status {
                 Status::Unread { attempts } | Status::Setting { attempts } if *attempts >= MAX_ATTEMPTS => {
-                    reports.push(ParamReport::NoAnswer { name: spec.name.into() });
+                    reports.push(ParamReport::NoAnswer {
+                        name: spec.name.into(),
+                    });
                     *status = Status::Done;
                 }
                 Status::Unread { attempts } => {
@@ -157,10 +194,20 @@ impl ParamCheck {
             (Status::Unread { .. }, false) if self.set => {
                 self.status[i] = Status::Setting { attempts: 0 };
                 self.next_ns = now_ns; // write at the next poll
-                return Some(ParamReport::Differs { name, have, want: spec.want, meaning: spec.meaning.clone() });
+                return Some(ParamReport::Differs {
+                    name,
+                    have,
+                    want: spec.want,
+                    meaning: spec.meaning.clone(),
+                });
             }
             (Status::Setting { .. }, false) => return None, // an old value still in flight
-            (_, false) => ParamReport::Differs { name, have, want: spec.want, meaning: spec.meaning.clone() },
+            (_, false) => ParamReport::Differs {
+                name,
+                have,
+                want: spec.want,
+                meaning: spec.meaning.clone(),
+            },
         };
         self.status[i] = Status::Done;
         Some(report)
@@ -174,7 +221,13 @@ mod tests {
 
     fn value(name: &str, v: ParamValue) -> PARAM_VALUE_DATA {
         let (param_value, param_type) = v.to_wire();
-        PARAM_VALUE_DATA { param_value, param_count: 6, param_index: 0, param_id: param_id(name), param_type }
+        PARAM_VALUE_DATA {
+            param_value,
+            param_count: 6,
+            param_index: 0,
+            param_id: param_id(name),
+            param_type,
+        }
     }
 
     #[test]
@@ -193,14 +246,26 @@ mod tests {
         let (msgs, _) = c.poll(0);
         assert_eq!(msgs.len(), 6);
         assert!(c.poll(1).0.is_empty(), "rate limited");
-        assert!(matches!(c.on_value(&value("GF_ACTION", ParamValue::Int(3)), 2), Some(ParamReport::Matches { .. })));
+        assert!(matches!(
+            c.on_value(&value("GF_ACTION", ParamValue::Int(3)), 2),
+            Some(ParamReport::Matches { .. })
+        ));
         let d = c.on_value(&value("NAV_DLL_ACT", ParamValue::Int(0)), 2).unwrap();
-        assert!(d.to_string().contains("NAV_DLL_ACT = 0 differs") && d.to_string().contains("2"), "{d}");
-        assert!(c.on_value(&value("NAV_DLL_ACT", ParamValue::Int(0)), 3).is_none(), "reported once");
+        assert!(
+            d.to_string().contains("NAV_DLL_ACT = 0 differs") && d.to_string().contains("2"),
+            "{d}"
+        );
+        assert!(
+            c.on_value(&value("NAV_DLL_ACT", ParamValue::Int(0)), 3).is_none(),
+            "reported once"
+        );
         let mut no_answer = 0;
         for k in 1..=6 {
             let (_, reports) = c.poll(k * RETRY_NS);
-            no_answer += reports.iter().filter(|r| matches!(r, ParamReport::NoAnswer { .. })).count();
+            no_answer += reports
+                .iter()
+                .filter(|r| matches!(r, ParamReport::NoAnswer { .. }))
+                .count();
         }
         assert_eq!(no_answer, 4);
         assert!(c.finished());
@@ -210,7 +275,9 @@ mod tests {
     fn writes_differing_values_when_asked_and_confirms_them() {
         let mut c = ParamCheck::new(policy_params(&FailsafePolicy::default()), true, 1, 1);
         c.poll(0);
-        let r = c.on_value(&value("BAT_LOW_THR", ParamValue::Float(0.15)), 5).unwrap();
+        let r = c
+            .on_value(&value("BAT_LOW_THR", ParamValue::Float(0.15)), 5)
+            .unwrap();
         assert!(matches!(r, ParamReport::Differs { .. }));
         let (msgs, _) = c.poll(5);
         let set = msgs.iter().find_map(|m| match m {
@@ -220,7 +287,15 @@ mod tests {
         let set = set.expect("a PARAM_SET for BAT_LOW_THR");
         assert_eq!(set.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
         assert_eq!(set.param_value, 0.20);
-        let r = c.on_value(&value("BAT_LOW_THR", ParamValue::Float(0.20)), 6).unwrap();
-        assert_eq!(r, ParamReport::Set { name: "BAT_LOW_THR".into(), value: ParamValue::Float(0.20) });
+        let r = c
+            .on_value(&value("BAT_LOW_THR", ParamValue::Float(0.20)), 6)
+            .unwrap();
+        assert_eq!(
+            r,
+            ParamReport::Set {
+                name: "BAT_LOW_THR".into(),
+                value: ParamValue::Float(0.20)
+            }
+        );
     }
 }

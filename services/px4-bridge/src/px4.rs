@@ -89,7 +89,9 @@ impl ParamValue {
 
     pub fn from_wire(value: f32, ty: MavParamType) -> Self {
         match ty {
-            MavParamType::MAV_PARAM_TYPE_REAL32 | MavParamType::MAV_PARAM_TYPE_REAL64 => ParamValue::Float(value),
+            MavParamType::MAV_PARAM_TYPE_REAL32 | MavParamType::MAV_PARAM_TYPE_REAL64 => {
+                ParamValue::Float(value)
+            }
             _ => ParamValue::Int(value.to_bits() as i32),
         }
     }

@@ -5,9 +5,7 @@
 //! what must be added to a home-NED point to get PX4's local NED (for setpoints).
 
 use crate::px4;
-use mavlink::dialects::common::{
-    GpsFixType, MavLandedState, MavMessage, MavModeFlag, MavType,
-};
+use mavlink::dialects::common::{GpsFixType, MavLandedState, MavMessage, MavModeFlag, MavType};
 use sar_interfaces::geo::LocalFrame;
 use sar_interfaces::messages::{
     FlightMode, GeoPoint, GpsFix, LandedState, LinkStatus, Ned, Quaternion, VehicleState,
@@ -60,7 +58,11 @@ impl TelemetryTracker {
 
     /// Converts a point in NED about home to PX4's local NED.
     pub fn to_px4_local(&self, p: &Ned) -> Ned {
-        Ned::new(p.north + self.home_local.north, p.east + self.home_local.east, p.down + self.home_local.down)
+        Ned::new(
+            p.north + self.home_local.north,
+            p.east + self.home_local.east,
+            p.down + self.home_local.down,
+        )
     }
 
     /// Applies one message from (system, component) received at monotonic `now_ns`.
@@ -84,7 +86,10 @@ impl TelemetryTracker {
                     return event;
                 }
                 s.armed = hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED);
-                s.flight_mode = if hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED) {
+                s.flight_mode = if hb
+                    .base_mode
+                    .contains(MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+                {
                     px4::decode_mode(hb.custom_mode)
                 } else {
                     FlightMode::Unknown
@@ -113,13 +118,23 @@ impl TelemetryTracker {
             }
             MavMessage::ATTITUDE_QUATERNION(a) => {
                 s.stamp_ns = s.stamp_ns.max(ms_to_ns(a.time_boot_ms));
-                s.attitude = Quaternion { w: a.q1 as f64, x: a.q2 as f64, y: a.q3 as f64, z: a.q4 as f64 };
+                s.attitude = Quaternion {
+                    w: a.q1 as f64,
+                    x: a.q2 as f64,
+                    y: a.q3 as f64,
+                    z: a.q4 as f64,
+                };
             }
             MavMessage::BATTERY_STATUS(b) => {
                 if b.battery_remaining >= 0 {
                     s.battery_percent = b.battery_remaining as f32;
                 }
-                let cells: u32 = b.voltages.iter().take_while(|&&v| v != u16::MAX).map(|&v| v as u32).sum();
+                let cells: u32 = b
+                    .voltages
+                    .iter()
+                    .take_while(|&&v| v != u16::MAX)
+                    .map(|&v| v as u32)
+                    .sum();
                 if cells > 0 {
                     s.battery_voltage = cells as f32 / 1000.0;
                 }
@@ -141,7 +156,11 @@ impl TelemetryTracker {
                     GpsFixType::GPS_FIX_TYPE_RTK_FIXED => GpsFix::RtkFixed,
                     _ => GpsFix::NoFix,
                 };
-                s.satellites = if g.satellites_visible == u8::MAX { 0 } else { g.satellites_visible };
+                s.satellites = if g.satellites_visible == u8::MAX {
+                    0
+                } else {
+                    g.satellites_visible
+                };
             }
             MavMessage::HOME_POSITION(h) => {
                 let home = GeoPoint {
@@ -185,7 +204,9 @@ impl TelemetryTracker {
 
     /// Milliseconds since the last frame (0 before the first).
     pub fn silence_ms(&self, now_ns: u64) -> u32 {
-        self.last_rx_ns.map(|t| (now_ns.saturating_sub(t) / 1_000_000).min(u32::MAX as u64) as u32).unwrap_or(0)
+        self.last_rx_ns
+            .map(|t| (now_ns.saturating_sub(t) / 1_000_000).min(u32::MAX as u64) as u32)
+            .unwrap_or(0)
     }
 }
 
@@ -230,10 +251,16 @@ mod tests {
         );
         let p = t.state.position_ned;
         // 1e-7 degrees is about 1 cm.
-        assert!(p.horizontal_distance(&target) < 0.02 && (p.down - target.down).abs() < 0.01, "{p:?}");
+        assert!(
+            p.horizontal_distance(&target) < 0.02 && (p.down - target.down).abs() < 0.01,
+            "{p:?}"
+        );
         assert_eq!(t.state.velocity_ned.north, 5.0);
         assert_eq!(t.state.stamp_ns, 12 * S);
-        assert_eq!(t.to_px4_local(&Ned::new(10.0, 10.0, -40.0)), Ned::new(11.0, 8.0, -39.5));
+        assert_eq!(
+            t.to_px4_local(&Ned::new(10.0, 10.0, -40.0)),
+            Ned::new(11.0, 8.0, -39.5)
+        );
     }
 
     #[test]
@@ -246,7 +273,8 @@ mod tests {
                 custom_mode: px4::custom_mode(6, 0),
                 mavtype: MavType::MAV_TYPE_QUADROTOR,
                 autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
+                base_mode: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+                    | MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED,
                 system_status: MavState::MAV_STATE_ACTIVE,
                 mavlink_version: 3,
             }),
@@ -255,7 +283,10 @@ mod tests {
         assert!(t.state.armed);
         assert_eq!(t.state.flight_mode, FlightMode::Offboard);
         // Another component (a camera) of the same system does not speak for the autopilot.
-        assert_eq!(t.apply(1, 100, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()), 0), None);
+        assert_eq!(
+            t.apply(1, 100, &MavMessage::HEARTBEAT(HEARTBEAT_DATA::default()), 0),
+            None
+        );
         assert!(t.state.armed);
     }
 

@@ -19,8 +19,12 @@ use std::collections::BTreeMap;
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Phase {
     Idle,
-    Takeoff { down: f64 },
-    Hold { at: Ned },
+    Takeoff {
+        down: f64,
+    },
+    Hold {
+        at: Ned,
+    },
     Offboard,
     /// RTL: climb to the return altitude, fly home, then land.
     RtlClimb,
@@ -47,7 +51,10 @@ struct Every {
 
 impl Every {
     fn hz(rate: f64) -> Self {
-        Self { period: 1.0 / rate, next: 0.0 }
+        Self {
+            period: 1.0 / rate,
+            next: 0.0,
+        }
     }
     fn due(&mut self, t: f64) -> bool {
         if t + 1e-9 >= self.next {
@@ -132,8 +139,14 @@ fn ack(command: MavCmd, result: MavResult) -> MavMessage {
 impl Autopilot {
     pub fn new(scenario: &Scenario) -> Self {
         let mut params = default_params();
-        params.insert("RTL_RETURN_ALT", ParamValue::Float(scenario.flight.rtl_altitude_m as f32));
-        params.insert("MPC_XY_CRUISE", ParamValue::Float(scenario.flight.speed_m_s as f32));
+        params.insert(
+            "RTL_RETURN_ALT",
+            ParamValue::Float(scenario.flight.rtl_altitude_m as f32),
+        );
+        params.insert(
+            "MPC_XY_CRUISE",
+            ParamValue::Float(scenario.flight.speed_m_s as f32),
+        );
         Self {
             t: 0.0,
             frame: scenario.frame(),
@@ -164,7 +177,8 @@ impl Autopilot {
 
     fn set_phase(&mut self, phase: Phase, why: &str) {
         if mode_of(phase) != mode_of(self.phase) {
-            self.events.push(format!("mode {:?} -> {:?} ({why})", self.mode(), mode_of(phase)));
+            self.events
+                .push(format!("mode {:?} -> {:?} ({why})", self.mode(), mode_of(phase)));
         }
         self.phase = phase;
     }
@@ -186,7 +200,10 @@ impl Autopilot {
     pub fn handle(&mut self, msg: &MavMessage) -> Vec<MavMessage> {
         match msg {
             MavMessage::HEARTBEAT(hb) => {
-                if matches!(hb.mavtype, MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER) {
+                if matches!(
+                    hb.mavtype,
+                    MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
+                ) {
                     self.last_peer_heartbeat = Some(self.t);
                 }
                 vec![]
@@ -196,9 +213,13 @@ impl Autopilot {
                 let ignore_pos = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE
                     | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE
                     | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Z_IGNORE;
-                if !sp.type_mask.intersects(ignore_pos) && sp.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED {
-                    let yaw = (!sp.type_mask.contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE))
-                        .then_some(sp.yaw as f64);
+                if !sp.type_mask.intersects(ignore_pos)
+                    && sp.coordinate_frame == MavFrame::MAV_FRAME_LOCAL_NED
+                {
+                    let yaw = (!sp
+                        .type_mask
+                        .contains(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE))
+                    .then_some(sp.yaw as f64);
                     self.setpoint = Some((self.t, Ned::new(sp.x as f64, sp.y as f64, sp.z as f64), yaw));
                 }
                 vec![]
@@ -206,11 +227,16 @@ impl Autopilot {
             MavMessage::PARAM_REQUEST_READ(r) => {
                 let name = param_name(&r.param_id);
                 let found = if r.param_index >= 0 {
-                    self.params.iter().nth(r.param_index as usize).map(|(k, v)| (*k, *v))
+                    self.params
+                        .iter()
+                        .nth(r.param_index as usize)
+                        .map(|(k, v)| (*k, *v))
                 } else {
                     self.params.get_key_value(name.as_str()).map(|(k, v)| (*k, *v))
                 };
-                found.map(|(k, v)| vec![self.param_value(k, v)]).unwrap_or_default()
+                found
+                    .map(|(k, v)| vec![self.param_value(k, v)])
+                    .unwrap_or_default()
             }
             MavMessage::PARAM_REQUEST_LIST(_) => {
                 self.params.iter().map(|(k, v)| self.param_value(k, *v)).collect()
@@ -221,8 +247,12 @@ impl Autopilot {
                     return vec![];
                 };
                 let value = match current {
-                    ParamValue::Int(_) => ParamValue::Int(ParamValue::from_wire(s.param_value, s.param_type).as_f64() as i32),
-                    ParamValue::Float(_) => ParamValue::Float(ParamValue::from_wire(s.param_value, s.param_type).as_f64() as f32),
+                    ParamValue::Int(_) => {
+                        ParamValue::Int(ParamValue::from_wire(s.param_value, s.param_type).as_f64() as i32)
+                    }
+                    ParamValue::Float(_) => {
+                        ParamValue::Float(ParamValue::from_wire(s.param_value, s.param_type).as_f64() as f32)
+                    }
                 };
                 self.params.insert(key, value);
                 self.events.push(format!("param {key} set to {value}"));
@@ -280,7 +310,11 @@ impl Autopilot {
                     return refuse(self, "takeoff while disarmed");
                 }
                 let amsl = c.param7 as f64;
-                let above_home = if amsl.is_finite() { amsl - self.home.alt_m } else { self.param_f("MIS_TAKEOFF_ALT") };
+                let above_home = if amsl.is_finite() {
+                    amsl - self.home.alt_m
+                } else {
+                    self.param_f("MIS_TAKEOFF_ALT")
+                };
                 if above_home < 1.0 {
                     return refuse(self, "takeoff altitude below 1 m");
                 }
@@ -351,7 +385,9 @@ impl Autopilot {
         if dll_act != 0
             && self.in_air()
             && !matches!(self.phase, Phase::RtlClimb | Phase::RtlReturn | Phase::Land)
-            && self.last_peer_heartbeat.is_some_and(|t| self.t - t > self.param_f("COM_DL_LOSS_T"))
+            && self
+                .last_peer_heartbeat
+                .is_some_and(|t| self.t - t > self.param_f("COM_DL_LOSS_T"))
         {
             match dll_act {
                 1 => self.hold_here("data link lost"),
@@ -388,19 +424,24 @@ impl Autopilot {
     fn advance_phase(&mut self) {
         let p = self.body.position;
         match self.phase {
-            Phase::Takeoff { down } if (p.down - down).abs() < 0.3 => {
-                self.set_phase(Phase::Hold { at: Ned::new(p.north, p.east, down) }, "takeoff complete")
-            }
-            Phase::RtlClimb if p.down <= self.rtl_down + 0.5 => {
-                self.phase = Phase::RtlReturn
-            }
+            Phase::Takeoff { down } if (p.down - down).abs() < 0.3 => self.set_phase(
+                Phase::Hold {
+                    at: Ned::new(p.north, p.east, down),
+                },
+                "takeoff complete",
+            ),
+            Phase::RtlClimb if p.down <= self.rtl_down + 0.5 => self.phase = Phase::RtlReturn,
             Phase::RtlReturn if p.north.hypot(p.east) < 0.5 => self.phase = Phase::Land,
             _ => {}
         }
         if self.armed && self.body.on_ground() && !matches!(self.phase, Phase::Takeoff { .. }) {
             let since = *self.landed_since.get_or_insert(self.t);
             // PX4 COM_DISARM_LAND: 2 s on the ground after landing; 10 s after arming.
-            let limit = if matches!(self.phase, Phase::Land) { 2.0 } else { 10.0 };
+            let limit = if matches!(self.phase, Phase::Land) {
+                2.0
+            } else {
+                10.0
+            };
             if self.t - since > limit {
                 self.disarm("landed");
             }
@@ -410,7 +451,8 @@ impl Autopilot {
     }
 
     fn base_mode(&self) -> MavModeFlag {
-        let mut m = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        let mut m =
+            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
         if self.armed {
             m |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
         }
@@ -502,7 +544,11 @@ impl Autopilot {
                 epv: if self.gps_ok { 120 } else { u16::MAX },
                 vel: (b.velocity.north.hypot(b.velocity.east) * 100.0) as u16,
                 cog: u16::MAX,
-                fix_type: if self.gps_ok { GpsFixType::GPS_FIX_TYPE_3D_FIX } else { GpsFixType::GPS_FIX_TYPE_NO_FIX },
+                fix_type: if self.gps_ok {
+                    GpsFixType::GPS_FIX_TYPE_3D_FIX
+                } else {
+                    GpsFixType::GPS_FIX_TYPE_NO_FIX
+                },
                 satellites_visible: if self.gps_ok { 14 } else { 0 },
             }));
         }
@@ -587,14 +633,16 @@ mod tests {
 
     fn setpoint(ap: &mut Autopilot, p: Ned) {
         let mask = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE;
-        ap.handle(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
-            x: p.north as f32,
-            y: p.east as f32,
-            z: p.down as f32,
-            type_mask: mask,
-            coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
-            ..Default::default()
-        }));
+        ap.handle(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+            SET_POSITION_TARGET_LOCAL_NED_DATA {
+                x: p.north as f32,
+                y: p.east as f32,
+                z: p.down as f32,
+                type_mask: mask,
+                coordinate_frame: MavFrame::MAV_FRAME_LOCAL_NED,
+                ..Default::default()
+            },
+        ));
     }
 
     #[test]
@@ -602,18 +650,41 @@ mod tests {
         let mut ap = Autopilot::new(&Scenario::paper_default());
         let nan = f32::NAN;
         assert_eq!(
-            result(&ap.handle(&long(MavCmd::MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, 528.0]))),
+            result(&ap.handle(&long(
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                [nan, 0.0, 0.0, nan, nan, nan, 528.0]
+            ))),
             MavResult::MAV_RESULT_DENIED,
             "takeoff refused while disarmed"
         );
-        assert_eq!(result(&ap.handle(&long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.]))), MavResult::MAV_RESULT_ACCEPTED);
-        assert_eq!(result(&ap.handle(&long(MavCmd::MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, 528.0]))), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(
+            result(&ap.handle(&long(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0., 0., 0., 0., 0., 0.]
+            ))),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
+        assert_eq!(
+            result(&ap.handle(&long(
+                MavCmd::MAV_CMD_NAV_TAKEOFF,
+                [nan, 0.0, 0.0, nan, nan, nan, 528.0]
+            ))),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
         run(&mut ap, 20.0);
         assert_eq!(ap.mode(), FlightMode::Hold);
-        assert!((ap.body.position.down + 40.0).abs() < 0.5, "{:?}", ap.body.position);
+        assert!(
+            (ap.body.position.down + 40.0).abs() < 0.5,
+            "{:?}",
+            ap.body.position
+        );
 
         let offboard = long(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 6.0, 0.0, 0., 0., 0., 0.]);
-        assert_eq!(result(&ap.handle(&offboard)), MavResult::MAV_RESULT_DENIED, "no setpoint stream yet");
+        assert_eq!(
+            result(&ap.handle(&offboard)),
+            MavResult::MAV_RESULT_DENIED,
+            "no setpoint stream yet"
+        );
         let target = Ned::new(50.0, 30.0, -40.0);
         setpoint(&mut ap, target);
         assert_eq!(result(&ap.handle(&offboard)), MavResult::MAV_RESULT_ACCEPTED);
@@ -622,12 +693,19 @@ mod tests {
             run(&mut ap, 0.1);
         }
         assert_eq!(ap.mode(), FlightMode::Offboard);
-        assert!(ap.body.position.horizontal_distance(&target) < 0.5, "{:?}", ap.body.position);
+        assert!(
+            ap.body.position.horizontal_distance(&target) < 0.5,
+            "{:?}",
+            ap.body.position
+        );
         // Setpoints stop: PX4 falls back to Hold after COM_OF_LOSS_T.
         run(&mut ap, 1.5);
         assert_eq!(ap.mode(), FlightMode::Hold);
 
-        assert_eq!(result(&ap.handle(&long(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]))), MavResult::MAV_RESULT_ACCEPTED);
+        assert_eq!(
+            result(&ap.handle(&long(MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]))),
+            MavResult::MAV_RESULT_ACCEPTED
+        );
         run(&mut ap, 60.0);
         assert!(!ap.armed, "disarmed after landing at home");
         assert!(ap.body.position.horizontal_distance(&Ned::default()) < 1.0);
@@ -638,7 +716,13 @@ mod tests {
     fn arming_checks_and_params() {
         let mut ap = Autopilot::new(&Scenario::paper_default());
         ap.gps_ok = false;
-        assert_eq!(result(&ap.handle(&long(MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [1.0, 0., 0., 0., 0., 0., 0.]))), MavResult::MAV_RESULT_DENIED);
+        assert_eq!(
+            result(&ap.handle(&long(
+                MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                [1.0, 0., 0., 0., 0., 0., 0.]
+            ))),
+            MavResult::MAV_RESULT_DENIED
+        );
         let read = ap.handle(&MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
             param_index: -1,
             target_system: 1,
@@ -647,7 +731,10 @@ mod tests {
         }));
         match &read[..] {
             [MavMessage::PARAM_VALUE(v)] => {
-                assert_eq!(ParamValue::from_wire(v.param_value, v.param_type), ParamValue::Int(10))
+                assert_eq!(
+                    ParamValue::from_wire(v.param_value, v.param_type),
+                    ParamValue::Int(10)
+                )
             }
             other => panic!("{other:?}"),
         }
@@ -660,7 +747,11 @@ mod tests {
         }));
         assert_eq!(set.len(), 1);
         assert_eq!(ap.param_f("NAV_DLL_ACT"), 2.0);
-        assert_eq!(ap.handle(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA::default())).len(), 9);
+        assert_eq!(
+            ap.handle(&MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA::default()))
+                .len(),
+            9
+        );
     }
 
     #[test]

@@ -24,7 +24,12 @@ pub struct Limits {
 
 impl Limits {
     pub fn new(speed_xy: f64) -> Self {
-        Self { speed_xy, climb: 3.0, descend: 1.5, accel_max: 3.0 }
+        Self {
+            speed_xy,
+            climb: 3.0,
+            descend: 1.5,
+            accel_max: 3.0,
+        }
     }
 }
 
@@ -39,7 +44,12 @@ pub struct Body {
 
 impl Default for Body {
     fn default() -> Self {
-        Self { position: Ned::default(), velocity: Ned::default(), yaw_rad: 0.0, accel: [0.0; 3] }
+        Self {
+            position: Ned::default(),
+            velocity: Ned::default(),
+            yaw_rad: 0.0,
+            accel: [0.0; 3],
+        }
     }
 }
 
@@ -64,7 +74,11 @@ impl Body {
                 let (dn, de) = (t.north - p.north, t.east - p.east);
                 let dxy = dn.hypot(de);
                 let sxy = approach_speed(dxy, lim.speed_xy, lim.accel_max);
-                let (vn, ve) = if dxy > 1e-6 { (dn / dxy * sxy, de / dxy * sxy) } else { (0.0, 0.0) };
+                let (vn, ve) = if dxy > 1e-6 {
+                    (dn / dxy * sxy, de / dxy * sxy)
+                } else {
+                    (0.0, 0.0)
+                };
                 let dz = t.down - p.down;
                 let vz_limit = if dz < 0.0 { lim.climb } else { lim.descend };
                 let vz = dz.signum() * approach_speed(dz.abs(), vz_limit, lim.accel_max);
@@ -72,7 +86,11 @@ impl Body {
             }
             None => [0.0; 3],
         };
-        let mut a = [(desired[0] - v.north) / dt, (desired[1] - v.east) / dt, (desired[2] - v.down) / dt];
+        let mut a = [
+            (desired[0] - v.north) / dt,
+            (desired[1] - v.east) / dt,
+            (desired[2] - v.down) / dt,
+        ];
         let ah = a[0].hypot(a[1]);
         if ah > lim.accel_max {
             a[0] *= lim.accel_max / ah;
@@ -137,11 +155,15 @@ pub struct Battery {
 
 impl Battery {
     pub fn new(model: &BatteryModel) -> Self {
-        Self { percent: model.initial_percent, model: model.clone() }
+        Self {
+            percent: model.initial_percent,
+            model: model.clone(),
+        }
     }
 
     pub fn drain(&mut self, dt: f64, horizontal_speed: f64) {
-        let per_min = self.model.hover_drain_pct_per_min + self.model.speed_drain_pct_per_min_per_m_s * horizontal_speed;
+        let per_min = self.model.hover_drain_pct_per_min
+            + self.model.speed_drain_pct_per_min_per_m_s * horizontal_speed;
         self.percent = (self.percent - per_min * dt / 60.0).max(0.0);
     }
 
@@ -184,7 +206,10 @@ mod tests {
     #[test]
     fn reaches_a_target_within_limits_and_stops_on_it() {
         let lim = Limits::new(5.0);
-        let mut b = Body { position: Ned::new(0.0, 0.0, -40.0), ..Default::default() };
+        let mut b = Body {
+            position: Ned::new(0.0, 0.0, -40.0),
+            ..Default::default()
+        };
         let target = Ned::new(100.0, 50.0, -40.0);
         // 112 m at 5 m/s is 22.4 s; allow the acceleration and braking.
         let (max_speed, max_accel) = fly(&mut b, target, 30.0, &lim);

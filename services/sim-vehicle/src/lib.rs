@@ -18,15 +18,22 @@ pub mod faults {
 
     impl FaultClock {
         pub fn new(faults: &[Fault]) -> Self {
-            Self { faults: faults.to_vec(), fired: vec![false; faults.len()] }
+            Self {
+                faults: faults.to_vec(),
+                fired: vec![false; faults.len()],
+            }
         }
 
         pub fn link_down(&self, t: f64) -> bool {
-            self.faults.iter().any(|f| matches!(f, Fault::LinkLoss { .. }) && f.active(t))
+            self.faults
+                .iter()
+                .any(|f| matches!(f, Fault::LinkLoss { .. }) && f.active(t))
         }
 
         pub fn gps_lost(&self, t: f64) -> bool {
-            self.faults.iter().any(|f| matches!(f, Fault::GpsLoss { .. }) && f.active(t))
+            self.faults
+                .iter()
+                .any(|f| matches!(f, Fault::GpsLoss { .. }) && f.active(t))
         }
 
         /// Battery drops that became due by `t`, each returned once.
@@ -52,8 +59,14 @@ pub mod faults {
         #[test]
         fn windows_and_one_shots() {
             let mut c = FaultClock::new(&[
-                Fault::LinkLoss { start_s: 2.0, end_s: 4.0 },
-                Fault::BatteryDrain { at_s: 3.0, percent: 30.0 },
+                Fault::LinkLoss {
+                    start_s: 2.0,
+                    end_s: 4.0,
+                },
+                Fault::BatteryDrain {
+                    at_s: 3.0,
+                    percent: 30.0,
+                },
             ]);
             assert!(!c.link_down(1.9) && c.link_down(2.0) && c.link_down(3.9) && !c.link_down(4.0));
             assert!(c.battery_drops(2.9).is_empty());

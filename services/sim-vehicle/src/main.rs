@@ -13,7 +13,10 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 #[derive(Parser)]
-#[command(name = "sar-sim-vehicle", about = "A PX4-like simulated multicopter behind MAVLink/UDP")]
+#[command(
+    name = "sar-sim-vehicle",
+    about = "A PX4-like simulated multicopter behind MAVLink/UDP"
+)]
 struct Args {
     /// Scenario file (default: the paper's 600 m x 400 m box).
     #[arg(long)]
@@ -48,13 +51,18 @@ const MAX_STEP: f64 = 0.005;
 const TICK: Duration = Duration::from_millis(4);
 
 fn run(args: Args) -> anyhow::Result<()> {
-    anyhow::ensure!(args.time_scale > 0.0 && args.time_scale <= 100.0, "--time-scale must be in (0, 100]");
+    anyhow::ensure!(
+        args.time_scale > 0.0 && args.time_scale <= 100.0,
+        "--time-scale must be in (0, 100]"
+    );
     let scenario = match &args.scenario {
         Some(p) => Scenario::load(p).map_err(anyhow::Error::msg)?,
         None => Scenario::paper_default(),
     };
-    let address: LinkAddress =
-        format!("udp:{}->{}", args.bind, args.peer).parse().map_err(anyhow::Error::msg).context("--bind/--peer")?;
+    let address: LinkAddress = format!("udp:{}->{}", args.bind, args.peer)
+        .parse()
+        .map_err(anyhow::Error::msg)
+        .context("--bind/--peer")?;
     let mut link = Link::open(&address).with_context(|| format!("opening {address}"))?;
     let mut decoder = Decoder::datagram();
     let mut encoder = Encoder::new(args.system_id, 1);
@@ -84,7 +92,11 @@ fn run(args: Args) -> anyhow::Result<()> {
             ap.gps_ok = !faults.gps_lost(ap.t);
             let down = faults.link_down(ap.t);
             if down != link_was_down {
-                tracing::warn!(t = ap.t, "fault: MAVLink link {}", if down { "down" } else { "back up" });
+                tracing::warn!(
+                    t = ap.t,
+                    "fault: MAVLink link {}",
+                    if down { "down" } else { "back up" }
+                );
                 link_was_down = down;
             }
             for msg in ap.telemetry() {

@@ -1,0 +1,171 @@
+#!/usr/bin/env python3
+"""Independent MAVLink peer for the system tests, written against pymavlink only.
+
+Modes:
+  decode-sim PORT SECONDS   listen where PX4 SITL's companion listens, decode the simulated
+                            vehicle's stream, check it looks like PX4, read a parameter and
+                            arm it; print a JSON summary; exit 1 on any failed check.
+  vehicle PORT SECONDS      play a scripted PX4 vehicle toward a bridge listening on PORT:
+                            telemetry, a refused ARM, garbage bytes on the socket, parameter
+                            answers; print what the bridge sent as JSON.
+"""
+import json
+import math
+import os
+import socket
+import sys
+import time
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+m2 = mavutil.mavlink
+
+PX4_AUTO, PX4_LOITER, PX4_OFFBOARD = 4, 3, 6
+
+
+def fail(summary, why):
+    summary["failures"].append(why)
+
+
+def decode_sim(port, seconds):
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    summary = {"failures": []}
+    hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+    if hb is None:
+        fail(summary, "no HEARTBEAT within 10 s")
+        print(json.dumps(summary))
+        return 1
+    summary["heartbeat"] = {
+        "type": hb.type,
+        "autopilot": hb.autopilot,
+        "base_mode": hb.base_mode,
+        "custom_main_mode": (hb.custom_mode >> 16) & 0xFF,
+        "custom_sub_mode": (hb.custom_mode >> 24) & 0xFF,
+        "mode_string": conn.flightmode,
+        "system_id": hb.get_srcSystem(),
+    }
+    if hb.type != m2.MAV_TYPE_QUADROTOR:
+        fail(summary, f"heartbeat type {hb.type}, want MAV_TYPE_QUADROTOR")
+    if hb.autopilot != m2.MAV_AUTOPILOT_PX4:
+        fail(summary, f"autopilot {hb.autopilot}, want MAV_AUTOPILOT_PX4")
+    if not hb.base_mode & m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        fail(summary, "custom mode flag not set")
+    if (summary["heartbeat"]["custom_main_mode"], summary["heartbeat"]["custom_sub_mode"]) != (PX4_AUTO, PX4_LOITER):
+        fail(summary, f"initial mode {summary['heartbeat']}, want AUTO.LOITER (Hold)")
+    # pymavlink's own PX4 mode table must name it too.
+    if conn.flightmode not in ("LOITER", "AUTO_LOITER", "HOLD"):
+        fail(summary, f"pymavlink reads the mode as {conn.flightmode}")
+
+    # Rates over a window of the stream.
+    start = time.time()
+    counts = {}
+    while time.time() - start < seconds:
+        msg = conn.recv_match(blocking=True, timeout=1)
+        if msg is None:
+            continue
+        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+    elapsed = time.time() - start
+    rates = {k: v / elapsed for k, v in counts.items()}
+    summary["rates_hz"] = rates
+    for name, lo, hi in [
+        ("HEARTBEAT", 0.5, 2.0),
+        ("ATTITUDE_QUATERNION", 30, 70),
+        ("GLOBAL_POSITION_INT", 20, 40),
+        ("LOCAL_POSITION_NED", 20, 40),
+        ("GPS_RAW_INT", 3, 8),
+        ("SYS_STATUS", 1, 4),
+        ("BATTERY_STATUS", 0.5, 2.0),
+        ("EXTENDED_SYS_STATE", 1, 4),
+        ("HOME_POSITION", 0.2, 1.0),
+    ]:
+        r = rates.get(name, 0.0)
+        if not lo <= r <= hi:
+            fail(summary, f"{name} at {r:.1f} Hz, want {lo}..{hi}")
+
+    # A parameter, PX4-style bytewise integer.
+    conn.mav.param_request_read_send(1, 1, b"COM_DL_LOSS_T", -1)
+    pv = conn.recv_match(type="PARAM_VALUE", blocking=True, timeout=3)
+    if pv is None:
+        fail(summary, "no PARAM_VALUE for COM_DL_LOSS_T")
+    else:
+        as_int = int.from_bytes(bytearray(__import__("struct").pack("<f", pv.param_value)), "little", signed=True)
+        summary["COM_DL_LOSS_T"] = as_int
+        if pv.param_type != m2.MAV_PARAM_TYPE_INT32 or as_int != 10:
+            fail(summary, f"COM_DL_LOSS_T read as {pv.param_value} type {pv.param_type}")
+
+    # Arm through pymavlink and check the acknowledgement and the heartbeat's armed flag.
+    conn.mav.command_long_send(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+    ack = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=3)
+    if ack is None or ack.command != m2.MAV_CMD_COMPONENT_ARM_DISARM or ack.result != m2.MAV_RESULT_ACCEPTED:
+        fail(summary, f"arm ack {ack}")
+    armed = False
+    deadline = time.time() + 3
+    while time.time() < deadline and not armed:
+        hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+        armed = bool(hb and hb.base_mode & m2.MAV_MODE_FLAG_SAFETY_ARMED)
+    if not armed:
+        fail(summary, "heartbeat never reported armed")
+    print(json.dumps(summary))
+    return 1 if summary["failures"] else 0
+
+
+def vehicle(port, seconds):
+    """A scripted PX4 quadrotor talking to a bridge at 127.0.0.1:PORT."""
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    raw = conn.port  # the UDP socket, for sending garbage
+    home = (47.397742, 8.545594, 488.0)
+    # 100 m north, 50 m east of home at 30 m: approximately, from the local radii.
+    lat = home[0] + 100.0 / 111_200.0
+    lon = home[1] + 50.0 / (111_200.0 * math.cos(math.radians(home[0])))
+    seen = {"bridge_heartbeats": 0, "commands": [], "param_requests": [], "setpoints": 0, "garbage_sent": 0}
+    params = {"GF_ACTION": (3, m2.MAV_PARAM_TYPE_INT32), "NAV_DLL_ACT": (0, m2.MAV_PARAM_TYPE_INT32)}
+    start = time.time()
+    next_fast = next_slow = 0.0
+    custom = (PX4_LOITER << 24) | (PX4_AUTO << 16)
+    while time.time() - start < seconds:
+        now = time.time()
+        if now >= next_slow:
+            next_slow = now + 0.5
+            conn.mav.heartbeat_send(m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_PX4,
+                                    m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom, m2.MAV_STATE_STANDBY)
+            conn.mav.home_position_send(int(home[0] * 1e7), int(home[1] * 1e7), int(home[2] * 1000),
+                                        0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            conn.mav.sys_status_send(0, 0, 0, 500, 15800, 100, 76, 0, 0, 0, 0, 0, 0)
+            # Garbage between valid frames: a broken frame and noise.
+            raw.sendto(b"\xfd\x09\x00\x00\x00\x01\x01" + os.urandom(20), ("127.0.0.1", port))
+            raw.sendto(b"this is not mavlink at all", ("127.0.0.1", port))
+            seen["garbage_sent"] += 2
+        if now >= next_fast:
+            next_fast = now + 0.05
+            t_ms = int((now - start) * 1000)
+            conn.mav.global_position_int_send(t_ms, int(lat * 1e7), int(lon * 1e7), int((home[2] + 30) * 1000),
+                                              30000, 0, 0, 0, 0)
+            conn.mav.attitude_quaternion_send(t_ms, 1, 0, 0, 0, 0, 0, 0)
+        msg = conn.recv_match(blocking=True, timeout=0.01)
+        if msg is None:
+            continue
+        t = msg.get_type()
+        if t == "HEARTBEAT" and msg.type == m2.MAV_TYPE_ONBOARD_CONTROLLER:
+            seen["bridge_heartbeats"] += 1
+        elif t == "COMMAND_LONG":
+            seen["commands"].append({"command": msg.command, "param1": msg.param1, "confirmation": msg.confirmation})
+            # This vehicle refuses to arm (an arming check failed) and accepts everything else.
+            result = m2.MAV_RESULT_DENIED if msg.command == m2.MAV_CMD_COMPONENT_ARM_DISARM else m2.MAV_RESULT_ACCEPTED
+            conn.mav.command_ack_send(msg.command, result)
+        elif t == "PARAM_REQUEST_READ":
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
+            seen["param_requests"].append(name)
+            if name in params:
+                value, ptype = params[name]
+                as_float = __import__("struct").unpack("<f", int(value).to_bytes(4, "little", signed=True))[0]
+                conn.mav.param_value_send(name.encode(), as_float, ptype, len(params), 0)
+        elif t == "SET_POSITION_TARGET_LOCAL_NED":
+            seen["setpoints"] += 1
+    print(json.dumps(seen))
+    return 0
+
+
+if __name__ == "__main__":
+    mode, port, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
+    sys.exit({"decode-sim": decode_sim, "vehicle": vehicle}[mode](port, seconds))

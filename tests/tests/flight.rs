@@ -1,0 +1,319 @@
+//! The PX4 bridge and the simulated vehicle as separate processes on real UDP: a whole
+//! flight driven through the bus, a link drop, and pymavlink as an independent peer.
+
+use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
+use sar_interfaces::messages::*;
+use sar_system_tests::*;
+use std::time::{Duration, Instant};
+
+struct Flight {
+    sim: Proc,
+    bridge: Proc,
+    bus: Bus,
+    commands: Publisher<VehicleCommand>,
+    setpoints: Publisher<Setpoint>,
+    state: Subscriber<VehicleState>,
+    results: Subscriber<CommandResult>,
+    seq: u64,
+}
+
+impl Flight {
+    fn start(ns: &str, scenario: Option<&std::path::Path>, time_scale: f64) -> Flight {
+        let port = free_udp_port();
+        let dir = scratch(ns);
+        let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
+        let bus = Bus::in_namespace("flight-test", ns).unwrap();
+        let state = bus.subscriber::<VehicleState>().unwrap();
+        let results = bus.subscriber::<CommandResult>().unwrap();
+        let mut bridge = command("sar-px4-bridge", ns);
+        bridge.arg("--config").arg(&config);
+        let bridge = Proc::spawn(bridge);
+        let mut sim = command("sar-sim-vehicle", ns);
+        sim.args(["--bind", "127.0.0.1:0", "--peer", &format!("127.0.0.1:{port}")])
+            .args(["--time-scale", &time_scale.to_string()]);
+        if let Some(s) = scenario {
+            sim.arg("--scenario").arg(s);
+        }
+        let sim = Proc::spawn(sim);
+        Flight {
+            commands: bus.publisher::<VehicleCommand>().unwrap(),
+            setpoints: bus.publisher::<Setpoint>().unwrap(),
+            bus,
+            state,
+            results,
+            bridge,
+            sim,
+            seq: 0,
+        }
+    }
+
+    fn command(&mut self, kind: CommandKind, altitude_m: f32) -> CommandResult {
+        self.seq += 1;
+        let seq = self.seq;
+        self.commands
+            .publish_copy(&VehicleCommand {
+                stamp_ns: 0,
+                sequence: seq,
+                kind,
+                source: CommandSource::Operator,
+                altitude_m,
+            })
+            .unwrap();
+        wait_for(&self.results, Duration::from_secs(10), |r| r.sequence == seq)
+            .unwrap_or_else(|| panic!("no result for {kind:?}"))
+    }
+
+    fn wait_state(
+        &self,
+        what: &str,
+        timeout: Duration,
+        pred: impl FnMut(&VehicleState) -> bool,
+    ) -> VehicleState {
+        wait_for(&self.state, timeout, pred).unwrap_or_else(|| panic!("vehicle never {what}"))
+    }
+}
+
+#[test]
+fn arm_takeoff_offboard_to_three_setpoints_hold_rtl_and_land() {
+    let ns = namespace();
+    let mut f = Flight::start(&ns, None, 4.0);
+    let ready = f.wait_state("connected with home", Duration::from_secs(10), |s| {
+        s.link == LinkStatus::Connected && s.home_valid && s.gps_fix == GpsFix::Fix3d
+    });
+    assert_eq!(ready.flight_mode, FlightMode::Hold);
+    assert!(!ready.armed);
+
+    assert_eq!(f.command(CommandKind::Arm, 0.0).outcome, CommandOutcome::Accepted);
+    f.wait_state("armed", Duration::from_secs(5), |s| s.armed);
+    assert_eq!(
+        f.command(CommandKind::Takeoff, 20.0).outcome,
+        CommandOutcome::Accepted
+    );
+    // EXTENDED_SYS_STATE comes at 2 Hz, so the landed state may trail the mode a little.
+    f.wait_state("at 20 m, in hold, in the air", Duration::from_secs(20), |s| {
+        (s.position_ned.down + 20.0).abs() < 0.5
+            && s.flight_mode == FlightMode::Hold
+            && s.landed_state == LandedState::InAir
+    });
+
+    let targets = [
+        Ned::new(40.0, 0.0, -20.0),
+        Ned::new(40.0, 40.0, -25.0),
+        Ned::new(0.0, 40.0, -20.0),
+    ];
+    f.setpoints
+        .publish_copy(&Setpoint {
+            position: targets[0],
+            purpose: SetpointPurpose::Sweep,
+            ..Default::default()
+        })
+        .unwrap();
+    let r = f.command(CommandKind::StartOffboard, 0.0);
+    assert_eq!(r.outcome, CommandOutcome::Accepted, "{r:?}");
+    for (i, t) in targets.iter().enumerate() {
+        f.setpoints
+            .publish_copy(&Setpoint {
+                position: *t,
+                purpose: SetpointPurpose::Sweep,
+                ..Default::default()
+            })
+            .unwrap();
+        let s = f.wait_state(&format!("at setpoint {i}"), Duration::from_secs(30), |s| {
+            s.position_ned.horizontal_distance(t) < 1.0 && (s.position_ned.down - t.down).abs() < 1.0
+        });
+        assert_eq!(s.flight_mode, FlightMode::Offboard);
+        // The geodetic position agrees with NED about home (through ECEF, both ways).
+        let back = sar_interfaces::geo::LocalFrame::new(s.home).to_ned(&s.position_geo);
+        assert!(back.horizontal_distance(&s.position_ned) < 0.05);
+    }
+
+    assert_eq!(
+        f.command(CommandKind::Hold, 0.0).outcome,
+        CommandOutcome::Accepted
+    );
+    let held = f.wait_state("in hold", Duration::from_secs(5), |s| {
+        s.flight_mode == FlightMode::Hold
+    });
+    assert!(held.position_ned.horizontal_distance(&targets[2]) < 2.0);
+
+    assert_eq!(
+        f.command(CommandKind::ReturnToLaunch, 0.0).outcome,
+        CommandOutcome::Accepted
+    );
+    f.wait_state("returning", Duration::from_secs(5), |s| {
+        s.flight_mode == FlightMode::ReturnToLaunch
+    });
+    let landed = f.wait_state("landed and disarmed at home", Duration::from_secs(60), |s| {
+        !s.armed && s.landed_state == LandedState::OnGround
+    });
+    assert!(
+        landed.position_ned.horizontal_distance(&Ned::default()) < 1.0,
+        "{:?}",
+        landed.position_ned
+    );
+    assert!(landed.battery_percent < 100.0 && landed.battery_percent > 90.0);
+}
+
+#[test]
+fn a_link_drop_is_reported_within_a_second_and_a_half_and_so_is_recovery() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let scenario = dir.join("linkloss.toml");
+    let base = std::fs::read_to_string(repo_root().join("deploy/scenarios/paper.toml")).unwrap();
+    std::fs::write(
+        &scenario,
+        format!("{base}\n[[fault]]\nkind = \"link_loss\"\nstart_s = 3.0\nend_s = 6.0\n"),
+    )
+    .unwrap();
+    let f = Flight::start(&ns, Some(&scenario), 1.0);
+    let links = f.bus.subscriber::<LinkReport>().unwrap();
+    f.wait_state("connected", Duration::from_secs(10), |s| {
+        s.link == LinkStatus::Connected
+    });
+
+    let down = f
+        .sim
+        .wait_stderr(&["fault: MAVLink link down"], Duration::from_secs(10))
+        .expect("the fault happened");
+    let down_at = Instant::now();
+    let lost = f.wait_state("reported lost", Duration::from_secs(3), |s| {
+        s.link == LinkStatus::Lost
+    });
+    let detect = down_at.elapsed();
+    assert!(
+        detect < Duration::from_millis(1500),
+        "loss reported after {detect:?} ({down})"
+    );
+    assert_eq!(lost.link, LinkStatus::Lost);
+
+    f.sim
+        .wait_stderr(&["fault: MAVLink link back up"], Duration::from_secs(10))
+        .expect("the link came back");
+    let up_at = Instant::now();
+    f.wait_state("reported recovered", Duration::from_secs(3), |s| {
+        s.link == LinkStatus::Connected
+    });
+    assert!(up_at.elapsed() < Duration::from_millis(1500));
+    let report = wait_for(&links, Duration::from_secs(3), |r| {
+        r.losses >= 1 && r.status == LinkStatus::Connected
+    })
+    .expect("a link report counting the loss");
+    assert_eq!(report.losses, 1);
+    assert!(
+        f.bridge
+            .wait_stderr(&["link to the autopilot lost"], Duration::from_secs(1))
+            .is_some()
+    );
+}
+
+fn python(args: &[&str]) -> std::process::Child {
+    std::process::Command::new("python3")
+        .arg(repo_root().join("tests/peers/pymavlink_peer.py"))
+        .args(args)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("python3 with pymavlink (tools/setup.sh installs it)")
+}
+
+#[test]
+fn pymavlink_decodes_the_simulator_as_px4() {
+    let ns = namespace();
+    let port = free_udp_port();
+    let peer = python(&["decode-sim", &port.to_string(), "4"]);
+    std::thread::sleep(Duration::from_millis(800));
+    let mut sim = command("sar-sim-vehicle", &ns);
+    sim.args(["--bind", "127.0.0.1:0", "--peer", &format!("127.0.0.1:{port}")]);
+    let _sim = Proc::spawn(sim);
+    let out = peer.wait_with_output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "pymavlink peer failed: {text}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    assert_eq!(v["heartbeat"]["type"], 2);
+    assert_eq!(v["heartbeat"]["autopilot"], 12);
+    assert_eq!(v["COM_DL_LOSS_T"], 10);
+    assert!(v["rates_hz"]["ATTITUDE_QUATERNION"].as_f64().unwrap() > 30.0);
+}
+
+#[test]
+fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() {
+    let ns = namespace();
+    let port = free_udp_port();
+    let dir = scratch(&ns);
+    let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
+    let bus = Bus::in_namespace("flight-test", &ns).unwrap();
+    let state = bus.subscriber::<VehicleState>().unwrap();
+    let results = bus.subscriber::<CommandResult>().unwrap();
+    let links = bus.subscriber::<LinkReport>().unwrap();
+    let commands = bus.publisher::<VehicleCommand>().unwrap();
+    let mut bridge = command("sar-px4-bridge", &ns);
+    bridge.arg("--config").arg(&config);
+    let bridge = Proc::spawn(bridge);
+    std::thread::sleep(Duration::from_millis(300));
+    let peer = python(&["vehicle", &port.to_string(), "5"]);
+
+    let s = wait_for(&state, Duration::from_secs(5), |s| {
+        s.home_valid && s.position_geo.lat_deg > 47.3
+    })
+    .expect("state");
+    // The script flies 100 m north and 50 m east of home at 30 m (to its own rough radii).
+    assert!(
+        (s.position_ned.north - 100.0).abs() < 1.0 && (s.position_ned.east - 50.0).abs() < 1.0,
+        "{:?}",
+        s.position_ned
+    );
+    assert!((s.position_ned.down + 30.0).abs() < 0.1);
+    assert_eq!(s.flight_mode, FlightMode::Hold);
+
+    commands
+        .publish_copy(&VehicleCommand {
+            sequence: 9,
+            kind: CommandKind::Arm,
+            source: CommandSource::Operator,
+            ..Default::default()
+        })
+        .unwrap();
+    let r = wait_for(&results, Duration::from_secs(5), |r| r.sequence == 9)
+        .expect("a result for the arm command");
+    assert_eq!(r.outcome, CommandOutcome::Refused);
+    assert_eq!(r.mav_result, 2, "MAV_RESULT_DENIED carried through");
+
+    let report = wait_for(&links, Duration::from_secs(5), |r| {
+        r.garbage_bytes > 0 && r.malformed_chunks >= 2
+    })
+    .expect("garbage counted");
+    assert_eq!(report.status, LinkStatus::Connected, "garbage is not fatal");
+    assert!(
+        bridge
+            .wait_stderr(&["NAV_DLL_ACT = 0 differs"], Duration::from_secs(5))
+            .is_some()
+    );
+
+    let out = peer.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let seen: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(seen["bridge_heartbeats"].as_u64().unwrap() >= 3, "{seen}");
+    let cmds = seen["commands"].as_array().unwrap();
+    assert_eq!(cmds.len(), 1, "a refused command is not retried: {seen}");
+    assert_eq!(cmds[0]["command"], 400);
+    let reqs: Vec<&str> = seen["param_requests"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_str().unwrap())
+        .collect();
+    for p in [
+        "GF_ACTION",
+        "NAV_DLL_ACT",
+        "COM_DL_LOSS_T",
+        "BAT_LOW_THR",
+        "BAT_CRIT_THR",
+        "COM_OF_LOSS_T",
+    ] {
+        assert!(reqs.contains(&p), "{p} not read: {reqs:?}");
+    }
+}
