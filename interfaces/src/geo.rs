@@ -165,14 +165,24 @@ fn orient(a: Point2, b: Point2, c: Point2) -> f64 {
     (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
 }
 
-/// Whether segments `p1`–`p2` and `q1`–`q2` properly cross (touching at an end point
-/// does not count).
+/// Whether segments `p1`–`p2` and `q1`–`q2` properly cross (touching at an end point, or
+/// running along each other, does not count). Orientations within a micrometre-scale
+/// tolerance count as touching, so points computed onto an edge are not "across" it.
 pub fn segments_cross(p1: Point2, p2: Point2, q1: Point2, q2: Point2) -> bool {
-    let d1 = orient(q1, q2, p1);
-    let d2 = orient(q1, q2, p2);
-    let d3 = orient(p1, p2, q1);
-    let d4 = orient(p1, p2, q2);
-    ((d1 > 0.0 && d2 < 0.0) || (d1 < 0.0 && d2 > 0.0)) && ((d3 > 0.0 && d4 < 0.0) || (d3 < 0.0 && d4 > 0.0))
+    let side = |d: f64, len: f64| {
+        if d.abs() <= 1e-9 * len.max(1.0) {
+            0
+        } else {
+            d.signum() as i32
+        }
+    };
+    let lq = (q2[0] - q1[0]).hypot(q2[1] - q1[1]);
+    let lp = (p2[0] - p1[0]).hypot(p2[1] - p1[1]);
+    let d1 = side(orient(q1, q2, p1), lq * lp);
+    let d2 = side(orient(q1, q2, p2), lq * lp);
+    let d3 = side(orient(p1, p2, q1), lq * lp);
+    let d4 = side(orient(p1, p2, q2), lq * lp);
+    d1 * d2 < 0 && d3 * d4 < 0
 }
 
 #[cfg(test)]

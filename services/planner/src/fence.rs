@@ -1,0 +1,192 @@
+//! Distances and paths that stay inside the geofence.
+//!
+//! In a convex fence the straight segment is the shortest path. In a concave one, the
+//! shortest path inside the polygon bends only at reflex vertices (a classic result), so
+//! we precompute all-pairs shortest paths over the reflex vertices' visibility graph and
+//! join the two end points to the vertices they see. Invariant: every path returned lies
+//! inside the fence (boundary included) and no shorter path inside it exists.
+
+use sar_interfaces::geo::{Point2, Polygon, segments_cross};
+
+fn dist(a: Point2, b: Point2) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+#[derive(Debug, Clone)]
+pub struct Fence {
+    pub polygon: Polygon,
+    convex: bool,
+    /// Reflex vertices: the only places a shortest path inside the polygon bends.
+    nodes: Vec<Point2>,
+    /// All-pairs shortest distance between nodes, inside the polygon.
+    node_dist: Vec<Vec<f64>>,
+    /// Next hop for path reconstruction.
+    next: Vec<Vec<usize>>,
+}
+
+impl Fence {
+    pub fn new(polygon: Polygon) -> Self {
+        let v = &polygon.vertices;
+        let n = v.len();
+        let orientation = polygon.area().signum();
+        let reflex: Vec<Point2> = (0..n)
+            .filter(|&i| {
+                let (a, b, c) = (v[(i + n - 1) % n], v[i], v[(i + 1) % n]);
+                let cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
+                cross * orientation < -1e-9
+            })
+            .map(|i| v[i])
+            .collect();
+        let convex = reflex.is_empty();
+        let mut fence = Fence {
+            polygon,
+            convex,
+            nodes: reflex,
+            node_dist: vec![],
+            next: vec![],
+        };
+        let k = fence.nodes.len();
+        let mut d = vec![vec![f64::INFINITY; k]; k];
+        let mut next = vec![vec![usize::MAX; k]; k];
+        for i in 0..k {
+            d[i][i] = 0.0;
+            next[i][i] = i;
+            for j in 0..k {
+                if i != j && fence.visible(fence.nodes[i], fence.nodes[j]) {
+                    d[i][j] = dist(fence.nodes[i], fence.nodes[j]);
+                    next[i][j] = j;
+                }
+            }
+        }
+        for m in 0..k {
+            for i in 0..k {
+                for j in 0..k {
+                    if d[i][m] + d[m][j] < d[i][j] {
+                        d[i][j] = d[i][m] + d[m][j];
+                        next[i][j] = next[i][m];
+                    }
+                }
+            }
+        }
+        fence.node_dist = d;
+        fence.next = next;
+        fence
+    }
+
+    pub fn is_convex(&self) -> bool {
+        self.convex
+    }
+
+    pub fn contains(&self, p: Point2) -> bool {
+        self.polygon.contains(p)
+    }
+
+    /// Whether the segment a–b lies inside the polygon (touching the boundary is fine).
+    pub fn visible(&self, a: Point2, b: Point2) -> bool {
+        let v = &self.polygon.vertices;
+        let n = v.len();
+        if (0..n).any(|i| segments_cross(a, b, v[i], v[(i + 1) % n])) {
+            return false;
+        }
+        // No proper crossing: the segment may still run outside through vertices or along
+        // a notch; sample it.
+        const SAMPLES: usize = 16;
+        (1..SAMPLES).all(|k| {
+            let t = k as f64 / SAMPLES as f64;
+            self.polygon
+                .contains([a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])])
+        })
+    }
+
+    /// Length of the shortest path from a to b inside the fence (both inside).
+    pub fn distance(&self, a: Point2, b: Point2) -> f64 {
+        if self.convex || self.visible(a, b) {
+            return dist(a, b);
+        }
+        self.via_nodes(a, b).map(|(d, _, _)| d).unwrap_or(f64::INFINITY)
+    }
+
+    fn via_nodes(&self, a: Point2, b: Point2) -> Option<(f64, usize, usize)> {
+        let from_a: Vec<(usize, f64)> = (0..self.nodes.len())
+            .filter(|&i| self.visible(a, self.nodes[i]))
+            .map(|i| (i, dist(a, self.nodes[i])))
+            .collect();
+        let to_b: Vec<(usize, f64)> = (0..self.nodes.len())
+            .filter(|&j| self.visible(self.nodes[j], b))
+            .map(|j| (j, dist(self.nodes[j], b)))
+            .collect();
+        let mut best: Option<(f64, usize, usize)> = None;
+        for &(i, da) in &from_a {
+            for &(j, db) in &to_b {
+                let total = da + self.node_dist[i][j] + db;
+                if best.is_none_or(|(d, _, _)| total < d) {
+                    best = Some((total, i, j));
+                }
+            }
+        }
+        best
+    }
+
+    /// The shortest path from a to b inside the fence, end points included.
+    pub fn path(&self, a: Point2, b: Point2) -> Vec<Point2> {
+        if self.convex || self.visible(a, b) {
+            return vec![a, b];
+        }
+        let Some((_, i, j)) = self.via_nodes(a, b) else {
+            return vec![a, b];
+        };
+        let mut out = vec![a, self.nodes[i]];
+        let mut k = i;
+        while k != j {
+            k = self.next[k][j];
+            out.push(self.nodes[k]);
+        }
+        out.push(b);
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An L: the north-east quadrant (5..10, 5..10) is cut out.
+    pub fn ell() -> Polygon {
+        Polygon::new(vec![
+            [0.0, 0.0],
+            [0.0, 10.0],
+            [5.0, 10.0],
+            [5.0, 5.0],
+            [10.0, 5.0],
+            [10.0, 0.0],
+        ])
+    }
+
+    #[test]
+    fn convex_distance_is_straight() {
+        let f = Fence::new(Polygon::new(vec![
+            [0.0, 0.0],
+            [0.0, 10.0],
+            [10.0, 10.0],
+            [10.0, 0.0],
+        ]));
+        assert!(f.is_convex());
+        assert_eq!(f.distance([1.0, 1.0], [4.0, 5.0]), 5.0);
+    }
+
+    #[test]
+    fn concave_path_bends_round_the_reflex_corner() {
+        let f = Fence::new(ell());
+        assert!(!f.is_convex());
+        // From the east arm to the north arm the straight line crosses the notch.
+        let (a, b) = ([9.0, 2.0], [2.0, 9.0]);
+        assert!(!f.visible(a, b));
+        let p = f.path(a, b);
+        assert_eq!(p, vec![a, [5.0, 5.0], b]);
+        let expected = dist(a, [5.0, 5.0]) + dist([5.0, 5.0], b);
+        assert!((f.distance(a, b) - expected).abs() < 1e-9);
+        for w in p.windows(2) {
+            assert!(f.visible(w[0], w[1]));
+        }
+    }
+}
