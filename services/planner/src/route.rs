@@ -23,48 +23,49 @@ use rand_chacha::ChaCha8Rng;
 use sar_interfaces::geo::Point2;
 
 /// One routing problem: distances between start (index n), the points (0..n) and the end
-/// (index n + 1, present or not).
+/// (index n + 1, present or not). Euclidean instances compute distances on the fly (for
+/// a thousand points that beats an 8 MB matrix that misses the cache); others keep a
+/// matrix of the metric given.
 #[derive(Debug, Clone)]
 pub struct Instance {
     n: usize,
     has_end: bool,
-    d: Vec<f64>,
+    coords: Vec<Point2>,
+    matrix: Option<Vec<f64>>,
     stride: usize,
 }
 
 impl Instance {
-    /// Builds the instance with `metric` (Euclidean, or the fence's inside distance).
-    pub fn new(
-        start: Point2,
-        points: &[Point2],
-        end: Option<Point2>,
-        metric: &dyn Fn(Point2, Point2) -> f64,
-    ) -> Self {
-        let n = points.len();
-        let stride = n + 2;
+    fn nodes(start: Point2, points: &[Point2], end: Option<Point2>) -> Vec<Point2> {
         let mut all: Vec<Point2> = points.to_vec();
         all.push(start);
         all.push(end.unwrap_or(start));
+        all
+    }
+
+    /// Builds the instance with `metric` (e.g. the fence's inside distance).
+    pub fn new(start: Point2, points: &[Point2], end: Option<Point2>, metric: &dyn Fn(Point2, Point2) -> f64) -> Self {
+        let coords = Self::nodes(start, points, end);
+        let stride = coords.len();
         let mut d = vec![0.0; stride * stride];
         for i in 0..stride {
             for j in i + 1..stride {
-                let v = metric(all[i], all[j]);
+                let v = metric(coords[i], coords[j]);
                 d[i * stride + j] = v;
                 d[j * stride + i] = v;
             }
         }
-        Self {
-            n,
-            has_end: end.is_some(),
-            d,
-            stride,
-        }
+        Self { n: points.len(), has_end: end.is_some(), coords, matrix: Some(d), stride }
     }
 
     pub fn euclidean(start: Point2, points: &[Point2], end: Option<Point2>) -> Self {
-        Self::new(start, points, end, &|a, b| {
-            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
-        })
+        // A small matrix stays in cache and beats recomputing square roots in the hot
+        // loops; past a few hundred points it would not.
+        if points.len() <= 300 {
+            return Self::new(start, points, end, &|a, b| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt());
+        }
+        let coords = Self::nodes(start, points, end);
+        Self { n: points.len(), has_end: end.is_some(), stride: coords.len(), coords, matrix: None }
     }
 
     pub fn len(&self) -> usize {
@@ -77,7 +78,13 @@ impl Instance {
 
     #[inline]
     pub fn dist(&self, a: usize, b: usize) -> f64 {
-        self.d[a * self.stride + b]
+        match &self.matrix {
+            Some(d) => d[a * self.stride + b],
+            None => {
+                let (p, q) = (self.coords[a], self.coords[b]);
+                ((p[0] - q[0]) * (p[0] - q[0]) + (p[1] - q[1]) * (p[1] - q[1])).sqrt()
+            }
+        }
     }
 
     pub fn start(&self) -> usize {
@@ -521,22 +528,56 @@ fn cheapest_position(inst: &Instance, order: &[usize], p: usize) -> usize {
 /// Our router. It remembers the route it gave last (by the callers' ids), so a replan after
 /// new ROIs appear keeps the good part of it.
 pub struct Ours {
-    /// Kicks of the iterated local search per replan, by pending count: many when the
-    /// route is short (cheap, and where the gap to optimal is largest), none past
-    /// `kick_limit` points (the insertion and one local search already take the budget).
-    pub kicks_small: usize,
-    pub kick_limit: usize,
+    /// Work per replan, in kicks times points: `kick_work / n` kicks of the iterated
+    /// local search (so latency stays about flat as the route grows) up to `full_limit`
+    /// points; past that, only a local search in a window around each inserted point
+    /// (a full pass alone would eat the budget).
+    pub kick_work: usize,
+    pub full_limit: usize,
+    pub window: usize,
     last: Vec<u64>,
     rng: ChaCha8Rng,
 }
 
 impl Default for Ours {
     fn default() -> Self {
-        Self {
-            kicks_small: 60,
-            kick_limit: 150,
-            last: Vec::new(),
-            rng: ChaCha8Rng::seed_from_u64(7),
+        Self { kick_work: 700, full_limit: 150, window: 24, last: Vec::new(), rng: ChaCha8Rng::seed_from_u64(7) }
+    }
+}
+
+/// 2-opt restricted to positions `lo..hi` of `order` (first improvement, until none): the
+/// local repair after an insertion into a long route.
+fn improve_window(inst: &Instance, order: &mut [usize], lo: usize, hi: usize) {
+    let n = order.len();
+    let end = if inst.has_end { Some(inst.n + 1) } else { None };
+    let node = |order: &[usize], k: isize| -> Option<usize> {
+        if k < 0 {
+            Some(inst.start())
+        } else if (k as usize) < n {
+            Some(order[k as usize])
+        } else {
+            end
+        }
+    };
+    let d = |a: Option<usize>, b: Option<usize>| match (a, b) {
+        (Some(a), Some(b)) => inst.dist(a, b),
+        _ => 0.0,
+    };
+    let (lo, hi) = (lo.min(n), hi.min(n));
+    for _round in 0..50 {
+        let mut improved = false;
+        for i in lo..hi {
+            for j in i + 1..hi {
+                let (a, b) = (node(order, i as isize - 1), node(order, i as isize));
+                let (c, e) = (node(order, j as isize), node(order, j as isize + 1));
+                if d(a, c) + d(b, e) < d(a, b) + d(c, e) - 1e-9 {
+                    order[i..=j].reverse();
+                    improved = true;
+                }
+            }
+        }
+        if !improved {
+            break;
         }
     }
 }
@@ -545,28 +586,32 @@ impl Ours {
     /// Replans for points with stable ids `ids` (parallel to the instance's points).
     pub fn replan(&mut self, inst: &Instance, ids: &[u64]) -> Vec<usize> {
         assert_eq!(ids.len(), inst.len());
-        let index: std::collections::HashMap<u64, usize> =
-            ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+        let index: std::collections::HashMap<u64, usize> = ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
         // Keep the previous order of points still pending; insert the new ones cheapest-first.
         let mut order: Vec<usize> = self.last.iter().filter_map(|id| index.get(id).copied()).collect();
         let mut seen = vec![false; inst.len()];
         for &i in &order {
             seen[i] = true;
         }
+        let mut inserted_at = Vec::new();
         for p in 0..inst.len() {
             if !seen[p] {
                 let at = cheapest_position(inst, &order, p);
                 order.insert(at, p);
+                inserted_at.push(at);
             }
         }
-        if inst.len() >= 2 {
+        let n = inst.len();
+        if (2..=self.full_limit).contains(&n) {
             let ls = LocalSearch::new(inst);
-            let kicks = if inst.len() <= self.kick_limit {
-                self.kicks_small
-            } else {
-                0
-            };
-            iterated(inst, &ls, &mut order, kicks, &mut self.rng);
+            iterated(inst, &ls, &mut order, self.kick_work / n, &mut self.rng);
+        } else if n > self.full_limit && inserted_at.len() <= self.full_limit {
+            for at in inserted_at {
+                improve_window(inst, &mut order, at.saturating_sub(self.window), at + self.window);
+            }
+        } else if n > self.full_limit {
+            // Many new at once (a first plan of a long list): one full local search.
+            LocalSearch::new(inst).optimise(inst, &mut order);
         }
         self.last = order.iter().map(|&i| ids[i]).collect();
         order

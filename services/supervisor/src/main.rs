@@ -1,6 +1,7 @@
 //! `sar`: the user's entry point to the SAR stack.
 
 mod bench_ipc;
+mod bench_planner;
 mod introspect;
 mod sim;
 mod up;
@@ -99,6 +100,17 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Routers side by side with the paper's Table 4, a dynamic case and scaling.
+    Planner {
+        /// Instances in the static case.
+        #[arg(long, default_value_t = 100)]
+        seeds: u64,
+        /// One instance from a JSON file: {"start":[x,y],"points":[[x,y],...]}.
+        #[arg(long)]
+        instance: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// The sending side of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer {
@@ -154,6 +166,14 @@ fn main() {
             samples,
             json,
         ),
+        Cmd::Bench {
+            which:
+                BenchCmd::Planner {
+                    seeds,
+                    instance,
+                    json,
+                },
+        } => bench_planner::run(seeds, json, instance.as_deref()),
         Cmd::Bench {
             which:
                 BenchCmd::IpcPeer {
