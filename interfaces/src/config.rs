@@ -18,6 +18,82 @@ pub struct SarConfig {
     pub camera: CameraConfig,
     pub px4_bridge: Px4BridgeConfig,
     pub failsafe: FailsafePolicy,
+    pub mission: MissionConfig,
+    pub planner: PlannerConfig,
+}
+
+/// `[mission]`: what area to search, shared by the planner, failsafe and camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MissionConfig {
+    /// Scenario file with the geofence, home, altitude, speed and camera (and, in
+    /// simulation, the world). Relative paths are from the working directory.
+    /// Default `deploy/scenarios/paper.toml`.
+    pub scenario: PathBuf,
+}
+
+impl Default for MissionConfig {
+    fn default() -> Self {
+        Self {
+            scenario: PathBuf::from("deploy/scenarios/paper.toml"),
+        }
+    }
+}
+
+/// Which router services ROIs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RouterKind {
+    /// Nearest neighbour.
+    Nn,
+    /// The paper's LIG (Algorithm 1).
+    Lig,
+    /// Incremental insertion plus local search (near-optimal).
+    #[default]
+    Ours,
+}
+
+/// `[planner]`: the planner service.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PlannerConfig {
+    /// Default `ours`.
+    pub router: RouterKind,
+    /// A waypoint or ROI counts as reached within this horizontal distance, m. Default 2.
+    pub acceptance_radius_m: f64,
+    /// Sweep legs stop this far short of the fence, m. Default 2.
+    pub fence_margin_m: f64,
+    /// Arm, take off and start the sweep by itself once the vehicle is ready. Default true.
+    pub auto_start: bool,
+    /// Where the planner keeps its progress (sweep index, serviced ROIs) across restarts.
+    /// Default: `$SAR_STATE_DIR/planner.json`, `$SAR_STATE_DIR` defaulting to a
+    /// per-namespace folder under the system's temporary directory.
+    pub state_path: Option<PathBuf>,
+}
+
+impl Default for PlannerConfig {
+    fn default() -> Self {
+        Self {
+            router: RouterKind::Ours,
+            acceptance_radius_m: 2.0,
+            fence_margin_m: 2.0,
+            auto_start: true,
+            state_path: None,
+        }
+    }
+}
+
+/// Where services keep state that must survive their own restart.
+pub fn state_dir() -> PathBuf {
+    if let Some(d) = std::env::var_os("SAR_STATE_DIR") {
+        return PathBuf::from(d);
+    }
+    let ns = std::env::var(crate::ipc::NAMESPACE_ENV).unwrap_or_default();
+    std::env::temp_dir().join(if ns.is_empty() {
+        "sar-state".to_string()
+    } else {
+        format!("sar-state-{ns}")
+    })
 }
 
 /// Where camera frames come from.
@@ -235,6 +311,11 @@ impl SarConfig {
         }
         positive("px4_bridge.link_timeout_s", b.link_timeout_s)?;
         positive("px4_bridge.command_timeout_s", b.command_timeout_s)?;
+        let p = &self.planner;
+        positive("planner.acceptance_radius_m", p.acceptance_radius_m)?;
+        if !(p.fence_margin_m >= 0.0 && p.fence_margin_m < 50.0) {
+            return Err(("planner.fence_margin_m".into(), "use 0 to 50 m".into()));
+        }
         let f = &self.failsafe;
         positive("failsafe.link_loss_rth_after_s", f.link_loss_rth_after_s)?;
         positive("failsafe.offboard_loss_s", f.offboard_loss_s)?;

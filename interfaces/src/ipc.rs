@@ -444,7 +444,12 @@ fn wait_for<S>(
         if left.is_zero() {
             return recv();
         }
-        ctx!(listener.timed_wait(|_| {}, left), "waiting on `{topic}`")?;
+        match listener.timed_wait(|_| {}, left) {
+            Ok(_) => {}
+            // SIGINT/SIGTERM: report nothing; the caller's loop sees the signal and ends.
+            Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => return recv(),
+            Err(e) => return Err(err(format!("waiting on `{topic}`"))(&e)),
+        }
         if let Some(s) = recv()? {
             return Ok(Some(s));
         }

@@ -555,6 +555,8 @@ pub struct PlannerStatus {
     pub replan_us: f32,
     /// The pending route from the current target on (first `MAX_ROUTE_POINTS` points).
     pub route: StaticVec<GroundPoint, MAX_ROUTE_POINTS>,
+    /// Every ROI serviced so far this mission; the tracker marks them visited.
+    pub serviced_roi_ids: StaticVec<u32, MAX_ROIS>,
 }
 
 /// The checksum `sar echo` prints for a frame's pixels and tests compare: CRC-32 (IEEE).

@@ -88,8 +88,9 @@ pub fn static_case(seeds: u64, n: usize, mut progress: impl FnMut(u64)) -> Vec<S
         }
     }
     // Best known per instance: the long search, or any router that did better.
-    let best: Vec<f64> =
-        (0..seeds as usize).map(|i| lengths.iter().map(|l| l[i]).fold(f64::INFINITY, f64::min)).collect();
+    let best: Vec<f64> = (0..seeds as usize)
+        .map(|i| lengths.iter().map(|l| l[i]).fold(f64::INFINITY, f64::min))
+        .collect();
     routers
         .iter()
         .enumerate()

@@ -4,4 +4,5 @@
 pub mod bench;
 pub mod coverage;
 pub mod fence;
+pub mod mission;
 pub mod route;

@@ -1,1 +1,135 @@
-fn main() {}
+//! `sar-planner`: wires the mission executive to the bus. Woken by vehicle states (the
+//! bridge publishes them at up to 50 Hz); ROI snapshots and command results are drained
+//! as they come. Progress is saved on every change so a restart carries on.
+
+use anyhow::Context;
+use clap::Parser;
+use sar_interfaces::config::{SarConfig, state_dir};
+use sar_interfaces::ipc::Bus;
+use sar_interfaces::messages::{
+    CommandResult, PlannerStatus, RoiArray, Setpoint, VehicleCommand, VehicleState,
+};
+use sar_interfaces::scenario::Scenario;
+use sar_planner::mission::{Mission, Progress};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "sar-planner", about = "Sweeps the fence and re-routes to ROIs")]
+struct Args {
+    /// Configuration file (default: $SAR_CONFIG, else built-in defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Forget saved progress and start a new mission.
+    #[arg(long)]
+    fresh: bool,
+}
+
+fn main() {
+    sar_interfaces::logging::init("planner");
+    if let Err(e) = run(Args::parse()) {
+        tracing::error!("{e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn load_progress(path: &Path) -> anyhow::Result<Progress> {
+    match std::fs::read_to_string(path) {
+        Ok(text) => serde_json::from_str(&text)
+            .with_context(|| format!("{}: saved progress is damaged", path.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Progress::default()),
+        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+    }
+}
+
+/// Writes to a temporary file and renames it over the old one: a crash mid-write leaves
+/// the previous progress, never half a file.
+fn save_progress(path: &Path, p: &Progress) -> anyhow::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let tmp = path.with_extension("json.tmp");
+    std::fs::write(&tmp, serde_json::to_vec(p)?)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let config = SarConfig::load_or_default(args.config.as_deref())?;
+    let scenario = Scenario::load(&config.mission.scenario)
+        .map_err(anyhow::Error::msg)
+        .context("mission.scenario")?;
+    let state_path = config
+        .planner
+        .state_path
+        .clone()
+        .unwrap_or_else(|| state_dir().join("planner.json"));
+    let progress = if args.fresh {
+        Progress::default()
+    } else {
+        load_progress(&state_path)?
+    };
+    if progress != Progress::default() {
+        tracing::info!(
+            sweep_index = progress.sweep_index,
+            serviced = progress.serviced.len(),
+            path = %state_path.display(),
+            "carrying on from saved progress"
+        );
+    }
+    let mut mission = Mission::new(&scenario, config.planner.clone(), progress);
+    tracing::info!(
+        scenario = %scenario.name,
+        waypoints = mission.sweep().len(),
+        router = ?config.planner.router,
+        "planning"
+    );
+
+    let bus = Bus::new("planner")?;
+    let states = bus.subscriber::<VehicleState>()?;
+    let rois = bus.subscriber::<RoiArray>()?;
+    let results = bus.subscriber::<CommandResult>()?;
+    let setpoints = bus.publisher::<Setpoint>()?;
+    let status = bus.publisher::<PlannerStatus>()?;
+    let commands = bus.publisher::<VehicleCommand>()?;
+    let mut saved = mission.progress.clone();
+    let mut last_status_ns = 0u64;
+    while bus.wait(Duration::ZERO) {
+        let Some(state) = states.recv_timeout(Duration::from_millis(200))? else {
+            continue;
+        };
+        mission.on_vehicle(&state);
+        while let Some(r) = rois.try_recv()? {
+            for note in mission.on_rois(&r) {
+                tracing::warn!("{note}");
+            }
+        }
+        while let Some(r) = results.try_recv()? {
+            for note in mission.on_result(&r) {
+                tracing::info!("{note}");
+            }
+        }
+        let out = mission.step();
+        for note in &out.notes {
+            tracing::info!("{note}");
+        }
+        if let Some(c) = out.command {
+            tracing::info!(kind = ?c.kind, sequence = c.sequence, "command");
+            commands.publish_copy(&c)?;
+        }
+        if let Some(sp) = out.setpoint {
+            setpoints.publish_copy(&sp)?;
+        }
+        if state.stamp_ns >= last_status_ns + 200_000_000 || !out.notes.is_empty() {
+            let s = mission.status();
+            status.publish(|m| m.clone_from(&s))?;
+            last_status_ns = state.stamp_ns;
+        }
+        if mission.progress != saved {
+            save_progress(&state_path, &mission.progress)?;
+            saved = mission.progress.clone();
+        }
+    }
+    tracing::info!("stopped");
+    Ok(())
+}

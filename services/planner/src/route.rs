@@ -44,7 +44,12 @@ impl Instance {
     }
 
     /// Builds the instance with `metric` (e.g. the fence's inside distance).
-    pub fn new(start: Point2, points: &[Point2], end: Option<Point2>, metric: &dyn Fn(Point2, Point2) -> f64) -> Self {
+    pub fn new(
+        start: Point2,
+        points: &[Point2],
+        end: Option<Point2>,
+        metric: &dyn Fn(Point2, Point2) -> f64,
+    ) -> Self {
         let coords = Self::nodes(start, points, end);
         let stride = coords.len();
         let mut d = vec![0.0; stride * stride];
@@ -55,17 +60,31 @@ impl Instance {
                 d[j * stride + i] = v;
             }
         }
-        Self { n: points.len(), has_end: end.is_some(), coords, matrix: Some(d), stride }
+        Self {
+            n: points.len(),
+            has_end: end.is_some(),
+            coords,
+            matrix: Some(d),
+            stride,
+        }
     }
 
     pub fn euclidean(start: Point2, points: &[Point2], end: Option<Point2>) -> Self {
         // A small matrix stays in cache and beats recomputing square roots in the hot
         // loops; past a few hundred points it would not.
         if points.len() <= 300 {
-            return Self::new(start, points, end, &|a, b| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt());
+            return Self::new(start, points, end, &|a, b| {
+                ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+            });
         }
         let coords = Self::nodes(start, points, end);
-        Self { n: points.len(), has_end: end.is_some(), stride: coords.len(), coords, matrix: None }
+        Self {
+            n: points.len(),
+            has_end: end.is_some(),
+            stride: coords.len(),
+            coords,
+            matrix: None,
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -541,7 +560,13 @@ pub struct Ours {
 
 impl Default for Ours {
     fn default() -> Self {
-        Self { kick_work: 700, full_limit: 150, window: 24, last: Vec::new(), rng: ChaCha8Rng::seed_from_u64(7) }
+        Self {
+            kick_work: 700,
+            full_limit: 150,
+            window: 24,
+            last: Vec::new(),
+            rng: ChaCha8Rng::seed_from_u64(7),
+        }
     }
 }
 
@@ -586,7 +611,8 @@ impl Ours {
     /// Replans for points with stable ids `ids` (parallel to the instance's points).
     pub fn replan(&mut self, inst: &Instance, ids: &[u64]) -> Vec<usize> {
         assert_eq!(ids.len(), inst.len());
-        let index: std::collections::HashMap<u64, usize> = ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
+        let index: std::collections::HashMap<u64, usize> =
+            ids.iter().enumerate().map(|(i, &id)| (id, i)).collect();
         // Keep the previous order of points still pending; insert the new ones cheapest-first.
         let mut order: Vec<usize> = self.last.iter().filter_map(|id| index.get(id).copied()).collect();
         let mut seen = vec![false; inst.len()];
@@ -594,8 +620,8 @@ impl Ours {
             seen[i] = true;
         }
         let mut inserted_at = Vec::new();
-        for p in 0..inst.len() {
-            if !seen[p] {
+        for (p, _) in seen.iter().enumerate().filter(|(_, s)| !**s) {
+            {
                 let at = cheapest_position(inst, &order, p);
                 order.insert(at, p);
                 inserted_at.push(at);

@@ -23,7 +23,7 @@ pub fn run(seeds: u64, json: bool, instance: Option<&Path>) -> anyhow::Result<()
     }
     let progress = |label: &'static str, total: u64| {
         move |i: u64| {
-            if !json && (i + 1) % 25 == 0 {
+            if !json && (i + 1).is_multiple_of(25) {
                 eprintln!("  {label}: {}/{total}", i + 1);
             }
         }

@@ -32,8 +32,8 @@ enum Cmd {
         /// Configuration the services use (the manifest passes it to them too).
         #[arg(long, default_value = "deploy/sar.toml")]
         config: PathBuf,
-        /// Seconds to run.
-        #[arg(long, default_value_t = 15.0)]
+        /// Give up after this many (wall-clock) seconds.
+        #[arg(long, default_value_t = 600.0)]
         duration: f64,
     },
     /// List the live topics with their publishers, subscribers and nodes.

@@ -1,13 +1,18 @@
-//! `sar sim`: runs the simulated mission's manifest under the supervisor and checks, from
-//! outside, what crosses the bus. Until the flight services exist, the mission is the
-//! camera pipeline: every frame is re-rendered here and compared byte for byte
-//! (CRC-32), its hop latency measured, and gaps and corruption counted.
+//! `sar sim`: a complete simulated mission. It runs the simulation manifest under the
+//! supervisor in a fresh IPC namespace and state folder, and watches from outside: the
+//! vehicle (through the bridge), the planner, the camera frames (re-rendered here and
+//! compared byte for byte). Until the detector and tracker services exist, it also plays
+//! the tracker from the scenario's ground truth: a victim becomes a confirmed ROI when the
+//! camera footprint passes over it — the planner cannot tell the difference.
 
 use crate::up::install_stop_flag;
+use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
 use sar_camera::TestPattern;
+use sar_interfaces::Vector;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::pixel_checksum;
+use sar_interfaces::messages::*;
+use sar_interfaces::scenario::Scenario;
 use sar_interfaces::time::monotonic_ns;
 use sar_supervisor::LatencyStats;
 use sar_supervisor::manifest::Manifest;
@@ -23,14 +28,45 @@ struct FrameCheck {
     corrupt: u64,
     gaps: u64,
     latencies_us: Vec<f64>,
+    last_seq: Option<u64>,
+}
+
+#[derive(Debug, Default)]
+struct FlightLog {
+    states: u64,
+    distance_m: f64,
+    last: Option<VehicleState>,
+    first_stamp_ns: Option<u64>,
+    outside_fence: u64,
+    max_altitude_m: f64,
+    link_losses: u32,
+}
+
+/// Sets the children's namespace and state folder. Must run before any thread starts.
+fn isolate_run() -> anyhow::Result<String> {
+    let ns = format!("sim{}", std::process::id());
+    let state = std::env::temp_dir().join(format!("sar-sim-state-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&state);
+    std::fs::create_dir_all(&state)?;
+    // SAFETY: called at the start of `sar sim`, before any other thread exists.
+    unsafe {
+        std::env::set_var(sar_interfaces::ipc::NAMESPACE_ENV, &ns);
+        std::env::set_var("SAR_STATE_DIR", &state);
+    }
+    Ok(ns)
 }
 
 pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration) -> anyhow::Result<()> {
     let manifest = Manifest::load(manifest_path)?;
     let config = SarConfig::load_or_default(config_path)?;
+    let scenario = Scenario::load(&config.mission.scenario).map_err(anyhow::Error::msg)?;
+    let ns = isolate_run()?;
     let stop = install_stop_flag()?;
+    let victims = scenario.victims();
     println!(
-        "sar sim: {} service(s) from {} for {:.0} s",
+        "sar sim: scenario {} ({} victims), {} service(s) from {}, namespace {ns}, at most {:.0} s",
+        scenario.name,
+        victims.len(),
         manifest.services.len(),
         manifest_path.display(),
         duration.as_secs_f64()
@@ -40,43 +76,154 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
 
     let bus = Bus::new("sar-sim")?;
     let frames = bus.frame_subscriber()?;
+    let states = bus.subscriber::<VehicleState>()?;
+    let statuses = bus.subscriber::<PlannerStatus>()?;
+    let roi_pub = bus.publisher::<RoiArray>()?;
     let pattern = TestPattern::new(config.camera.width, config.camera.height);
     let mut expected = vec![0u8; (config.camera.width * config.camera.height * 3) as usize];
+    let fence = scenario.fence();
+    let footprint_radius = scenario.flight.altitude_m * (scenario.camera.hfov_deg.to_radians() / 2.0).tan();
+
     let mut check = FrameCheck::default();
-    let mut last_seq: Option<u64> = None;
+    let mut flight = FlightLog::default();
+    let mut found: Vec<Option<u64>> = vec![None; victims.len()];
+    let mut roi_revision = 0u64;
+    let mut status = PlannerStatus::default();
+    let mut replans_us: Vec<f64> = Vec::new();
+    let mut last_replan = 0.0f32;
     let start = Instant::now();
     let mut last_progress = Instant::now();
-    while start.elapsed() < duration && !stop.load(Ordering::SeqCst) {
-        if let Some(frame) = frames.recv_timeout(Duration::from_millis(100))? {
+    let mut done = false;
+    // Wake on whichever comes first, a frame or a vehicle state: no polling, and frames
+    // do not wait behind states (their latency is measured).
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let _frame_guard = waitset
+        .attach_notification(frames.listener())
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let _state_guard = waitset
+        .attach_notification(states.listener())
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut pending_states: Vec<VehicleState> = Vec::new();
+    while start.elapsed() < duration && !stop.load(Ordering::SeqCst) && !done {
+        if pending_states.is_empty() {
+            waitset
+                .wait_and_process_once_with_timeout(
+                    |_| CallbackProgression::Continue,
+                    Duration::from_millis(50),
+                )
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            frames.clear_wakeups();
+            states.clear_wakeups();
+        }
+        while let Some(frame) = frames.try_recv()? {
             let h = *frame.user_header();
             check
                 .latencies_us
                 .push(monotonic_ns().saturating_sub(h.publish_time_ns) as f64 / 1e3);
             check.received += 1;
-            if let Some(prev) = last_seq
+            if let Some(prev) = check.last_seq
                 && h.sequence > prev + 1
             {
                 check.gaps += h.sequence - prev - 1;
             }
-            last_seq = Some(h.sequence);
+            check.last_seq = Some(h.sequence);
             pattern.fill(h.sequence, &mut expected);
-            if frame.payload().len() == expected.len()
-                && pixel_checksum(frame.payload()) == pixel_checksum(&expected)
-            {
+            if frame.payload() == expected.as_slice() {
                 check.intact += 1;
             } else {
                 check.corrupt += 1;
             }
         }
-        if last_progress.elapsed() >= Duration::from_secs(5) {
+        while let Some(s) = statuses.try_recv()? {
+            status = s.payload().clone();
+            if status.replan_us != last_replan {
+                replans_us.push(status.replan_us as f64);
+                last_replan = status.replan_us;
+            }
+            done = status.mode == PlannerMode::Done;
+        }
+        while let Some(s) = states.try_recv()? {
+            pending_states.push(*s.payload());
+        }
+        if pending_states.is_empty() {
+            continue;
+        }
+        let v = pending_states.remove(0);
+        flight.states += 1;
+        flight.first_stamp_ns.get_or_insert(v.stamp_ns);
+        if let Some(prev) = flight.last {
+            flight.distance_m += prev.position_ned.horizontal_distance(&v.position_ned);
+            if prev.link == LinkStatus::Connected && v.link == LinkStatus::Lost {
+                flight.link_losses += 1;
+            }
+        }
+        flight.max_altitude_m = flight.max_altitude_m.max(-v.position_ned.down);
+        if v.landed_state == LandedState::InAir
+            && !fence.contains([v.position_ned.north, v.position_ned.east])
+        {
+            flight.outside_fence += 1;
+        }
+        flight.last = Some(v);
+        // Ground-truth tracker: victims under the footprint at mission altitude.
+        let mut changed = false;
+        if v.landed_state == LandedState::InAir && -v.position_ned.down > scenario.flight.altitude_m * 0.8 {
+            for (i, victim) in victims.iter().enumerate() {
+                let d = (victim.position[0] - v.position_ned.north)
+                    .hypot(victim.position[1] - v.position_ned.east);
+                if found[i].is_none() && d <= footprint_radius {
+                    found[i] = Some(v.stamp_ns);
+                    changed = true;
+                }
+            }
+        }
+        if changed || (roi_revision > 0 && flight.states % 100 == 0) {
+            roi_revision += 1;
+            let frame = scenario.frame();
+            roi_pub.publish(|a| {
+                a.stamp_ns = v.stamp_ns;
+                a.revision = roi_revision;
+                for (i, victim) in victims.iter().enumerate() {
+                    if let Some(seen) = found[i] {
+                        let ned = Ned::new(victim.position[0], victim.position[1], 0.0);
+                        let state = if status.serviced_roi_ids.contains(&victim.id) {
+                            RoiState::Visited
+                        } else {
+                            RoiState::Confirmed
+                        };
+                        let _ = a.items.push(Roi {
+                            id: victim.id,
+                            state,
+                            position_ned: ned,
+                            position_geo: frame.to_geo(&ned),
+                            covariance: [1.0, 0.0, 0.0, 1.0],
+                            confidence: 1.0,
+                            hits: 1,
+                            first_seen_ns: seen,
+                            last_seen_ns: seen,
+                            ..Default::default()
+                        });
+                    }
+                }
+            })?;
+        }
+        if last_progress.elapsed() >= Duration::from_secs(10) {
+            let t = (v.stamp_ns - flight.first_stamp_ns.unwrap_or(0)) as f64 / 1e9;
             eprintln!(
-                "  {:.0} s: {} frames checked",
-                start.elapsed().as_secs_f64(),
-                check.received
+                "  sim {:>6.0} s: {:?}, sweep {}/{}, ROIs found {} serviced {}, battery {:.0} %",
+                t,
+                status.mode,
+                status.sweep_index,
+                status.sweep_total,
+                found.iter().flatten().count(),
+                status.visited_rois,
+                v.battery_percent
             );
             last_progress = Instant::now();
         }
     }
+    let wall = start.elapsed();
     stop.store(true, Ordering::SeqCst);
     let reports = runner
         .join()
@@ -94,28 +241,68 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
             r.name, r.starts, r.crashes
         );
     }
+    let last = flight.last.unwrap_or_default();
+    let sim_s = flight
+        .first_stamp_ns
+        .map(|t| (last.stamp_ns - t) as f64 / 1e9)
+        .unwrap_or(0.0);
+    let found_n = found.iter().flatten().count();
+    println!("mission ({}):", scenario.name);
     println!(
-        "camera pipeline ({}x{} RGB8 through iceoryx2 shared memory):",
-        config.camera.width, config.camera.height
+        "  {:?} after {sim_s:.0} s of sim time ({:.0} s wall), {:.0} m flown, max altitude {:.1} m",
+        status.mode,
+        wall.as_secs_f64(),
+        flight.distance_m,
+        flight.max_altitude_m
     );
     println!(
-        "  frames received {}  intact {}  corrupt {}  missed {}",
-        check.received, check.intact, check.corrupt, check.gaps
+        "  sweep waypoints {}/{}, victims found {found_n}/{}, ROIs serviced {}, in the air outside the fence {} time(s)",
+        status.sweep_index.min(status.sweep_total),
+        status.sweep_total,
+        victims.len(),
+        status.visited_rois,
+        flight.outside_fence
     );
-    if let Some(s) = LatencyStats::from_us(&check.latencies_us) {
+    println!(
+        "  final position ({:.1}, {:.1}) m from home, {}, battery {:.0} %, link losses {}",
+        last.position_ned.north,
+        last.position_ned.east,
+        if last.armed { "armed" } else { "disarmed" },
+        last.battery_percent,
+        flight.link_losses
+    );
+    if let Some(s) = LatencyStats::from_us(&replans_us) {
         println!(
-            "  hop latency p50 {:.0} us  p99 {:.0} us  max {:.0} us",
-            s.p50_us, s.p99_us, s.max_us
+            "  planner replans {}: p50 {:.0} us, max {:.0} us",
+            s.samples, s.p50_us, s.max_us
         );
     }
-    let ok = check.received > 0
+    println!(
+        "camera: {} frames {}x{} through iceoryx2, intact {}, corrupt {}, missed {}",
+        check.received, config.camera.width, config.camera.height, check.intact, check.corrupt, check.gaps
+    );
+    if let Some(s) = LatencyStats::from_us(&check.latencies_us) {
+        println!("  hop latency p50 {:.0} us, p99 {:.0} us", s.p50_us, s.p99_us);
+    }
+    let gave_up = reports
+        .iter()
+        .any(|r| matches!(r.final_state, FinalState::GaveUp(_)));
+    let ok = done
+        && !gave_up
         && check.corrupt == 0
-        && !reports
-            .iter()
-            .any(|r| matches!(r.final_state, FinalState::GaveUp(_)));
-    println!("result: {}", if ok { "OK" } else { "FAILED" });
+        && flight.outside_fence == 0
+        && status.visited_rois as usize == found_n
+        && !last.armed;
+    println!(
+        "result: {}",
+        if ok {
+            "OK: searched, serviced every ROI found, landed at home"
+        } else {
+            "FAILED"
+        }
+    );
     if !ok {
-        anyhow::bail!("the simulated run failed (see above)");
+        anyhow::bail!("the simulated mission did not complete (see above)");
     }
     Ok(())
 }

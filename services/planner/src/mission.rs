@@ -1,0 +1,570 @@
+//! The mission executive and re-router the planner process runs: arm, take off, sweep the
+//! lawn-mower path, divert to ROIs as they are confirmed (SERVICE), come back to the
+//! sweep where it was left, and return home at the end. Pure: fed vehicle states, ROI
+//! snapshots and command results; time is the vehicle state's stamp.
+//!
+//! Invariants: every setpoint is inside the fence (ROIs outside are refused with a
+//! reason); an ROI is serviced once; progress (sweep index, serviced ROIs) is all a
+//! restarted planner needs to carry on where it stopped.
+
+use crate::coverage::{CoverageParams, lawn_mower};
+use crate::fence::Fence;
+use crate::route::{Instance, Lig, NearestNeighbour, Ours, Router};
+use sar_interfaces::config::{PlannerConfig, RouterKind};
+use sar_interfaces::geo::Point2;
+use sar_interfaces::messages::*;
+use sar_interfaces::scenario::Scenario;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, BTreeSet};
+
+/// What survives a restart.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    pub sweep_index: usize,
+    pub serviced: BTreeSet<u32>,
+    /// The sweep has been flown to its end.
+    pub sweep_done: bool,
+    /// Return home has been commanded.
+    pub returning: bool,
+    /// Where the sweep was left for ROIs; it resumes here, so no strip goes unseen.
+    pub resume_at: Option<Point2>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Step {
+    WaitReady,
+    Arm,
+    Takeoff,
+    StartOffboard,
+    Flying,
+    Return,
+    Done,
+}
+
+/// What the planner wants published after a step.
+#[derive(Debug, Default)]
+pub struct Output {
+    pub setpoint: Option<Setpoint>,
+    pub command: Option<VehicleCommand>,
+    /// Things worth a log line.
+    pub notes: Vec<String>,
+}
+
+pub struct Mission {
+    cfg: PlannerConfig,
+    fence: Fence,
+    sweep: Vec<Point2>,
+    altitude: f64,
+    speed: f32,
+    rois: BTreeMap<u32, Point2>,
+    refused: BTreeSet<u32>,
+    pub progress: Progress,
+    step: Step,
+    vehicle: Option<VehicleState>,
+    /// Current service order (ROI ids); for LIG, the batch being flown.
+    route: Vec<u32>,
+    ours: Ours,
+    replan_us: f32,
+    command_seq: u64,
+    awaiting: Option<(u64, CommandKind, u64)>,
+    retry_at_ns: u64,
+    offboard_lost_since: Option<u64>,
+}
+
+const RETRY_NS: u64 = 2_000_000_000;
+
+impl Mission {
+    pub fn new(scenario: &Scenario, cfg: PlannerConfig, progress: Progress) -> Self {
+        let fence = Fence::new(scenario.fence());
+        let params = CoverageParams {
+            altitude_m: scenario.flight.altitude_m,
+            hfov_deg: scenario.camera.hfov_deg,
+            side_overlap: scenario.camera.side_overlap,
+            angle_rad: None,
+            margin_m: cfg.fence_margin_m,
+        };
+        let sweep = lawn_mower(&fence, &params, [0.0, 0.0]).waypoints;
+        let step = if progress.returning {
+            Step::Return
+        } else {
+            Step::WaitReady
+        };
+        Self {
+            fence,
+            sweep,
+            altitude: scenario.flight.altitude_m,
+            speed: scenario.flight.speed_m_s as f32,
+            rois: BTreeMap::new(),
+            refused: BTreeSet::new(),
+            progress,
+            step,
+            vehicle: None,
+            route: Vec::new(),
+            ours: Ours::default(),
+            replan_us: 0.0,
+            command_seq: 0,
+            awaiting: None,
+            retry_at_ns: 0,
+            offboard_lost_since: None,
+            cfg,
+        }
+    }
+
+    pub fn sweep(&self) -> &[Point2] {
+        &self.sweep
+    }
+
+    pub fn on_vehicle(&mut self, v: &VehicleState) {
+        self.vehicle = Some(*v);
+    }
+
+    /// Takes a tracker snapshot: confirmed ROIs inside the fence become pending.
+    pub fn on_rois(&mut self, rois: &RoiArray) -> Vec<String> {
+        let mut notes = Vec::new();
+        for r in rois.items.iter() {
+            let p = [r.position_ned.north, r.position_ned.east];
+            if r.state == RoiState::Tentative || self.rois.contains_key(&r.id) || self.refused.contains(&r.id)
+            {
+                continue;
+            }
+            if !self.fence.contains(p) {
+                self.refused.insert(r.id);
+                notes.push(format!(
+                    "refusing ROI {} at ({:.1}, {:.1}): outside the geofence by {:.1} m",
+                    r.id,
+                    p[0],
+                    p[1],
+                    self.fence.polygon.distance_to_boundary(p)
+                ));
+                continue;
+            }
+            if r.state == RoiState::Visited {
+                self.progress.serviced.insert(r.id);
+            }
+            self.rois.insert(r.id, p);
+        }
+        notes
+    }
+
+    pub fn on_result(&mut self, r: &CommandResult) -> Vec<String> {
+        let Some((seq, kind, _)) = self.awaiting else {
+            return vec![];
+        };
+        if r.sequence != seq || r.source != CommandSource::Planner {
+            return vec![];
+        }
+        self.awaiting = None;
+        if r.outcome == CommandOutcome::Accepted {
+            self.step = match kind {
+                CommandKind::Arm => Step::Takeoff,
+                CommandKind::Takeoff => Step::StartOffboard,
+                CommandKind::StartOffboard => Step::Flying,
+                CommandKind::ReturnToLaunch => Step::Return,
+                _ => self.step,
+            };
+            // Takeoff is accepted at once; offboard waits until the vehicle is up.
+            vec![format!("{kind:?} accepted")]
+        } else {
+            let now = self.vehicle.map(|v| v.stamp_ns).unwrap_or(0);
+            self.retry_at_ns = now + RETRY_NS;
+            vec![format!(
+                "{kind:?} {:?} (MAV_RESULT {}); retrying in 2 s",
+                r.outcome, r.mav_result
+            )]
+        }
+    }
+
+    fn pending(&self) -> Vec<u32> {
+        self.rois
+            .keys()
+            .copied()
+            .filter(|id| !self.progress.serviced.contains(id))
+            .collect()
+    }
+
+    fn command(&mut self, kind: CommandKind, now: u64) -> VehicleCommand {
+        self.command_seq += 1;
+        self.awaiting = Some((self.command_seq, kind, now));
+        VehicleCommand {
+            stamp_ns: now,
+            sequence: self.command_seq,
+            kind,
+            source: CommandSource::Planner,
+            altitude_m: self.altitude as f32,
+        }
+    }
+
+    fn setpoint(&self, p: Point2, purpose: SetpointPurpose, roi_id: u32, now: u64) -> Setpoint {
+        // Face the way we fly (a forward-pitched camera looks ahead); keep the heading
+        // when already there.
+        let yaw = self.vehicle.map(|v| {
+            let (dn, de) = (p[0] - v.position_ned.north, p[1] - v.position_ned.east);
+            if dn.hypot(de) > 1.0 { de.atan2(dn) } else { 0.0 }
+        });
+        Setpoint {
+            stamp_ns: now,
+            position: Ned::new(p[0], p[1], -self.altitude),
+            yaw_rad: yaw.unwrap_or(0.0) as f32,
+            speed_m_s: self.speed,
+            purpose,
+            roi_id,
+        }
+    }
+
+    /// Re-routes the pending ROIs from `pos`, ending at the sweep resume point.
+    fn replan(&mut self, pos: Point2) {
+        let pending = self.pending();
+        let resume = self
+            .progress
+            .resume_at
+            .or_else(|| self.sweep.get(self.progress.sweep_index).copied());
+        let coords: Vec<Point2> = pending.iter().map(|id| self.rois[id]).collect();
+        let t0 = std::time::Instant::now();
+        let fence = &self.fence;
+        let inst = if fence.is_convex() {
+            Instance::euclidean(pos, &coords, resume)
+        } else {
+            Instance::new(pos, &coords, resume, &|a, b| fence.distance(a, b))
+        };
+        let order = match self.cfg.router {
+            RouterKind::Nn => NearestNeighbour.route(&inst),
+            RouterKind::Lig => Lig::batch(&inst, inst.start(), &(0..pending.len()).collect::<Vec<_>>(), 3),
+            RouterKind::Ours => {
+                let ids: Vec<u64> = pending.iter().map(|&i| i as u64).collect();
+                self.ours.replan(&inst, &ids)
+            }
+        };
+        self.replan_us = t0.elapsed().as_secs_f32() * 1e6;
+        self.route = order.into_iter().map(|k| pending[k]).collect();
+    }
+
+    /// One decision at the time of the latest vehicle state.
+    pub fn step(&mut self) -> Output {
+        let mut out = Output::default();
+        let Some(v) = self.vehicle else { return out };
+        let now = v.stamp_ns;
+        let pos = [v.position_ned.north, v.position_ned.east];
+        let can_send = self.awaiting.is_none() && now >= self.retry_at_ns;
+        // A restarted planner finds the vehicle already flying offboard: carry on.
+        if matches!(self.step, Step::WaitReady) && v.armed && v.flight_mode == FlightMode::Offboard {
+            out.notes.push(format!(
+                "vehicle already flying offboard: resuming at sweep waypoint {}",
+                self.progress.sweep_index
+            ));
+            self.step = Step::Flying;
+        }
+        match self.step {
+            Step::WaitReady => {
+                let ready = v.link == LinkStatus::Connected
+                    && v.home_valid
+                    && !matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d);
+                if ready && self.cfg.auto_start && !self.progress.sweep_done {
+                    self.step = if v.armed { Step::Takeoff } else { Step::Arm };
+                }
+            }
+            Step::Arm if can_send => out.command = Some(self.command(CommandKind::Arm, now)),
+            Step::Takeoff if can_send => out.command = Some(self.command(CommandKind::Takeoff, now)),
+            Step::StartOffboard => {
+                // Stream where to go first, and ask for offboard once at altitude.
+                let first = self.sweep.get(self.progress.sweep_index).copied().unwrap_or(pos);
+                out.setpoint = Some(self.setpoint(first, SetpointPurpose::Sweep, 0, now));
+                let up =
+                    (v.position_ned.down + self.altitude).abs() < 1.5 && v.flight_mode == FlightMode::Hold;
+                if up && can_send {
+                    out.command = Some(self.command(CommandKind::StartOffboard, now));
+                }
+            }
+            Step::Flying => self.fly(&v, pos, now, &mut out),
+            Step::Return if !v.armed && v.landed_state == LandedState::OnGround => {
+                self.step = Step::Done;
+                out.notes.push("landed at home: mission complete".into());
+            }
+            _ => {}
+        }
+        out
+    }
+
+    fn fly(&mut self, v: &VehicleState, pos: Point2, now: u64, out: &mut Output) {
+        // The autopilot left offboard (offboard loss, RC, its own failsafe): ask again,
+        // unless our failsafe or the operator holds it on purpose for long.
+        if v.flight_mode != FlightMode::Offboard {
+            let since = *self.offboard_lost_since.get_or_insert(now);
+            if now - since > 3 * RETRY_NS && self.awaiting.is_none() && now >= self.retry_at_ns {
+                out.notes.push(format!(
+                    "vehicle is in {:?}, not offboard: asking for offboard again",
+                    v.flight_mode
+                ));
+                out.command = Some(self.command(CommandKind::StartOffboard, now));
+                self.offboard_lost_since = None;
+            }
+        } else {
+            self.offboard_lost_since = None;
+        }
+        let accept = self.cfg.acceptance_radius_m;
+        let pending = self.pending();
+        // Drop serviced ids from the route; replan when new ROIs are not in it.
+        self.route.retain(|id| !self.progress.serviced.contains(id));
+        let unplanned = pending.iter().any(|id| !self.route.contains(id));
+        let replan = match self.cfg.router {
+            RouterKind::Lig => self.route.is_empty() && !pending.is_empty(),
+            _ => unplanned || (self.route.is_empty() && !pending.is_empty()),
+        };
+        if replan {
+            if self.route.is_empty() && self.progress.resume_at.is_none() && !self.progress.sweep_done {
+                // Leaving the sweep: come back to this very point, not to the next waypoint
+                // (Algorithm 1's LM[i]), or the rest of this leg would go unseen.
+                self.progress.resume_at = Some(pos);
+            }
+            self.replan(pos);
+        }
+        if let Some(&id) = self.route.first() {
+            let target = self.rois[&id];
+            if (target[0] - pos[0]).hypot(target[1] - pos[1]) <= accept {
+                self.progress.serviced.insert(id);
+                self.route.remove(0);
+                out.notes.push(format!("serviced ROI {id}"));
+            }
+            if let Some(&next) = self.route.first() {
+                out.setpoint = Some(self.setpoint(self.rois[&next], SetpointPurpose::ServiceRoi, next, now));
+                return;
+            }
+        }
+        if !self.pending().is_empty() {
+            // New ROIs will be routed next step (LIG: the next batch).
+            out.setpoint = Some(self.setpoint(pos, SetpointPurpose::Hold, 0, now));
+            return;
+        }
+        if let Some(r) = self.progress.resume_at {
+            if (r[0] - pos[0]).hypot(r[1] - pos[1]) > accept {
+                out.setpoint = Some(self.setpoint(r, SetpointPurpose::Sweep, 0, now));
+                return;
+            }
+            self.progress.resume_at = None;
+        }
+        match self.sweep.get(self.progress.sweep_index).copied() {
+            Some(w) => {
+                if (w[0] - pos[0]).hypot(w[1] - pos[1]) <= accept {
+                    self.progress.sweep_index += 1;
+                }
+                let w = self.sweep.get(self.progress.sweep_index).copied().unwrap_or(w);
+                out.setpoint = Some(self.setpoint(w, SetpointPurpose::Sweep, 0, now));
+            }
+            None => {
+                if !self.progress.sweep_done {
+                    self.progress.sweep_done = true;
+                    out.notes.push(format!(
+                        "sweep complete, {} ROI(s) serviced; returning home",
+                        self.progress.serviced.len()
+                    ));
+                }
+                if self.awaiting.is_none() && now >= self.retry_at_ns {
+                    self.progress.returning = true;
+                    out.command = Some(self.command(CommandKind::ReturnToLaunch, now));
+                }
+            }
+        }
+    }
+
+    pub fn status(&self) -> PlannerStatus {
+        let v = self.vehicle.unwrap_or_default();
+        let mode = match self.step {
+            Step::WaitReady | Step::Arm | Step::Takeoff | Step::StartOffboard => PlannerMode::Idle,
+            Step::Flying if !self.route.is_empty() => PlannerMode::Service,
+            Step::Flying => PlannerMode::Sweep,
+            Step::Return => PlannerMode::Return,
+            Step::Done => PlannerMode::Done,
+        };
+        let mut status = PlannerStatus {
+            stamp_ns: v.stamp_ns,
+            mode,
+            sweep_index: self.progress.sweep_index as u32,
+            sweep_total: self.sweep.len() as u32,
+            pending_rois: self.pending().len() as u32,
+            visited_rois: self.progress.serviced.len() as u32,
+            replan_us: self.replan_us,
+            ..Default::default()
+        };
+        let upcoming: Vec<Point2> = self
+            .route
+            .iter()
+            .map(|id| self.rois[id])
+            .chain(self.sweep.iter().skip(self.progress.sweep_index).copied())
+            .collect();
+        if let Some(first) = upcoming.first() {
+            status.target = Ned::new(first[0], first[1], -self.altitude);
+        }
+        status.target_roi_id = self.route.first().copied().unwrap_or(0);
+        for p in upcoming.iter().take(MAX_ROUTE_POINTS) {
+            let _ = sar_interfaces::Vector::push(
+                &mut status.route,
+                GroundPoint {
+                    north: p[0] as f32,
+                    east: p[1] as f32,
+                },
+            );
+        }
+        for id in self.progress.serviced.iter().take(MAX_ROIS) {
+            let _ = sar_interfaces::Vector::push(&mut status.serviced_roi_ids, *id);
+        }
+        status
+    }
+
+    pub fn done(&self) -> bool {
+        self.step == Step::Done
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sar_interfaces::Vector;
+
+    fn vehicle(north: f64, east: f64, mode: FlightMode, t: u64) -> VehicleState {
+        VehicleState {
+            stamp_ns: t,
+            position_ned: Ned::new(north, east, -40.0),
+            armed: true,
+            home_valid: true,
+            flight_mode: mode,
+            link: LinkStatus::Connected,
+            gps_fix: GpsFix::Fix3d,
+            landed_state: LandedState::InAir,
+            ..Default::default()
+        }
+    }
+
+    fn rois(list: &[(u32, f64, f64)]) -> RoiArray {
+        let mut a = RoiArray::default();
+        for &(id, n, e) in list {
+            a.items
+                .push(Roi {
+                    id,
+                    state: RoiState::Confirmed,
+                    position_ned: Ned::new(n, e, 0.0),
+                    ..Default::default()
+                })
+                .unwrap();
+        }
+        a
+    }
+
+    /// Flies the mission kinematically: jump to each setpoint.
+    fn fly(m: &mut Mission, steps: usize) -> Vec<Setpoint> {
+        let mut sps = Vec::new();
+        let mut pos = [0.0, 0.0];
+        for t in 0..steps {
+            m.on_vehicle(&vehicle(
+                pos[0],
+                pos[1],
+                FlightMode::Offboard,
+                t as u64 * 1_000_000,
+            ));
+            let out = m.step();
+            if let Some(sp) = out.setpoint {
+                pos = [sp.position.north, sp.position.east];
+                sps.push(sp);
+            }
+        }
+        sps
+    }
+
+    #[test]
+    fn sweeps_services_rois_and_resumes_the_sweep_then_returns() {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, PlannerConfig::default(), Progress::default());
+        assert!(
+            m.on_rois(&rois(&[(1, 100.0, 300.0), (2, 110.0, 320.0)]))
+                .is_empty()
+        );
+        let notes = m.on_rois(&rois(&[(3, 500.0, 100.0)]));
+        assert!(
+            notes[0].contains("ROI 3") && notes[0].contains("outside the geofence"),
+            "{notes:?}"
+        );
+        let sps = fly(&mut m, 400);
+        let serviced: Vec<u32> = sps
+            .iter()
+            .filter(|s| s.purpose == SetpointPurpose::ServiceRoi)
+            .map(|s| s.roi_id)
+            .collect();
+        assert!(serviced.contains(&1) && serviced.contains(&2) && !serviced.contains(&3));
+        assert_eq!(m.progress.serviced, BTreeSet::from([1, 2]));
+        assert!(m.progress.sweep_done, "the whole sweep was flown");
+        for sp in &sps {
+            assert!(m.fence.contains([sp.position.north, sp.position.east]), "{sp:?}");
+        }
+        assert!(m.progress.returning);
+        // After servicing, the sweep resumed where it was left.
+        let first_service = sps
+            .iter()
+            .position(|s| s.purpose == SetpointPurpose::ServiceRoi)
+            .unwrap();
+        let left_at = if first_service == 0 {
+            Ned::default()
+        } else {
+            sps[first_service - 1].position
+        };
+        let back = sps[first_service..]
+            .iter()
+            .find(|s| s.purpose == SetpointPurpose::Sweep)
+            .unwrap()
+            .position;
+        assert!(
+            back.horizontal_distance(&left_at) < 10.0,
+            "left the sweep at {left_at:?}, came back at {back:?}"
+        );
+    }
+
+    #[test]
+    fn a_restarted_planner_carries_on_from_its_progress() {
+        let s = Scenario::paper_default();
+        let progress = Progress {
+            sweep_index: 5,
+            serviced: BTreeSet::from([1]),
+            ..Default::default()
+        };
+        let mut m = Mission::new(&s, PlannerConfig::default(), progress);
+        m.on_rois(&rois(&[(1, 100.0, 300.0), (2, 50.0, 50.0)]));
+        m.on_vehicle(&vehicle(0.0, 0.0, FlightMode::Offboard, 0));
+        let out = m.step();
+        assert!(
+            out.notes.iter().any(|n| n.contains("resuming")),
+            "{:?}",
+            out.notes
+        );
+        let sp = out.setpoint.unwrap();
+        assert_eq!(sp.roi_id, 2, "ROI 1 was serviced before the restart");
+        assert_eq!(m.status().sweep_index, 5);
+        assert_eq!(m.status().serviced_roi_ids.as_slice(), &[1]);
+    }
+
+    #[test]
+    fn arms_takes_off_and_starts_offboard_in_order() {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, PlannerConfig::default(), Progress::default());
+        let mut v = vehicle(0.0, 0.0, FlightMode::Hold, 0);
+        v.armed = false;
+        v.position_ned.down = 0.0;
+        m.on_vehicle(&v);
+        assert!(m.step().command.is_none(), "first step only notices readiness");
+        let arm = m.step().command.unwrap();
+        assert_eq!(arm.kind, CommandKind::Arm);
+        assert!(m.step().command.is_none(), "waits for the result");
+        let ok = |c: &VehicleCommand| CommandResult {
+            sequence: c.sequence,
+            kind: c.kind,
+            source: CommandSource::Planner,
+            outcome: CommandOutcome::Accepted,
+            ..Default::default()
+        };
+        m.on_result(&ok(&arm));
+        let takeoff = m.step().command.unwrap();
+        assert_eq!((takeoff.kind, takeoff.altitude_m), (CommandKind::Takeoff, 40.0));
+        m.on_result(&ok(&takeoff));
+        assert!(m.step().command.is_none(), "not at altitude yet");
+        m.on_vehicle(&vehicle(0.0, 0.0, FlightMode::Hold, 1));
+        let out = m.step();
+        assert_eq!(out.command.unwrap().kind, CommandKind::StartOffboard);
+        assert!(out.setpoint.is_some(), "a setpoint streams before offboard");
+    }
+}
