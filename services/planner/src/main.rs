@@ -110,6 +110,11 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         let out = mission.step();
+        // Persist before announcing: whatever anyone has seen us report survives a kill.
+        if mission.progress != saved {
+            save_progress(&state_path, &mission.progress)?;
+            saved = mission.progress.clone();
+        }
         for note in &out.notes {
             tracing::info!("{note}");
         }
@@ -122,12 +127,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         if state.stamp_ns >= last_status_ns + 200_000_000 || !out.notes.is_empty() {
             let s = mission.status();
+            tracing::debug!(stamp_ns = s.stamp_ns, visited = s.visited_rois, mode = ?s.mode, "status");
             status.publish(|m| m.clone_from(&s))?;
             last_status_ns = state.stamp_ns;
-        }
-        if mission.progress != saved {
-            save_progress(&state_path, &mission.progress)?;
-            saved = mission.progress.clone();
         }
     }
     tracing::info!("stopped");

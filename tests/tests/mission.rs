@@ -1,0 +1,167 @@
+//! The planner flying the simulated vehicle through the bridge: its progress survives a
+//! SIGKILL, and `sar sim` (the README's main job) completes a whole mission.
+
+use sar_interfaces::Vector;
+use sar_interfaces::ipc::Bus;
+use sar_interfaces::messages::*;
+use sar_system_tests::*;
+use std::time::Duration;
+
+fn small_config(dir: &std::path::Path, port: u16) -> std::path::PathBuf {
+    let config = config_with_link(dir, &format!("udpin:127.0.0.1:{port}"));
+    let text = std::fs::read_to_string(&config).unwrap().replace(
+        "scenario = \"deploy/scenarios/paper.toml\"",
+        &format!(
+            "scenario = \"{}\"",
+            repo_root().join("tests/fixtures/small.toml").display()
+        ),
+    );
+    std::fs::write(&config, text).unwrap();
+    config
+}
+
+fn planner(ns: &str, config: &std::path::Path, state: &std::path::Path) -> Proc {
+    let mut p = command("sar-planner", ns);
+    p.arg("--config").arg(config).env("SAR_STATE_DIR", state);
+    Proc::spawn(p)
+}
+
+#[test]
+fn a_sigkilled_planner_carries_on_with_its_sweep_and_serviced_rois() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let state = dir.join("state");
+    let port = free_udp_port();
+    let config = small_config(&dir, port);
+    let bus = Bus::in_namespace("mission-test", &ns).unwrap();
+    let statuses = bus.subscriber::<PlannerStatus>().unwrap();
+    let roi_pub = bus.publisher::<RoiArray>().unwrap();
+
+    let mut bridge = command("sar-px4-bridge", &ns);
+    bridge.arg("--config").arg(&config);
+    let _bridge = Proc::spawn(bridge);
+    let mut sim = command("sar-sim-vehicle", &ns);
+    sim.args([
+        "--bind",
+        "127.0.0.1:0",
+        "--peer",
+        &format!("127.0.0.1:{port}"),
+        "--time-scale",
+        "10",
+    ])
+    .arg("--scenario")
+    .arg(repo_root().join("tests/fixtures/small.toml"));
+    let _sim = Proc::spawn(sim);
+    let first = planner(&ns, &config, &state);
+
+    let sweeping = wait_for(&statuses, Duration::from_secs(60), |s| {
+        s.mode == PlannerMode::Sweep && s.sweep_index >= 1
+    })
+    .expect("the planner took off and started the sweep");
+    assert!(sweeping.sweep_total >= 4);
+    // An ROI appears ahead, inside the fence; and one outside it, which must be refused.
+    let mut rois = RoiArray {
+        revision: 1,
+        ..Default::default()
+    };
+    for (id, n, e) in [(7u32, 60.0, 100.0), (8, 300.0, 100.0)] {
+        rois.items
+            .push(Roi {
+                id,
+                state: RoiState::Confirmed,
+                position_ned: Ned::new(n, e, 0.0),
+                ..Default::default()
+            })
+            .unwrap();
+    }
+    roi_pub.publish_copy(&rois).unwrap();
+    let serviced = wait_for(&statuses, Duration::from_secs(60), |s| {
+        s.serviced_roi_ids.contains(&7)
+    })
+    .expect("ROI 7 serviced");
+    assert!(!serviced.serviced_roi_ids.contains(&8));
+    assert!(
+        first
+            .wait_stderr(
+                &["refusing ROI 8", "outside the geofence"],
+                Duration::from_secs(5)
+            )
+            .is_some()
+    );
+
+    first.signal(libc::SIGKILL);
+    drop(first);
+    let before = serviced.sweep_index;
+    let second = planner(&ns, &config, &state);
+    assert!(
+        second
+            .wait_stderr(&["carrying on from saved progress"], Duration::from_secs(10))
+            .is_some()
+    );
+    assert!(
+        second
+            .wait_stderr(&["resuming"], Duration::from_secs(10))
+            .is_some()
+    );
+    // The tracker's snapshot is republished on change; here the test plays the tracker.
+    roi_pub.publish_copy(&rois).unwrap();
+    let after = wait_for(&statuses, Duration::from_secs(20), |s| {
+        s.stamp_ns > serviced.stamp_ns && s.mode != PlannerMode::Idle
+    })
+    .expect("the restarted planner reports");
+    assert!(
+        after.sweep_index >= before,
+        "sweep went back from {before} to {}",
+        after.sweep_index
+    );
+    assert!(
+        after.serviced_roi_ids.contains(&7),
+        "ROI 7 forgotten: {after:?} (before: {serviced:?})"
+    );
+    let done = wait_for(&statuses, Duration::from_secs(120), |s| {
+        s.mode == PlannerMode::Done
+    })
+    .expect("mission completes");
+    assert_eq!(done.sweep_index, done.sweep_total);
+    assert_eq!(done.serviced_roi_ids.as_slice(), &[7]);
+}
+
+#[test]
+fn sar_sim_completes_a_small_mission() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    // `sar sim` chooses its own namespace; it runs the real default ports, so give it a
+    // manifest on a free port instead.
+    let port = free_udp_port();
+    let config = small_config(&dir, port);
+    let manifest = dir.join("sim.toml");
+    std::fs::write(
+        &manifest,
+        format!(
+            "[[service]]\nname = \"sim-vehicle\"\nbinary = \"sar-sim-vehicle\"\n\
+             args = [\"--scenario\", \"{small}\", \"--time-scale\", \"10\", \"--bind\", \"127.0.0.1:0\", \"--peer\", \"127.0.0.1:{port}\"]\n\
+             [[service]]\nname = \"px4-bridge\"\nbinary = \"sar-px4-bridge\"\nargs = [\"--config\", \"{config}\"]\n\
+             [[service]]\nname = \"planner\"\nbinary = \"sar-planner\"\nargs = [\"--config\", \"{config}\"]\ndepends_on = [\"px4-bridge\"]\n\
+             [[service]]\nname = \"camera\"\nbinary = \"sar-camera\"\nargs = [\"--config\", \"{config}\"]\n",
+            small = repo_root().join("tests/fixtures/small.toml").display(),
+            config = config.display(),
+        ),
+    )
+    .unwrap();
+    let out = command("sar", &ns)
+        .args(["sim", "--duration", "150", "--manifest"])
+        .arg(&manifest)
+        .arg("--config")
+        .arg(&config)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("victims found 3/3, ROIs serviced 3"), "{stdout}");
+    assert!(stdout.contains("result: OK"), "{stdout}");
+    assert!(stdout.contains("disarmed"), "{stdout}");
+}
