@@ -20,6 +20,56 @@ pub struct SarConfig {
     pub failsafe: FailsafePolicy,
     pub mission: MissionConfig,
     pub planner: PlannerConfig,
+    pub tracker: TrackerConfig,
+}
+
+/// `[tracker]`: detections to ROIs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerConfig {
+    /// A track is confirmed after `confirm_hits` detections within `confirm_window` frames
+    /// in which it was in view. Defaults 3 and 5.
+    pub confirm_hits: u32,
+    pub confirm_window: u32,
+    /// Mahalanobis gate (squared) for associating a detection with an ROI. Default 9.21
+    /// (chi-square, 2 degrees of freedom, 99 %).
+    pub gate: f64,
+    /// No new ROI is created closer than this to an existing one, m. Default 4.
+    pub min_separation_m: f64,
+    /// Detections below this score are ignored. Default 0.25.
+    pub min_score: f32,
+    /// Class ids of people lying down (ground contact at the box centre); the others are
+    /// standing (contact at the bottom centre). Default [0].
+    pub lying_class_ids: Vec<u32>,
+    /// Pixel noise of a box's contact point, px. Default 3.
+    pub pixel_sigma: f64,
+    /// Attitude error, degrees (roll/pitch, yaw). Defaults 1 and 2.
+    pub tilt_sigma_deg: f64,
+    pub yaw_sigma_deg: f64,
+    /// Position error of the vehicle, m (horizontal, vertical). Defaults 1 and 0.5.
+    pub position_sigma_m: f64,
+    pub altitude_sigma_m: f64,
+    /// Where the tracker journals its confirmed ROIs. Default `$SAR_STATE_DIR/tracker.json`.
+    pub journal_path: Option<PathBuf>,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            confirm_hits: 3,
+            confirm_window: 5,
+            gate: 9.21,
+            min_separation_m: 4.0,
+            min_score: 0.25,
+            lying_class_ids: vec![0],
+            pixel_sigma: 3.0,
+            tilt_sigma_deg: 1.0,
+            yaw_sigma_deg: 2.0,
+            position_sigma_m: 1.0,
+            altitude_sigma_m: 0.5,
+            journal_path: None,
+        }
+    }
 }
 
 /// `[mission]`: what area to search, shared by the planner, failsafe and camera.
@@ -311,6 +361,15 @@ impl SarConfig {
         }
         positive("px4_bridge.link_timeout_s", b.link_timeout_s)?;
         positive("px4_bridge.command_timeout_s", b.command_timeout_s)?;
+        let t = &self.tracker;
+        if t.confirm_hits == 0 || t.confirm_window < t.confirm_hits {
+            return Err((
+                "tracker.confirm_window".into(),
+                "needs 1 <= confirm_hits <= confirm_window".into(),
+            ));
+        }
+        positive("tracker.gate", t.gate)?;
+        positive("tracker.pixel_sigma", t.pixel_sigma)?;
         let p = &self.planner;
         positive("planner.acceptance_radius_m", p.acceptance_radius_m)?;
         if !(p.fence_margin_m >= 0.0 && p.fence_margin_m < 50.0) {

@@ -1,0 +1,8 @@
+//! The tracker's logic: pixels to ground points with their uncertainty ([`projection`]),
+//! and located detections to stable ROIs ([`tracks`]); [`pipeline`] puts the two together
+//! the way the process (and a replay) runs them.
+
+pub mod pipeline;
+pub mod projection;
+pub mod synth;
+pub mod tracks;

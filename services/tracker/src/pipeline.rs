@@ -1,0 +1,169 @@
+//! The tracker as the process and a replay run it: vehicle states fill the pose history,
+//! each detections message is located at its capture time and fed to the tracks, planner
+//! reports mark ROIs visited, and snapshots are built for publishing.
+//!
+//! Ground-contact point: the box centre for a person lying down (the body is on the
+//! ground, its middle is the best single point), the bottom centre for a standing person
+//! (the feet touch the ground; from a pitched camera the box centre is the chest, above
+//! the ground, and its ray lands too far away).
+
+use crate::projection::{Camera, FlatGround, PoseHistory, ProjectionNoise, Terrain, project_with_covariance};
+use crate::tracks::{FrameOutcome, Measurement, Track, Tracker};
+use sar_interfaces::Vector;
+use sar_interfaces::config::TrackerConfig;
+use sar_interfaces::geo::LocalFrame;
+use sar_interfaces::messages::{
+    Detections, GeoPoint, MAX_ROIS, Ned, PlannerStatus, Roi, RoiArray, VehicleState,
+};
+
+pub struct Pipeline {
+    cfg: TrackerConfig,
+    hfov_deg: f64,
+    mount_pitch_deg: f64,
+    camera: Option<(u32, u32, Camera)>,
+    pub history: PoseHistory,
+    pub tracker: Tracker,
+    terrain: Box<dyn Terrain + Send>,
+    home: Option<GeoPoint>,
+    /// Detections that could not be located (no pose for their capture time, ray above
+    /// the horizon): counted, not used.
+    pub unlocated: u64,
+    pub frames: u64,
+}
+
+impl Pipeline {
+    pub fn new(cfg: TrackerConfig, hfov_deg: f64, mount_pitch_deg: f64) -> Self {
+        Self {
+            tracker: Tracker::new(cfg.clone()),
+            cfg,
+            hfov_deg,
+            mount_pitch_deg,
+            camera: None,
+            history: PoseHistory::default(),
+            terrain: Box::new(FlatGround),
+            home: None,
+            unlocated: 0,
+            frames: 0,
+        }
+    }
+
+    fn noise(&self) -> ProjectionNoise {
+        ProjectionNoise {
+            pixel: self.cfg.pixel_sigma,
+            tilt_rad: self.cfg.tilt_sigma_deg.to_radians(),
+            yaw_rad: self.cfg.yaw_sigma_deg.to_radians(),
+            horizontal_m: self.cfg.position_sigma_m,
+            vertical_m: self.cfg.altitude_sigma_m,
+        }
+    }
+
+    pub fn on_vehicle_state(&mut self, s: &VehicleState) {
+        if s.home_valid {
+            self.home = Some(s.home);
+        }
+        self.history.push(s);
+    }
+
+    /// Locates and tracks one frame's detections; `None` when the pose at its capture
+    /// time is not known.
+    pub fn on_detections(&mut self, d: &Detections) -> Option<FrameOutcome> {
+        let Some(pose) = self.history.at(d.capture_time_ns) else {
+            self.unlocated += d.items.len() as u64;
+            return None;
+        };
+        let (w, h) = (d.image_width, d.image_height);
+        let cam = match self.camera {
+            Some((cw, ch, c)) if (cw, ch) == (w, h) => c,
+            _ => {
+                let c = Camera::new(w, h, self.hfov_deg, self.mount_pitch_deg);
+                self.camera = Some((w, h, c));
+                c
+            }
+        };
+        let noise = self.noise();
+        let mut measurements = Vec::new();
+        for det in d.items.iter().filter(|det| det.score >= self.cfg.min_score) {
+            let b = det.bbox;
+            let u = ((b.x1 + b.x2) / 2.0) as f64;
+            let v = if self.cfg.lying_class_ids.contains(&det.class_id) {
+                (b.y1 + b.y2) as f64 / 2.0
+            } else {
+                b.y2 as f64
+            };
+            match project_with_covariance(&cam, &pose, u, v, &noise, self.terrain.as_ref()) {
+                Some((p, c)) => measurements.push(Measurement {
+                    position: p,
+                    covariance: c,
+                    score: det.score,
+                    class_id: det.class_id,
+                }),
+                None => self.unlocated += 1,
+            }
+        }
+        self.frames += 1;
+        Some(self.tracker.frame(&cam, &pose, &measurements, d.capture_time_ns))
+    }
+
+    /// Marks what the planner serviced; true if anything changed.
+    pub fn on_planner(&mut self, s: &PlannerStatus) -> bool {
+        self.tracker.mark_visited(s.serviced_roi_ids.as_slice())
+    }
+
+    pub fn restore(&mut self, tracks: Vec<Track>) {
+        self.tracker.restore(tracks);
+    }
+
+    /// The ROI snapshot: confirmed and visited ROIs, with WGS84 positions once home is known.
+    pub fn snapshot(&self, stamp_ns: u64, revision: u64) -> RoiArray {
+        let mut a = RoiArray {
+            stamp_ns,
+            revision,
+            ..Default::default()
+        };
+        let frame = self.home.map(LocalFrame::new);
+        for t in self.tracker.rois().take(MAX_ROIS) {
+            let ned = Ned::new(
+                t.position[0],
+                t.position[1],
+                self.terrain.ground_down(t.position[0], t.position[1]),
+            );
+            let _ = a.items.push(Roi {
+                id: t.id,
+                state: t.state,
+                position_ned: ned,
+                position_geo: frame.map(|f| f.to_geo(&ned)).unwrap_or_default(),
+                covariance: t.covariance.map(|c| c as f32),
+                confidence: t.confidence,
+                class_id: t.class_id,
+                hits: t.hits,
+                first_seen_ns: t.first_seen_ns,
+                last_seen_ns: t.last_seen_ns,
+            });
+        }
+        a
+    }
+
+    /// Tracks to journal: everything that is an ROI.
+    pub fn journal(&self) -> Vec<Track> {
+        self.tracker.rois().cloned().collect()
+    }
+
+    /// Tracks from a published snapshot (a restarted tracker catching up).
+    pub fn tracks_from_snapshot(a: &RoiArray) -> Vec<Track> {
+        a.items
+            .iter()
+            .map(|r| Track {
+                id: r.id,
+                state: r.state,
+                position: [r.position_ned.north, r.position_ned.east],
+                covariance: r.covariance.map(|c| c as f64),
+                hits: r.hits,
+                window: vec![],
+                confidence: r.confidence,
+                class_id: r.class_id,
+                first_seen_ns: r.first_seen_ns,
+                last_seen_ns: r.last_seen_ns,
+            })
+            .collect()
+    }
+}

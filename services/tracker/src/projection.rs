@@ -1,0 +1,354 @@
+//! Pixels to ground points: the camera model, the vehicle pose at a frame's capture time
+//! (interpolated from the vehicle-state history, never the latest sample), the ray
+//! through a pixel, its intersection with the ground, and the covariance of the result.
+//!
+//! Frames: body is FRD (x forward, y right, z down); the camera is OpenCV-style (x right,
+//! y down, z along the optical axis), mounted `mount_pitch_deg` below the horizon (-90:
+//! straight down, image top towards the nose). Invariant: `project(pixel_of(p)) == p` for a
+//! ground point p in view.
+
+use nalgebra::{Matrix2, SMatrix, UnitQuaternion, Vector3};
+use sar_interfaces::messages::{Ned, VehicleState};
+use std::collections::VecDeque;
+
+/// The height of the ground under a point; a seam for a terrain model.
+pub trait Terrain {
+    /// Down coordinate (NED about home) of the ground at (north, east).
+    fn ground_down(&self, north: f64, east: f64) -> f64;
+}
+
+/// Flat ground at home's altitude.
+pub struct FlatGround;
+
+impl Terrain for FlatGround {
+    fn ground_down(&self, _: f64, _: f64) -> f64 {
+        0.0
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    pub width: f64,
+    pub height: f64,
+    pub fx: f64,
+    pub fy: f64,
+    pub cx: f64,
+    pub cy: f64,
+    /// Camera axes in the body frame (columns: image x, image y, optical axis).
+    r_body_cam: nalgebra::Matrix3<f64>,
+}
+
+impl Camera {
+    /// A pinhole camera of `width` x `height` pixels with horizontal field of view
+    /// `hfov_deg`, square pixels, principal point at the centre.
+    pub fn new(width: u32, height: u32, hfov_deg: f64, mount_pitch_deg: f64) -> Self {
+        let fx = (width as f64 / 2.0) / (hfov_deg.to_radians() / 2.0).tan();
+        let a = (-mount_pitch_deg).to_radians();
+        let z = Vector3::new(a.cos(), 0.0, a.sin());
+        let x = Vector3::new(0.0, 1.0, 0.0);
+        let y = z.cross(&x);
+        Self {
+            width: width as f64,
+            height: height as f64,
+            fx,
+            fy: fx,
+            cx: width as f64 / 2.0,
+            cy: height as f64 / 2.0,
+            r_body_cam: nalgebra::Matrix3::from_columns(&[x, y, z]),
+        }
+    }
+}
+
+/// Where the camera is and how it is turned at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub position: Vector3<f64>,
+    /// Body to NED.
+    pub attitude: UnitQuaternion<f64>,
+}
+
+impl Pose {
+    pub fn from_state(s: &VehicleState) -> Self {
+        let q = s.attitude;
+        Self {
+            position: Vector3::new(s.position_ned.north, s.position_ned.east, s.position_ned.down),
+            attitude: UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
+        }
+    }
+}
+
+/// Recent vehicle states, for the pose at any capture time.
+#[derive(Debug, Default)]
+pub struct PoseHistory {
+    states: VecDeque<(u64, Pose)>,
+}
+
+/// States kept: 10 s at 50 Hz.
+const HISTORY: usize = 500;
+/// How far past the newest state a capture may be and still use it, ns.
+const EXTRAPOLATE_NS: u64 = 100_000_000;
+
+impl PoseHistory {
+    pub fn push(&mut self, s: &VehicleState) {
+        if self.states.back().is_some_and(|(t, _)| *t >= s.stamp_ns) {
+            return; // out of order or repeated
+        }
+        self.states.push_back((s.stamp_ns, Pose::from_state(s)));
+        if self.states.len() > HISTORY {
+            self.states.pop_front();
+        }
+    }
+
+    /// The pose at `t_ns`: linear in position, spherical-linear in attitude between the
+    /// two states around it.
+    pub fn at(&self, t_ns: u64) -> Option<Pose> {
+        let i = self.states.partition_point(|(t, _)| *t <= t_ns);
+        match (
+            i.checked_sub(1).and_then(|k| self.states.get(k)),
+            self.states.get(i),
+        ) {
+            (Some((t0, p0)), Some((t1, p1))) => {
+                let f = (t_ns - t0) as f64 / (t1 - t0) as f64;
+                Some(Pose {
+                    position: p0.position.lerp(&p1.position, f),
+                    attitude: p0.attitude.slerp(&p1.attitude, f),
+                })
+            }
+            (Some((t0, p0)), None) if t_ns - t0 <= EXTRAPOLATE_NS => Some(*p0),
+            _ => None,
+        }
+    }
+}
+
+/// The ground point seen at pixel (u, v), or `None` when the ray does not meet the
+/// ground ahead (above the horizon).
+pub fn project(cam: &Camera, pose: &Pose, u: f64, v: f64, terrain: &dyn Terrain) -> Option<[f64; 2]> {
+    let d_cam = Vector3::new((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0);
+    let d = pose.attitude * (cam.r_body_cam * d_cam);
+    if d.z <= 1e-6 {
+        return None;
+    }
+    // Intersect with the terrain: a few fixed-point steps (one for flat ground).
+    let mut ground = terrain.ground_down(pose.position.x, pose.position.y);
+    let mut p = pose.position;
+    for _ in 0..4 {
+        let t = (ground - pose.position.z) / d.z;
+        if t <= 0.0 {
+            return None;
+        }
+        p = pose.position + d * t;
+        let g = terrain.ground_down(p.x, p.y);
+        if (g - ground).abs() < 0.01 {
+            break;
+        }
+        ground = g;
+    }
+    Some([p.x, p.y])
+}
+
+/// The pixel where ground point `p` appears, if in front of the camera.
+pub fn pixel_of(cam: &Camera, pose: &Pose, p: Ned) -> Option<[f64; 2]> {
+    let world = Vector3::new(p.north, p.east, p.down) - pose.position;
+    let c = cam.r_body_cam.transpose() * (pose.attitude.inverse() * world);
+    if c.z <= 1e-6 {
+        return None;
+    }
+    Some([cam.cx + cam.fx * c.x / c.z, cam.cy + cam.fy * c.y / c.z])
+}
+
+/// Whether pixel (u, v) is inside the image.
+pub fn in_image(cam: &Camera, px: [f64; 2]) -> bool {
+    px[0] >= 0.0 && px[0] < cam.width && px[1] >= 0.0 && px[1] < cam.height
+}
+
+/// One-sigma errors of the inputs of a projection.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ProjectionNoise {
+    pub pixel: f64,
+    pub tilt_rad: f64,
+    pub yaw_rad: f64,
+    pub horizontal_m: f64,
+    pub vertical_m: f64,
+}
+
+/// The ground point and its 2x2 covariance: first-order propagation of pixel, attitude and
+/// position errors through the projection (numerical Jacobian). The error grows with
+/// altitude (a pixel spans more ground, a degree of tilt moves the point further) and with
+/// range off nadir.
+pub fn project_with_covariance(
+    cam: &Camera,
+    pose: &Pose,
+    u: f64,
+    v: f64,
+    noise: &ProjectionNoise,
+    terrain: &dyn Terrain,
+) -> Option<([f64; 2], Matrix2<f64>)> {
+    let p0 = project(cam, pose, u, v, terrain)?;
+    let sig = [
+        noise.pixel,
+        noise.pixel,
+        noise.tilt_rad,
+        noise.tilt_rad,
+        noise.yaw_rad,
+        noise.horizontal_m,
+        noise.horizontal_m,
+        noise.vertical_m,
+    ];
+    let mut j = SMatrix::<f64, 2, 8>::zeros();
+    for (k, &s) in sig.iter().enumerate() {
+        let h = s.max(1e-9);
+        let (mut uu, mut vv, mut pose1) = (u, v, *pose);
+        match k {
+            0 => uu += h,
+            1 => vv += h,
+            // Small rotations about the body axes (roll, pitch) and the vertical (yaw).
+            2 => pose1.attitude *= UnitQuaternion::from_euler_angles(h, 0.0, 0.0),
+            3 => pose1.attitude *= UnitQuaternion::from_euler_angles(0.0, h, 0.0),
+            4 => pose1.attitude = UnitQuaternion::from_euler_angles(0.0, 0.0, h) * pose1.attitude,
+            5 => pose1.position.x += h,
+            6 => pose1.position.y += h,
+            _ => pose1.position.z += h,
+        }
+        let p1 = project(cam, &pose1, uu, vv, terrain)?;
+        // Column k scaled by sigma_k: J diag(sigma) directly.
+        j[(0, k)] = (p1[0] - p0[0]) / h * s;
+        j[(1, k)] = (p1[1] - p0[1]) / h * s;
+    }
+    Some((p0, j * j.transpose()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn level(n: f64, e: f64, alt: f64, yaw: f64) -> Pose {
+        Pose {
+            position: Vector3::new(n, e, -alt),
+            attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+        }
+    }
+
+    fn noise() -> ProjectionNoise {
+        ProjectionNoise {
+            pixel: 3.0,
+            tilt_rad: 1f64.to_radians(),
+            yaw_rad: 2f64.to_radians(),
+            horizontal_m: 1.0,
+            vertical_m: 0.5,
+        }
+    }
+
+    #[test]
+    fn nadir_centre_pixel_is_straight_below() {
+        let cam = Camera::new(640, 480, 69.0, -90.0);
+        let p = project(&cam, &level(10.0, 20.0, 40.0, 0.3), 320.0, 240.0, &FlatGround).unwrap();
+        assert!((p[0] - 10.0).abs() < 1e-9 && (p[1] - 20.0).abs() < 1e-9, "{p:?}");
+    }
+
+    #[test]
+    fn nadir_image_right_edge_is_half_the_footprint_to_the_right() {
+        let cam = Camera::new(640, 480, 69.0, -90.0);
+        // Heading north: image right is east, image top is north.
+        let half = 40.0 * 34.5f64.to_radians().tan();
+        let p = project(&cam, &level(0.0, 0.0, 40.0, 0.0), 640.0, 240.0, &FlatGround).unwrap();
+        assert!((p[0]).abs() < 1e-9 && (p[1] - half).abs() < 1e-9, "{p:?}");
+        let top = project(&cam, &level(0.0, 0.0, 40.0, 0.0), 320.0, 0.0, &FlatGround).unwrap();
+        assert!(
+            top[0] > 20.0 && top[1].abs() < 1e-9,
+            "image top is ahead: {top:?}"
+        );
+        // Heading east (yaw 90 deg): image right is south.
+        let p = project(
+            &cam,
+            &level(0.0, 0.0, 40.0, std::f64::consts::FRAC_PI_2),
+            640.0,
+            240.0,
+            &FlatGround,
+        )
+        .unwrap();
+        assert!((p[0] + half).abs() < 1e-9 && p[1].abs() < 1e-9, "{p:?}");
+    }
+
+    #[test]
+    fn pitched_camera_with_roll_pitch_yaw_hits_the_known_point() {
+        // Camera 45 deg below the horizon: the centre ray from 40 m meets the ground 40 m ahead.
+        let cam = Camera::new(640, 480, 69.0, -45.0);
+        let p = project(&cam, &level(0.0, 0.0, 40.0, 0.0), 320.0, 240.0, &FlatGround).unwrap();
+        assert!((p[0] - 40.0).abs() < 1e-9 && p[1].abs() < 1e-9, "{p:?}");
+        // Pitch the vehicle 15 deg nose down: the ray is now 60 deg down: 40 / tan 60 ahead.
+        let pose = Pose {
+            position: Vector3::new(0.0, 0.0, -40.0),
+            attitude: UnitQuaternion::from_euler_angles(0.0, (-15f64).to_radians(), 0.0),
+        };
+        let p = project(&cam, &pose, 320.0, 240.0, &FlatGround).unwrap();
+        assert!((p[0] - 40.0 / 60f64.to_radians().tan()).abs() < 1e-9, "{p:?}");
+        // Any attitude: a ground point maps to a pixel and back to itself.
+        let pose = Pose {
+            position: Vector3::new(5.0, -3.0, -35.0),
+            attitude: UnitQuaternion::from_euler_angles(0.1, -0.2, 2.5),
+        };
+        let target = Ned::new(20.0, -10.0, 0.0);
+        let px = pixel_of(&cam, &pose, target).unwrap();
+        let back = project(&cam, &pose, px[0], px[1], &FlatGround).unwrap();
+        assert!(
+            (back[0] - 20.0).abs() < 1e-6 && (back[1] + 10.0).abs() < 1e-6,
+            "{back:?}"
+        );
+    }
+
+    #[test]
+    fn covariance_grows_with_altitude() {
+        let cam = Camera::new(640, 480, 69.0, -90.0);
+        let trace = |alt: f64| {
+            let (_, c) = project_with_covariance(
+                &cam,
+                &level(0.0, 0.0, alt, 0.0),
+                400.0,
+                300.0,
+                &noise(),
+                &FlatGround,
+            )
+            .unwrap();
+            c.trace()
+        };
+        assert!(
+            trace(20.0) < trace(40.0) && trace(40.0) < trace(80.0),
+            "{} {} {}",
+            trace(20.0),
+            trace(40.0),
+            trace(80.0)
+        );
+        // And with range off nadir (the corner pixel against the centre).
+        let (_, centre) = project_with_covariance(
+            &cam,
+            &level(0.0, 0.0, 40.0, 0.0),
+            320.0,
+            240.0,
+            &noise(),
+            &FlatGround,
+        )
+        .unwrap();
+        let (_, corner) =
+            project_with_covariance(&cam, &level(0.0, 0.0, 40.0, 0.0), 0.0, 0.0, &noise(), &FlatGround)
+                .unwrap();
+        assert!(corner.trace() > centre.trace());
+    }
+
+    #[test]
+    fn pose_is_interpolated_at_capture_time() {
+        let mut h = PoseHistory::default();
+        let mut s = VehicleState {
+            stamp_ns: 1_000_000_000,
+            position_ned: Ned::new(0.0, 0.0, -40.0),
+            ..Default::default()
+        };
+        h.push(&s);
+        s.stamp_ns = 1_100_000_000;
+        s.position_ned = Ned::new(1.0, 0.0, -40.0);
+        h.push(&s);
+        let p = h.at(1_025_000_000).unwrap();
+        assert!((p.position.x - 0.25).abs() < 1e-12);
+        assert!(h.at(900_000_000).is_none(), "before the history");
+        assert!(h.at(1_150_000_000).is_some() && h.at(1_300_000_000).is_none());
+    }
+}

@@ -1,0 +1,164 @@
+//! A synthetic detector: the scenario's victims seen through the camera model from the
+//! true pose, as a detector would report them — boxes from the body's outline projected
+//! into the image, pixel noise, missed detections and one-frame false positives. It feeds
+//! the tracker in `sar sim` and made the tracker's golden recording; the NCNN detector
+//! replaces it on real frames.
+//!
+//! Invariant: deterministic for a seed, so recordings made with it are reproducible.
+
+use crate::projection::{Camera, Pose, in_image, pixel_of};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use sar_interfaces::Vector;
+use sar_interfaces::messages::{BoundingBox, Detection, Detections, MAX_DETECTIONS, Ned};
+use sar_interfaces::scenario::Victim;
+
+pub const CLASS_LYING: u32 = 0;
+pub const CLASS_STANDING: u32 = 1;
+
+pub struct SyntheticDetector {
+    pub camera: Camera,
+    pub width: u32,
+    pub height: u32,
+    pub victims: Vec<Victim>,
+    pub miss_rate: f64,
+    pub false_positive_rate: f64,
+    pub pixel_sigma: f64,
+    rng: ChaCha8Rng,
+}
+
+impl SyntheticDetector {
+    pub fn new(
+        width: u32,
+        height: u32,
+        hfov_deg: f64,
+        mount_pitch_deg: f64,
+        victims: Vec<Victim>,
+        seed: u64,
+    ) -> Self {
+        Self {
+            camera: Camera::new(width, height, hfov_deg, mount_pitch_deg),
+            width,
+            height,
+            victims,
+            miss_rate: 0.1,
+            false_positive_rate: 0.05,
+            pixel_sigma: 1.5,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    fn gauss(&mut self) -> f64 {
+        // Box-Muller.
+        let (u1, u2): (f64, f64) = (self.rng.random_range(1e-12..1.0), self.rng.random_range(0.0..1.0));
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+
+    /// The box a victim makes in the image, if fully in view.
+    fn box_of(&self, pose: &Pose, v: &Victim) -> Option<(BoundingBox, u32)> {
+        let (s, c) = v.heading_rad.sin_cos();
+        let (n, e) = (v.position[0], v.position[1]);
+        // Outline points on the body: lying, a 1.8 m x 0.5 m rectangle on the ground;
+        // standing, a 0.5 m square footprint and the head 1.7 m up.
+        let (len, wid, height) = if v.lying {
+            (0.9, 0.25, 0.0)
+        } else {
+            (0.25, 0.25, 1.7)
+        };
+        let mut pts = Vec::new();
+        for (a, b) in [(len, wid), (len, -wid), (-len, wid), (-len, -wid)] {
+            let p = Ned::new(n + a * c - b * s, e + a * s + b * c, 0.0);
+            pts.push(p);
+            if height > 0.0 {
+                pts.push(Ned::new(p.north, p.east, -height));
+            }
+        }
+        let px: Option<Vec<[f64; 2]>> = pts.iter().map(|p| pixel_of(&self.camera, pose, *p)).collect();
+        let px = px?;
+        if !px.iter().all(|p| in_image(&self.camera, *p)) {
+            return None;
+        }
+        let (mut x1, mut y1, mut x2, mut y2) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for p in &px {
+            x1 = x1.min(p[0]);
+            y1 = y1.min(p[1]);
+            x2 = x2.max(p[0]);
+            y2 = y2.max(p[1]);
+        }
+        // For a standing person the ground contact is the feet: the bottom of the box must
+        // be where the feet are, whichever way the camera looks.
+        let class = if v.lying { CLASS_LYING } else { CLASS_STANDING };
+        if !v.lying {
+            let feet = pixel_of(&self.camera, pose, Ned::new(n, e, 0.0))?;
+            let w = (x2 - x1).max(4.0);
+            let top = y1.min(feet[1] - 4.0);
+            return Some((
+                BoundingBox {
+                    x1: (feet[0] - w / 2.0) as f32,
+                    y1: top as f32,
+                    x2: (feet[0] + w / 2.0) as f32,
+                    y2: feet[1] as f32,
+                },
+                class,
+            ));
+        }
+        Some((
+            BoundingBox {
+                x1: x1 as f32,
+                y1: y1 as f32,
+                x2: x2 as f32,
+                y2: y2 as f32,
+            },
+            class,
+        ))
+    }
+
+    /// Detections for a frame captured at `capture_time_ns` from `pose`.
+    pub fn detect(&mut self, pose: &Pose, frame_sequence: u64, capture_time_ns: u64) -> Detections {
+        let mut d = Detections {
+            frame_sequence,
+            capture_time_ns,
+            image_width: self.width,
+            image_height: self.height,
+            ..Default::default()
+        };
+        let victims = self.victims.clone();
+        for v in &victims {
+            let Some((b, class)) = self.box_of(pose, v) else {
+                continue;
+            };
+            if self.rng.random_bool(self.miss_rate) {
+                continue;
+            }
+            let (dx, dy) = (self.gauss() * self.pixel_sigma, self.gauss() * self.pixel_sigma);
+            let score = self.rng.random_range(0.55..0.95);
+            let _ = d.items.push(Detection {
+                bbox: BoundingBox {
+                    x1: b.x1 + dx as f32,
+                    y1: b.y1 + dy as f32,
+                    x2: b.x2 + dx as f32,
+                    y2: b.y2 + dy as f32,
+                },
+                class_id: class,
+                score,
+            });
+        }
+        if self.rng.random_bool(self.false_positive_rate) && d.items.len() < MAX_DETECTIONS {
+            let (x, y) = (
+                self.rng.random_range(20.0..self.width as f64 - 40.0),
+                self.rng.random_range(20.0..self.height as f64 - 40.0),
+            );
+            let _ = d.items.push(Detection {
+                bbox: BoundingBox {
+                    x1: x as f32,
+                    y1: y as f32,
+                    x2: x as f32 + 14.0,
+                    y2: y as f32 + 30.0,
+                },
+                class_id: CLASS_LYING,
+                score: self.rng.random_range(0.3..0.6),
+            });
+        }
+        d
+    }
+}
