@@ -207,3 +207,5 @@ pub fn wait_for<T: sar_interfaces::topics::Message + Clone>(
     }
     None
 }
+
+pub mod recording;

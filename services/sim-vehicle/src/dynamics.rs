@@ -60,6 +60,14 @@ fn approach_speed(dist: f64, cruise: f64, accel: f64) -> f64 {
 }
 
 impl Body {
+    /// At rest at `position`.
+    pub fn at(position: Ned) -> Self {
+        Self {
+            position,
+            ..Default::default()
+        }
+    }
+
     pub fn on_ground(&self) -> bool {
         self.position.down >= -0.05
     }
