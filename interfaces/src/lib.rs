@@ -10,6 +10,7 @@ pub mod ipc;
 pub mod logging;
 pub mod messages;
 pub mod scenario;
+pub mod state;
 pub mod time;
 pub mod topics;
 

@@ -19,7 +19,7 @@ pub struct Header {
 #[serde(rename_all = "snake_case")]
 pub enum Entry {
     VehicleState(VehicleState),
-    Detections(Detections),
+    Detections(Box<Detections>),
 }
 
 pub fn read(text: &str) -> Result<(Header, Vec<Entry>), String> {

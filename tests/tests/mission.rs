@@ -142,6 +142,7 @@ fn sar_sim_completes_a_small_mission() {
              args = [\"--scenario\", \"{small}\", \"--time-scale\", \"10\", \"--bind\", \"127.0.0.1:0\", \"--peer\", \"127.0.0.1:{port}\"]\n\
              [[service]]\nname = \"px4-bridge\"\nbinary = \"sar-px4-bridge\"\nargs = [\"--config\", \"{config}\"]\n\
              [[service]]\nname = \"planner\"\nbinary = \"sar-planner\"\nargs = [\"--config\", \"{config}\"]\ndepends_on = [\"px4-bridge\"]\n\
+             [[service]]\nname = \"tracker\"\nbinary = \"sar-tracker\"\nargs = [\"--config\", \"{config}\"]\n\
              [[service]]\nname = \"camera\"\nbinary = \"sar-camera\"\nargs = [\"--config\", \"{config}\"]\n",
             small = repo_root().join("tests/fixtures/small.toml").display(),
             config = config.display(),
@@ -161,7 +162,10 @@ fn sar_sim_completes_a_small_mission() {
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(stdout.contains("victims found 3/3, ROIs serviced 3"), "{stdout}");
+    assert!(
+        stdout.contains("victims found 3/3 (ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"),
+        "{stdout}"
+    );
     assert!(stdout.contains("result: OK"), "{stdout}");
     assert!(stdout.contains("disarmed"), "{stdout}");
 }

@@ -11,7 +11,7 @@ use sar_interfaces::messages::{
 };
 use sar_interfaces::scenario::Scenario;
 use sar_planner::mission::{Mission, Progress};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -33,27 +33,6 @@ fn main() {
     }
 }
 
-fn load_progress(path: &Path) -> anyhow::Result<Progress> {
-    match std::fs::read_to_string(path) {
-        Ok(text) => serde_json::from_str(&text)
-            .with_context(|| format!("{}: saved progress is damaged", path.display())),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Progress::default()),
-        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
-    }
-}
-
-/// Writes to a temporary file and renames it over the old one: a crash mid-write leaves
-/// the previous progress, never half a file.
-fn save_progress(path: &Path, p: &Progress) -> anyhow::Result<()> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_vec(p)?)?;
-    std::fs::rename(&tmp, path)?;
-    Ok(())
-}
-
 fn run(args: Args) -> anyhow::Result<()> {
     let config = SarConfig::load_or_default(args.config.as_deref())?;
     let scenario = Scenario::load(&config.mission.scenario)
@@ -67,7 +46,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let progress = if args.fresh {
         Progress::default()
     } else {
-        load_progress(&state_path)?
+        sar_interfaces::state::load_json(&state_path).map_err(anyhow::Error::msg)?
     };
     if progress != Progress::default() {
         tracing::info!(
@@ -112,7 +91,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         let out = mission.step();
         // Persist before announcing: whatever anyone has seen us report survives a kill.
         if mission.progress != saved {
-            save_progress(&state_path, &mission.progress)?;
+            sar_interfaces::state::save_json(&state_path, &mission.progress).map_err(anyhow::Error::msg)?;
             saved = mission.progress.clone();
         }
         for note in &out.notes {

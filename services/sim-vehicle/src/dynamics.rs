@@ -20,6 +20,8 @@ pub struct Limits {
     pub descend: f64,
     /// Acceleration limit, m/s² (PX4 MPC_ACC_HOR: 3).
     pub accel_max: f64,
+    /// Yaw rate limit, rad/s (PX4 MPC_YAWRAUTO_MAX: 45 deg/s).
+    pub yaw_rate_max: f64,
 }
 
 impl Limits {
@@ -29,6 +31,7 @@ impl Limits {
             climb: 3.0,
             descend: 1.5,
             accel_max: 3.0,
+            yaw_rate_max: 45f64.to_radians(),
         }
     }
 }
@@ -121,10 +124,17 @@ impl Body {
             }
         }
         let speed = self.velocity.north.hypot(self.velocity.east);
-        if let Some(y) = yaw {
-            self.yaw_rad = y;
-        } else if speed > 1.0 {
-            self.yaw_rad = self.velocity.east.atan2(self.velocity.north);
+        let wanted = match yaw {
+            Some(y) => Some(y),
+            None if speed > 1.0 => Some(self.velocity.east.atan2(self.velocity.north)),
+            None => None,
+        };
+        if let Some(y) = wanted {
+            // Turn the short way round, no faster than the yaw-rate limit.
+            let err = (y - self.yaw_rad + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU)
+                - std::f64::consts::PI;
+            let max = lim.yaw_rate_max * dt;
+            self.yaw_rad = (self.yaw_rad + err.clamp(-max, max)).rem_euclid(std::f64::consts::TAU);
         }
     }
 

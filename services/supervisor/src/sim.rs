@@ -1,9 +1,10 @@
 //! `sar sim`: a complete simulated mission. It runs the simulation manifest under the
 //! supervisor in a fresh IPC namespace and state folder, and watches from outside: the
-//! vehicle (through the bridge), the planner, the camera frames (re-rendered here and
-//! compared byte for byte). Until the detector and tracker services exist, it also plays
-//! the tracker from the scenario's ground truth: a victim becomes a confirmed ROI when the
-//! camera footprint passes over it — the planner cannot tell the difference.
+//! vehicle (through the bridge), the tracker's ROIs, the planner, the camera frames
+//! (re-rendered here and compared byte for byte). Until the NCNN detector runs on rendered
+//! frames, it also plays the detector: the synthetic detector sees the scenario's victims
+//! from the vehicle's pose (misses, pixel noise, one-frame false positives) and publishes
+//! detections, which the real tracker turns into ROIs for the real planner.
 
 use crate::up::install_stop_flag;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
@@ -78,16 +79,24 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
     let frames = bus.frame_subscriber()?;
     let states = bus.subscriber::<VehicleState>()?;
     let statuses = bus.subscriber::<PlannerStatus>()?;
-    let roi_pub = bus.publisher::<RoiArray>()?;
+    let roi_sub = bus.subscriber::<RoiArray>()?;
+    let det_pub = bus.publisher::<Detections>()?;
+    let mut detector = sar_tracker::synth::SyntheticDetector::new(
+        config.camera.width,
+        config.camera.height,
+        scenario.camera.hfov_deg,
+        scenario.camera.mount_pitch_deg,
+        victims.clone(),
+        scenario.seed,
+    );
+    let mut detection_frames = 0u64;
+    let mut rois = RoiArray::default();
     let pattern = TestPattern::new(config.camera.width, config.camera.height);
     let mut expected = vec![0u8; (config.camera.width * config.camera.height * 3) as usize];
     let fence = scenario.fence();
-    let footprint_radius = scenario.flight.altitude_m * (scenario.camera.hfov_deg.to_radians() / 2.0).tan();
 
     let mut check = FrameCheck::default();
     let mut flight = FlightLog::default();
-    let mut found: Vec<Option<u64>> = vec![None; victims.len()];
-    let mut roi_revision = 0u64;
     let mut status = PlannerStatus::default();
     let mut replans_us: Vec<f64> = Vec::new();
     let mut last_replan = 0.0f32;
@@ -166,47 +175,15 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
             flight.outside_fence += 1;
         }
         flight.last = Some(v);
-        // Ground-truth tracker: victims under the footprint at mission altitude.
-        let mut changed = false;
-        if v.landed_state == LandedState::InAir && -v.position_ned.down > scenario.flight.altitude_m * 0.8 {
-            for (i, victim) in victims.iter().enumerate() {
-                let d = (victim.position[0] - v.position_ned.north)
-                    .hypot(victim.position[1] - v.position_ned.east);
-                if found[i].is_none() && d <= footprint_radius {
-                    found[i] = Some(v.stamp_ns);
-                    changed = true;
-                }
-            }
+        // The stand-in detector: one frame per vehicle state while flying.
+        if v.landed_state == LandedState::InAir {
+            let pose = sar_tracker::projection::Pose::from_state(&v);
+            let d = detector.detect(&pose, detection_frames, v.stamp_ns);
+            detection_frames += 1;
+            det_pub.publish(|m| m.clone_from(&d))?;
         }
-        if changed || (roi_revision > 0 && flight.states % 100 == 0) {
-            roi_revision += 1;
-            let frame = scenario.frame();
-            roi_pub.publish(|a| {
-                a.stamp_ns = v.stamp_ns;
-                a.revision = roi_revision;
-                for (i, victim) in victims.iter().enumerate() {
-                    if let Some(seen) = found[i] {
-                        let ned = Ned::new(victim.position[0], victim.position[1], 0.0);
-                        let state = if status.serviced_roi_ids.contains(&victim.id) {
-                            RoiState::Visited
-                        } else {
-                            RoiState::Confirmed
-                        };
-                        let _ = a.items.push(Roi {
-                            id: victim.id,
-                            state,
-                            position_ned: ned,
-                            position_geo: frame.to_geo(&ned),
-                            covariance: [1.0, 0.0, 0.0, 1.0],
-                            confidence: 1.0,
-                            hits: 1,
-                            first_seen_ns: seen,
-                            last_seen_ns: seen,
-                            ..Default::default()
-                        });
-                    }
-                }
-            })?;
+        while let Some(r) = roi_sub.try_recv()? {
+            rois = r.payload().clone();
         }
         if last_progress.elapsed() >= Duration::from_secs(10) {
             let t = (v.stamp_ns - flight.first_stamp_ns.unwrap_or(0)) as f64 / 1e9;
@@ -216,7 +193,7 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
                 status.mode,
                 status.sweep_index,
                 status.sweep_total,
-                found.iter().flatten().count(),
+                rois.items.len(),
                 status.visited_rois,
                 v.battery_percent
             );
@@ -246,7 +223,40 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
         .first_stamp_ns
         .map(|t| (last.stamp_ns - t) as f64 / 1e9)
         .unwrap_or(0.0);
-    let found_n = found.iter().flatten().count();
+    let found_n = rois.items.len();
+    // Each ROI belongs to its nearest victim within 8 m (a ghost if none); a victim is
+    // found once when exactly one ROI belongs to it.
+    let owner = |r: &Roi| -> Option<usize> {
+        victims
+            .iter()
+            .enumerate()
+            .map(|(i, v)| {
+                (
+                    i,
+                    (r.position_ned.north - v.position[0]).hypot(r.position_ned.east - v.position[1]),
+                )
+            })
+            .filter(|(_, d)| *d < 8.0)
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(i, _)| i)
+    };
+    let mut per_victim = vec![0usize; victims.len()];
+    for r in rois.items.iter() {
+        if let Some(i) = owner(r) {
+            per_victim[i] += 1;
+        }
+    }
+    let found_once = per_victim.iter().filter(|&&n| n == 1).count();
+    let duplicated = per_victim.iter().filter(|&&n| n > 1).count();
+    let ghosts = rois
+        .items
+        .iter()
+        .filter(|r| {
+            !victims.iter().any(|v| {
+                (r.position_ned.north - v.position[0]).hypot(r.position_ned.east - v.position[1]) < 8.0
+            })
+        })
+        .count();
     println!("mission ({}):", scenario.name);
     println!(
         "  {:?} after {sim_s:.0} s of sim time ({:.0} s wall), {:.0} m flown, max altitude {:.1} m",
@@ -256,12 +266,15 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
         flight.max_altitude_m
     );
     println!(
-        "  sweep waypoints {}/{}, victims found {found_n}/{}, ROIs serviced {}, in the air outside the fence {} time(s)",
+        "  sweep waypoints {}/{}, victims found {found_once}/{} (ROIs {found_n}, ghosts {ghosts}, duplicates {duplicated}), ROIs serviced {}, in the air outside the fence {} time(s)",
         status.sweep_index.min(status.sweep_total),
         status.sweep_total,
         victims.len(),
         status.visited_rois,
         flight.outside_fence
+    );
+    println!(
+        "  detector frames {detection_frames} (synthetic: the scenario's victims seen from the vehicle's pose)"
     );
     println!(
         "  final position ({:.1}, {:.1}) m from home, {}, battery {:.0} %, link losses {}",
@@ -292,6 +305,8 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
         && check.corrupt == 0
         && flight.outside_fence == 0
         && status.visited_rois as usize == found_n
+        && ghosts == 0
+        && duplicated == 0
         && !last.armed;
     println!(
         "result: {}",

@@ -11,7 +11,7 @@ use sar_interfaces::messages::{Detections, PlannerStatus, RoiArray, VehicleState
 use sar_interfaces::scenario::Scenario;
 use sar_tracker::pipeline::Pipeline;
 use sar_tracker::tracks::Track;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -28,24 +28,6 @@ fn main() {
         tracing::error!("{e:#}");
         std::process::exit(1);
     }
-}
-
-fn load_journal(path: &Path) -> anyhow::Result<Vec<Track>> {
-    match std::fs::read_to_string(path) {
-        Ok(t) => serde_json::from_str(&t).with_context(|| format!("{}: journal is damaged", path.display())),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(vec![]),
-        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
-    }
-}
-
-fn save_journal(path: &Path, tracks: &[Track]) -> anyhow::Result<()> {
-    if let Some(d) = path.parent() {
-        std::fs::create_dir_all(d)?;
-    }
-    let tmp = path.with_extension("json.tmp");
-    std::fs::write(&tmp, serde_json::to_vec(tracks)?)?;
-    std::fs::rename(&tmp, path)?;
-    Ok(())
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
@@ -72,7 +54,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let previous = bus.subscriber::<RoiArray>()?;
     let rois = bus.publisher::<RoiArray>()?;
     let mut revision = 0;
-    let journal = load_journal(&journal_path)?;
+    let journal: Vec<Track> = sar_interfaces::state::load_json(&journal_path).map_err(anyhow::Error::msg)?;
     let mut restored = journal.len();
     pipeline.restore(journal);
     if let Some(last) = previous.recv_timeout(Duration::from_millis(200))? {
@@ -125,7 +107,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             publish_needed |= pipeline.on_planner(&p);
         }
         if publish_needed {
-            save_journal(&journal_path, &pipeline.journal())?;
+            sar_interfaces::state::save_json(&journal_path, &pipeline.journal())
+                .map_err(anyhow::Error::msg)?;
             revision += 1;
             let snapshot = pipeline.snapshot(last_stamp, revision);
             rois.publish(|m| m.clone_from(&snapshot))?;

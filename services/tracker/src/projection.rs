@@ -90,8 +90,15 @@ const EXTRAPOLATE_NS: u64 = 100_000_000;
 
 impl PoseHistory {
     pub fn push(&mut self, s: &VehicleState) {
-        if self.states.back().is_some_and(|(t, _)| *t >= s.stamp_ns) {
-            return; // out of order or repeated
+        match self.states.back_mut() {
+            Some((t, _)) if *t > s.stamp_ns => return, // out of order: keep what we have
+            // The same instant again with fresher fields (the bridge folds messages of one
+            // time step in turn): the newer one wins.
+            Some((t, p)) if *t == s.stamp_ns => {
+                *p = Pose::from_state(s);
+                return;
+            }
+            _ => {}
         }
         self.states.push_back((s.stamp_ns, Pose::from_state(s)));
         if self.states.len() > HISTORY {

@@ -73,7 +73,7 @@ fn main() {
             let q_true = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
                 truth.w, truth.x, truth.y, truth.z,
             ));
-            if tick % 10 == 0 {
+            if tick.is_multiple_of(10) {
                 bias[0] = 0.995 * bias[0] + rng.random_range(-0.05..0.05);
                 bias[1] = 0.995 * bias[1] + rng.random_range(-0.05..0.05);
                 let err = UnitQuaternion::from_euler_angles(
@@ -123,7 +123,7 @@ fn main() {
                 };
                 let d = detector.detect(&pose, frame, stamp);
                 frame += 1;
-                writeln!(file, "{}", serde_json::to_string(&Entry::Detections(d)).unwrap()).unwrap();
+                writeln!(file, "{}", serde_json::to_string(&Entry::Detections(Box::new(d))).unwrap()).unwrap();
                 dets += 1;
             }
         }
