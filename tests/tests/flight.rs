@@ -317,3 +317,59 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
         assert!(reqs.contains(&p), "{p} not read: {reqs:?}");
     }
 }
+
+#[test]
+fn the_raw_stream_is_forwarded_to_a_ground_station_both_ways() {
+    use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd, MavMessage};
+    use sar_px4_bridge::codec::{Decoder, Encoder};
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let port = free_udp_port();
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    gcs.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+    let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
+    let text = std::fs::read_to_string(&config).unwrap().replace(
+        "# gcs_forward = \"udpout:127.0.0.1:14550\"",
+        &format!("gcs_forward = \"udpout:{}\"", gcs.local_addr().unwrap()),
+    );
+    std::fs::write(&config, text).unwrap();
+    let bus = Bus::in_namespace("gcs-test", &ns).unwrap();
+    let state = bus.subscriber::<VehicleState>().unwrap();
+    let mut bridge = command("sar-px4-bridge", &ns);
+    bridge.arg("--config").arg(&config);
+    let _bridge = Proc::spawn(bridge);
+    let mut sim = command("sar-sim-vehicle", &ns);
+    sim.args(["--bind", "127.0.0.1:0", "--peer", &format!("127.0.0.1:{port}")]);
+    let _sim = Proc::spawn(sim);
+
+    // The ground station hears the vehicle's own heartbeat through the bridge.
+    let mut decoder = Decoder::datagram();
+    let mut buf = [0u8; 2048];
+    let mut bridge_addr = None;
+    let end = Instant::now() + Duration::from_secs(10);
+    let mut heard = false;
+    while Instant::now() < end && !heard {
+        if let Ok((n, from)) = gcs.recv_from(&mut buf) {
+            bridge_addr = Some(from);
+            heard = decoder.decode(&buf[..n]).iter().any(|(h, m)| {
+                h.system_id == 1 && h.component_id == 1 && matches!(m, MavMessage::HEARTBEAT(_))
+            });
+        }
+    }
+    assert!(heard, "no vehicle heartbeat reached the ground station");
+    // And its commands reach the vehicle: arm from the "ground station".
+    let mut enc = Encoder::new(255, 190);
+    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 1.0,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    gcs.send_to(&enc.encode(&arm), bridge_addr.unwrap()).unwrap();
+    let armed = wait_for(&state, Duration::from_secs(5), |s| s.armed);
+    assert!(
+        armed.is_some(),
+        "the ground station's arm command did not reach the vehicle"
+    );
+}

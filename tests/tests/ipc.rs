@@ -162,3 +162,41 @@ fn ipc_benchmark_reports_both_transports_as_json() {
         assert!(p50 > 0.0 && p50 <= p99 && p99 <= max, "{r}");
     }
 }
+
+#[test]
+fn topics_lists_live_services_with_their_ports_and_nodes() {
+    let ns = namespace();
+    let mut camera = command("sar-camera", &ns);
+    camera.args(["--fps", "20"]);
+    let camera = Proc::spawn(camera);
+    assert!(
+        camera
+            .wait_stderr(&["publishing frames"], Duration::from_secs(10))
+            .is_some()
+    );
+    let mut echo = command("sar", &ns);
+    echo.args(["echo", "frames", "--count", "1000", "--timeout", "20"]);
+    let _echo = Proc::spawn(echo);
+    std::thread::sleep(Duration::from_millis(500));
+    let out = command("sar", &ns).args(["topics", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let frames = v["topics"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "sar/camera/frames/v1")
+        .unwrap_or_else(|| panic!("no frame topic in {v}"));
+    assert_eq!(frames["publishers"], 1, "{frames}");
+    assert_eq!(frames["subscribers"], 1, "{frames}");
+    let nodes: Vec<&str> = frames["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    assert!(
+        nodes.contains(&"camera") && nodes.contains(&"sar-echo"),
+        "{nodes:?}"
+    );
+}

@@ -123,7 +123,12 @@ fn main() {
                 };
                 let d = detector.detect(&pose, frame, stamp);
                 frame += 1;
-                writeln!(file, "{}", serde_json::to_string(&Entry::Detections(Box::new(d))).unwrap()).unwrap();
+                writeln!(
+                    file,
+                    "{}",
+                    serde_json::to_string(&Entry::Detections(Box::new(d))).unwrap()
+                )
+                .unwrap();
                 dets += 1;
             }
         }
