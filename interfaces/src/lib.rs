@@ -9,6 +9,7 @@ pub mod geo;
 pub mod ipc;
 pub mod logging;
 pub mod messages;
+pub mod optics;
 pub mod scenario;
 pub mod state;
 pub mod time;

@@ -1,81 +1,12 @@
-//! Pixels to ground points: the camera model, the vehicle pose at a frame's capture time
-//! (interpolated from the vehicle-state history, never the latest sample), the ray
-//! through a pixel, its intersection with the ground, and the covariance of the result.
-//!
-//! Frames: body is FRD (x forward, y right, z down); the camera is OpenCV-style (x right,
-//! y down, z along the optical axis), mounted `mount_pitch_deg` below the horizon (-90:
-//! straight down, image top towards the nose). Invariant: `project(pixel_of(p)) == p` for a
-//! ground point p in view.
+//! Pixels to ground points with their uncertainty: the vehicle pose at a frame's capture
+//! time (interpolated from the vehicle-state history, never the latest sample) and the
+//! covariance of a projected point. The camera geometry itself is shared, in
+//! `sar_interfaces::optics`.
 
-use nalgebra::{Matrix2, SMatrix, UnitQuaternion, Vector3};
-use sar_interfaces::messages::{Ned, VehicleState};
+use nalgebra::{Matrix2, SMatrix, UnitQuaternion};
+use sar_interfaces::messages::VehicleState;
+pub use sar_interfaces::optics::{Camera, FlatGround, Pose, Terrain, in_image, pixel_of, project};
 use std::collections::VecDeque;
-
-/// The height of the ground under a point; a seam for a terrain model.
-pub trait Terrain {
-    /// Down coordinate (NED about home) of the ground at (north, east).
-    fn ground_down(&self, north: f64, east: f64) -> f64;
-}
-
-/// Flat ground at home's altitude.
-pub struct FlatGround;
-
-impl Terrain for FlatGround {
-    fn ground_down(&self, _: f64, _: f64) -> f64 {
-        0.0
-    }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Camera {
-    pub width: f64,
-    pub height: f64,
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
-    /// Camera axes in the body frame (columns: image x, image y, optical axis).
-    r_body_cam: nalgebra::Matrix3<f64>,
-}
-
-impl Camera {
-    /// A pinhole camera of `width` x `height` pixels with horizontal field of view
-    /// `hfov_deg`, square pixels, principal point at the centre.
-    pub fn new(width: u32, height: u32, hfov_deg: f64, mount_pitch_deg: f64) -> Self {
-        let fx = (width as f64 / 2.0) / (hfov_deg.to_radians() / 2.0).tan();
-        let a = (-mount_pitch_deg).to_radians();
-        let z = Vector3::new(a.cos(), 0.0, a.sin());
-        let x = Vector3::new(0.0, 1.0, 0.0);
-        let y = z.cross(&x);
-        Self {
-            width: width as f64,
-            height: height as f64,
-            fx,
-            fy: fx,
-            cx: width as f64 / 2.0,
-            cy: height as f64 / 2.0,
-            r_body_cam: nalgebra::Matrix3::from_columns(&[x, y, z]),
-        }
-    }
-}
-
-/// Where the camera is and how it is turned at one instant.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Pose {
-    pub position: Vector3<f64>,
-    /// Body to NED.
-    pub attitude: UnitQuaternion<f64>,
-}
-
-impl Pose {
-    pub fn from_state(s: &VehicleState) -> Self {
-        let q = s.attitude;
-        Self {
-            position: Vector3::new(s.position_ned.north, s.position_ned.east, s.position_ned.down),
-            attitude: UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(q.w, q.x, q.y, q.z)),
-        }
-    }
-}
 
 /// Recent vehicle states, for the pose at any capture time.
 #[derive(Debug, Default)]
@@ -125,47 +56,6 @@ impl PoseHistory {
             _ => None,
         }
     }
-}
-
-/// The ground point seen at pixel (u, v), or `None` when the ray does not meet the
-/// ground ahead (above the horizon).
-pub fn project(cam: &Camera, pose: &Pose, u: f64, v: f64, terrain: &dyn Terrain) -> Option<[f64; 2]> {
-    let d_cam = Vector3::new((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0);
-    let d = pose.attitude * (cam.r_body_cam * d_cam);
-    if d.z <= 1e-6 {
-        return None;
-    }
-    // Intersect with the terrain: a few fixed-point steps (one for flat ground).
-    let mut ground = terrain.ground_down(pose.position.x, pose.position.y);
-    let mut p = pose.position;
-    for _ in 0..4 {
-        let t = (ground - pose.position.z) / d.z;
-        if t <= 0.0 {
-            return None;
-        }
-        p = pose.position + d * t;
-        let g = terrain.ground_down(p.x, p.y);
-        if (g - ground).abs() < 0.01 {
-            break;
-        }
-        ground = g;
-    }
-    Some([p.x, p.y])
-}
-
-/// The pixel where ground point `p` appears, if in front of the camera.
-pub fn pixel_of(cam: &Camera, pose: &Pose, p: Ned) -> Option<[f64; 2]> {
-    let world = Vector3::new(p.north, p.east, p.down) - pose.position;
-    let c = cam.r_body_cam.transpose() * (pose.attitude.inverse() * world);
-    if c.z <= 1e-6 {
-        return None;
-    }
-    Some([cam.cx + cam.fx * c.x / c.z, cam.cy + cam.fy * c.y / c.z])
-}
-
-/// Whether pixel (u, v) is inside the image.
-pub fn in_image(cam: &Camera, px: [f64; 2]) -> bool {
-    px[0] >= 0.0 && px[0] < cam.width && px[1] >= 0.0 && px[1] < cam.height
 }
 
 /// One-sigma errors of the inputs of a projection.
@@ -227,6 +117,8 @@ pub fn project_with_covariance(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
+    use sar_interfaces::messages::Ned;
 
     fn level(n: f64, e: f64, alt: f64, yaw: f64) -> Pose {
         Pose {

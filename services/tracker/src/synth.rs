@@ -6,11 +6,11 @@
 //!
 //! Invariant: deterministic for a seed, so recordings made with it are reproducible.
 
-use crate::projection::{Camera, Pose, in_image, pixel_of};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sar_interfaces::Vector;
-use sar_interfaces::messages::{BoundingBox, Detection, Detections, MAX_DETECTIONS, Ned};
+use sar_interfaces::messages::{BoundingBox, Detection, Detections, MAX_DETECTIONS};
+use sar_interfaces::optics::{Camera, Pose, victim_box};
 use sar_interfaces::scenario::Victim;
 
 pub const CLASS_LYING: u32 = 0;
@@ -54,65 +54,6 @@ impl SyntheticDetector {
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
     }
 
-    /// The box a victim makes in the image, if fully in view.
-    fn box_of(&self, pose: &Pose, v: &Victim) -> Option<(BoundingBox, u32)> {
-        let (s, c) = v.heading_rad.sin_cos();
-        let (n, e) = (v.position[0], v.position[1]);
-        // Outline points on the body: lying, a 1.8 m x 0.5 m rectangle on the ground;
-        // standing, a 0.5 m square footprint and the head 1.7 m up.
-        let (len, wid, height) = if v.lying {
-            (0.9, 0.25, 0.0)
-        } else {
-            (0.25, 0.25, 1.7)
-        };
-        let mut pts = Vec::new();
-        for (a, b) in [(len, wid), (len, -wid), (-len, wid), (-len, -wid)] {
-            let p = Ned::new(n + a * c - b * s, e + a * s + b * c, 0.0);
-            pts.push(p);
-            if height > 0.0 {
-                pts.push(Ned::new(p.north, p.east, -height));
-            }
-        }
-        let px: Option<Vec<[f64; 2]>> = pts.iter().map(|p| pixel_of(&self.camera, pose, *p)).collect();
-        let px = px?;
-        if !px.iter().all(|p| in_image(&self.camera, *p)) {
-            return None;
-        }
-        let (mut x1, mut y1, mut x2, mut y2) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for p in &px {
-            x1 = x1.min(p[0]);
-            y1 = y1.min(p[1]);
-            x2 = x2.max(p[0]);
-            y2 = y2.max(p[1]);
-        }
-        // For a standing person the ground contact is the feet: the bottom of the box must
-        // be where the feet are, whichever way the camera looks.
-        let class = if v.lying { CLASS_LYING } else { CLASS_STANDING };
-        if !v.lying {
-            let feet = pixel_of(&self.camera, pose, Ned::new(n, e, 0.0))?;
-            let w = (x2 - x1).max(4.0);
-            let top = y1.min(feet[1] - 4.0);
-            return Some((
-                BoundingBox {
-                    x1: (feet[0] - w / 2.0) as f32,
-                    y1: top as f32,
-                    x2: (feet[0] + w / 2.0) as f32,
-                    y2: feet[1] as f32,
-                },
-                class,
-            ));
-        }
-        Some((
-            BoundingBox {
-                x1: x1 as f32,
-                y1: y1 as f32,
-                x2: x2 as f32,
-                y2: y2 as f32,
-            },
-            class,
-        ))
-    }
-
     /// Detections for a frame captured at `capture_time_ns` from `pose`.
     pub fn detect(&mut self, pose: &Pose, frame_sequence: u64, capture_time_ns: u64) -> Detections {
         let mut d = Detections {
@@ -124,7 +65,7 @@ impl SyntheticDetector {
         };
         let victims = self.victims.clone();
         for v in &victims {
-            let Some((b, class)) = self.box_of(pose, v) else {
+            let Some((b, class)) = victim_box(&self.camera, pose, v) else {
                 continue;
             };
             if self.rng.random_bool(self.miss_rate) {
