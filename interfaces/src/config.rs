@@ -154,13 +154,15 @@ pub enum FrameSourceKind {
     /// everything downstream of it without a camera.
     #[default]
     Pattern,
+    /// Rendered from the vehicle's pose over the scenario's world (`[mission] scenario`).
+    Synthetic,
 }
 
 /// `[camera]`: the camera service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
-    /// Frame source. Default `pattern`.
+    /// Frame source: `pattern` or `synthetic`. Default `pattern`.
     pub source: FrameSourceKind,
     /// Frame width in pixels. Default 640.
     pub width: u32,

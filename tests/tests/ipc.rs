@@ -200,3 +200,61 @@ fn topics_lists_live_services_with_their_ports_and_nodes() {
         "{nodes:?}"
     );
 }
+
+#[test]
+fn the_synthetic_camera_renders_from_the_vehicle_pose_across_processes() {
+    use sar_camera::world::World;
+    use sar_interfaces::messages::{Quaternion, VehicleState};
+    use sar_interfaces::optics::{Camera, Pose};
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let config = dir.join("sar.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[camera]\nsource = \"synthetic\"\nfps = 20\n[mission]\nscenario = \"{}\"\n",
+            repo_root().join("deploy/scenarios/paper.toml").display()
+        ),
+    )
+    .unwrap();
+    let bus = sar_interfaces::ipc::Bus::in_namespace("render-test", &ns).unwrap();
+    let states = bus.publisher::<VehicleState>().unwrap();
+    let frames = bus.frame_subscriber().unwrap();
+    let mut camera = command("sar-camera", &ns);
+    camera.arg("--config").arg(&config);
+    let _camera = Proc::spawn(camera);
+    let s = sar_interfaces::scenario::Scenario::paper_default();
+    let v = s.victims()[3];
+    let state = VehicleState {
+        stamp_ns: 123_456_789_000,
+        position_ned: Ned::new(v.position[0], v.position[1], -40.0),
+        attitude: Quaternion {
+            w: 0.9,
+            x: 0.0,
+            y: 0.0,
+            z: 0.4359,
+        },
+        ..Default::default()
+    };
+    let end = std::time::Instant::now() + Duration::from_secs(15);
+    let frame = loop {
+        assert!(std::time::Instant::now() < end, "no rendered frame");
+        states.publish_copy(&state).unwrap();
+        if let Some(f) = frames.recv_timeout(Duration::from_millis(200)).unwrap()
+            && f.user_header().capture_time_ns == state.stamp_ns
+        {
+            break f;
+        }
+    };
+    let mut expected = vec![0u8; 640 * 480 * 3];
+    World::new(&s).render(
+        &Camera::new(640, 480, s.camera.hfov_deg, s.camera.mount_pitch_deg),
+        &Pose::from_state(&state),
+        &mut expected,
+    );
+    assert_eq!(
+        pixel_checksum(frame.payload()),
+        pixel_checksum(&expected),
+        "the frame is the world seen from that pose"
+    );
+}

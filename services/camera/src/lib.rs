@@ -4,7 +4,12 @@
 //! (shared memory, loaned by the publisher), so frames are rendered once, in place, and
 //! never copied on their way to subscribers.
 
+pub mod dataset;
+pub mod world;
+
 use sar_interfaces::messages::PixelFormat;
+use sar_interfaces::optics::{Camera, Pose};
+use sar_interfaces::scenario::Scenario;
 
 /// Something that produces frames.
 pub trait FrameSource {
@@ -17,6 +22,8 @@ pub trait FrameSource {
     }
     /// Writes frame number `sequence`, taken at mission time `capture_time_ns`, into `out`.
     fn render(&mut self, sequence: u64, capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()>;
+    /// For sources that take extra inputs (the synthetic camera's pose).
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
 }
 
 /// A moving colour pattern that is a pure function of (sequence, x, y): any consumer
@@ -73,6 +80,9 @@ impl FrameSource for TestPattern {
     fn pixel_format(&self) -> PixelFormat {
         PixelFormat::Rgb8
     }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
     fn render(&mut self, sequence: u64, _capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()> {
         anyhow::ensure!(
             out.len() == (self.stride() * self.height) as usize,
@@ -81,6 +91,66 @@ impl FrameSource for TestPattern {
             self.stride() * self.height
         );
         self.fill(sequence, out);
+        Ok(())
+    }
+}
+
+/// What a camera on the vehicle would see over the scenario's world, rendered from the
+/// pose given before each frame (the vehicle state at the capture time).
+pub struct SyntheticCamera {
+    world: world::World,
+    camera: Camera,
+    width: u32,
+    height: u32,
+    pose: Option<Pose>,
+}
+
+impl SyntheticCamera {
+    pub fn new(scenario: &Scenario, width: u32, height: u32) -> Self {
+        Self {
+            world: world::World::new(scenario),
+            camera: Camera::new(
+                width,
+                height,
+                scenario.camera.hfov_deg,
+                scenario.camera.mount_pitch_deg,
+            ),
+            width,
+            height,
+            pose: None,
+        }
+    }
+
+    pub fn set_pose(&mut self, pose: Pose) {
+        self.pose = Some(pose);
+    }
+
+    pub fn camera(&self) -> &Camera {
+        &self.camera
+    }
+}
+
+impl FrameSource for SyntheticCamera {
+    fn width(&self) -> u32 {
+        self.width
+    }
+    fn height(&self) -> u32 {
+        self.height
+    }
+    fn pixel_format(&self) -> PixelFormat {
+        PixelFormat::Rgb8
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+    fn render(&mut self, _sequence: u64, _capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()> {
+        let pose = self.pose.ok_or_else(|| anyhow::anyhow!("no vehicle pose yet"))?;
+        anyhow::ensure!(
+            out.len() == (self.width * self.height * 3) as usize,
+            "frame buffer holds {} bytes",
+            out.len()
+        );
+        self.world.render(&self.camera, &pose, out);
         Ok(())
     }
 }

@@ -3,10 +3,12 @@
 
 use anyhow::Context;
 use clap::Parser;
-use sar_camera::{FrameSource, TestPattern};
+use sar_camera::{FrameSource, SyntheticCamera, TestPattern};
 use sar_interfaces::config::{FrameSourceKind, SarConfig};
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::FrameHeader;
+use sar_interfaces::messages::{FrameHeader, VehicleState};
+use sar_interfaces::optics::Pose;
+use sar_interfaces::scenario::Scenario;
 use sar_interfaces::time::monotonic_ns;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -17,8 +19,10 @@ use std::time::{Duration, Instant};
     about = "Publishes camera frames through iceoryx2 shared memory"
 )]
 struct Args {
+    #[command(subcommand)]
+    command: Option<Command>,
     /// Configuration file (default: $SAR_CONFIG, else built-in defaults).
-    #[arg(long)]
+    #[arg(long, global = true)]
     config: Option<PathBuf>,
     /// Override `camera.fps`.
     #[arg(long)]
@@ -28,9 +32,40 @@ struct Args {
     count: Option<u64>,
 }
 
+#[derive(clap::Subcommand)]
+enum Command {
+    /// Write rendered frames with YOLO labels (training and evaluation data).
+    Dataset {
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long, default_value_t = 200)]
+        n: usize,
+        /// Seed of the poses (the world is the scenario's).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
 fn main() {
     sar_interfaces::logging::init("camera");
-    if let Err(e) = run(Args::parse()) {
+    let args = Args::parse();
+    if let Some(Command::Dataset { out, n, seed }) = &args.command {
+        let result = SarConfig::load_or_default(args.config.as_deref())
+            .map_err(anyhow::Error::from)
+            .and_then(|c| {
+                let scenario = Scenario::load(&c.mission.scenario).map_err(anyhow::Error::msg)?;
+                let (images, labels) =
+                    sar_camera::dataset::export(&scenario, out, *n, c.camera.width, c.camera.height, *seed)?;
+                println!("wrote {images} images with {labels} labels to {}", out.display());
+                Ok(())
+            });
+        if let Err(e) = result {
+            tracing::error!("{e:#}");
+            std::process::exit(1);
+        }
+        return;
+    }
+    if let Err(e) = run(args) {
         tracing::error!("{e:#}");
         std::process::exit(1);
     }
@@ -41,10 +76,18 @@ fn run(args: Args) -> anyhow::Result<()> {
     let cam = config.camera;
     let fps = args.fps.unwrap_or(cam.fps);
     anyhow::ensure!(fps > 0.0, "--fps must be greater than 0");
+    let bus = Bus::new("camera")?;
+    let mut synthetic = None;
     let mut source: Box<dyn FrameSource> = match cam.source {
         FrameSourceKind::Pattern => Box::new(TestPattern::new(cam.width, cam.height)),
+        FrameSourceKind::Synthetic => {
+            let scenario = Scenario::load(&config.mission.scenario)
+                .map_err(anyhow::Error::msg)
+                .context("mission.scenario")?;
+            synthetic = Some(bus.subscriber::<VehicleState>()?);
+            Box::new(SyntheticCamera::new(&scenario, cam.width, cam.height))
+        }
     };
-    let bus = Bus::new("camera")?;
     let bytes = (source.stride() * source.height()) as usize;
     let publisher = bus.frame_publisher(bytes).context("opening the frame topic")?;
     tracing::info!(width = cam.width, height = cam.height, fps, source = ?cam.source, "publishing frames");
@@ -53,10 +96,28 @@ fn run(args: Args) -> anyhow::Result<()> {
     let start = Instant::now();
     let mut last_report = Instant::now();
     let mut sequence = 0u64;
+    let mut latest: Option<VehicleState> = None;
     while args.count.is_none_or(|n| sequence < n) {
+        // The synthetic camera renders from the latest vehicle pose and takes its time.
+        let mut capture_time_ns = monotonic_ns();
+        if let Some(states) = &synthetic {
+            while let Some(s) = states.try_recv()? {
+                latest = Some(*s);
+            }
+            let Some(state) = latest else {
+                if !bus.wait(Duration::from_millis(100)) {
+                    break;
+                }
+                continue;
+            };
+            capture_time_ns = state.stamp_ns;
+            if let Some(cam) = source_as_synthetic(&mut source) {
+                cam.set_pose(Pose::from_state(&state));
+            }
+        }
         let header = FrameHeader {
             sequence,
-            capture_time_ns: monotonic_ns(),
+            capture_time_ns,
             width: source.width(),
             height: source.height(),
             stride: source.stride(),
@@ -81,4 +142,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     tracing::info!(frames = sequence, "stopped");
     Ok(())
+}
+
+fn source_as_synthetic(source: &mut Box<dyn FrameSource>) -> Option<&mut SyntheticCamera> {
+    source.as_any_mut().downcast_mut::<SyntheticCamera>()
 }
