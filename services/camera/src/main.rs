@@ -27,6 +27,9 @@ struct Args {
     /// Override `camera.fps`.
     #[arg(long)]
     fps: Option<f64>,
+    /// Override `camera.source` (`pattern` or `synthetic`).
+    #[arg(long)]
+    source: Option<String>,
     /// Stop after this many frames.
     #[arg(long)]
     count: Option<u64>,
@@ -73,7 +76,14 @@ fn main() {
 
 fn run(args: Args) -> anyhow::Result<()> {
     let config = SarConfig::load_or_default(args.config.as_deref())?;
-    let cam = config.camera;
+    let mut cam = config.camera.clone();
+    if let Some(src) = &args.source {
+        cam.source = match src.as_str() {
+            "pattern" => FrameSourceKind::Pattern,
+            "synthetic" => FrameSourceKind::Synthetic,
+            other => anyhow::bail!("--source `{other}`: use pattern or synthetic"),
+        };
+    }
     let fps = args.fps.unwrap_or(cam.fps);
     anyhow::ensure!(fps > 0.0, "--fps must be greater than 0");
     let bus = Bus::new("camera")?;

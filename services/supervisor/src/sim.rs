@@ -25,6 +25,7 @@ use std::time::{Duration, Instant};
 #[derive(Debug, Default)]
 struct FrameCheck {
     received: u64,
+    rendered_checked: u64,
     intact: u64,
     corrupt: u64,
     gaps: u64,
@@ -92,6 +93,16 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
     let mut detection_frames = 0u64;
     let mut rois = RoiArray::default();
     let pattern = TestPattern::new(config.camera.width, config.camera.height);
+    // A synthetic frame is the world seen from the vehicle state of its capture time:
+    // re-render some of them here and compare byte for byte.
+    let world = sar_camera::world::World::new(&scenario);
+    let optics = sar_interfaces::optics::Camera::new(
+        config.camera.width,
+        config.camera.height,
+        scenario.camera.hfov_deg,
+        scenario.camera.mount_pitch_deg,
+    );
+    let mut recent_states: std::collections::VecDeque<VehicleState> = std::collections::VecDeque::new();
     let mut expected = vec![0u8; (config.camera.width * config.camera.height * 3) as usize];
     let fence = scenario.fence();
 
@@ -138,11 +149,26 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
                 check.gaps += h.sequence - prev - 1;
             }
             check.last_seq = Some(h.sequence);
-            pattern.fill(h.sequence, &mut expected);
-            if frame.payload() == expected.as_slice() {
-                check.intact += 1;
-            } else {
-                check.corrupt += 1;
+            let synthetic_state = recent_states.iter().find(|s| s.stamp_ns == h.capture_time_ns).copied();
+            match synthetic_state {
+                Some(state) if h.sequence % 10 == 0 => {
+                    world.render(&optics, &sar_interfaces::optics::Pose::from_state(&state), &mut expected);
+                    check.rendered_checked += 1;
+                    if frame.payload() == expected.as_slice() {
+                        check.intact += 1;
+                    } else {
+                        check.corrupt += 1;
+                    }
+                }
+                Some(_) => {}
+                None => {
+                    pattern.fill(h.sequence, &mut expected);
+                    if frame.payload() == expected.as_slice() {
+                        check.intact += 1;
+                    } else {
+                        check.corrupt += 1;
+                    }
+                }
             }
         }
         while let Some(s) = statuses.try_recv()? {
@@ -160,6 +186,10 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
             continue;
         }
         let v = pending_states.remove(0);
+        recent_states.push_back(v);
+        if recent_states.len() > 200 {
+            recent_states.pop_front();
+        }
         flight.states += 1;
         flight.first_stamp_ns.get_or_insert(v.stamp_ns);
         if let Some(prev) = flight.last {
@@ -291,8 +321,8 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
         );
     }
     println!(
-        "camera: {} frames {}x{} through iceoryx2, intact {}, corrupt {}, missed {}",
-        check.received, config.camera.width, config.camera.height, check.intact, check.corrupt, check.gaps
+        "camera: {} frames {}x{} through iceoryx2 ({} rendered ones re-rendered here and compared), intact {}, corrupt {}, missed {}",
+        check.received, config.camera.width, config.camera.height, check.rendered_checked, check.intact, check.corrupt, check.gaps
     );
     if let Some(s) = LatencyStats::from_us(&check.latencies_us) {
         println!("  hop latency p50 {:.0} us, p99 {:.0} us", s.p50_us, s.p99_us);
