@@ -6,7 +6,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # Debian packages the build and the tests need.
-need_apt=()
+need_apt=(libclang-dev)
 
 if ! command -v cargo >/dev/null; then
     echo "setup: cargo is missing: install the Rust toolchain (rustup) first" >&2

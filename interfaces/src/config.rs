@@ -156,13 +156,16 @@ pub enum FrameSourceKind {
     Pattern,
     /// Rendered from the vehicle's pose over the scenario's world (`[mission] scenario`).
     Synthetic,
+    /// A V4L2 device (`camera.device`): USB UVC cameras, Pi CSI cameras via libcamera's
+    /// V4L2 compatibility. MJPEG or YUYV, converted to RGB8.
+    V4l,
 }
 
 /// `[camera]`: the camera service.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraConfig {
-    /// Frame source: `pattern` or `synthetic`. Default `pattern`.
+    /// Frame source: `pattern`, `synthetic` or `v4l`. Default `pattern`.
     pub source: FrameSourceKind,
     /// Frame width in pixels. Default 640.
     pub width: u32,
@@ -172,6 +175,8 @@ pub struct CameraConfig {
     pub fps: f64,
     /// Camera id carried in frame headers. Default 0.
     pub camera_id: u32,
+    /// V4L2 device for `source = "v4l"`. Default `/dev/video0`.
+    pub device: String,
 }
 
 impl Default for CameraConfig {
@@ -182,6 +187,7 @@ impl Default for CameraConfig {
             height: 480,
             fps: 10.0,
             camera_id: 0,
+            device: "/dev/video0".into(),
         }
     }
 }

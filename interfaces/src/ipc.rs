@@ -354,7 +354,21 @@ pub struct FramePublisher {
 impl FramePublisher {
     /// Loans `header.payload_len()` bytes, lets `fill` render or copy the pixels straight
     /// into shared memory, stamps the publish time and sends. `fill` must write every byte.
-    pub fn publish(&self, mut header: FrameHeader, fill: impl FnOnce(&mut [u8])) -> Result<(), IpcError> {
+    pub fn publish(&self, header: FrameHeader, fill: impl FnOnce(&mut [u8])) -> Result<(), IpcError> {
+        self.try_publish(header, |px| {
+            fill(px);
+            Ok::<(), std::convert::Infallible>(())
+        })
+        .map(|_| ())
+    }
+
+    /// Like [`FramePublisher::publish`], for a `fill` that can fail (a camera read): on an
+    /// error nothing is sent, the loan goes back to the pool and the error is returned.
+    pub fn try_publish<E>(
+        &self,
+        mut header: FrameHeader,
+        fill: impl FnOnce(&mut [u8]) -> Result<(), E>,
+    ) -> Result<Result<(), E>, IpcError> {
         let len = header.payload_len();
         if len > self.max_bytes {
             return Err(IpcError {
@@ -366,23 +380,23 @@ impl FramePublisher {
             });
         }
         let mut sample = ctx!(self.port.loan_slice_uninit(len), "loaning a {len}-byte frame")?;
-        // SAFETY: the slice is mmapped shared memory, which the kernel zero-fills on first
-        // touch and earlier samples overwrote since, so every byte holds a defined u8; the
-        // compiler cannot assume otherwise about memory it did not allocate.
+        // SAFETY: as in `publish`: shared memory, every byte a defined u8.
         let pixels: &mut [u8] = unsafe {
             let raw = sample.payload_mut();
             std::slice::from_raw_parts_mut(raw.as_mut_ptr().cast::<u8>(), raw.len())
         };
-        fill(pixels);
+        if let Err(e) = fill(pixels) {
+            return Ok(Err(e));
+        }
         header.publish_time_ns = monotonic_ns();
         *sample.user_header_mut() = header;
-        // SAFETY: as above, every byte is a defined u8.
+        // SAFETY: as above.
         let sample = unsafe { sample.assume_init() };
         ctx!(sample.send(), "sending a frame")?;
         if let Err(e) = self.notifier.notify() {
             tracing::debug!("frame wake-up failed: {e:?}");
         }
-        Ok(())
+        Ok(Ok(()))
     }
 
     pub fn max_bytes(&self) -> usize {

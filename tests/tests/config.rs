@@ -46,3 +46,32 @@ fn the_shipped_config_runs_and_the_checker_agrees() {
         .unwrap();
     assert!(out.status.success());
 }
+
+#[test]
+fn a_missing_v4l_camera_is_reported_and_retried_until_stopped() {
+    let ns = namespace();
+    let path = std::env::temp_dir().join(format!("sar-config-{ns}.toml"));
+    std::fs::write(
+        &path,
+        "[camera]\nsource = \"v4l\"\ndevice = \"/dev/video-not-here\"\n",
+    )
+    .unwrap();
+    let mut c = command("sar-camera", &ns);
+    c.arg("--config").arg(&path);
+    let mut cam = Proc::spawn(c);
+    let first = cam.wait_stderr(
+        &["cannot open the camera", "/dev/video-not-here", "retrying"],
+        std::time::Duration::from_secs(5),
+    );
+    assert!(first.is_some(), "no clear error for a missing device");
+    assert!(
+        cam.wait_stderr(&["cannot open the camera"], std::time::Duration::from_secs(5))
+            .is_some(),
+        "not retried"
+    );
+    cam.signal(libc::SIGTERM);
+    let status = cam
+        .wait_exit(std::time::Duration::from_secs(5))
+        .expect("stops on SIGTERM while waiting");
+    assert!(status.success());
+}

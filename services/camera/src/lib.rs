@@ -5,6 +5,7 @@
 //! never copied on their way to subscribers.
 
 pub mod dataset;
+pub mod v4l2;
 pub mod world;
 
 use sar_interfaces::messages::PixelFormat;

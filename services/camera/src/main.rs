@@ -81,7 +81,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         cam.source = match src.as_str() {
             "pattern" => FrameSourceKind::Pattern,
             "synthetic" => FrameSourceKind::Synthetic,
-            other => anyhow::bail!("--source `{other}`: use pattern or synthetic"),
+            "v4l" => FrameSourceKind::V4l,
+            other => anyhow::bail!("--source `{other}`: use pattern, synthetic or v4l"),
         };
     }
     let fps = args.fps.unwrap_or(cam.fps);
@@ -97,6 +98,10 @@ fn run(args: Args) -> anyhow::Result<()> {
             synthetic = Some(bus.subscriber::<VehicleState>()?);
             Box::new(SyntheticCamera::new(&scenario, cam.width, cam.height))
         }
+        FrameSourceKind::V4l => match open_v4l(&bus, &cam, fps) {
+            Some(c) => c,
+            None => return Ok(()),
+        },
     };
     let bytes = (source.stride() * source.height()) as usize;
     let publisher = bus.frame_publisher(bytes).context("opening the frame topic")?;
@@ -135,11 +140,20 @@ fn run(args: Args) -> anyhow::Result<()> {
             camera_id: cam.camera_id,
             ..Default::default()
         };
-        let mut render_result = Ok(());
-        publisher.publish(header, |pixels| {
-            render_result = source.render(sequence, header.capture_time_ns, pixels)
-        })?;
-        render_result?;
+        if let Err(e) = publisher.try_publish(header, |pixels| {
+            source.render(sequence, header.capture_time_ns, pixels)
+        })? {
+            if cam.source != FrameSourceKind::V4l {
+                return Err(e);
+            }
+            // Unplugged or stalled: say so and reopen until it is back (or we are stopped).
+            tracing::warn!("{e:#}; reopening {}", cam.device);
+            match open_v4l(&bus, &cam, fps) {
+                Some(c) => source = c,
+                None => break,
+            }
+            continue;
+        }
         sequence += 1;
         if last_report.elapsed() >= Duration::from_secs(10) {
             tracing::info!(frames = sequence, "publishing");
@@ -152,6 +166,25 @@ fn run(args: Args) -> anyhow::Result<()> {
     }
     tracing::info!(frames = sequence, "stopped");
     Ok(())
+}
+
+/// Opens the V4L2 device, retrying every 2 s with a clear message while it is missing.
+/// `None` once a stop signal arrives.
+fn open_v4l(bus: &Bus, cam: &sar_interfaces::config::CameraConfig, fps: f64) -> Option<Box<dyn FrameSource>> {
+    loop {
+        match sar_camera::v4l2::V4lCamera::open(&cam.device, cam.width, cam.height, fps) {
+            Ok(c) => {
+                tracing::info!(device = %cam.device, "camera opened");
+                return Some(Box::new(c));
+            }
+            Err(e) => {
+                tracing::warn!("cannot open the camera: {e}; retrying in 2 s");
+                if !bus.wait(Duration::from_secs(2)) {
+                    return None;
+                }
+            }
+        }
+    }
 }
 
 fn source_as_synthetic(source: &mut Box<dyn FrameSource>) -> Option<&mut SyntheticCamera> {

@@ -149,10 +149,17 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
                 check.gaps += h.sequence - prev - 1;
             }
             check.last_seq = Some(h.sequence);
-            let synthetic_state = recent_states.iter().find(|s| s.stamp_ns == h.capture_time_ns).copied();
+            let synthetic_state = recent_states
+                .iter()
+                .find(|s| s.stamp_ns == h.capture_time_ns)
+                .copied();
             match synthetic_state {
                 Some(state) if h.sequence % 10 == 0 => {
-                    world.render(&optics, &sar_interfaces::optics::Pose::from_state(&state), &mut expected);
+                    world.render(
+                        &optics,
+                        &sar_interfaces::optics::Pose::from_state(&state),
+                        &mut expected,
+                    );
                     check.rendered_checked += 1;
                     if frame.payload() == expected.as_slice() {
                         check.intact += 1;
@@ -322,7 +329,13 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
     }
     println!(
         "camera: {} frames {}x{} through iceoryx2 ({} rendered ones re-rendered here and compared), intact {}, corrupt {}, missed {}",
-        check.received, config.camera.width, config.camera.height, check.rendered_checked, check.intact, check.corrupt, check.gaps
+        check.received,
+        config.camera.width,
+        config.camera.height,
+        check.rendered_checked,
+        check.intact,
+        check.corrupt,
+        check.gaps
     );
     if let Some(s) = LatencyStats::from_us(&check.latencies_us) {
         println!("  hop latency p50 {:.0} us, p99 {:.0} us", s.p50_us, s.p99_us);

@@ -1,0 +1,284 @@
+//! Real cameras through V4L2 (the `v4l` crate): USB UVC cameras, and the Pi's CSI cameras
+//! through libcamera's V4L2 compatibility layer. Frames arrive as YUYV or MJPEG and are
+//! converted to RGB8 straight into the loaned shared-memory sample.
+//!
+//! Invariant: a conversion writes exactly `width * height * 3` bytes or fails with a reason;
+//! a missing or unplugged device is an error the camera service reports and retries.
+
+use crate::FrameSource;
+use sar_interfaces::messages::PixelFormat;
+use std::time::Duration;
+use v4l::buffer::Type;
+use v4l::io::traits::CaptureStream;
+use v4l::video::Capture;
+use v4l::{Device, FourCC};
+use zune_jpeg::zune_core::colorspace::ColorSpace;
+use zune_jpeg::zune_core::options::DecoderOptions;
+
+/// YUYV (YUY2, 4:2:2, BT.601 video range, two pixels in four bytes) to RGB8.
+pub fn yuyv_to_rgb(
+    src: &[u8],
+    width: usize,
+    height: usize,
+    stride: usize,
+    out: &mut [u8],
+) -> Result<(), String> {
+    if !width.is_multiple_of(2) {
+        return Err(format!("YUYV needs an even width, got {width}"));
+    }
+    if src.len() < stride * (height - 1) + width * 2 || stride < width * 2 {
+        return Err(format!(
+            "YUYV buffer of {} bytes is short for {width}x{height} (stride {stride})",
+            src.len()
+        ));
+    }
+    if out.len() != width * height * 3 {
+        return Err(format!(
+            "RGB buffer of {} bytes, need {}",
+            out.len(),
+            width * height * 3
+        ));
+    }
+    let clip = |v: i32| (v.clamp(0, 255 << 8) >> 8) as u8;
+    for y in 0..height {
+        let row = &src[y * stride..y * stride + width * 2];
+        let dst = &mut out[y * width * 3..(y + 1) * width * 3];
+        for (quad, px) in row.chunks_exact(4).zip(dst.chunks_exact_mut(6)) {
+            let (u, v) = (quad[1] as i32 - 128, quad[3] as i32 - 128);
+            for (k, yy) in [quad[0], quad[2]].into_iter().enumerate() {
+                let c = 298 * (yy as i32 - 16) + 128;
+                px[k * 3] = clip(c + 409 * v);
+                px[k * 3 + 1] = clip(c - 100 * u - 208 * v);
+                px[k * 3 + 2] = clip(c + 516 * u);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// One MJPEG frame (a JPEG) to RGB8 of the expected size.
+pub fn mjpeg_to_rgb(jpeg: &[u8], width: usize, height: usize, out: &mut [u8]) -> Result<(), String> {
+    let options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
+    let mut dec = zune_jpeg::JpegDecoder::new_with_options(jpeg, options);
+    dec.decode_headers().map_err(|e| format!("MJPEG frame: {e:?}"))?;
+    let info = dec.info().ok_or("MJPEG frame: no image header")?;
+    if (info.width as usize, info.height as usize) != (width, height) {
+        return Err(format!(
+            "MJPEG frame is {}x{}, the stream was set to {width}x{height}",
+            info.width, info.height
+        ));
+    }
+    if out.len() != width * height * 3 {
+        return Err(format!(
+            "RGB buffer of {} bytes, need {}",
+            out.len(),
+            width * height * 3
+        ));
+    }
+    dec.decode_into(out).map_err(|e| format!("MJPEG frame: {e:?}"))
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Wire {
+    Yuyv,
+    Mjpeg,
+}
+
+/// A V4L2 capture device streaming through memory-mapped buffers.
+pub struct V4lCamera {
+    stream: v4l::io::mmap::Stream<'static>,
+    _device: Device,
+    width: u32,
+    height: u32,
+    stride: usize,
+    wire: Wire,
+}
+
+impl V4lCamera {
+    /// Opens `path` at `width` x `height`, preferring MJPEG (less USB bandwidth) and falling
+    /// back to YUYV, at `fps` if the driver allows.
+    pub fn open(path: &str, width: u32, height: u32, fps: f64) -> Result<Self, String> {
+        let device = Device::with_path(path).map_err(|e| format!("{path}: {e}"))?;
+        let mut chosen = None;
+        for (fourcc, wire) in [(b"MJPG", Wire::Mjpeg), (b"YUYV", Wire::Yuyv)] {
+            let mut f = device
+                .format()
+                .map_err(|e| format!("{path}: reading the format: {e}"))?;
+            f.width = width;
+            f.height = height;
+            f.fourcc = FourCC::new(fourcc);
+            if let Ok(got) = device.set_format(&f)
+                && got.fourcc == FourCC::new(fourcc)
+                && (got.width, got.height) == (width, height)
+            {
+                chosen = Some((wire, got.stride as usize));
+                break;
+            }
+        }
+        let (wire, stride) =
+            chosen.ok_or_else(|| format!("{path}: offers neither MJPEG nor YUYV at {width}x{height}"))?;
+        if let Ok(mut p) = device.params() {
+            p.interval = v4l::Fraction::new(1, fps.round().max(1.0) as u32);
+            let _ = device.set_params(&p);
+        }
+        let mut stream = v4l::io::mmap::Stream::with_buffers(&device, Type::VideoCapture, 4)
+            .map_err(|e| format!("{path}: starting the stream: {e}"))?;
+        stream.set_timeout(Duration::from_secs(2));
+        Ok(Self {
+            stream,
+            _device: device,
+            width,
+            height,
+            stride: stride.max(width as usize * 2),
+            wire,
+        })
+    }
+}
+
+impl FrameSource for V4lCamera {
+    fn width(&self) -> u32 {
+        self.width
+    }
+    fn height(&self) -> u32 {
+        self.height
+    }
+    fn pixel_format(&self) -> PixelFormat {
+        PixelFormat::Rgb8
+    }
+    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
+        self
+    }
+    fn render(&mut self, _sequence: u64, _capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()> {
+        let (buf, meta) = self
+            .stream
+            .next()
+            .map_err(|e| anyhow::anyhow!("camera read failed (unplugged?): {e}"))?;
+        let data = &buf[..(meta.bytesused as usize).min(buf.len())];
+        let (w, h) = (self.width as usize, self.height as usize);
+        match self.wire {
+            Wire::Yuyv => yuyv_to_rgb(data, w, h, self.stride, out),
+            Wire::Mjpeg => mjpeg_to_rgb(data, w, h, out),
+        }
+        .map_err(anyhow::Error::msg)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// RGB to YUYV with the BT.601 video-range forward transform, as a camera does.
+    fn rgb_to_yuyv(rgb: &[u8], width: usize, height: usize) -> Vec<u8> {
+        let mut out = Vec::with_capacity(width * height * 2);
+        for y in 0..height {
+            for x in (0..width).step_by(2) {
+                let px = |k: usize| {
+                    let i = (y * width + x + k) * 3;
+                    (rgb[i] as f64, rgb[i + 1] as f64, rgb[i + 2] as f64)
+                };
+                let ((r0, g0, b0), (r1, g1, b1)) = (px(0), px(1));
+                let luma = |r: f64, g: f64, b: f64| (16.0 + 0.257 * r + 0.504 * g + 0.098 * b).round() as u8;
+                let (r, g, b) = ((r0 + r1) / 2.0, (g0 + g1) / 2.0, (b0 + b1) / 2.0);
+                let u = (128.0 - 0.148 * r - 0.291 * g + 0.439 * b).round() as u8;
+                let v = (128.0 + 0.439 * r - 0.368 * g - 0.071 * b).round() as u8;
+                out.extend_from_slice(&[luma(r0, g0, b0), u, luma(r1, g1, b1), v]);
+            }
+        }
+        out
+    }
+
+    fn test_image(width: usize, height: usize) -> Vec<u8> {
+        // Smooth colour ramps (chroma is shared by pixel pairs, so no single-pixel detail).
+        (0..width * height)
+            .flat_map(|i| {
+                let (x, y) = (i % width, i / width);
+                [
+                    (x * 255 / width) as u8,
+                    (y * 255 / height) as u8,
+                    ((x + y) * 127 / (width + height)) as u8 + 64,
+                ]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn yuyv_converts_back_to_the_colours_it_was_made_from() {
+        let (w, h) = (64, 48);
+        let rgb = test_image(w, h);
+        let yuyv = rgb_to_yuyv(&rgb, w, h);
+        let mut out = vec![0u8; w * h * 3];
+        yuyv_to_rgb(&yuyv, w, h, w * 2, &mut out).unwrap();
+        let worst = rgb
+            .iter()
+            .zip(&out)
+            .map(|(a, b)| (*a as i32 - *b as i32).abs())
+            .max()
+            .unwrap();
+        assert!(worst <= 6, "worst channel error {worst}");
+        // Pure colours land where they should: white, black, red.
+        let mut px = [0u8; 6];
+        yuyv_to_rgb(&[235, 128, 235, 128], 2, 1, 4, &mut px).unwrap();
+        assert_eq!(px, [255; 6]);
+        yuyv_to_rgb(&[16, 128, 16, 128], 2, 1, 4, &mut px).unwrap();
+        assert_eq!(px, [0; 6]);
+        yuyv_to_rgb(&[81, 90, 81, 240], 2, 1, 4, &mut px).unwrap();
+        assert!(px[0] > 250 && px[1] < 5 && px[2] < 5, "{px:?}");
+    }
+
+    #[test]
+    fn yuyv_with_row_padding_and_bad_sizes() {
+        let (w, h) = (4, 2);
+        let mut padded = Vec::new();
+        for _ in 0..h {
+            padded.extend_from_slice(&[235, 128, 235, 128, 16, 128, 16, 128]);
+            padded.extend_from_slice(&[0xAA; 8]); // stride padding the driver added
+        }
+        let mut out = vec![0u8; w * h * 3];
+        yuyv_to_rgb(&padded, w, h, 16, &mut out).unwrap();
+        assert_eq!(&out[..6], &[255; 6]);
+        assert_eq!(&out[6..12], &[0; 6]);
+        assert!(
+            yuyv_to_rgb(&padded[..10], w, h, 16, &mut out)
+                .unwrap_err()
+                .contains("short")
+        );
+        assert!(
+            yuyv_to_rgb(&padded, 3, h, 16, &mut out)
+                .unwrap_err()
+                .contains("even width")
+        );
+    }
+
+    #[test]
+    fn mjpeg_frames_decode_to_rgb_and_a_wrong_size_is_refused() {
+        let (w, h) = (64, 48);
+        let rgb = test_image(w, h);
+        let mut jpeg = Vec::new();
+        jpeg_encoder::Encoder::new(&mut jpeg, 95)
+            .encode(&rgb, w as u16, h as u16, jpeg_encoder::ColorType::Rgb)
+            .unwrap();
+        let mut out = vec![0u8; w * h * 3];
+        mjpeg_to_rgb(&jpeg, w, h, &mut out).unwrap();
+        let mean_err: f64 = rgb
+            .iter()
+            .zip(&out)
+            .map(|(a, b)| (*a as f64 - *b as f64).abs())
+            .sum::<f64>()
+            / rgb.len() as f64;
+        assert!(mean_err < 3.0, "mean error {mean_err}");
+        let e = mjpeg_to_rgb(&jpeg, 32, 24, &mut out).unwrap_err();
+        assert!(e.contains("64x48"), "{e}");
+        assert!(
+            mjpeg_to_rgb(&jpeg[..20], w, h, &mut out).is_err(),
+            "a truncated frame is an error"
+        );
+    }
+
+    #[test]
+    fn a_missing_device_is_a_clear_error() {
+        let e = V4lCamera::open("/dev/video-does-not-exist", 640, 480, 10.0)
+            .err()
+            .unwrap();
+        assert!(e.contains("/dev/video-does-not-exist"), "{e}");
+    }
+}
