@@ -398,6 +398,11 @@ impl SarConfig {
         Ok(())
     }
 
+    /// The mission's scenario (`[mission] scenario`), with the field named on failure.
+    pub fn scenario(&self) -> Result<crate::scenario::Scenario, String> {
+        crate::scenario::Scenario::load(&self.mission.scenario).map_err(|e| format!("mission.scenario: {e}"))
+    }
+
     /// The defaults as TOML, every section written out.
     pub fn defaults_toml() -> String {
         toml::to_string_pretty(&SarConfig::default()).expect("defaults serialise")

@@ -20,3 +20,13 @@ pub fn init(service: &'static str) {
         std::mem::forget(tracing::info_span!("svc", name = service).entered());
     }
 }
+
+/// A service's `main`: logging set up, `run` called, any error logged in full (its chain
+/// of causes) and the process ended with status 1, so the supervisor sees a failure.
+pub fn run_service<E: std::fmt::Display>(service: &'static str, run: impl FnOnce() -> Result<(), E>) {
+    init(service);
+    if let Err(e) = run() {
+        tracing::error!("{e:#}");
+        std::process::exit(1);
+    }
+}

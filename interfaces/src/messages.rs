@@ -150,6 +150,18 @@ impl PixelFormat {
     }
 }
 
+shm_enum! {
+    /// Where a frame's pixels come from, so consumers (recorder, checks) can tell a
+    /// rendered frame from a real one.
+    FrameOrigin: "sar::FrameOrigin.v1" {
+        Unknown = 0,
+        TestPattern = 1,
+        /// Rendered from the vehicle pose of `capture_time_ns` over the scenario's world.
+        Rendered = 2,
+        Camera = 3,
+    } default Unknown
+}
+
 /// The header carried with every frame; the pixels are the sample's `[u8]` payload,
 /// `stride * height` bytes.
 #[repr(C)]
@@ -168,7 +180,7 @@ pub struct FrameHeader {
     pub stride: u32,
     pub pixel_format: PixelFormat,
     pub camera_id: u32,
-    pub reserved: u32,
+    pub origin: FrameOrigin,
 }
 
 impl FrameHeader {

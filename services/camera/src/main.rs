@@ -6,9 +6,8 @@ use clap::Parser;
 use sar_camera::{FrameSource, SyntheticCamera, TestPattern};
 use sar_interfaces::config::{FrameSourceKind, SarConfig};
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{FrameHeader, VehicleState};
+use sar_interfaces::messages::{FrameHeader, FrameOrigin, VehicleState};
 use sar_interfaces::optics::Pose;
-use sar_interfaces::scenario::Scenario;
 use sar_interfaces::time::monotonic_ns;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -56,7 +55,7 @@ fn main() {
         let result = SarConfig::load_or_default(args.config.as_deref())
             .map_err(anyhow::Error::from)
             .and_then(|c| {
-                let scenario = Scenario::load(&c.mission.scenario).map_err(anyhow::Error::msg)?;
+                let scenario = c.scenario().map_err(anyhow::Error::msg)?;
                 let (images, labels) =
                     sar_camera::dataset::export(&scenario, out, *n, c.camera.width, c.camera.height, *seed)?;
                 println!("wrote {images} images with {labels} labels to {}", out.display());
@@ -92,9 +91,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut source: Box<dyn FrameSource> = match cam.source {
         FrameSourceKind::Pattern => Box::new(TestPattern::new(cam.width, cam.height)),
         FrameSourceKind::Synthetic => {
-            let scenario = Scenario::load(&config.mission.scenario)
-                .map_err(anyhow::Error::msg)
-                .context("mission.scenario")?;
+            let scenario = config.scenario().map_err(anyhow::Error::msg)?;
             synthetic = Some(bus.subscriber::<VehicleState>()?);
             Box::new(SyntheticCamera::new(&scenario, cam.width, cam.height))
         }
@@ -138,6 +135,11 @@ fn run(args: Args) -> anyhow::Result<()> {
             stride: source.stride(),
             pixel_format: source.pixel_format(),
             camera_id: cam.camera_id,
+            origin: match cam.source {
+                FrameSourceKind::Pattern => FrameOrigin::TestPattern,
+                FrameSourceKind::Synthetic => FrameOrigin::Rendered,
+                FrameSourceKind::V4l => FrameOrigin::Camera,
+            },
             ..Default::default()
         };
         if let Err(e) = publisher.try_publish(header, |pixels| {

@@ -2,14 +2,12 @@
 //! bridge publishes them at up to 50 Hz); ROI snapshots and command results are drained
 //! as they come. Progress is saved on every change so a restart carries on.
 
-use anyhow::Context;
 use clap::Parser;
 use sar_interfaces::config::{SarConfig, state_dir};
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{
     CommandResult, PlannerStatus, RoiArray, Setpoint, VehicleCommand, VehicleState,
 };
-use sar_interfaces::scenario::Scenario;
 use sar_planner::mission::{Mission, Progress};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -26,18 +24,12 @@ struct Args {
 }
 
 fn main() {
-    sar_interfaces::logging::init("planner");
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
+    sar_interfaces::logging::run_service("planner", || run(Args::parse()));
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
     let config = SarConfig::load_or_default(args.config.as_deref())?;
-    let scenario = Scenario::load(&config.mission.scenario)
-        .map_err(anyhow::Error::msg)
-        .context("mission.scenario")?;
+    let scenario = config.scenario().map_err(anyhow::Error::msg)?;
     let state_path = config
         .planner
         .state_path

@@ -30,11 +30,7 @@ struct Args {
 }
 
 fn main() {
-    sar_interfaces::logging::init("px4-bridge");
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
+    sar_interfaces::logging::run_service("px4-bridge", || run(Args::parse()));
 }
 
 const STATE_PERIOD_NS: u64 = 20_000_000;

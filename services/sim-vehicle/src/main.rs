@@ -39,11 +39,7 @@ struct Args {
 }
 
 fn main() {
-    sar_interfaces::logging::init("sim-vehicle");
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
+    sar_interfaces::logging::run_service("sim-vehicle", || run(Args::parse()));
 }
 
 /// Largest sim step, s: small enough for the controller, whatever the time scale.

@@ -13,7 +13,6 @@ use sar_interfaces::Vector;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::*;
-use sar_interfaces::scenario::Scenario;
 use sar_interfaces::time::monotonic_ns;
 use sar_supervisor::LatencyStats;
 use sar_supervisor::manifest::Manifest;
@@ -26,11 +25,23 @@ use std::time::{Duration, Instant};
 struct FrameCheck {
     received: u64,
     rendered_checked: u64,
+    /// Rendered frames whose vehicle state never arrived here (not counted either way).
+    unverified: u64,
     intact: u64,
     corrupt: u64,
     gaps: u64,
     latencies_us: Vec<f64>,
     last_seq: Option<u64>,
+}
+
+impl FrameCheck {
+    fn tally(&mut self, intact: bool) {
+        if intact {
+            self.intact += 1;
+        } else {
+            self.corrupt += 1;
+        }
+    }
 }
 
 #[derive(Debug, Default)]
@@ -61,7 +72,7 @@ fn isolate_run() -> anyhow::Result<String> {
 pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration) -> anyhow::Result<()> {
     let manifest = Manifest::load(manifest_path)?;
     let config = SarConfig::load_or_default(config_path)?;
-    let scenario = Scenario::load(&config.mission.scenario).map_err(anyhow::Error::msg)?;
+    let scenario = config.scenario().map_err(anyhow::Error::msg)?;
     let ns = isolate_run()?;
     let stop = install_stop_flag()?;
     let victims = scenario.victims();
@@ -103,6 +114,7 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
         scenario.camera.mount_pitch_deg,
     );
     let mut recent_states: std::collections::VecDeque<VehicleState> = std::collections::VecDeque::new();
+    let mut unresolved: Vec<(u64, u32, Instant)> = Vec::new();
     let mut expected = vec![0u8; (config.camera.width * config.camera.height * 3) as usize];
     let fence = scenario.fence();
 
@@ -149,35 +161,49 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
                 check.gaps += h.sequence - prev - 1;
             }
             check.last_seq = Some(h.sequence);
-            let synthetic_state = recent_states
-                .iter()
-                .find(|s| s.stamp_ns == h.capture_time_ns)
-                .copied();
-            match synthetic_state {
-                Some(state) if h.sequence % 10 == 0 => {
-                    world.render(
-                        &optics,
-                        &sar_interfaces::optics::Pose::from_state(&state),
-                        &mut expected,
-                    );
-                    check.rendered_checked += 1;
-                    if frame.payload() == expected.as_slice() {
-                        check.intact += 1;
-                    } else {
-                        check.corrupt += 1;
+            // Check one frame in ten (rendering is the camera's whole job; doing all of it
+            // twice would slow the mission).
+            if h.sequence % 10 == 0 {
+                match h.origin {
+                    FrameOrigin::TestPattern => {
+                        pattern.fill(h.sequence, &mut expected);
+                        check.tally(frame.payload() == expected.as_slice());
                     }
-                }
-                Some(_) => {}
-                None => {
-                    pattern.fill(h.sequence, &mut expected);
-                    if frame.payload() == expected.as_slice() {
-                        check.intact += 1;
-                    } else {
-                        check.corrupt += 1;
+                    FrameOrigin::Rendered => {
+                        let crc = pixel_checksum(frame.payload());
+                        unresolved.push((h.capture_time_ns, crc, Instant::now()));
                     }
+                    _ => {}
                 }
             }
         }
+        // Rendered frames are checked once the state they were rendered from is here too.
+        while let Some(s) = states.try_recv()? {
+            pending_states.push(*s.payload());
+        }
+        unresolved.retain(|&(t, crc, since)| {
+            let state = recent_states
+                .iter()
+                .chain(pending_states.iter())
+                .find(|s| s.stamp_ns == t);
+            match state {
+                Some(state) => {
+                    world.render(
+                        &optics,
+                        &sar_interfaces::optics::Pose::from_state(state),
+                        &mut expected,
+                    );
+                    check.rendered_checked += 1;
+                    check.tally(pixel_checksum(&expected) == crc);
+                    false
+                }
+                None if since.elapsed() > Duration::from_secs(2) => {
+                    check.unverified += 1;
+                    false
+                }
+                None => true,
+            }
+        });
         while let Some(s) = statuses.try_recv()? {
             status = s.payload().clone();
             if status.replan_us != last_replan {
@@ -185,9 +211,6 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
                 last_replan = status.replan_us;
             }
             done = status.mode == PlannerMode::Done;
-        }
-        while let Some(s) = states.try_recv()? {
-            pending_states.push(*s.payload());
         }
         if pending_states.is_empty() {
             continue;
@@ -328,13 +351,14 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
         );
     }
     println!(
-        "camera: {} frames {}x{} through iceoryx2 ({} rendered ones re-rendered here and compared), intact {}, corrupt {}, missed {}",
+        "camera: {} frames {}x{} through iceoryx2, one in ten checked ({} re-rendered here): intact {}, corrupt {}, unverified {}, missed {}",
         check.received,
         config.camera.width,
         config.camera.height,
         check.rendered_checked,
         check.intact,
         check.corrupt,
+        check.unverified,
         check.gaps
     );
     if let Some(s) = LatencyStats::from_us(&check.latencies_us) {

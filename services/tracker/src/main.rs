@@ -2,13 +2,11 @@
 //! Confirmed ROIs are journalled before they are published, and a restarted tracker takes
 //! back both its journal and the last snapshot on the topic, so no victim found is lost.
 
-use anyhow::Context;
 use clap::Parser;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
 use sar_interfaces::config::{SarConfig, state_dir};
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{Detections, PlannerStatus, RoiArray, VehicleState};
-use sar_interfaces::scenario::Scenario;
 use sar_tracker::pipeline::Pipeline;
 use sar_tracker::tracks::Track;
 use std::path::PathBuf;
@@ -23,18 +21,12 @@ struct Args {
 }
 
 fn main() {
-    sar_interfaces::logging::init("tracker");
-    if let Err(e) = run(Args::parse()) {
-        tracing::error!("{e:#}");
-        std::process::exit(1);
-    }
+    sar_interfaces::logging::run_service("tracker", || run(Args::parse()));
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
     let config = SarConfig::load_or_default(args.config.as_deref())?;
-    let scenario = Scenario::load(&config.mission.scenario)
-        .map_err(anyhow::Error::msg)
-        .context("mission.scenario")?;
+    let scenario = config.scenario().map_err(anyhow::Error::msg)?;
     let journal_path = config
         .tracker
         .journal_path
