@@ -77,9 +77,18 @@ impl Flight {
 fn arm_takeoff_offboard_to_three_setpoints_hold_rtl_and_land() {
     let ns = namespace();
     let mut f = Flight::start(&ns, None, 4.0);
-    let ready = f.wait_state("connected with home", Duration::from_secs(10), |s| {
-        s.link == LinkStatus::Connected && s.home_valid && s.gps_fix == GpsFix::Fix3d
-    });
+    // Ready once a heartbeat (mode), home and a 3D fix have all been heard; they come at
+    // different rates, so wait for all of them.
+    let ready = f.wait_state(
+        "connected with home, fix and mode",
+        Duration::from_secs(10),
+        |s| {
+            s.link == LinkStatus::Connected
+                && s.home_valid
+                && s.gps_fix == GpsFix::Fix3d
+                && s.flight_mode != FlightMode::Unknown
+        },
+    );
     assert_eq!(ready.flight_mode, FlightMode::Hold);
     assert!(!ready.armed);
 
@@ -257,7 +266,7 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
     let peer = python(&["vehicle", &port.to_string(), "5"]);
 
     let s = wait_for(&state, Duration::from_secs(5), |s| {
-        s.home_valid && s.position_geo.lat_deg > 47.3
+        s.home_valid && s.position_geo.lat_deg > 47.3 && s.flight_mode != FlightMode::Unknown
     })
     .expect("state");
     // The script flies 100 m north and 50 m east of home at 30 m (to its own rough radii).

@@ -177,18 +177,30 @@ fn topics_lists_live_services_with_their_ports_and_nodes() {
     let mut echo = command("sar", &ns);
     echo.args(["echo", "frames", "--count", "1000", "--timeout", "20"]);
     let _echo = Proc::spawn(echo);
-    std::thread::sleep(Duration::from_millis(500));
-    let out = command("sar", &ns).args(["topics", "--json"]).output().unwrap();
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let frames = v["topics"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["name"] == "sar/camera/frames/v1")
-        .unwrap_or_else(|| panic!("no frame topic in {v}"));
+    // Poll until the echo process has connected (it may take a moment to start).
+    let end = std::time::Instant::now() + Duration::from_secs(10);
+    let frames = loop {
+        let out = command("sar", &ns).args(["topics", "--json"]).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        let found = v["topics"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|t| t["name"] == "sar/camera/frames/v1")
+            .cloned();
+        match found {
+            Some(f) if f["subscribers"] == 1 => break f,
+            other => {
+                assert!(
+                    std::time::Instant::now() < end,
+                    "frame topic never showed its subscriber: {other:?}"
+                );
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        }
+    };
     assert_eq!(frames["publishers"], 1, "{frames}");
-    assert_eq!(frames["subscribers"], 1, "{frames}");
     let nodes: Vec<&str> = frames["nodes"]
         .as_array()
         .unwrap()

@@ -255,8 +255,10 @@ impl Mission {
         }
         match self.step {
             Step::WaitReady => {
+                // A heartbeat (the mode), home and a 3D fix: the autopilot is fully heard.
                 let ready = v.link == LinkStatus::Connected
                     && v.home_valid
+                    && v.flight_mode != FlightMode::Unknown
                     && !matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d);
                 if ready && self.cfg.auto_start && !self.progress.sweep_done {
                     self.step = if v.armed { Step::Takeoff } else { Step::Arm };
