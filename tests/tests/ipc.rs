@@ -190,7 +190,13 @@ fn topics_lists_live_services_with_their_ports_and_nodes() {
             .find(|t| t["name"] == "sar/camera/frames/v1")
             .cloned();
         match found {
-            Some(f) if f["subscribers"] == 1 => break f,
+            // Nodes and port counts are read one after the other: wait for both to agree.
+            Some(f)
+                if f["subscribers"] == 1
+                    && f["nodes"].as_array().unwrap().iter().any(|n| n == "sar-echo") =>
+            {
+                break f;
+            }
             other => {
                 assert!(
                     std::time::Instant::now() < end,
