@@ -16,15 +16,18 @@ use sar_interfaces::scenario::Scenario;
 pub trait FrameSource {
     fn width(&self) -> u32;
     fn height(&self) -> u32;
-    fn pixel_format(&self) -> PixelFormat;
+    /// Every source converts to RGB8 before publishing.
+    fn pixel_format(&self) -> PixelFormat {
+        PixelFormat::Rgb8
+    }
     /// Bytes per row.
     fn stride(&self) -> u32 {
         self.width() * self.pixel_format().bytes_per_pixel() as u32
     }
     /// Writes frame number `sequence`, taken at mission time `capture_time_ns`, into `out`.
     fn render(&mut self, sequence: u64, capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()>;
-    /// For sources that take extra inputs (the synthetic camera's pose).
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any;
+    /// The vehicle pose at the coming frame's capture; only a rendering source uses it.
+    fn set_pose(&mut self, _pose: Pose) {}
 }
 
 /// A moving colour pattern that is a pure function of (sequence, x, y): any consumer
@@ -78,12 +81,6 @@ impl FrameSource for TestPattern {
     fn height(&self) -> u32 {
         self.height
     }
-    fn pixel_format(&self) -> PixelFormat {
-        PixelFormat::Rgb8
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self
-    }
     fn render(&mut self, sequence: u64, _capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()> {
         anyhow::ensure!(
             out.len() == (self.stride() * self.height) as usize,
@@ -122,27 +119,20 @@ impl SyntheticCamera {
         }
     }
 
-    pub fn set_pose(&mut self, pose: Pose) {
-        self.pose = Some(pose);
-    }
-
     pub fn camera(&self) -> &Camera {
         &self.camera
     }
 }
 
 impl FrameSource for SyntheticCamera {
+    fn set_pose(&mut self, pose: Pose) {
+        self.pose = Some(pose);
+    }
     fn width(&self) -> u32 {
         self.width
     }
     fn height(&self) -> u32 {
         self.height
-    }
-    fn pixel_format(&self) -> PixelFormat {
-        PixelFormat::Rgb8
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self
     }
     fn render(&mut self, _sequence: u64, _capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()> {
         let pose = self.pose.ok_or_else(|| anyhow::anyhow!("no vehicle pose yet"))?;

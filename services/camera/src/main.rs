@@ -123,9 +123,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 continue;
             };
             capture_time_ns = state.stamp_ns;
-            if let Some(cam) = source_as_synthetic(&mut source) {
-                cam.set_pose(Pose::from_state(&state));
-            }
+            source.set_pose(Pose::from_state(&state));
         }
         let header = FrameHeader {
             sequence,
@@ -187,8 +185,4 @@ fn open_v4l(bus: &Bus, cam: &sar_interfaces::config::CameraConfig, fps: f64) -> 
             }
         }
     }
-}
-
-fn source_as_synthetic(source: &mut Box<dyn FrameSource>) -> Option<&mut SyntheticCamera> {
-    source.as_any_mut().downcast_mut::<SyntheticCamera>()
 }

@@ -6,7 +6,6 @@
 //! a missing or unplugged device is an error the camera service reports and retries.
 
 use crate::FrameSource;
-use sar_interfaces::messages::PixelFormat;
 use std::time::Duration;
 use v4l::buffer::Type;
 use v4l::io::traits::CaptureStream;
@@ -141,12 +140,6 @@ impl FrameSource for V4lCamera {
     }
     fn height(&self) -> u32 {
         self.height
-    }
-    fn pixel_format(&self) -> PixelFormat {
-        PixelFormat::Rgb8
-    }
-    fn as_any_mut(&mut self) -> &mut dyn std::any::Any {
-        self
     }
     fn render(&mut self, _sequence: u64, _capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()> {
         let (buf, meta) = self

@@ -66,7 +66,8 @@ pub struct Mission {
     ours: Ours,
     replan_us: f32,
     command_seq: u64,
-    awaiting: Option<(u64, CommandKind, u64)>,
+    /// The command in flight: its sequence and kind.
+    awaiting: Option<(u64, CommandKind)>,
     retry_at_ns: u64,
     offboard_lost_since: Option<u64>,
 }
@@ -147,7 +148,7 @@ impl Mission {
     }
 
     pub fn on_result(&mut self, r: &CommandResult) -> Vec<String> {
-        let Some((seq, kind, _)) = self.awaiting else {
+        let Some((seq, kind)) = self.awaiting else {
             return vec![];
         };
         if r.sequence != seq || r.source != CommandSource::Planner {
@@ -184,7 +185,7 @@ impl Mission {
 
     fn command(&mut self, kind: CommandKind, now: u64) -> VehicleCommand {
         self.command_seq += 1;
-        self.awaiting = Some((self.command_seq, kind, now));
+        self.awaiting = Some((self.command_seq, kind));
         VehicleCommand {
             stamp_ns: now,
             sequence: self.command_seq,

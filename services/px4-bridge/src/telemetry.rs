@@ -25,7 +25,7 @@ pub struct TelemetryTracker {
     frame: Option<LocalFrame>,
     /// Home in PX4's local frame (HOME_POSITION x, y, z).
     home_local: Ned,
-    /// Mission-clock ns of the autopilot's boot time base, from time_boot_ms / time_usec.
+    /// Silence longer than this (ns) means the link is lost.
     link_timeout_ns: u64,
     /// Our monotonic ns of the last frame from the autopilot.
     last_rx_ns: Option<u64>,
