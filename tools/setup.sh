@@ -5,8 +5,9 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-# Debian packages the build and the tests need.
-need_apt=(libclang-dev)
+# Debian packages the build and the tests need: libclang for the v4l bindings, cmake
+# to build NCNN, faketime to fetch NCNN's source (see tools/build-ncnn.sh).
+need_apt=(libclang-dev cmake faketime)
 
 if ! command -v cargo >/dev/null; then
     echo "setup: cargo is missing: install the Rust toolchain (rustup) first" >&2
@@ -37,5 +38,8 @@ if ((${#missing_py[@]})); then
     echo "setup: installing ${missing_py[*]}"
     python3 -m pip install --quiet --disable-pip-version-check "${missing_py[@]}"
 fi
+
+# NCNN, built from its PyPI source distribution into .ncnn/ (static, CPU only).
+./tools/build-ncnn.sh
 
 echo "setup: ready"

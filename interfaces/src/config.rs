@@ -21,6 +21,62 @@ pub struct SarConfig {
     pub mission: MissionConfig,
     pub planner: PlannerConfig,
     pub tracker: TrackerConfig,
+    pub inference: InferenceConfig,
+}
+
+/// `[inference]`: the detector. Any Ultralytics YOLOv8 NCNN export works: the input size
+/// and class names come from the export's `metadata.yaml` unless given here.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InferenceConfig {
+    /// The NCNN param file. Default `models/yolov8n-sar/model.ncnn.param`.
+    pub model: PathBuf,
+    /// The weights. Default: `model.ncnn.bin` beside the param file.
+    pub weights: Option<PathBuf>,
+    /// Ultralytics' metadata (imgsz, names). Default: `metadata.yaml` beside the param file,
+    /// when present.
+    pub metadata: Option<PathBuf>,
+    /// Blob names of the export. Defaults `in0` and `out0` (Ultralytics' NCNN export).
+    pub input_blob: String,
+    pub output_blob: String,
+    /// Square network input, px. Default: from the metadata, else 640.
+    pub imgsz: Option<u32>,
+    /// Class names in id order. Default: from the metadata.
+    pub class_names: Option<Vec<String>>,
+    /// NCNN threads. Default 2.
+    pub threads: u32,
+    /// Boxes scoring below this are dropped before NMS. Default 0.25.
+    pub score_threshold: f32,
+    /// NMS overlap (IoU) above which the weaker box of a class is dropped. Default 0.45.
+    pub nms_iou: f32,
+}
+
+impl InferenceConfig {
+    /// Another export in place of the configured one: its weights and metadata are looked
+    /// for beside it, not taken from the configured model.
+    pub fn with_model(mut self, param: PathBuf) -> Self {
+        self.model = param;
+        self.weights = None;
+        self.metadata = None;
+        self
+    }
+}
+
+impl Default for InferenceConfig {
+    fn default() -> Self {
+        Self {
+            model: PathBuf::from("models/yolov8n-sar/model.ncnn.param"),
+            weights: None,
+            metadata: None,
+            input_blob: "in0".into(),
+            output_blob: "out0".into(),
+            imgsz: None,
+            class_names: None,
+            threads: 2,
+            score_threshold: 0.25,
+            nms_iou: 0.45,
+        }
+    }
 }
 
 /// `[tracker]`: detections to ROIs.
@@ -378,6 +434,27 @@ impl SarConfig {
         }
         positive("tracker.gate", t.gate)?;
         positive("tracker.pixel_sigma", t.pixel_sigma)?;
+        let i = &self.inference;
+        if !(1..=64).contains(&i.threads) {
+            return Err((
+                "inference.threads".into(),
+                format!("{} is out of range: use 1 to 64", i.threads),
+            ));
+        }
+        if let Some(sz) = i.imgsz
+            && (sz < 32 || sz % 32 != 0)
+        {
+            return Err((
+                "inference.imgsz".into(),
+                format!("{sz}: use a multiple of 32 (YOLOv8's largest stride), at least 32"),
+            ));
+        }
+        if !(0.0..1.0).contains(&i.score_threshold) {
+            return Err(("inference.score_threshold".into(), "use 0 to below 1".into()));
+        }
+        if !(i.nms_iou > 0.0 && i.nms_iou <= 1.0) {
+            return Err(("inference.nms_iou".into(), "use more than 0 and at most 1".into()));
+        }
         let p = &self.planner;
         positive("planner.acceptance_radius_m", p.acceptance_radius_m)?;
         if !(p.fence_margin_m >= 0.0 && p.fence_margin_m < 50.0) {

@@ -150,7 +150,14 @@ fn sar_sim_completes_a_small_mission() {
     )
     .unwrap();
     let out = command("sar", &ns)
-        .args(["sim", "--duration", "150", "--manifest"])
+        .args([
+            "sim",
+            "--duration",
+            "150",
+            "--detector",
+            "synthetic",
+            "--manifest",
+        ])
         .arg(&manifest)
         .arg("--config")
         .arg(&config)

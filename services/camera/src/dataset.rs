@@ -3,12 +3,18 @@
 //! (most near a victim, some anywhere), altitude 25-55 m, any heading, a few degrees of
 //! tilt, as a sweeping multicopter sees the ground.
 //!
+//! With `crop = Some(s)` each image is an `s x s` tile of the frame at full resolution
+//! (most around a victim): a detector trained on 320-px tiles sees victims at the size a
+//! 640-px input shows them, for a quarter of the training time.
+//!
 //! Layout (Ultralytics): `DIR/images/NNNNNN.png`, `DIR/labels/NNNNNN.txt` with one
-//! `class cx cy w h` line (normalised) per victim fully in view, and `DIR/data.yaml`.
+//! `class cx cy w h` line (normalised) per victim in view (in a tile: at least half of
+//! its box, clipped), and `DIR/data.yaml`.
 
 use crate::world::World;
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
+use sar_interfaces::messages::BoundingBox;
 use sar_interfaces::optics::{Camera, Pose, victim_box};
 use sar_interfaces::scenario::Scenario;
 use std::io::Write;
@@ -24,7 +30,14 @@ pub fn export(
     width: u32,
     height: u32,
     seed: u64,
+    crop: Option<u32>,
 ) -> anyhow::Result<(usize, usize)> {
+    if let Some(c) = crop {
+        anyhow::ensure!(
+            c > 0 && c <= width && c <= height,
+            "--crop {c}: a tile must fit the {width}x{height} frame"
+        );
+    }
     std::fs::create_dir_all(dir.join("images"))?;
     std::fs::create_dir_all(dir.join("labels"))?;
     let world = World::new(scenario);
@@ -58,26 +71,65 @@ pub fn export(
             ),
         };
         world.render(&cam, &pose, &mut pixels);
+        let boxes: Vec<(BoundingBox, u32)> = victims
+            .iter()
+            .filter_map(|v| victim_box(&cam, &pose, v))
+            .collect();
+        let (x0, y0, w, h) = match crop {
+            None => (0, 0, width, height),
+            Some(c) => {
+                // Around a victim in view (anywhere inside the tile) most of the time.
+                let (x, y) = match boxes.get(rng.random_range(0..boxes.len().max(1))) {
+                    Some((b, _)) if rng.random_bool(0.8) => {
+                        let (x_hi, y_hi) = (b.x1.floor() as i64, b.y1.floor() as i64);
+                        let x_lo = (b.x2.ceil() as i64 - c as i64).min(x_hi);
+                        let y_lo = (b.y2.ceil() as i64 - c as i64).min(y_hi);
+                        (rng.random_range(x_lo..=x_hi), rng.random_range(y_lo..=y_hi))
+                    }
+                    _ => (
+                        rng.random_range(0..=(width - c) as i64),
+                        rng.random_range(0..=(height - c) as i64),
+                    ),
+                };
+                (
+                    x.clamp(0, (width - c) as i64) as u32,
+                    y.clamp(0, (height - c) as i64) as u32,
+                    c,
+                    c,
+                )
+            }
+        };
         let name = format!("{i:06}");
         let file = std::fs::File::create(dir.join("images").join(format!("{name}.png")))?;
-        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), width, height);
+        let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        enc.write_header()?.write_image_data(&pixels)?;
+        let row = width as usize * 3;
+        let tile: Vec<u8> = (y0..y0 + h)
+            .flat_map(|y| {
+                let start = y as usize * row + x0 as usize * 3;
+                pixels[start..start + w as usize * 3].iter().copied()
+            })
+            .collect();
+        enc.write_header()?.write_image_data(&tile)?;
         let mut labels = std::fs::File::create(dir.join("labels").join(format!("{name}.txt")))?;
-        for v in &victims {
-            if let Some((b, class)) = victim_box(&cam, &pose, v) {
-                let (w, h) = (width as f32, height as f32);
-                writeln!(
-                    labels,
-                    "{class} {:.6} {:.6} {:.6} {:.6}",
-                    (b.x1 + b.x2) / 2.0 / w,
-                    (b.y1 + b.y2) / 2.0 / h,
-                    (b.x2 - b.x1) / w,
-                    (b.y2 - b.y1) / h
-                )?;
-                labels_total += 1;
+        for (b, class) in &boxes {
+            let (x1, x2) = ((b.x1 - x0 as f32).max(0.0), (b.x2 - x0 as f32).min(w as f32));
+            let (y1, y2) = ((b.y1 - y0 as f32).max(0.0), (b.y2 - y0 as f32).min(h as f32));
+            let visible = (x2 - x1).max(0.0) * (y2 - y1).max(0.0);
+            if visible < 0.5 * (b.x2 - b.x1) * (b.y2 - b.y1) {
+                continue;
             }
+            let (w, h) = (w as f32, h as f32);
+            writeln!(
+                labels,
+                "{class} {:.6} {:.6} {:.6} {:.6}",
+                (x1 + x2) / 2.0 / w,
+                (y1 + y2) / 2.0 / h,
+                (x2 - x1) / w,
+                (y2 - y1) / h
+            )?;
+            labels_total += 1;
         }
         if (i + 1) % 50 == 0 {
             eprintln!("  {}/{n} frames, {labels_total} labels", i + 1);
@@ -104,7 +156,7 @@ mod tests {
     fn writes_images_labels_and_a_data_file() {
         let dir = std::env::temp_dir().join(format!("sar-dataset-test-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
-        let (images, labels) = export(&Scenario::paper_default(), &dir, 6, 320, 240, 3).unwrap();
+        let (images, labels) = export(&Scenario::paper_default(), &dir, 6, 320, 240, 3, None).unwrap();
         assert_eq!(images, 6);
         assert!(labels >= 3, "most frames are near a victim: {labels} labels");
         let first = std::fs::read_to_string(dir.join("labels/000000.txt")).unwrap();
@@ -120,6 +172,19 @@ mod tests {
                 .unwrap()
                 .contains("person_lying")
         );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn tiles_are_square_and_mostly_hold_a_victim() {
+        let dir = std::env::temp_dir().join(format!("sar-dataset-crop-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let (_, labels) = export(&Scenario::paper_default(), &dir, 10, 640, 480, 5, Some(320)).unwrap();
+        assert!(labels >= 5, "{labels} labels in 10 tiles");
+        let png = std::fs::read(dir.join("images/000000.png")).unwrap();
+        // IHDR: width and height, big-endian, at bytes 16..24.
+        assert_eq!(&png[16..24], &[0, 0, 1, 64, 0, 0, 1, 64]);
+        assert!(export(&Scenario::paper_default(), &dir, 1, 640, 480, 5, Some(481)).is_err());
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

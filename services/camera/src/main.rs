@@ -42,22 +42,46 @@ enum Command {
         out: PathBuf,
         #[arg(long, default_value_t = 200)]
         n: usize,
-        /// Seed of the poses (the world is the scenario's).
+        /// Seed of the poses.
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// Render another world (terrain, victims) than the scenario's by replacing its
+        /// seed: held-out evaluation sets use worlds the detector was not trained on.
+        #[arg(long)]
+        world_seed: Option<u64>,
+        /// Write `N x N` tiles of the frames at full resolution instead of whole frames.
+        #[arg(long, value_name = "N")]
+        crop: Option<u32>,
     },
 }
 
 fn main() {
     sar_interfaces::logging::init("camera");
     let args = Args::parse();
-    if let Some(Command::Dataset { out, n, seed }) = &args.command {
+    if let Some(Command::Dataset {
+        out,
+        n,
+        seed,
+        world_seed,
+        crop,
+    }) = &args.command
+    {
         let result = SarConfig::load_or_default(args.config.as_deref())
             .map_err(anyhow::Error::from)
             .and_then(|c| {
-                let scenario = c.scenario().map_err(anyhow::Error::msg)?;
-                let (images, labels) =
-                    sar_camera::dataset::export(&scenario, out, *n, c.camera.width, c.camera.height, *seed)?;
+                let mut scenario = c.scenario().map_err(anyhow::Error::msg)?;
+                if let Some(w) = world_seed {
+                    scenario.seed = *w;
+                }
+                let (images, labels) = sar_camera::dataset::export(
+                    &scenario,
+                    out,
+                    *n,
+                    c.camera.width,
+                    c.camera.height,
+                    *seed,
+                    *crop,
+                )?;
                 println!("wrote {images} images with {labels} labels to {}", out.display());
                 Ok(())
             });

@@ -12,6 +12,7 @@ pub mod run;
 pub struct LatencyStats {
     pub samples: usize,
     pub p50_us: f64,
+    pub p90_us: f64,
     pub p99_us: f64,
     pub max_us: f64,
     pub mean_us: f64,
@@ -29,6 +30,7 @@ impl LatencyStats {
         Some(Self {
             samples: v.len(),
             p50_us: rank(0.50),
+            p90_us: rank(0.90),
             p99_us: rank(0.99),
             max_us: v[v.len() - 1],
             mean_us: v.iter().sum::<f64>() / v.len() as f64,

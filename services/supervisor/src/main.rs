@@ -1,7 +1,9 @@
 //! `sar`: the user's entry point to the SAR stack.
 
+mod bench_inference;
 mod bench_ipc;
 mod bench_planner;
+mod detect;
 mod introspect;
 mod sim;
 mod up;
@@ -35,6 +37,10 @@ enum Cmd {
         /// Give up after this many (wall-clock) seconds.
         #[arg(long, default_value_t = 600.0)]
         duration: f64,
+        /// `ncnn`: the manifest's inference service; `synthetic`: detections made here
+        /// from the vehicle pose (the manifest must not run sar-inference then).
+        #[arg(long, value_enum, default_value = "ncnn")]
+        detector: sim::DetectorChoice,
     },
     /// List the live topics with their publishers, subscribers and nodes.
     Topics {
@@ -67,6 +73,19 @@ enum Cmd {
         /// Seconds to stay up after the last message, for late subscribers.
         #[arg(long, default_value_t = 0.5)]
         linger: f64,
+    },
+    /// Run the detector on image files (PNG/JPEG) and print the boxes.
+    Detect {
+        /// A YOLOv8 NCNN export's param file (default: `inference.model` of the config).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// One JSON object: {"images":[{"path","detections":[{"class","score","box"}]}]}.
+        #[arg(long)]
+        json: bool,
+        #[arg(required = true)]
+        images: Vec<PathBuf>,
     },
     /// Check a configuration file or print the defaults.
     Config {
@@ -111,6 +130,25 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Detector speed (raw NCNN against the service path) and quality on held-out frames.
+    Inference {
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Override `inference.model`.
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Timed frames per thread count.
+        #[arg(long, default_value_t = 100)]
+        frames: usize,
+        /// Held-out frames rendered for the evaluation.
+        #[arg(long, default_value_t = 60)]
+        eval_frames: usize,
+        /// Evaluate on this YOLO-format set (images/, labels/) instead.
+        #[arg(long)]
+        eval_dir: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// The sending side of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcPeer {
@@ -133,7 +171,13 @@ fn main() {
             manifest,
             config,
             duration,
-        } => sim::sim(&manifest, Some(&config), Duration::from_secs_f64(duration)),
+            detector,
+        } => sim::sim(
+            &manifest,
+            Some(&config),
+            Duration::from_secs_f64(duration),
+            detector,
+        ),
         Cmd::Topics { json } => introspect::topics(json),
         Cmd::Echo {
             topic,
@@ -148,6 +192,41 @@ fn main() {
             rate,
             linger,
         } => introspect::publish(&topic, &message, count, rate, linger),
+        Cmd::Detect {
+            model,
+            config,
+            json,
+            images,
+        } => SarConfig::load_or_default(config.as_deref())
+            .map_err(Into::into)
+            .and_then(|c| detect::detect(&c.inference, model.as_deref(), &images, json)),
+        Cmd::Bench {
+            which:
+                BenchCmd::Inference {
+                    config,
+                    model,
+                    frames,
+                    eval_frames,
+                    eval_dir,
+                    json,
+                },
+        } => SarConfig::load_or_default(config.as_deref())
+            .map_err(anyhow::Error::from)
+            .and_then(|mut c| {
+                if let Some(m) = model {
+                    c.inference = c.inference.with_model(m);
+                }
+                let scenario = c.scenario().map_err(anyhow::Error::msg)?;
+                bench_inference::run(
+                    &c.inference,
+                    &scenario,
+                    (c.camera.width, c.camera.height),
+                    frames,
+                    eval_frames,
+                    eval_dir.as_deref(),
+                    json,
+                )
+            }),
         Cmd::Config {
             action: ConfigCmd::Check { file },
         } => SarConfig::load(&file)

@@ -1,10 +1,11 @@
 //! `sar sim`: a complete simulated mission. It runs the simulation manifest under the
 //! supervisor in a fresh IPC namespace and state folder, and watches from outside: the
 //! vehicle (through the bridge), the tracker's ROIs, the planner, the camera frames
-//! (re-rendered here and compared byte for byte). Until the NCNN detector runs on rendered
-//! frames, it also plays the detector: the synthetic detector sees the scenario's victims
-//! from the vehicle's pose (misses, pixel noise, one-frame false positives) and publishes
-//! detections, which the real tracker turns into ROIs for the real planner.
+//! (re-rendered here and compared byte for byte), the detections. The detector is the
+//! manifest's inference service (YOLOv8 on NCNN over the rendered frames); with
+//! `--detector synthetic` this process plays it instead, seeing the scenario's victims from
+//! the vehicle's pose (misses, pixel noise, one-frame false positives), to tell tracker and
+//! planner problems apart from detector ones.
 
 use crate::up::install_stop_flag;
 use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
@@ -44,6 +45,42 @@ impl FrameCheck {
     }
 }
 
+/// What the inference service published, as seen here.
+#[derive(Debug, Default)]
+struct InferenceLog {
+    frames: u64,
+    detections: u64,
+    forward_us: Vec<f64>,
+    end_to_end_us: Vec<f64>,
+}
+
+impl InferenceLog {
+    fn add(&mut self, d: &Detections) {
+        self.frames += 1;
+        self.detections += d.items.len() as u64;
+        self.forward_us.push(d.timings.forward_us as f64);
+        self.end_to_end_us.push(d.timings.end_to_end_us as f64);
+    }
+
+    fn print(&self) {
+        let (Some(f), Some(e)) = (
+            LatencyStats::from_us(&self.forward_us),
+            LatencyStats::from_us(&self.end_to_end_us),
+        ) else {
+            println!("  detector (YOLOv8 on NCNN): no frame processed");
+            return;
+        };
+        println!(
+            "  detector (YOLOv8 on NCNN): {} frames, {} detections; forward p50 {:.1} ms, frame to detections p50 {:.1} ms, p99 {:.1} ms",
+            self.frames,
+            self.detections,
+            f.p50_us / 1e3,
+            e.p50_us / 1e3,
+            e.p99_us / 1e3
+        );
+    }
+}
+
 #[derive(Debug, Default)]
 struct FlightLog {
     states: u64,
@@ -69,8 +106,37 @@ fn isolate_run() -> anyhow::Result<String> {
     Ok(ns)
 }
 
-pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration) -> anyhow::Result<()> {
+/// Who turns frames into detections.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DetectorChoice {
+    /// The manifest's `sar-inference` service (the real detector).
+    Ncnn,
+    /// The synthetic detector, played here from the vehicle's pose.
+    Synthetic,
+}
+
+pub fn sim(
+    manifest_path: &Path,
+    config_path: Option<&Path>,
+    duration: Duration,
+    detector_choice: DetectorChoice,
+) -> anyhow::Result<()> {
     let manifest = Manifest::load(manifest_path)?;
+    let runs_inference = manifest
+        .services
+        .iter()
+        .any(|s| s.binary.ends_with("sar-inference"));
+    match detector_choice {
+        DetectorChoice::Ncnn if !runs_inference => anyhow::bail!(
+            "{}: no sar-inference service: add one, or run with --detector synthetic",
+            manifest_path.display()
+        ),
+        DetectorChoice::Synthetic if runs_inference => anyhow::bail!(
+            "{}: runs sar-inference; with --detector synthetic two detectors would publish",
+            manifest_path.display()
+        ),
+        _ => {}
+    }
     let config = SarConfig::load_or_default(config_path)?;
     let scenario = config.scenario().map_err(anyhow::Error::msg)?;
     let ns = isolate_run()?;
@@ -93,6 +159,8 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
     let statuses = bus.subscriber::<PlannerStatus>()?;
     let roi_sub = bus.subscriber::<RoiArray>()?;
     let det_pub = bus.publisher::<Detections>()?;
+    let det_sub = bus.subscriber::<Detections>()?;
+    let mut inference = InferenceLog::default();
     let mut detector = sar_tracker::synth::SyntheticDetector::new(
         config.camera.width,
         config.camera.height,
@@ -235,8 +303,11 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
             flight.outside_fence += 1;
         }
         flight.last = Some(v);
+        while let Some(d) = det_sub.try_recv()? {
+            inference.add(d.payload());
+        }
         // The stand-in detector: one frame per vehicle state while flying.
-        if v.landed_state == LandedState::InAir {
+        if detector_choice == DetectorChoice::Synthetic && v.landed_state == LandedState::InAir {
             let pose = sar_tracker::projection::Pose::from_state(&v);
             let d = detector.detect(&pose, detection_frames, v.stamp_ns);
             detection_frames += 1;
@@ -333,9 +404,12 @@ pub fn sim(manifest_path: &Path, config_path: Option<&Path>, duration: Duration)
         status.visited_rois,
         flight.outside_fence
     );
-    println!(
-        "  detector frames {detection_frames} (synthetic: the scenario's victims seen from the vehicle's pose)"
-    );
+    match detector_choice {
+        DetectorChoice::Synthetic => println!(
+            "  detector frames {detection_frames} (synthetic: the scenario's victims seen from the vehicle's pose)"
+        ),
+        DetectorChoice::Ncnn => inference.print(),
+    }
     println!(
         "  final position ({:.1}, {:.1}) m from home, {}, battery {:.0} %, link losses {}",
         last.position_ned.north,

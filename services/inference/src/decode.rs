@@ -1,0 +1,214 @@
+//! From a YOLOv8 head to boxes in the original frame: the letterbox geometry, the decode
+//! of the `(4 + classes) x anchors` output (box centre and size in input pixels, then one
+//! already-sigmoided score per class), per-class NMS. Pure; matches Ultralytics'
+//! `LetterBox` and `non_max_suppression` so a model behaves as it did in training.
+
+use crate::ncnn::Placement;
+
+/// Where a `width x height` frame goes in the `size x size` input: scaled to fit, centred,
+/// the rest padded (Ultralytics rounds the split of an odd padding this same way).
+pub fn letterbox(width: u32, height: u32, size: u32) -> Placement {
+    let r = (size as f64 / width as f64).min(size as f64 / height as f64);
+    let resized_w = ((width as f64 * r).round() as u32).clamp(1, size);
+    let resized_h = ((height as f64 * r).round() as u32).clamp(1, size);
+    let dw = (size - resized_w) as f64 / 2.0;
+    let dh = (size - resized_h) as f64 / 2.0;
+    Placement {
+        resized_w,
+        resized_h,
+        top: (dh - 0.1).round() as u32,
+        bottom: (dh + 0.1).round() as u32,
+        left: (dw - 0.1).round() as u32,
+        right: (dw + 0.1).round() as u32,
+    }
+}
+
+/// A box in pixels, its class and score.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Candidate {
+    pub x1: f32,
+    pub y1: f32,
+    pub x2: f32,
+    pub y2: f32,
+    pub class_id: u32,
+    pub score: f32,
+}
+
+impl Candidate {
+    pub fn iou(&self, o: &Candidate) -> f32 {
+        let iw = (self.x2.min(o.x2) - self.x1.max(o.x1)).max(0.0);
+        let ih = (self.y2.min(o.y2) - self.y1.max(o.y1)).max(0.0);
+        let inter = iw * ih;
+        let union = (self.x2 - self.x1) * (self.y2 - self.y1) + (o.x2 - o.x1) * (o.y2 - o.y1) - inter;
+        if union > 0.0 { inter / union } else { 0.0 }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DecodeError {
+    #[error(
+        "output has {rows} rows; a YOLOv8 head for {classes} classes has {} (4 box + 1 per class)",
+        4 + classes
+    )]
+    Rows { rows: usize, classes: usize },
+}
+
+/// Candidates scoring at least `threshold`, in input pixels, best class per anchor.
+/// `output` is row-major, `rows x anchors`.
+pub fn decode(
+    output: &[f32],
+    rows: usize,
+    anchors: usize,
+    classes: usize,
+    threshold: f32,
+) -> Result<Vec<Candidate>, DecodeError> {
+    if rows != 4 + classes || output.len() < rows * anchors {
+        return Err(DecodeError::Rows { rows, classes });
+    }
+    let row = |r: usize| &output[r * anchors..(r + 1) * anchors];
+    let (cx, cy, w, h) = (row(0), row(1), row(2), row(3));
+    let mut out = Vec::new();
+    for a in 0..anchors {
+        let (mut best, mut class_id) = (f32::MIN, 0);
+        for c in 0..classes {
+            let s = output[(4 + c) * anchors + a];
+            if s > best {
+                best = s;
+                class_id = c as u32;
+            }
+        }
+        if best >= threshold {
+            out.push(Candidate {
+                x1: cx[a] - w[a] / 2.0,
+                y1: cy[a] - h[a] / 2.0,
+                x2: cx[a] + w[a] / 2.0,
+                y2: cy[a] + h[a] / 2.0,
+                class_id,
+                score: best,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Per-class non-maximum suppression: best first, a box is kept unless it overlaps a kept
+/// box of its class by more than `iou`. At most `max` boxes.
+pub fn nms(mut candidates: Vec<Candidate>, iou: f32, max: usize) -> Vec<Candidate> {
+    candidates.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut kept: Vec<Candidate> = Vec::new();
+    for c in candidates {
+        if kept.len() == max {
+            break;
+        }
+        if kept.iter().all(|k| k.class_id != c.class_id || k.iou(&c) <= iou) {
+            kept.push(c);
+        }
+    }
+    kept
+}
+
+/// Maps a box from input pixels back to the original frame, clipped to it.
+pub fn to_frame(c: &Candidate, at: &Placement, width: u32, height: u32) -> Candidate {
+    let sx = at.resized_w as f32 / width as f32;
+    let sy = at.resized_h as f32 / height as f32;
+    let fx = |x: f32| ((x - at.left as f32) / sx).clamp(0.0, width as f32);
+    let fy = |y: f32| ((y - at.top as f32) / sy).clamp(0.0, height as f32);
+    Candidate {
+        x1: fx(c.x1),
+        y1: fy(c.y1),
+        x2: fx(c.x2),
+        y2: fy(c.y2),
+        ..*c
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cand(x1: f32, y1: f32, x2: f32, y2: f32, class_id: u32, score: f32) -> Candidate {
+        Candidate {
+            x1,
+            y1,
+            x2,
+            y2,
+            class_id,
+            score,
+        }
+    }
+
+    #[test]
+    fn letterbox_matches_ultralytics_for_camera_frames() {
+        // 640x480 into 320: scale 0.5, 320x240, 40 px of grey above and below.
+        let p = letterbox(640, 480, 320);
+        assert_eq!(
+            (p.resized_w, p.resized_h, p.top, p.bottom, p.left, p.right),
+            (320, 240, 40, 40, 0, 0)
+        );
+        // An odd padding (1280x720 into 640: 640x360, 280 px): 140 each side.
+        let p = letterbox(1280, 720, 640);
+        assert_eq!((p.resized_h, p.top, p.bottom), (360, 140, 140));
+        // 41 px of padding split 20 / 21, as Ultralytics' round(dh -/+ 0.1) does.
+        let p = letterbox(100, 59, 100);
+        assert_eq!((p.resized_h, p.top, p.bottom), (59, 20, 21));
+        // Portrait frames pad left and right.
+        let p = letterbox(480, 640, 320);
+        assert_eq!(
+            (p.resized_w, p.resized_h, p.left, p.right, p.top),
+            (240, 320, 40, 40, 0)
+        );
+    }
+
+    #[test]
+    fn decode_reads_the_head_column_wise_and_takes_the_best_class() {
+        // Three anchors, two classes: rows cx, cy, w, h, score0, score1.
+        #[rustfmt::skip]
+        let out = [
+            10.0, 50.0, 90.0,
+            20.0, 60.0, 100.0,
+            4.0, 8.0, 2.0,
+            6.0, 10.0, 2.0,
+            0.9, 0.1, 0.2,
+            0.3, 0.8, 0.24,
+        ];
+        let c = decode(&out, 6, 3, 2, 0.25).unwrap();
+        assert_eq!(c.len(), 2, "the third anchor scores 0.24 at best: {c:?}");
+        assert_eq!(c[0], cand(8.0, 17.0, 12.0, 23.0, 0, 0.9));
+        assert_eq!(c[1], cand(46.0, 55.0, 54.0, 65.0, 1, 0.8));
+    }
+
+    #[test]
+    fn decode_refuses_a_head_of_another_class_count() {
+        let out = vec![0.0; 7 * 10];
+        assert_eq!(
+            decode(&out, 7, 10, 2, 0.25),
+            Err(DecodeError::Rows { rows: 7, classes: 2 })
+        );
+    }
+
+    #[test]
+    fn nms_keeps_the_best_of_overlapping_boxes_per_class() {
+        let a = cand(0.0, 0.0, 10.0, 10.0, 0, 0.9);
+        let b = cand(1.0, 1.0, 11.0, 11.0, 0, 0.8); // IoU 0.68 with a
+        let c = cand(1.0, 1.0, 11.0, 11.0, 1, 0.7); // same place, other class
+        let d = cand(20.0, 20.0, 30.0, 30.0, 0, 0.6);
+        let kept = nms(vec![d, b, c, a], 0.45, 10);
+        assert_eq!(kept, vec![a, c, d]);
+        assert_eq!(
+            nms(vec![d, b, c, a], 0.7, 10),
+            vec![a, b, c, d],
+            "0.68 < 0.7 keeps b"
+        );
+        assert_eq!(nms(vec![d, b, c, a], 0.45, 2), vec![a, c]);
+    }
+
+    #[test]
+    fn boxes_map_back_to_the_frame_and_are_clipped() {
+        let p = letterbox(640, 480, 320);
+        let c = cand(10.0, 40.0, 20.0, 60.0, 0, 0.5);
+        let f = to_frame(&c, &p, 640, 480);
+        assert_eq!((f.x1, f.y1, f.x2, f.y2), (20.0, 0.0, 40.0, 40.0));
+        let off = to_frame(&cand(-5.0, 10.0, 330.0, 300.0, 1, 0.5), &p, 640, 480);
+        assert_eq!((off.x1, off.y1, off.x2, off.y2), (0.0, 0.0, 640.0, 480.0));
+    }
+}

@@ -1,0 +1,136 @@
+//! The detector: one loaded YOLOv8 NCNN export and the full path of a frame through it
+//! (letterbox → forward → decode → NMS → frame pixels), timed per stage. The same code
+//! serves the inference service, `sar detect` and `sar bench inference`.
+
+use crate::decode::{self, Candidate};
+use crate::model::ModelSpec;
+use crate::ncnn::{Mat, Net, Placement};
+use std::ffi::CString;
+use std::time::Instant;
+
+/// One frame's detections (in frame pixels) and where the time went, µs.
+#[derive(Debug, Clone, Default)]
+pub struct FrameDetections {
+    pub detections: Vec<Candidate>,
+    pub preprocess_us: f64,
+    pub forward_us: f64,
+    pub postprocess_us: f64,
+}
+
+pub struct Detector {
+    pub spec: ModelSpec,
+    net: Net,
+    input: CString,
+    output: CString,
+    pub score_threshold: f32,
+    pub nms_iou: f32,
+    pub max_detections: usize,
+}
+
+impl Detector {
+    /// Loads the model and checks it: blob names, and one forward pass on a grey input
+    /// whose output must have the head's shape for the configured class count.
+    pub fn load(
+        spec: ModelSpec,
+        threads: u32,
+        score_threshold: f32,
+        nms_iou: f32,
+    ) -> anyhow::Result<Detector> {
+        let net = Net::load(&spec.param, &spec.weights, threads)?;
+        net.check_blobs(&spec.input_blob, &spec.output_blob)?;
+        let detector = Detector {
+            input: CString::new(spec.input_blob.as_str())?,
+            output: CString::new(spec.output_blob.as_str())?,
+            net,
+            spec,
+            score_threshold,
+            nms_iou,
+            max_detections: sar_interfaces::messages::MAX_DETECTIONS,
+        };
+        let probe = vec![114u8; (detector.spec.imgsz * detector.spec.imgsz * 3) as usize];
+        let out = detector.forward_frame(
+            &probe,
+            detector.spec.imgsz,
+            detector.spec.imgsz,
+            detector.spec.imgsz * 3,
+        )?;
+        let (_, rows, anchors) = out.as_2d(&detector.spec.output_blob)?;
+        let classes = detector.spec.class_names.len();
+        anyhow::ensure!(
+            rows == 4 + classes,
+            "{}: output `{}` has {rows} rows x {anchors} anchors, but {classes} class names give {} rows: \
+             the class names (inference.class_names or metadata.yaml) do not belong to this model",
+            detector.spec.param.display(),
+            detector.spec.output_blob,
+            4 + classes
+        );
+        Ok(detector)
+    }
+
+    pub fn placement(&self, width: u32, height: u32) -> Placement {
+        decode::letterbox(width, height, self.spec.imgsz)
+    }
+
+    /// The network input for an RGB8 frame.
+    pub fn preprocess(&self, rgb: &[u8], width: u32, height: u32, stride: u32) -> Mat {
+        Mat::letterboxed(rgb, width, height, stride, &self.placement(width, height))
+    }
+
+    /// NCNN's forward pass alone (what `sar bench inference` calls raw).
+    pub fn forward(&self, input: &Mat) -> anyhow::Result<Mat> {
+        Ok(self.net.run(&self.input, input, &self.output)?)
+    }
+
+    fn forward_frame(&self, rgb: &[u8], width: u32, height: u32, stride: u32) -> anyhow::Result<Mat> {
+        self.forward(&self.preprocess(rgb, width, height, stride))
+    }
+
+    /// Decodes a forward pass's output into boxes in frame pixels.
+    pub fn postprocess(&self, out: &Mat, width: u32, height: u32) -> anyhow::Result<Vec<Candidate>> {
+        let (data, rows, anchors) = out.as_2d(&self.spec.output_blob)?;
+        let candidates = decode::decode(
+            data,
+            rows,
+            anchors,
+            self.spec.class_names.len(),
+            self.score_threshold,
+        )?;
+        let at = self.placement(width, height);
+        Ok(decode::nms(candidates, self.nms_iou, self.max_detections)
+            .iter()
+            .map(|c| decode::to_frame(c, &at, width, height))
+            .collect())
+    }
+
+    /// The whole path for one RGB8 frame.
+    pub fn detect(
+        &self,
+        rgb: &[u8],
+        width: u32,
+        height: u32,
+        stride: u32,
+    ) -> anyhow::Result<FrameDetections> {
+        let t0 = Instant::now();
+        let input = self.preprocess(rgb, width, height, stride);
+        let t1 = Instant::now();
+        let out = self.forward(&input)?;
+        let t2 = Instant::now();
+        let detections = self.postprocess(&out, width, height)?;
+        let t3 = Instant::now();
+        let us = |a: Instant, b: Instant| (b - a).as_secs_f64() * 1e6;
+        Ok(FrameDetections {
+            detections,
+            preprocess_us: us(t0, t1),
+            forward_us: us(t1, t2),
+            postprocess_us: us(t2, t3),
+        })
+    }
+
+    pub fn class_name(&self, id: u32) -> &str {
+        self.spec
+            .class_names
+            .get(id as usize)
+            .map(String::as_str)
+            .unwrap_or("?")
+    }
+}

@@ -1,0 +1,301 @@
+//! Detector evaluation on a YOLO-format set (`images/*.png`, `labels/*.txt`, as
+//! `sar-camera dataset` writes): precision and recall at the operating threshold, AP at
+//! IoU 0.5 per class and its mean (COCO's 101-point interpolation, as Ultralytics reports).
+//! Matching: best score first, each ground-truth box taken by at most one detection of its
+//! class with IoU >= 0.5.
+
+use crate::decode::Candidate;
+use std::path::{Path, PathBuf};
+
+/// A ground-truth box in pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Truth {
+    pub class_id: u32,
+    pub x1: f32,
+    pub y1: f32,
+    pub x2: f32,
+    pub y2: f32,
+}
+
+impl Truth {
+    fn as_candidate(&self) -> Candidate {
+        Candidate {
+            x1: self.x1,
+            y1: self.y1,
+            x2: self.x2,
+            y2: self.y2,
+            class_id: self.class_id,
+            score: 1.0,
+        }
+    }
+}
+
+/// Reads a YOLO label file (`class cx cy w h`, normalised) for an image of this size.
+pub fn read_labels(path: &Path, width: u32, height: u32) -> anyhow::Result<Vec<Truth>> {
+    let text = match std::fs::read_to_string(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => anyhow::bail!("{}: {e}", path.display()),
+    };
+    let (w, h) = (width as f32, height as f32);
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, line)| {
+            let f: Vec<f32> = line
+                .split_whitespace()
+                .map(str::parse)
+                .collect::<Result<_, _>>()
+                .map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 1))?;
+            anyhow::ensure!(
+                f.len() == 5,
+                "{}:{}: want `class cx cy w h`",
+                path.display(),
+                i + 1
+            );
+            Ok(Truth {
+                class_id: f[0] as u32,
+                x1: (f[1] - f[3] / 2.0) * w,
+                y1: (f[2] - f[4] / 2.0) * h,
+                x2: (f[1] + f[3] / 2.0) * w,
+                y2: (f[2] + f[4] / 2.0) * h,
+            })
+        })
+        .collect()
+}
+
+/// The images of a set, sorted, with their label files.
+pub fn dataset_images(dir: &Path) -> anyhow::Result<Vec<(PathBuf, PathBuf)>> {
+    let images = dir.join("images");
+    let mut out: Vec<(PathBuf, PathBuf)> = std::fs::read_dir(&images)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", images.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            matches!(
+                p.extension().and_then(|e| e.to_str()),
+                Some("png" | "jpg" | "jpeg")
+            )
+        })
+        .map(|p| {
+            let label = dir
+                .join("labels")
+                .join(p.file_stem().unwrap())
+                .with_extension("txt");
+            (p, label)
+        })
+        .collect();
+    out.sort();
+    anyhow::ensure!(!out.is_empty(), "{}: no images", images.display());
+    Ok(out)
+}
+
+/// Accumulates matched detections over a set.
+#[derive(Debug, Default)]
+pub struct Evaluation {
+    classes: usize,
+    /// (class, score, true positive) of every detection.
+    scored: Vec<(u32, f32, bool)>,
+    truths_per_class: Vec<usize>,
+    pub frames: usize,
+    pub score_threshold: f32,
+}
+
+/// What a set's evaluation comes to.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Summary {
+    pub frames: usize,
+    pub truths: usize,
+    /// At the operating threshold.
+    pub precision: f64,
+    pub recall: f64,
+    pub false_positives_per_frame: f64,
+    pub map50: f64,
+    pub ap50_per_class: Vec<f64>,
+}
+
+impl Evaluation {
+    /// `score_threshold` is the operating point for precision and recall; AP uses every
+    /// detection given (run the detector with a low threshold for a full curve).
+    pub fn new(classes: usize, score_threshold: f32) -> Self {
+        Evaluation {
+            classes,
+            truths_per_class: vec![0; classes],
+            score_threshold,
+            ..Default::default()
+        }
+    }
+
+    /// Adds one frame: matches its detections to its ground truth.
+    pub fn add(&mut self, detections: &[Candidate], truths: &[Truth]) {
+        self.frames += 1;
+        for t in truths {
+            if (t.class_id as usize) < self.classes {
+                self.truths_per_class[t.class_id as usize] += 1;
+            }
+        }
+        let mut order: Vec<&Candidate> = detections.iter().collect();
+        order.sort_by(|a, b| b.score.total_cmp(&a.score));
+        let mut taken = vec![false; truths.len()];
+        for d in order {
+            let best = truths
+                .iter()
+                .enumerate()
+                .filter(|(i, t)| !taken[*i] && t.class_id == d.class_id)
+                .map(|(i, t)| (i, d.iou(&t.as_candidate())))
+                .filter(|&(_, iou)| iou >= 0.5)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((i, _)) = best {
+                taken[i] = true;
+            }
+            self.scored.push((d.class_id, d.score, best.is_some()));
+        }
+    }
+
+    pub fn summary(&self) -> Summary {
+        let truths: usize = self.truths_per_class.iter().sum();
+        let at_op: Vec<&(u32, f32, bool)> = self
+            .scored
+            .iter()
+            .filter(|s| s.1 >= self.score_threshold)
+            .collect();
+        let tp = at_op.iter().filter(|s| s.2).count();
+        let fp = at_op.len() - tp;
+        let ap: Vec<f64> = (0..self.classes as u32)
+            .filter(|&c| self.truths_per_class[c as usize] > 0)
+            .map(|c| {
+                let mut mine: Vec<&(u32, f32, bool)> = self.scored.iter().filter(|s| s.0 == c).collect();
+                mine.sort_by(|a, b| b.1.total_cmp(&a.1));
+                average_precision(
+                    &mine.iter().map(|s| s.2).collect::<Vec<_>>(),
+                    self.truths_per_class[c as usize],
+                )
+            })
+            .collect();
+        let ratio = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+        Summary {
+            frames: self.frames,
+            truths,
+            precision: ratio(tp, tp + fp),
+            recall: ratio(tp, truths),
+            false_positives_per_frame: ratio(fp, self.frames),
+            map50: if ap.is_empty() {
+                0.0
+            } else {
+                ap.iter().sum::<f64>() / ap.len() as f64
+            },
+            ap50_per_class: ap,
+        }
+    }
+}
+
+/// AP of detections sorted best first (`true` = matched), 101-point interpolated.
+fn average_precision(hits: &[bool], truths: usize) -> f64 {
+    let mut tp = 0usize;
+    let mut curve: Vec<(f64, f64)> = Vec::with_capacity(hits.len());
+    for (i, &hit) in hits.iter().enumerate() {
+        tp += hit as usize;
+        curve.push((tp as f64 / truths as f64, tp as f64 / (i + 1) as f64));
+    }
+    // Precision envelope: the best precision at any recall at least this high.
+    for i in (0..curve.len().saturating_sub(1)).rev() {
+        curve[i].1 = curve[i].1.max(curve[i + 1].1);
+    }
+    (0..=100)
+        .map(|k| {
+            let r = k as f64 / 100.0;
+            curve.iter().find(|p| p.0 >= r).map_or(0.0, |p| p.1)
+        })
+        .sum::<f64>()
+        / 101.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn det(x: f32, class_id: u32, score: f32) -> Candidate {
+        Candidate {
+            x1: x,
+            y1: 0.0,
+            x2: x + 10.0,
+            y2: 10.0,
+            class_id,
+            score,
+        }
+    }
+
+    fn truth(x: f32, class_id: u32) -> Truth {
+        Truth {
+            class_id,
+            x1: x,
+            y1: 0.0,
+            x2: x + 10.0,
+            y2: 10.0,
+        }
+    }
+
+    #[test]
+    fn perfect_detections_score_one() {
+        let mut e = Evaluation::new(2, 0.25);
+        e.add(
+            &[det(0.0, 0, 0.9), det(50.0, 1, 0.8)],
+            &[truth(0.0, 0), truth(51.0, 1)],
+        );
+        let s = e.summary();
+        assert_eq!((s.precision, s.recall, s.map50), (1.0, 1.0, 1.0));
+        assert_eq!(s.false_positives_per_frame, 0.0);
+    }
+
+    #[test]
+    fn misses_wrong_classes_duplicates_and_low_scores_count_against() {
+        let mut e = Evaluation::new(2, 0.5);
+        // Frame 1: a hit, a duplicate of it (FP), a box of the wrong class (FP).
+        e.add(
+            &[det(0.0, 0, 0.9), det(1.0, 0, 0.8), det(100.0, 0, 0.7)],
+            &[truth(0.0, 0), truth(100.0, 1)],
+        );
+        // Frame 2: the victim found only below the operating threshold.
+        e.add(&[det(0.0, 0, 0.3)], &[truth(0.0, 0)]);
+        let s = e.summary();
+        assert_eq!(s.truths, 3);
+        assert_eq!(s.precision, 1.0 / 3.0);
+        assert_eq!(s.recall, 1.0 / 3.0);
+        assert_eq!(s.false_positives_per_frame, 1.0);
+        // Class 0: hits at ranks 1 and 4 of 4 -> AP between 0.5 and 1; class 1: 0.
+        assert!(
+            s.ap50_per_class[0] > 0.5 && s.ap50_per_class[0] < 1.0,
+            "{:?}",
+            s.ap50_per_class
+        );
+        assert_eq!(s.ap50_per_class[1], 0.0);
+    }
+
+    #[test]
+    fn labels_are_read_in_pixels() {
+        let path = std::env::temp_dir().join(format!("sar-labels-{}.txt", std::process::id()));
+        std::fs::write(&path, "1 0.5 0.25 0.1 0.2\n\n").unwrap();
+        let t = read_labels(&path, 640, 480).unwrap();
+        assert_eq!(
+            t,
+            vec![Truth {
+                class_id: 1,
+                x1: 288.0,
+                y1: 72.0,
+                x2: 352.0,
+                y2: 168.0
+            }]
+        );
+        std::fs::write(&path, "1 0.5 0.25\n").unwrap();
+        assert!(
+            read_labels(&path, 640, 480)
+                .unwrap_err()
+                .to_string()
+                .contains(":1:")
+        );
+        let _ = std::fs::remove_file(&path);
+        assert!(
+            read_labels(&path, 640, 480).unwrap().is_empty(),
+            "a frame without victims has no file"
+        );
+    }
+}

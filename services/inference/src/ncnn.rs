@@ -1,0 +1,330 @@
+//! A small safe layer over NCNN's C API (`c_api.h`), only what a detector needs: load a
+//! param/bin pair, build the letterboxed input from RGB pixels, run an extractor, read a
+//! float output. Every handle is owned by one Rust value and freed on drop.
+//!
+//! Why our own FFI rather than the `ncnn-rs` crate: its build script clones NCNN from
+//! GitHub (no network here; we build NCNN from the PyPI sdist, see `tools/build-ncnn.sh`),
+//! it links NCNN as a shared library, and its `Extractor::extract` returns 0 while leaving
+//! the output empty (it writes through a temporary copy of the pointer). The C API is
+//! stable and small; two dozen declarations cover it.
+
+use std::ffi::{CStr, CString, c_char, c_int, c_void};
+use std::path::Path;
+
+type NetPtr = *mut c_void;
+type OptionPtr = *mut c_void;
+type MatPtr = *mut c_void;
+type ExtractorPtr = *mut c_void;
+
+const PIXEL_RGB: c_int = 1;
+const BORDER_CONSTANT: c_int = 0;
+
+unsafe extern "C" {
+    fn ncnn_version() -> *const c_char;
+    fn ncnn_net_create() -> NetPtr;
+    fn ncnn_net_destroy(net: NetPtr);
+    fn ncnn_net_get_option(net: NetPtr) -> OptionPtr;
+    fn ncnn_option_set_num_threads(opt: OptionPtr, n: c_int);
+    fn ncnn_option_set_use_vulkan_compute(opt: OptionPtr, enable: c_int);
+    fn ncnn_net_load_param(net: NetPtr, path: *const c_char) -> c_int;
+    fn ncnn_net_load_model(net: NetPtr, path: *const c_char) -> c_int;
+    fn ncnn_net_get_input_count(net: NetPtr) -> c_int;
+    fn ncnn_net_get_output_count(net: NetPtr) -> c_int;
+    fn ncnn_net_get_input_name(net: NetPtr, i: c_int) -> *const c_char;
+    fn ncnn_net_get_output_name(net: NetPtr, i: c_int) -> *const c_char;
+    fn ncnn_extractor_create(net: NetPtr) -> ExtractorPtr;
+    fn ncnn_extractor_destroy(ex: ExtractorPtr);
+    fn ncnn_extractor_input(ex: ExtractorPtr, name: *const c_char, mat: MatPtr) -> c_int;
+    fn ncnn_extractor_extract(ex: ExtractorPtr, name: *const c_char, mat: *mut MatPtr) -> c_int;
+    fn ncnn_mat_create() -> MatPtr;
+    fn ncnn_mat_destroy(mat: MatPtr);
+    fn ncnn_mat_get_dims(mat: MatPtr) -> c_int;
+    fn ncnn_mat_get_w(mat: MatPtr) -> c_int;
+    fn ncnn_mat_get_h(mat: MatPtr) -> c_int;
+    fn ncnn_mat_get_c(mat: MatPtr) -> c_int;
+    fn ncnn_mat_get_elemsize(mat: MatPtr) -> usize;
+    fn ncnn_mat_get_elempack(mat: MatPtr) -> c_int;
+    fn ncnn_mat_get_data(mat: MatPtr) -> *mut c_void;
+    fn ncnn_mat_from_pixels_resize(
+        pixels: *const u8,
+        kind: c_int,
+        w: c_int,
+        h: c_int,
+        stride: c_int,
+        target_w: c_int,
+        target_h: c_int,
+        allocator: *mut c_void,
+    ) -> MatPtr;
+    fn ncnn_copy_make_border(
+        src: MatPtr,
+        dst: MatPtr,
+        top: c_int,
+        bottom: c_int,
+        left: c_int,
+        right: c_int,
+        kind: c_int,
+        v: f32,
+        opt: OptionPtr,
+    );
+    fn ncnn_mat_substract_mean_normalize(mat: MatPtr, mean: *const f32, norm: *const f32);
+}
+
+/// NCNN's version string, e.g. `1.0.20261020`.
+pub fn version() -> String {
+    // SAFETY: returns a pointer to a static NUL-terminated string.
+    unsafe { CStr::from_ptr(ncnn_version()) }
+        .to_string_lossy()
+        .into_owned()
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum NcnnError {
+    #[error(
+        "{path}: not an NCNN param file NCNN can load (bad magic, unknown layer or truncated; NCNN's own message is on stderr)"
+    )]
+    Param { path: String },
+    #[error("{path}: weights do not fit the param file (too short or another model's)")]
+    Weights { path: String },
+    #[error("{path}: path is not valid UTF-8 without NUL bytes")]
+    Path { path: String },
+    #[error("no {kind} blob `{name}` in the model; it has {available:?}")]
+    Blob {
+        kind: &'static str,
+        name: String,
+        available: Vec<String>,
+    },
+    #[error("NCNN {step} failed (code {code})")]
+    Run { step: &'static str, code: i32 },
+    #[error(
+        "output `{name}` is {dims}-D with elemsize {elemsize} and elempack {elempack}; expected 2-D float32"
+    )]
+    OutputShape {
+        name: String,
+        dims: i32,
+        elemsize: usize,
+        elempack: i32,
+    },
+}
+
+fn c_path(path: &Path) -> Result<CString, NcnnError> {
+    path.to_str()
+        .and_then(|s| CString::new(s).ok())
+        .ok_or_else(|| NcnnError::Path {
+            path: path.display().to_string(),
+        })
+}
+
+/// A loaded network. NCNN's `Net` may run several extractors at once from different
+/// threads, so it may move between threads.
+pub struct Net {
+    ptr: NetPtr,
+    inputs: Vec<String>,
+    outputs: Vec<String>,
+}
+
+// SAFETY: the Net is only read after loading; NCNN documents concurrent extractors.
+unsafe impl Send for Net {}
+unsafe impl Sync for Net {}
+
+impl Net {
+    /// Loads `param` and `weights` with `threads` CPU threads.
+    pub fn load(param: &Path, weights: &Path, threads: u32) -> Result<Net, NcnnError> {
+        let (p, w) = (c_path(param)?, c_path(weights)?);
+        // SAFETY: a fresh net; its option is set before loading, as NCNN requires.
+        let ptr = unsafe { ncnn_net_create() };
+        let mut net = Net {
+            ptr,
+            inputs: Vec::new(),
+            outputs: Vec::new(),
+        };
+        unsafe {
+            let opt = ncnn_net_get_option(ptr);
+            ncnn_option_set_num_threads(opt, threads.max(1) as c_int);
+            ncnn_option_set_use_vulkan_compute(opt, 0);
+            if ncnn_net_load_param(ptr, p.as_ptr()) != 0 {
+                return Err(NcnnError::Param {
+                    path: param.display().to_string(),
+                });
+            }
+            if ncnn_net_load_model(ptr, w.as_ptr()) != 0 {
+                return Err(NcnnError::Weights {
+                    path: weights.display().to_string(),
+                });
+            }
+            let name = |s: *const c_char| CStr::from_ptr(s).to_string_lossy().into_owned();
+            net.inputs = (0..ncnn_net_get_input_count(ptr))
+                .map(|i| name(ncnn_net_get_input_name(ptr, i)))
+                .collect();
+            net.outputs = (0..ncnn_net_get_output_count(ptr))
+                .map(|i| name(ncnn_net_get_output_name(ptr, i)))
+                .collect();
+        }
+        Ok(net)
+    }
+
+    pub fn input_names(&self) -> &[String] {
+        &self.inputs
+    }
+
+    pub fn output_names(&self) -> &[String] {
+        &self.outputs
+    }
+
+    /// Checks that the model has these blobs, so a wrong name fails at start, not per frame.
+    pub fn check_blobs(&self, input: &str, output: &str) -> Result<(), NcnnError> {
+        for (kind, name, available) in [("input", input, &self.inputs), ("output", output, &self.outputs)] {
+            if !available.iter().any(|b| b == name) {
+                return Err(NcnnError::Blob {
+                    kind,
+                    name: name.to_string(),
+                    available: available.clone(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Runs one forward pass: `input` into the blob `input_name`, the blob `output_name` out.
+    pub fn run(&self, input_name: &CStr, input: &Mat, output_name: &CStr) -> Result<Mat, NcnnError> {
+        // SAFETY: the extractor lives only in this call; the output Mat is owned by the
+        // returned value (the C API allocates it even when extraction fails).
+        unsafe {
+            let ex = ncnn_extractor_create(self.ptr);
+            let code = ncnn_extractor_input(ex, input_name.as_ptr(), input.ptr);
+            if code != 0 {
+                ncnn_extractor_destroy(ex);
+                return Err(NcnnError::Run { step: "input", code });
+            }
+            let mut out: MatPtr = std::ptr::null_mut();
+            let code = ncnn_extractor_extract(ex, output_name.as_ptr(), &mut out);
+            ncnn_extractor_destroy(ex);
+            let out = Mat { ptr: out };
+            if code != 0 || out.ptr.is_null() {
+                return Err(NcnnError::Run {
+                    step: "extract",
+                    code,
+                });
+            }
+            Ok(out)
+        }
+    }
+}
+
+impl Drop for Net {
+    fn drop(&mut self) {
+        // SAFETY: created by ncnn_net_create, destroyed once.
+        unsafe { ncnn_net_destroy(self.ptr) }
+    }
+}
+
+/// An NCNN tensor owned by Rust.
+pub struct Mat {
+    ptr: MatPtr,
+}
+
+// SAFETY: a Mat is plain memory with a refcount; we never share one between threads.
+unsafe impl Send for Mat {}
+
+/// How a frame is placed into the square network input (Ultralytics' letterbox).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Placement {
+    pub resized_w: u32,
+    pub resized_h: u32,
+    pub top: u32,
+    pub bottom: u32,
+    pub left: u32,
+    pub right: u32,
+}
+
+impl Mat {
+    /// RGB8 pixels (`stride` bytes per row) resized bilinearly to the placement's size,
+    /// padded with grey 114 to the square input and scaled to 0..1: exactly the tensor
+    /// Ultralytics feeds its models.
+    pub fn letterboxed(rgb: &[u8], width: u32, height: u32, stride: u32, at: &Placement) -> Mat {
+        assert!(
+            rgb.len() >= (stride as usize) * (height as usize) && stride >= width * 3,
+            "pixel buffer smaller than its header says"
+        );
+        let norm = [1.0f32 / 255.0; 3];
+        // SAFETY: the buffer holds `height` rows of `stride` bytes (checked above); every
+        // Mat made here is owned by a Rust value.
+        unsafe {
+            let resized = Mat {
+                ptr: ncnn_mat_from_pixels_resize(
+                    rgb.as_ptr(),
+                    PIXEL_RGB,
+                    width as c_int,
+                    height as c_int,
+                    stride as c_int,
+                    at.resized_w as c_int,
+                    at.resized_h as c_int,
+                    std::ptr::null_mut(),
+                ),
+            };
+            let padded = if at.top + at.bottom + at.left + at.right == 0 {
+                resized
+            } else {
+                let dst = Mat {
+                    ptr: ncnn_mat_create(),
+                };
+                ncnn_copy_make_border(
+                    resized.ptr,
+                    dst.ptr,
+                    at.top as c_int,
+                    at.bottom as c_int,
+                    at.left as c_int,
+                    at.right as c_int,
+                    BORDER_CONSTANT,
+                    114.0,
+                    std::ptr::null_mut(),
+                );
+                dst
+            };
+            ncnn_mat_substract_mean_normalize(padded.ptr, std::ptr::null(), norm.as_ptr());
+            padded
+        }
+    }
+
+    /// (w, h, c) of the tensor.
+    pub fn shape(&self) -> (usize, usize, usize) {
+        // SAFETY: a live Mat.
+        unsafe {
+            (
+                ncnn_mat_get_w(self.ptr) as usize,
+                ncnn_mat_get_h(self.ptr) as usize,
+                ncnn_mat_get_c(self.ptr) as usize,
+            )
+        }
+    }
+
+    /// The rows of a 2-D float output (row-major, `h` rows of `w`), checked.
+    pub fn as_2d(&self, name: &str) -> Result<(&[f32], usize, usize), NcnnError> {
+        // SAFETY: a live Mat; 2-D float32 Mats with elempack 1 are one contiguous block of
+        // w * h floats (the extractor unpacks outputs to elempack 1).
+        unsafe {
+            let dims = ncnn_mat_get_dims(self.ptr);
+            let elemsize = ncnn_mat_get_elemsize(self.ptr);
+            let elempack = ncnn_mat_get_elempack(self.ptr);
+            if dims != 2 || elemsize != 4 || elempack != 1 {
+                return Err(NcnnError::OutputShape {
+                    name: name.to_string(),
+                    dims,
+                    elemsize,
+                    elempack,
+                });
+            }
+            let (w, h, _) = self.shape();
+            let data = ncnn_mat_get_data(self.ptr) as *const f32;
+            Ok((std::slice::from_raw_parts(data, w * h), h, w))
+        }
+    }
+}
+
+impl Drop for Mat {
+    fn drop(&mut self) {
+        if !self.ptr.is_null() {
+            // SAFETY: every Mat here came from the C API and is destroyed once.
+            unsafe { ncnn_mat_destroy(self.ptr) }
+        }
+    }
+}

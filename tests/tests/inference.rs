@@ -1,0 +1,325 @@
+//! The detector on the committed model: the inference process on frames the synthetic
+//! camera renders in another process, the Rust decode against Ultralytics' own output on
+//! the same frame, and clear refusals of broken model files.
+
+use sar_inference::decode::Candidate;
+use sar_inference::eval::{Evaluation, Truth};
+use sar_interfaces::messages::{Detections, Ned, Quaternion, VehicleState};
+use sar_interfaces::optics::{Camera, Pose, victim_box};
+use sar_interfaces::scenario::Scenario;
+use sar_system_tests::*;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+fn model_dir() -> PathBuf {
+    repo_root().join("models/yolov8n-sar")
+}
+
+/// Runs `sar-inference` with `args`, expects it to refuse to start, returns its stderr.
+fn refused(ns: &str, args: &[&str]) -> String {
+    let out = command("sar-inference", ns)
+        .args(args)
+        .current_dir(repo_root())
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "started with {args:?}");
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn the_inference_process_finds_victims_in_frames_rendered_by_the_camera_process() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let scenario_path = repo_root().join("tests/fixtures/heldout.toml");
+    let config = dir.join("sar.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[camera]\nsource = \"synthetic\"\nfps = 20\n[mission]\nscenario = \"{}\"\n[inference]\nmodel = \"{}\"\n",
+            scenario_path.display(),
+            model_dir().join("model.ncnn.param").display()
+        ),
+    )
+    .unwrap();
+    let bus = sar_interfaces::ipc::Bus::in_namespace("inference-test", &ns).unwrap();
+    let states = bus.publisher::<VehicleState>().unwrap();
+    let detections = bus.subscriber::<Detections>().unwrap();
+    let mut camera = command("sar-camera", &ns);
+    camera.arg("--config").arg(&config);
+    let _camera = Proc::spawn(camera);
+    let mut inference = command("sar-inference", &ns);
+    inference.arg("--config").arg(&config);
+    let inference = Proc::spawn(inference);
+    assert!(
+        inference
+            .wait_stderr(&["detector loaded"], Duration::from_secs(30))
+            .is_some(),
+        "the inference service did not start"
+    );
+
+    // Poses over the held-out world's victims, as a sweep sees them: 35-45 m up, any
+    // heading, the victim anywhere in the middle of the frame.
+    let scenario = Scenario::load(&scenario_path).unwrap();
+    let victims = scenario.victims();
+    let optics = Camera::new(
+        640,
+        480,
+        scenario.camera.hfov_deg,
+        scenario.camera.mount_pitch_deg,
+    );
+    let mut eval = Evaluation::new(2, 0.25);
+    let mut latencies_ms = Vec::new();
+    for (i, v) in victims.iter().enumerate().take(20) {
+        let yaw = i as f64 * 0.9;
+        let state = VehicleState {
+            stamp_ns: 1_000_000_000 * (i as u64 + 1),
+            position_ned: Ned::new(
+                v.position[0] + (i % 5) as f64 * 2.0 - 4.0,
+                v.position[1] + (i % 3) as f64 * 3.0 - 3.0,
+                -(35.0 + (i % 4) as f64 * 3.0),
+            ),
+            attitude: Quaternion {
+                w: (yaw / 2.0).cos(),
+                x: 0.0,
+                y: 0.0,
+                z: (yaw / 2.0).sin(),
+            },
+            ..Default::default()
+        };
+        let end = Instant::now() + Duration::from_secs(20);
+        let found = loop {
+            assert!(Instant::now() < end, "no detections for the frame of pose {i}");
+            states.publish_copy(&state).unwrap();
+            if let Some(d) = detections.recv_timeout(Duration::from_millis(300)).unwrap()
+                && d.capture_time_ns == state.stamp_ns
+            {
+                break d.payload().clone();
+            }
+        };
+        latencies_ms.push(found.timings.end_to_end_us as f64 / 1e3);
+        let pose = Pose::from_state(&state);
+        let truths: Vec<Truth> = victims
+            .iter()
+            .filter_map(|v| victim_box(&optics, &pose, v))
+            .map(|(b, class_id)| Truth {
+                class_id,
+                x1: b.x1,
+                y1: b.y1,
+                x2: b.x2,
+                y2: b.y2,
+            })
+            .collect();
+        let dets: Vec<Candidate> = found
+            .items
+            .iter()
+            .map(|d| Candidate {
+                x1: d.bbox.x1,
+                y1: d.bbox.y1,
+                x2: d.bbox.x2,
+                y2: d.bbox.y2,
+                class_id: d.class_id,
+                score: d.score,
+            })
+            .collect();
+        eval.add(&dets, &truths);
+    }
+    let s = eval.summary();
+    latencies_ms.sort_by(f64::total_cmp);
+    eprintln!(
+        "held-out frames through camera + inference: {} frames, {} victims, recall {:.3}, precision {:.3}, {:.2} false positives a frame, frame-to-detections p50 {:.0} ms",
+        s.frames,
+        s.truths,
+        s.recall,
+        s.precision,
+        s.false_positives_per_frame,
+        latencies_ms[latencies_ms.len() / 2]
+    );
+    assert!(s.truths >= 20, "every pose has its victim in view: {s:?}");
+    assert!(s.recall >= 0.9, "recall at IoU 0.5 below 0.9: {s:?}");
+}
+
+/// Ultralytics' own prediction (its NCNN backend, same model, same frame), stored by
+/// `tools/make-inference-fixture.py`.
+#[test]
+fn the_rust_decode_matches_ultralytics_on_the_same_frames() {
+    let fixture_dir = repo_root().join("tests/fixtures/ultralytics");
+    let expected: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fixture_dir.join("expected.json")).unwrap()).unwrap();
+    let images: Vec<PathBuf> = expected["images"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|i| fixture_dir.join(i["path"].as_str().unwrap()))
+        .collect();
+    let out = command("sar", &namespace())
+        .current_dir(repo_root())
+        .args(["detect", "--json", "--model"])
+        .arg(model_dir().join("model.ncnn.param"))
+        .args(&images)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let ours: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let boxes = |v: &serde_json::Value| -> Vec<(String, f64, Vec<f64>)> {
+        v["detections"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|d| {
+                (
+                    d["class"].as_str().unwrap().to_string(),
+                    d["score"].as_f64().unwrap(),
+                    d["box"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|x| x.as_f64().unwrap())
+                        .collect(),
+                )
+            })
+            .collect()
+    };
+    let mut compared = 0;
+    for (theirs, ours) in expected["images"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(ours["images"].as_array().unwrap())
+    {
+        let (t, o) = (boxes(theirs), boxes(ours));
+        // Boxes near the score threshold may fall either side of it: compare the confident ones.
+        let confident = |v: &[(String, f64, Vec<f64>)]| v.iter().filter(|d| d.1 >= 0.35).count();
+        assert_eq!(confident(&t), confident(&o), "{theirs}\nours: {ours}");
+        for (class, score, b) in t.iter().filter(|d| d.1 >= 0.35) {
+            let m = o
+                .iter()
+                .filter(|d| &d.0 == class)
+                .min_by(|a, c| {
+                    let dist = |x: &Vec<f64>| x.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+                    dist(&a.2).total_cmp(&dist(&c.2))
+                })
+                .unwrap_or_else(|| panic!("no {class} box of ours for Ultralytics' {b:?}"));
+            let worst = m.2.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
+            assert!(worst <= 2.0, "box {:?} vs Ultralytics {b:?} ({class})", m.2);
+            assert!(
+                (m.1 - score).abs() <= 0.05,
+                "score {} vs Ultralytics {score}",
+                m.1
+            );
+            compared += 1;
+        }
+    }
+    assert!(
+        compared >= 3,
+        "the fixture holds too few confident boxes to compare ({compared})"
+    );
+}
+
+fn broken_copy(dir: &Path, edit: impl FnOnce(&Path)) -> PathBuf {
+    std::fs::create_dir_all(dir).unwrap();
+    for f in ["model.ncnn.param", "model.ncnn.bin", "metadata.yaml"] {
+        std::fs::copy(model_dir().join(f), dir.join(f)).unwrap();
+    }
+    edit(dir);
+    dir.join("model.ncnn.param")
+}
+
+#[test]
+fn broken_or_mismatched_models_are_refused_at_start_with_the_reason() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+
+    let err = refused(&ns, &["--model", "/nonexistent/model.ncnn.param"]);
+    assert!(
+        err.contains("inference.model") && err.contains("/nonexistent/model.ncnn.param"),
+        "{err}"
+    );
+
+    let config = dir.join("blob.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[inference]\nmodel = \"{}\"\noutput_blob = \"output0\"\n",
+            model_dir().join("model.ncnn.param").display()
+        ),
+    )
+    .unwrap();
+    let err = refused(&ns, &["--config", config.to_str().unwrap()]);
+    assert!(
+        err.contains("no output blob `output0`") && err.contains("out0"),
+        "{err}"
+    );
+
+    // A layer type NCNN does not know, as a corrupt or foreign file has.
+    let param = broken_copy(&dir.join("corrupt"), |d| {
+        let p = d.join("model.ncnn.param");
+        let text = std::fs::read_to_string(&p).unwrap();
+        std::fs::write(&p, text.replacen("Convolution ", "Convolutoin ", 1)).unwrap();
+    });
+    let err = refused(&ns, &["--model", param.to_str().unwrap()]);
+    assert!(
+        err.contains("not an NCNN param file") && err.contains("corrupt/model.ncnn.param"),
+        "{err}"
+    );
+
+    // Weights cut short.
+    let param = broken_copy(&dir.join("short"), |d| {
+        let b = d.join("model.ncnn.bin");
+        let bytes = std::fs::read(&b).unwrap();
+        std::fs::write(&b, &bytes[..bytes.len() / 2]).unwrap();
+    });
+    let err = refused(&ns, &["--model", param.to_str().unwrap()]);
+    assert!(
+        err.contains("weights do not fit") && err.contains("short/model.ncnn.bin"),
+        "{err}"
+    );
+
+    // Class names of another model.
+    let param = broken_copy(&dir.join("classes"), |d| {
+        std::fs::write(
+            d.join("metadata.yaml"),
+            "imgsz: [640, 640]\nnames:\n  0: a\n  1: b\n  2: c\n",
+        )
+        .unwrap();
+    });
+    let err = refused(&ns, &["--model", param.to_str().unwrap()]);
+    assert!(err.contains("3 class names give 7 rows"), "{err}");
+}
+
+#[test]
+fn the_inference_benchmark_reports_raw_and_service_times_and_the_evaluation() {
+    let out = command("sar", &namespace())
+        .current_dir(repo_root())
+        .args([
+            "bench",
+            "inference",
+            "--json",
+            "--frames",
+            "10",
+            "--eval-frames",
+            "8",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let runs = v["runs"].as_array().unwrap();
+    assert_eq!(
+        runs.iter()
+            .map(|r| r["threads"].as_u64().unwrap())
+            .collect::<Vec<_>>(),
+        [1, 2]
+    );
+    for r in runs {
+        let (raw, service, ratio) = (
+            r["raw_median_ms"].as_f64().unwrap(),
+            r["service_median_ms"].as_f64().unwrap(),
+            r["ratio"].as_f64().unwrap(),
+        );
+        assert!(raw > 0.0 && service > 0.0, "{r}");
+        assert!((ratio - service / raw).abs() < 1e-9, "{r}");
+    }
+    assert_eq!(v["eval"]["frames"].as_u64(), Some(8));
+    let map50 = v["eval"]["map50"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&map50), "{v}");
+}

@@ -1,0 +1,52 @@
+#!/usr/bin/env bash
+# Builds NCNN (static, CPU only, only the layers a YOLOv8 export needs) into .ncnn/ from the
+# source distribution on PyPI, fetched by name through pip. Idempotent: does nothing when
+# .ncnn/ already holds this version.
+#
+# Why this way: Debian has no ncnn package, nothing may be fetched from outside the package
+# registries, and the PyPI sdist carries NCNN's full C++ source. Its setup.py stamps the
+# current date into the version, so pip refuses the download unless the clock says the
+# release day; faketime (Debian) provides that for the one pip call.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+version=20261020
+prefix="$PWD/.ncnn"
+stamp="$prefix/.built-$version"
+[ -f "$stamp" ] && { echo "ncnn: $version already built in $prefix"; exit 0; }
+
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+echo "ncnn: fetching the source of ncnn==1.0.$version from PyPI"
+(cd "$work" && faketime '2026-10-20 12:00:00' python3 -m pip download --quiet --disable-pip-version-check \
+    --no-deps --no-binary ncnn "ncnn==1.0.$version" -d .)
+tar -xzf "$work/ncnn-1.0.$version.tar.gz" -C "$work"
+src="$work/ncnn-1.0.$version"
+
+# The layers an Ultralytics YOLOv8 NCNN export uses, plus the ones NCNN creates inside
+# (Packing, Cast, Padding, Flatten, Crop) and Scale/Bias, which substract_mean_normalize
+# creates for the input normalisation. Every other layer is switched off to save build time.
+keep=" Input Convolution ConvolutionDepthWise Pooling Swish Sigmoid ReLU Split Concat Slice Crop
+       Interp Reshape Permute Flatten Softmax BinaryOp UnaryOp Eltwise MemoryData Scale Bias
+       Padding Noop Cast Packing Gemm InnerProduct "
+layer_flags=()
+for name in $(sed -n 's/^ncnn_add_layer(\([A-Za-z0-9_]*\).*/\1/p' "$src/src/CMakeLists.txt"); do
+    if [[ "$keep" == *" $name "* ]]; then layer_flags+=("-DWITH_LAYER_${name,,}=ON"); else layer_flags+=("-DWITH_LAYER_${name,,}=OFF"); fi
+done
+
+jobs="$(nproc)"
+echo "ncnn: building with $jobs jobs (a few minutes)"
+cmake -S "$src" -B "$work/build" -DCMAKE_BUILD_TYPE=Release -DCMAKE_INSTALL_PREFIX="$prefix" \
+    -DNCNN_VERSION="$version" -DNCNN_SHARED_LIB=OFF -DNCNN_VULKAN=OFF -DNCNN_BUILD_TOOLS=OFF \
+    -DNCNN_BUILD_EXAMPLES=OFF -DNCNN_BUILD_BENCHMARK=OFF -DNCNN_BUILD_TESTS=OFF -DNCNN_PYTHON=OFF \
+    -DNCNN_INT8=OFF -DNCNN_BF16=OFF -DNCNN_PIXEL_DRAWING=OFF -DNCNN_PIXEL_ROTATE=OFF \
+    -DNCNN_PIXEL_AFFINE=OFF "${layer_flags[@]}" >"$work/cmake.log" 2>&1 \
+    || { cat "$work/cmake.log" >&2; exit 1; }
+# Progress every 10 %; the compiler's chatter goes to a log shown only on failure.
+cmake --build "$work/build" -j "$jobs" 2>&1 | tee "$work/build.log" \
+    | awk -F'[][%]' '/^\[ *[0-9]+%\]/ { p = $2 + 0; if (p >= next_p) { print "ncnn: " p " %"; next_p = p - p % 10 + 10 } }' \
+    || { tail -40 "$work/build.log" >&2; echo "ncnn: build failed" >&2; exit 1; }
+rm -rf "$prefix"
+cmake --install "$work/build" >/dev/null
+touch "$stamp"
+echo "ncnn: installed $version in $prefix"
