@@ -11,12 +11,14 @@
 # tested on whole frames at 640, as it is used.
 #
 # Knobs (environment): EPOCHS (35), TILE (320), IMGSZ (export and test size, 640),
-# PER_WORLD (180 training tiles per world), WORKDIR (scratch, default /tmp/sar-train).
+# PER_WORLD (200 training tiles per world), WORKDIR (scratch, default /tmp/sar-train),
+# INIT_WEIGHTS (a .pt of an earlier run of this script to continue from; default: none,
+# train from yolov8n.yaml).
 # Needs: pip install ultralytics onnx onnxslim pnnx (CPU is enough; nothing is fetched from a hub).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out="${1:-models/yolov8n-sar}"
-epochs="${EPOCHS:-35}"; tile="${TILE:-320}"; imgsz="${IMGSZ:-640}"; per_world="${PER_WORLD:-180}"
+epochs="${EPOCHS:-35}"; tile="${TILE:-320}"; imgsz="${IMGSZ:-640}"; per_world="${PER_WORLD:-200}"; init="${INIT_WEIGHTS:-}"
 work="${WORKDIR:-/tmp/sar-train}"
 export YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False YOLO_CONFIG_DIR="$work/yolo-config"
 mkdir -p "$work" "$YOLO_CONFIG_DIR"
@@ -33,9 +35,9 @@ done
 "$cam" dataset --out "$work/data/val" --n 80 --seed 201 --world-seed 201 --crop "$tile"
 "$cam" dataset --out "$work/data/test" --n 80 --seed 301 --world-seed 301
 
-python3 - "$work" "$out" "$epochs" "$tile" "$imgsz" "${train_worlds[@]}" <<'PY'
+python3 - "$work" "$out" "$epochs" "$tile" "$imgsz" "$init" "${train_worlds[@]}" <<'PY'
 import json, shutil, sys, time, pathlib
-work, out, epochs, tile, imgsz, *worlds = sys.argv[1:]
+work, out, epochs, tile, imgsz, init, *worlds = sys.argv[1:]
 work, out, epochs, tile, imgsz = pathlib.Path(work), pathlib.Path(out), int(epochs), int(tile), int(imgsz)
 names = {0: "person_lying", 1: "person_standing"}
 data = work / "data" / "sar.yaml"
@@ -47,10 +49,10 @@ data.write_text(
 from ultralytics import YOLO
 import ultralytics
 t0 = time.time()
-model = YOLO("yolov8n.yaml")
+model = YOLO(init or "yolov8n.yaml")
 model.train(data=str(data), epochs=epochs, imgsz=tile, batch=16, amp=False, plots=False,
             workers=0, device="cpu", project=str(work / "runs"), name="train", exist_ok=True,
-            pretrained=False, seed=0, deterministic=True, verbose=False)
+            pretrained=bool(init), seed=0, deterministic=True, verbose=False)
 train_s = time.time() - t0
 best = work / "runs" / "train" / "weights" / "best.pt"
 model = YOLO(str(best))
@@ -66,7 +68,7 @@ for f in ("model.ncnn.param", "model.ncnn.bin", "metadata.yaml"):
     shutil.copy(exported / f, out / f)
 (out / "metrics.json").write_text(json.dumps({
     "ultralytics": ultralytics.__version__, "imgsz": imgsz, "train_tile": tile, "epochs": epochs,
-    "train_worlds": [int(w) for w in worlds], "val_world": 201, "test_world": 301,
+    "train_worlds": [int(w) for w in worlds], "init_weights": init or "yolov8n.yaml", "val_world": 201, "test_world": 301,
     "train_images": sum(1 for _ in (work / "data").glob("train-*/images/*.png")),
     "train_seconds": round(train_s), "metrics": metrics}, indent=2) + "\n")
 print(json.dumps(metrics, indent=2))

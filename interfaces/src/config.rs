@@ -94,9 +94,11 @@ pub struct TrackerConfig {
     pub min_separation_m: f64,
     /// Detections below this score are ignored. Default 0.25.
     pub min_score: f32,
-    /// Class ids of people lying down (ground contact at the box centre); the others are
-    /// standing (contact at the bottom centre). Default [0].
-    pub lying_class_ids: Vec<u32>,
+    /// Classes whose ground contact is the box centre: anyone seen from above (a downward
+    /// camera sees a standing person's head and shoulders over the feet) and people lying
+    /// down. Other classes touch the ground at the box's bottom centre, as a standing
+    /// person does for a forward-looking camera. Default [0, 1].
+    pub centre_contact_class_ids: Vec<u32>,
     /// Pixel noise of a box's contact point, px. Default 3.
     pub pixel_sigma: f64,
     /// Attitude error, degrees (roll/pitch, yaw). Defaults 1 and 2.
@@ -117,7 +119,7 @@ impl Default for TrackerConfig {
             gate: 9.21,
             min_separation_m: 4.0,
             min_score: 0.25,
-            lying_class_ids: vec![0],
+            centre_contact_class_ids: vec![0, 1],
             pixel_sigma: 3.0,
             tilt_sigma_deg: 1.0,
             yaw_sigma_deg: 2.0,

@@ -128,23 +128,16 @@ impl Camera {
 }
 
 /// The box a victim's body makes in the image, with its class (0 lying, 1 standing), if
-/// all of it is in view. Lying: a 1.8 m x 0.5 m outline on the ground; standing: a 0.5 m
-/// footprint and the head 1.7 m up, the box's bottom at the feet.
+/// all of it is in view: the outline the renderer draws on the ground, a 1.8 m x 0.5 m
+/// body lying, head and shoulders (0.3 m x 0.56 m) standing, seen from above (the flat
+/// world has no height, so the box centre is the ground contact for both).
 pub fn victim_box(cam: &Camera, pose: &Pose, v: &Victim) -> Option<(BoundingBox, u32)> {
     let (s, c) = v.heading_rad.sin_cos();
     let (n, e) = (v.position[0], v.position[1]);
-    let (len, wid, height) = if v.lying {
-        (0.9, 0.25, 0.0)
-    } else {
-        (0.25, 0.25, 1.7)
-    };
+    let (len, wid) = if v.lying { (0.9, 0.25) } else { (0.15, 0.28) };
     let mut pts = Vec::new();
     for (a, b) in [(len, wid), (len, -wid), (-len, wid), (-len, -wid)] {
-        let p = Ned::new(n + a * c - b * s, e + a * s + b * c, 0.0);
-        pts.push(p);
-        if height > 0.0 {
-            pts.push(Ned::new(p.north, p.east, -height));
-        }
+        pts.push(Ned::new(n + a * c - b * s, e + a * s + b * c, 0.0));
     }
     let px: Vec<[f64; 2]> = pts
         .iter()
@@ -160,27 +153,13 @@ pub fn victim_box(cam: &Camera, pose: &Pose, v: &Victim) -> Option<(BoundingBox,
         x2 = x2.max(p[0]);
         y2 = y2.max(p[1]);
     }
-    if v.lying {
-        return Some((
-            BoundingBox {
-                x1: x1 as f32,
-                y1: y1 as f32,
-                x2: x2 as f32,
-                y2: y2 as f32,
-            },
-            0,
-        ));
-    }
-    let feet = pixel_of(cam, pose, Ned::new(n, e, 0.0))?;
-    let w = (x2 - x1).max(4.0);
-    let top = y1.min(feet[1] - 4.0);
     Some((
         BoundingBox {
-            x1: (feet[0] - w / 2.0) as f32,
-            y1: top as f32,
-            x2: (feet[0] + w / 2.0) as f32,
-            y2: feet[1] as f32,
+            x1: x1 as f32,
+            y1: y1 as f32,
+            x2: x2 as f32,
+            y2: y2 as f32,
         },
-        1,
+        if v.lying { 0 } else { 1 },
     ))
 }

@@ -9,9 +9,10 @@
 //!
 //! Layout (Ultralytics): `DIR/images/NNNNNN.png`, `DIR/labels/NNNNNN.txt` with one
 //! `class cx cy w h` line (normalised) per victim in view (in a tile: at least half of
-//! its box, clipped), and `DIR/data.yaml`.
+//! its box, clipped) and not hidden under a tree (`World::visible_fraction`), and
+//! `DIR/data.yaml`.
 
-use crate::world::World;
+use crate::world::{MIN_VISIBLE, World};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use sar_interfaces::messages::BoundingBox;
@@ -48,6 +49,11 @@ pub fn export(
         scenario.camera.mount_pitch_deg,
     );
     let victims = scenario.victims();
+    // A victim hidden under a canopy is no label: nothing in the image shows it.
+    let visible: Vec<bool> = victims
+        .iter()
+        .map(|v| world.visible_fraction(v) >= MIN_VISIBLE)
+        .collect();
     let (lo, hi) = scenario.fence().bounds();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut pixels = vec![0u8; (width * height * 3) as usize];
@@ -73,7 +79,9 @@ pub fn export(
         world.render(&cam, &pose, &mut pixels);
         let boxes: Vec<(BoundingBox, u32)> = victims
             .iter()
-            .filter_map(|v| victim_box(&cam, &pose, v))
+            .zip(&visible)
+            .filter(|(_, seen)| **seen)
+            .filter_map(|(v, _)| victim_box(&cam, &pose, v))
             .collect();
         let (x0, y0, w, h) = match crop {
             None => (0, 0, width, height),

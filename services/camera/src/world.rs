@@ -75,6 +75,9 @@ struct Body {
     skin: Rgb,
 }
 
+/// Share of a victim that must show (not under a canopy) for it to count as seeable.
+pub const MIN_VISIBLE: f64 = 0.5;
+
 /// Trees by grid cell, so a pixel looks only at the few trees that can touch it.
 #[derive(Debug, Clone)]
 struct TreeGrid {
@@ -316,6 +319,31 @@ impl World {
         None
     }
 
+    /// How much of a victim a camera above can see: the share of its body outline not
+    /// under a tree canopy. Canopies are drawn on the ground plane, so this does not depend
+    /// on the view. Labels and tests count a victim only when at least half of it shows,
+    /// as an annotator would.
+    pub fn visible_fraction(&self, v: &Victim) -> f64 {
+        // 9 x 9 points over the outline: lying 1.8 m x 0.5 m, standing the shoulders.
+        let (s, c) = v.heading_rad.sin_cos();
+        let (len, wid) = if v.lying { (0.9, 0.25) } else { (0.15, 0.28) };
+        let steps = 8;
+        let (mut seen, mut all) = (0, 0);
+        for i in 0..=steps {
+            for j in 0..=steps {
+                let along = len * (2.0 * i as f64 / steps as f64 - 1.0);
+                let across = wid * (2.0 * j as f64 / steps as f64 - 1.0);
+                let (n, e) = (
+                    v.position[0] + along * c - across * s,
+                    v.position[1] + along * s + across * c,
+                );
+                all += 1;
+                seen += self.trees_at(n, e).0.is_none() as u32;
+            }
+        }
+        seen as f64 / all as f64
+    }
+
     /// The colour of the ground scene at (north, east).
     pub fn colour_at(&self, n: f64, e: f64) -> Rgb {
         let (canopy, shade) = self.trees_at(n, e);
@@ -396,6 +424,30 @@ mod tests {
             .filter(|&i| a[i..i + 3] != c[i..i + 3])
             .count();
         assert!(changed > 20, "only {changed} pixels of the victim differ");
+    }
+
+    #[test]
+    fn victims_under_a_canopy_are_not_visible() {
+        let s = scenario();
+        let world = World::new(&s);
+        let victims = s.victims();
+        let fractions: Vec<f64> = victims.iter().map(|v| world.visible_fraction(v)).collect();
+        assert!(fractions.iter().all(|f| (0.0..=1.0).contains(f)));
+        assert!(
+            fractions.iter().filter(|f| **f == 1.0).count() > victims.len() / 2,
+            "{fractions:?}"
+        );
+        // A canopy right over a victim hides it; the renderer shows leaves there too.
+        let mut world = world;
+        let v = victims[0];
+        world.trees.push(Tree {
+            n: v.position[0],
+            e: v.position[1],
+            radius: 3.0,
+        });
+        world.grid = TreeGrid::new(&world.trees, [-100.0, -100.0], [700.0, 700.0], 4.0);
+        assert_eq!(world.visible_fraction(&v), 0.0);
+        assert!(world.trees_at(v.position[0], v.position[1]).0.is_some());
     }
 
     #[test]

@@ -2,10 +2,10 @@
 //! each detections message is located at its capture time and fed to the tracks, planner
 //! reports mark ROIs visited, and snapshots are built for publishing.
 //!
-//! Ground-contact point: the box centre for a person lying down (the body is on the
-//! ground, its middle is the best single point), the bottom centre for a standing person
-//! (the feet touch the ground; from a pitched camera the box centre is the chest, above
-//! the ground, and its ray lands too far away).
+//! Ground-contact point: the box centre for the classes in `centre_contact_class_ids`
+//! (a body lying on the ground, or a standing person seen from above: head and shoulders
+//! over the feet), else the bottom centre (a standing person seen by a pitched camera: the
+//! feet touch the ground; the box centre is the chest and its ray lands too far away).
 
 use crate::projection::{Camera, FlatGround, PoseHistory, ProjectionNoise, Terrain, project_with_covariance};
 use crate::tracks::{FrameOutcome, Measurement, Track, Tracker};
@@ -85,7 +85,7 @@ impl Pipeline {
         for det in d.items.iter().filter(|det| det.score >= self.cfg.min_score) {
             let b = det.bbox;
             let u = ((b.x1 + b.x2) / 2.0) as f64;
-            let v = if self.cfg.lying_class_ids.contains(&det.class_id) {
+            let v = if self.cfg.centre_contact_class_ids.contains(&det.class_id) {
                 (b.y1 + b.y2) as f64 / 2.0
             } else {
                 b.y2 as f64
