@@ -2,6 +2,7 @@
 //! camera renders in another process, the Rust decode against Ultralytics' own output on
 //! the same frame, and clear refusals of broken model files.
 
+use sar_camera::world::{MIN_VISIBLE, World};
 use sar_inference::decode::Candidate;
 use sar_inference::eval::{Evaluation, Truth};
 use sar_interfaces::messages::{Detections, Ned, Quaternion, VehicleState};
@@ -67,9 +68,15 @@ fn the_inference_process_finds_victims_in_frames_rendered_by_the_camera_process(
         scenario.camera.hfov_deg,
         scenario.camera.mount_pitch_deg,
     );
+    let world = World::new(&scenario);
     let mut eval = Evaluation::new(2, 0.25);
     let mut latencies_ms = Vec::new();
-    for (i, v) in victims.iter().enumerate().take(20) {
+    // Victims hidden under a canopy are no ground truth: no camera sees them.
+    let seeable: Vec<_> = victims
+        .iter()
+        .filter(|v| world.visible_fraction(v) >= MIN_VISIBLE)
+        .collect();
+    for (i, v) in seeable.iter().enumerate().take(20) {
         let yaw = i as f64 * 0.9;
         let state = VehicleState {
             stamp_ns: 1_000_000_000 * (i as u64 + 1),
@@ -100,6 +107,7 @@ fn the_inference_process_finds_victims_in_frames_rendered_by_the_camera_process(
         let pose = Pose::from_state(&state);
         let truths: Vec<Truth> = victims
             .iter()
+            .filter(|v| world.visible_fraction(v) >= MIN_VISIBLE)
             .filter_map(|v| victim_box(&optics, &pose, v))
             .map(|(b, class_id)| Truth {
                 class_id,

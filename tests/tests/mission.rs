@@ -170,7 +170,9 @@ fn sar_sim_completes_a_small_mission() {
         String::from_utf8_lossy(&out.stderr)
     );
     assert!(
-        stdout.contains("victims found 3/3 (ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"),
+        stdout.contains(
+            "victims found 3/3 (0 hidden under trees; ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"
+        ),
         "{stdout}"
     );
     assert!(stdout.contains("result: OK"), "{stdout}");

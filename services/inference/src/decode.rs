@@ -1,27 +1,9 @@
-//! From a YOLOv8 head to boxes in the original frame: the letterbox geometry, the decode
+//! From a YOLOv8 head to boxes in the original frame: the decode
 //! of the `(4 + classes) x anchors` output (box centre and size in input pixels, then one
 //! already-sigmoided score per class), per-class NMS. Pure; matches Ultralytics'
 //! `LetterBox` and `non_max_suppression` so a model behaves as it did in training.
 
-use crate::ncnn::Placement;
-
-/// Where a `width x height` frame goes in the `size x size` input: scaled to fit, centred,
-/// the rest padded (Ultralytics rounds the split of an odd padding this same way).
-pub fn letterbox(width: u32, height: u32, size: u32) -> Placement {
-    let r = (size as f64 / width as f64).min(size as f64 / height as f64);
-    let resized_w = ((width as f64 * r).round() as u32).clamp(1, size);
-    let resized_h = ((height as f64 * r).round() as u32).clamp(1, size);
-    let dw = (size - resized_w) as f64 / 2.0;
-    let dh = (size - resized_h) as f64 / 2.0;
-    Placement {
-        resized_w,
-        resized_h,
-        top: (dh - 0.1).round() as u32,
-        bottom: (dh + 0.1).round() as u32,
-        left: (dw - 0.1).round() as u32,
-        right: (dw + 0.1).round() as u32,
-    }
-}
+use crate::preprocess::Placement;
 
 /// A box in pixels, its class and score.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -138,28 +120,6 @@ mod tests {
     }
 
     #[test]
-    fn letterbox_matches_ultralytics_for_camera_frames() {
-        // 640x480 into 320: scale 0.5, 320x240, 40 px of grey above and below.
-        let p = letterbox(640, 480, 320);
-        assert_eq!(
-            (p.resized_w, p.resized_h, p.top, p.bottom, p.left, p.right),
-            (320, 240, 40, 40, 0, 0)
-        );
-        // An odd padding (1280x720 into 640: 640x360, 280 px): 140 each side.
-        let p = letterbox(1280, 720, 640);
-        assert_eq!((p.resized_h, p.top, p.bottom), (360, 140, 140));
-        // 41 px of padding split 20 / 21, as Ultralytics' round(dh -/+ 0.1) does.
-        let p = letterbox(100, 59, 100);
-        assert_eq!((p.resized_h, p.top, p.bottom), (59, 20, 21));
-        // Portrait frames pad left and right.
-        let p = letterbox(480, 640, 320);
-        assert_eq!(
-            (p.resized_w, p.resized_h, p.left, p.right, p.top),
-            (240, 320, 40, 40, 0)
-        );
-    }
-
-    #[test]
     fn decode_reads_the_head_column_wise_and_takes_the_best_class() {
         // Three anchors, two classes: rows cx, cy, w, h, score0, score1.
         #[rustfmt::skip]
@@ -204,7 +164,7 @@ mod tests {
 
     #[test]
     fn boxes_map_back_to_the_frame_and_are_clipped() {
-        let p = letterbox(640, 480, 320);
+        let p = crate::preprocess::letterbox(640, 480, 320);
         let c = cand(10.0, 40.0, 20.0, 60.0, 0, 0.5);
         let f = to_frame(&c, &p, 640, 480);
         assert_eq!((f.x1, f.y1, f.x2, f.y2), (20.0, 0.0, 40.0, 40.0));

@@ -4,7 +4,8 @@
 
 use crate::decode::{self, Candidate};
 use crate::model::ModelSpec;
-use crate::ncnn::{Mat, Net, Placement};
+use crate::ncnn::{Mat, Net};
+use crate::preprocess::{InputTensor, Placement, letterbox};
 use std::ffi::CString;
 use std::time::Instant;
 
@@ -25,6 +26,8 @@ pub struct Detector {
     pub score_threshold: f32,
     pub nms_iou: f32,
     pub max_detections: usize,
+    /// The network input, kept across frames (filled in place, read in place by NCNN).
+    tensor: InputTensor,
 }
 
 impl Detector {
@@ -38,7 +41,7 @@ impl Detector {
     ) -> anyhow::Result<Detector> {
         let net = Net::load(&spec.param, &spec.weights, threads)?;
         net.check_blobs(&spec.input_blob, &spec.output_blob)?;
-        let detector = Detector {
+        let mut detector = Detector {
             input: CString::new(spec.input_blob.as_str())?,
             output: CString::new(spec.output_blob.as_str())?,
             net,
@@ -46,14 +49,13 @@ impl Detector {
             score_threshold,
             nms_iou,
             max_detections: sar_interfaces::messages::MAX_DETECTIONS,
+            tensor: InputTensor::default(),
         };
-        let probe = vec![114u8; (detector.spec.imgsz * detector.spec.imgsz * 3) as usize];
-        let out = detector.forward_frame(
-            &probe,
-            detector.spec.imgsz,
-            detector.spec.imgsz,
-            detector.spec.imgsz * 3,
-        )?;
+        let size = detector.spec.imgsz;
+        let probe = vec![114u8; (size * size * 3) as usize];
+        let mut tensor = InputTensor::default();
+        detector.preprocess(&mut tensor, &probe, size, size, size * 3);
+        let out = detector.forward(&tensor)?;
         let (_, rows, anchors) = out.as_2d(&detector.spec.output_blob)?;
         let classes = detector.spec.class_names.len();
         anyhow::ensure!(
@@ -64,25 +66,23 @@ impl Detector {
             detector.spec.output_blob,
             4 + classes
         );
+        drop(out);
+        detector.tensor = tensor;
         Ok(detector)
     }
 
     pub fn placement(&self, width: u32, height: u32) -> Placement {
-        decode::letterbox(width, height, self.spec.imgsz)
+        letterbox(width, height, self.spec.imgsz)
     }
 
-    /// The network input for an RGB8 frame.
-    pub fn preprocess(&self, rgb: &[u8], width: u32, height: u32, stride: u32) -> Mat {
-        Mat::letterboxed(rgb, width, height, stride, &self.placement(width, height))
+    /// Fills `tensor` with the network input for an RGB8 frame.
+    pub fn preprocess(&self, tensor: &mut InputTensor, rgb: &[u8], width: u32, height: u32, stride: u32) {
+        tensor.fill(rgb, width, height, stride, &self.placement(width, height));
     }
 
     /// NCNN's forward pass alone (what `sar bench inference` calls raw).
-    pub fn forward(&self, input: &Mat) -> anyhow::Result<Mat> {
-        Ok(self.net.run(&self.input, input, &self.output)?)
-    }
-
-    fn forward_frame(&self, rgb: &[u8], width: u32, height: u32, stride: u32) -> anyhow::Result<Mat> {
-        self.forward(&self.preprocess(rgb, width, height, stride))
+    pub fn forward(&self, input: &InputTensor) -> anyhow::Result<Mat<'static>> {
+        Ok(self.net.run(&self.input, &Mat::view(input), &self.output)?)
     }
 
     /// Decodes a forward pass's output into boxes in frame pixels.
@@ -104,16 +104,19 @@ impl Detector {
 
     /// The whole path for one RGB8 frame.
     pub fn detect(
-        &self,
+        &mut self,
         rgb: &[u8],
         width: u32,
         height: u32,
         stride: u32,
     ) -> anyhow::Result<FrameDetections> {
         let t0 = Instant::now();
-        let input = self.preprocess(rgb, width, height, stride);
+        let mut tensor = std::mem::take(&mut self.tensor);
+        self.preprocess(&mut tensor, rgb, width, height, stride);
         let t1 = Instant::now();
-        let out = self.forward(&input)?;
+        let out = self.forward(&tensor);
+        self.tensor = tensor;
+        let out = out?;
         let t2 = Instant::now();
         let detections = self.postprocess(&out, width, height)?;
         let t3 = Instant::now();

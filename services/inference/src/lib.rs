@@ -9,6 +9,7 @@ pub mod eval;
 pub mod image;
 pub mod model;
 pub mod ncnn;
+pub mod preprocess;
 
 pub use detector::{Detector, FrameDetections};
 pub use model::ModelSpec;

@@ -44,7 +44,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     if let Some(t) = args.threads {
         cfg.threads = t;
     }
-    let detector = sar_inference::load(&cfg)?;
+    let mut detector = sar_inference::load(&cfg)?;
     tracing::info!(
         model = %detector.spec.param.display(),
         imgsz = detector.spec.imgsz,

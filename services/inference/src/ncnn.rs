@@ -1,6 +1,6 @@
 //! A small safe layer over NCNN's C API (`c_api.h`), only what a detector needs: load a
-//! param/bin pair, build the letterboxed input from RGB pixels, run an extractor, read a
-//! float output. Every handle is owned by one Rust value and freed on drop.
+//! param/bin pair, hand it an input tensor in place, run an extractor, read a float
+//! output. Every handle is owned by one Rust value and freed on drop.
 //!
 //! Why our own FFI rather than the `ncnn-rs` crate: its build script clones NCNN from
 //! GitHub (no network here; we build NCNN from the PyPI sdist, see `tools/build-ncnn.sh`),
@@ -8,16 +8,15 @@
 //! the output empty (it writes through a temporary copy of the pointer). The C API is
 //! stable and small; two dozen declarations cover it.
 
+use crate::preprocess::InputTensor;
 use std::ffi::{CStr, CString, c_char, c_int, c_void};
+use std::marker::PhantomData;
 use std::path::Path;
 
 type NetPtr = *mut c_void;
 type OptionPtr = *mut c_void;
 type MatPtr = *mut c_void;
 type ExtractorPtr = *mut c_void;
-
-const PIXEL_RGB: c_int = 1;
-const BORDER_CONSTANT: c_int = 0;
 
 unsafe extern "C" {
     fn ncnn_version() -> *const c_char;
@@ -36,7 +35,13 @@ unsafe extern "C" {
     fn ncnn_extractor_destroy(ex: ExtractorPtr);
     fn ncnn_extractor_input(ex: ExtractorPtr, name: *const c_char, mat: MatPtr) -> c_int;
     fn ncnn_extractor_extract(ex: ExtractorPtr, name: *const c_char, mat: *mut MatPtr) -> c_int;
-    fn ncnn_mat_create() -> MatPtr;
+    fn ncnn_mat_create_external_3d(
+        w: c_int,
+        h: c_int,
+        c: c_int,
+        data: *mut c_void,
+        allocator: *mut c_void,
+    ) -> MatPtr;
     fn ncnn_mat_destroy(mat: MatPtr);
     fn ncnn_mat_get_dims(mat: MatPtr) -> c_int;
     fn ncnn_mat_get_w(mat: MatPtr) -> c_int;
@@ -45,28 +50,6 @@ unsafe extern "C" {
     fn ncnn_mat_get_elemsize(mat: MatPtr) -> usize;
     fn ncnn_mat_get_elempack(mat: MatPtr) -> c_int;
     fn ncnn_mat_get_data(mat: MatPtr) -> *mut c_void;
-    fn ncnn_mat_from_pixels_resize(
-        pixels: *const u8,
-        kind: c_int,
-        w: c_int,
-        h: c_int,
-        stride: c_int,
-        target_w: c_int,
-        target_h: c_int,
-        allocator: *mut c_void,
-    ) -> MatPtr;
-    fn ncnn_copy_make_border(
-        src: MatPtr,
-        dst: MatPtr,
-        top: c_int,
-        bottom: c_int,
-        left: c_int,
-        right: c_int,
-        kind: c_int,
-        v: f32,
-        opt: OptionPtr,
-    );
-    fn ncnn_mat_substract_mean_normalize(mat: MatPtr, mean: *const f32, norm: *const f32);
 }
 
 /// NCNN's version string, e.g. `1.0.20261020`.
@@ -185,7 +168,7 @@ impl Net {
     }
 
     /// Runs one forward pass: `input` into the blob `input_name`, the blob `output_name` out.
-    pub fn run(&self, input_name: &CStr, input: &Mat, output_name: &CStr) -> Result<Mat, NcnnError> {
+    pub fn run(&self, input_name: &CStr, input: &Mat, output_name: &CStr) -> Result<Mat<'static>, NcnnError> {
         // SAFETY: the extractor lives only in this call; the output Mat is owned by the
         // returned value (the C API allocates it even when extraction fails).
         unsafe {
@@ -198,7 +181,10 @@ impl Net {
             let mut out: MatPtr = std::ptr::null_mut();
             let code = ncnn_extractor_extract(ex, output_name.as_ptr(), &mut out);
             ncnn_extractor_destroy(ex);
-            let out = Mat { ptr: out };
+            let out = Mat {
+                ptr: out,
+                _data: PhantomData,
+            };
             if code != 0 || out.ptr.is_null() {
                 return Err(NcnnError::Run {
                     step: "extract",
@@ -217,71 +203,33 @@ impl Drop for Net {
     }
 }
 
-/// An NCNN tensor owned by Rust.
-pub struct Mat {
+/// An NCNN tensor: owned (outputs, `'static`) or a view of Rust memory (inputs).
+pub struct Mat<'a> {
     ptr: MatPtr,
+    _data: PhantomData<&'a [f32]>,
 }
 
 // SAFETY: a Mat is plain memory with a refcount; we never share one between threads.
-unsafe impl Send for Mat {}
+unsafe impl Send for Mat<'_> {}
 
-/// How a frame is placed into the square network input (Ultralytics' letterbox).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Placement {
-    pub resized_w: u32,
-    pub resized_h: u32,
-    pub top: u32,
-    pub bottom: u32,
-    pub left: u32,
-    pub right: u32,
-}
-
-impl Mat {
-    /// RGB8 pixels (`stride` bytes per row) resized bilinearly to the placement's size,
-    /// padded with grey 114 to the square input and scaled to 0..1: exactly the tensor
-    /// Ultralytics feeds its models.
-    pub fn letterboxed(rgb: &[u8], width: u32, height: u32, stride: u32, at: &Placement) -> Mat {
-        assert!(
-            rgb.len() >= (stride as usize) * (height as usize) && stride >= width * 3,
-            "pixel buffer smaller than its header says"
-        );
-        let norm = [1.0f32 / 255.0; 3];
-        // SAFETY: the buffer holds `height` rows of `stride` bytes (checked above); every
-        // Mat made here is owned by a Rust value.
-        unsafe {
-            let resized = Mat {
-                ptr: ncnn_mat_from_pixels_resize(
-                    rgb.as_ptr(),
-                    PIXEL_RGB,
-                    width as c_int,
-                    height as c_int,
-                    stride as c_int,
-                    at.resized_w as c_int,
-                    at.resized_h as c_int,
-                    std::ptr::null_mut(),
-                ),
-            };
-            let padded = if at.top + at.bottom + at.left + at.right == 0 {
-                resized
-            } else {
-                let dst = Mat {
-                    ptr: ncnn_mat_create(),
-                };
-                ncnn_copy_make_border(
-                    resized.ptr,
-                    dst.ptr,
-                    at.top as c_int,
-                    at.bottom as c_int,
-                    at.left as c_int,
-                    at.right as c_int,
-                    BORDER_CONSTANT,
-                    114.0,
-                    std::ptr::null_mut(),
-                );
-                dst
-            };
-            ncnn_mat_substract_mean_normalize(padded.ptr, std::ptr::null(), norm.as_ptr());
-            padded
+impl<'a> Mat<'a> {
+    /// A view of `t` as a 3-D NCNN Mat, no copy: NCNN reads the tensor in place.
+    pub fn view(t: &'a InputTensor) -> Mat<'a> {
+        assert_eq!(t.data.len(), t.cstep * 3, "tensor not filled");
+        // SAFETY: the data outlives the view (the lifetime ties them); NCNN does not take
+        // ownership of external data and does not write an input blob.
+        let ptr = unsafe {
+            ncnn_mat_create_external_3d(
+                t.size as c_int,
+                t.size as c_int,
+                3,
+                t.data.as_ptr() as *mut c_void,
+                std::ptr::null_mut(),
+            )
+        };
+        Mat {
+            ptr,
+            _data: PhantomData,
         }
     }
 
@@ -320,7 +268,7 @@ impl Mat {
     }
 }
 
-impl Drop for Mat {
+impl Drop for Mat<'_> {
     fn drop(&mut self) {
         if !self.ptr.is_null() {
             // SAFETY: every Mat here came from the C API and is destroyed once.

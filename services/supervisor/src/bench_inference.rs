@@ -66,11 +66,18 @@ pub fn run(
 
     let mut runs = Vec::new();
     for threads in [1u32, 2] {
-        let detector = sar_inference::load(&InferenceConfig {
+        let mut detector = sar_inference::load(&InferenceConfig {
             threads,
             ..cfg.clone()
         })?;
-        let input = detector.preprocess(&frame.pixels, frame.width, frame.height, frame.width * 3);
+        let mut input = sar_inference::preprocess::InputTensor::default();
+        detector.preprocess(
+            &mut input,
+            &frame.pixels,
+            frame.width,
+            frame.height,
+            frame.width * 3,
+        );
         for _ in 0..5 {
             detector.forward(&input)?; // warm caches and NCNN's allocator
         }

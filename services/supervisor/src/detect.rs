@@ -29,7 +29,7 @@ pub fn detect(
         Some(m) => cfg.clone().with_model(m.to_owned()),
         None => cfg.clone(),
     };
-    let detector = sar_inference::load(&cfg)?;
+    let mut detector = sar_inference::load(&cfg)?;
     let mut results = Vec::new();
     for path in images {
         let img = sar_inference::image::load_rgb(path)?;

@@ -378,6 +378,10 @@ pub fn sim(
         }
     }
     let found_once = per_victim.iter().filter(|&&n| n == 1).count();
+    let hidden = victims
+        .iter()
+        .filter(|v| world.visible_fraction(v) < sar_camera::world::MIN_VISIBLE)
+        .count();
     let duplicated = per_victim.iter().filter(|&&n| n > 1).count();
     let ghosts = rois
         .items
@@ -397,7 +401,7 @@ pub fn sim(
         flight.max_altitude_m
     );
     println!(
-        "  sweep waypoints {}/{}, victims found {found_once}/{} (ROIs {found_n}, ghosts {ghosts}, duplicates {duplicated}), ROIs serviced {}, in the air outside the fence {} time(s)",
+        "  sweep waypoints {}/{}, victims found {found_once}/{} ({hidden} hidden under trees; ROIs {found_n}, ghosts {ghosts}, duplicates {duplicated}), ROIs serviced {}, in the air outside the fence {} time(s)",
         status.sweep_index.min(status.sweep_total),
         status.sweep_total,
         victims.len(),
