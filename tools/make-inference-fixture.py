@@ -25,7 +25,7 @@ with tempfile.TemporaryDirectory() as tmp:
     else:
         frames = tmp / "frames"
         subprocess.run([str(root / "target/release/sar-camera"), "dataset", "--out", str(frames),
-                        "--n", "12", "--seed", "302", "--world-seed", "301"], check=True)
+                        "--n", "40", "--seed", "302", "--world-seed", "301"], check=True)
     # Ultralytics picks the NCNN backend by the folder's name.
     ncnn_dir = tmp / "sar_ncnn_model"
     shutil.copytree(model_dir, ncnn_dir)
@@ -34,11 +34,11 @@ with tempfile.TemporaryDirectory() as tmp:
     meta = (model_dir / "metadata.yaml").read_text()
     imgsz = 640 if "- 640" in meta else 320
     model = YOLO(str(ncnn_dir), task="detect")
-    chosen = []
-    for img in sorted((frames / "images").glob("*.png")):
-        r = model.predict(str(img), imgsz=imgsz, conf=0.25, iou=0.45, verbose=False)[0]
-        if len(r.boxes) and len(chosen) < 4:
-            chosen.append((img, r))
+    # The frames with the most boxes (both classes if any), six of them.
+    results = [(img, model.predict(str(img), imgsz=imgsz, conf=0.25, iou=0.45, verbose=False)[0])
+               for img in sorted((frames / "images").glob("*.png"))]
+    results.sort(key=lambda ir: (-len(set(ir[1].boxes.cls.tolist())), -len(ir[1].boxes), ir[0].name))
+    chosen = sorted([ir for ir in results if len(ir[1].boxes)][:6], key=lambda ir: ir[0].name)
     if not chosen:
         sys.exit("no frame with a detection: is the model trained?")
     out.mkdir(parents=True, exist_ok=True)

@@ -126,49 +126,61 @@ fn a_sigkilled_planner_carries_on_with_its_sweep_and_serviced_rois() {
     assert_eq!(done.serviced_roi_ids.as_slice(), &[7]);
 }
 
-#[test]
-fn sar_sim_completes_a_small_mission() {
+/// Runs `sar sim` on the small scenario with `detector` (`synthetic`, or `ncnn` with the
+/// synthetic camera and the inference service) and returns its summary.
+fn small_sim(detector: &str, time_scale: u32) -> String {
     let ns = namespace();
     let dir = scratch(&ns);
     // `sar sim` chooses its own namespace; it runs the real default ports, so give it a
     // manifest on a free port instead.
     let port = free_udp_port();
     let config = small_config(&dir, port);
+    let (camera_args, inference) = match detector {
+        "ncnn" => (
+            ", \"--source\", \"synthetic\"",
+            format!(
+                "[[service]]\nname = \"inference\"\nbinary = \"sar-inference\"\nargs = [\"--config\", \"{}\"]\n",
+                config.display()
+            ),
+        ),
+        _ => ("", String::new()),
+    };
     let manifest = dir.join("sim.toml");
     std::fs::write(
         &manifest,
         format!(
             "[[service]]\nname = \"sim-vehicle\"\nbinary = \"sar-sim-vehicle\"\n\
-             args = [\"--scenario\", \"{small}\", \"--time-scale\", \"10\", \"--bind\", \"127.0.0.1:0\", \"--peer\", \"127.0.0.1:{port}\"]\n\
+             args = [\"--scenario\", \"{small}\", \"--time-scale\", \"{time_scale}\", \"--bind\", \"127.0.0.1:0\", \"--peer\", \"127.0.0.1:{port}\"]\n\
              [[service]]\nname = \"px4-bridge\"\nbinary = \"sar-px4-bridge\"\nargs = [\"--config\", \"{config}\"]\n\
              [[service]]\nname = \"planner\"\nbinary = \"sar-planner\"\nargs = [\"--config\", \"{config}\"]\ndepends_on = [\"px4-bridge\"]\n\
              [[service]]\nname = \"tracker\"\nbinary = \"sar-tracker\"\nargs = [\"--config\", \"{config}\"]\n\
-             [[service]]\nname = \"camera\"\nbinary = \"sar-camera\"\nargs = [\"--config\", \"{config}\"]\n",
+             [[service]]\nname = \"camera\"\nbinary = \"sar-camera\"\nargs = [\"--config\", \"{config}\"{camera_args}]\n{inference}",
             small = repo_root().join("tests/fixtures/small.toml").display(),
             config = config.display(),
         ),
     )
     .unwrap();
+    // The repository root: the configuration names the model relative to it.
     let out = command("sar", &ns)
-        .args([
-            "sim",
-            "--duration",
-            "150",
-            "--detector",
-            "synthetic",
-            "--manifest",
-        ])
+        .current_dir(repo_root())
+        .args(["sim", "--duration", "240", "--detector", detector, "--manifest"])
         .arg(&manifest)
         .arg("--config")
         .arg(&config)
         .output()
         .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
     assert!(
         out.status.success(),
         "{stdout}\n{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    stdout
+}
+
+#[test]
+fn sar_sim_completes_a_small_mission() {
+    let stdout = small_sim("synthetic", 10);
     assert!(
         stdout.contains(
             "victims found 3/3 (0 hidden under trees; ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"
@@ -177,4 +189,17 @@ fn sar_sim_completes_a_small_mission() {
     );
     assert!(stdout.contains("result: OK"), "{stdout}");
     assert!(stdout.contains("disarmed"), "{stdout}");
+}
+
+#[test]
+fn sar_sim_finds_the_victims_with_the_real_detector_on_rendered_frames() {
+    let stdout = small_sim("ncnn", 5);
+    assert!(
+        stdout.contains(
+            "victims found 3/3 (0 hidden under trees; ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"
+        ),
+        "{stdout}"
+    );
+    assert!(stdout.contains("detector (YOLOv8 on NCNN):"), "{stdout}");
+    assert!(stdout.contains("result: OK"), "{stdout}");
 }

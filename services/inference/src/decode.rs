@@ -35,14 +35,25 @@ pub enum DecodeError {
     Rows { rows: usize, classes: usize },
 }
 
-/// Candidates scoring at least `threshold`, in input pixels, best class per anchor.
-/// `output` is row-major, `rows x anchors`.
+/// Which classes an anchor may give a box for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Labels {
+    /// Its best class only (what Ultralytics' predict does; what the service publishes).
+    Best,
+    /// Every class scoring above the threshold (what Ultralytics' validation does, so an
+    /// evaluation here compares with the training metrics).
+    Every,
+}
+
+/// Candidates scoring at least `threshold`, in input pixels. `output` is row-major,
+/// `rows x anchors`.
 pub fn decode(
     output: &[f32],
     rows: usize,
     anchors: usize,
     classes: usize,
     threshold: f32,
+    labels: Labels,
 ) -> Result<Vec<Candidate>, DecodeError> {
     if rows != 4 + classes || output.len() < rows * anchors {
         return Err(DecodeError::Rows { rows, classes });
@@ -51,23 +62,23 @@ pub fn decode(
     let (cx, cy, w, h) = (row(0), row(1), row(2), row(3));
     let mut out = Vec::new();
     for a in 0..anchors {
-        let (mut best, mut class_id) = (f32::MIN, 0);
-        for c in 0..classes {
-            let s = output[(4 + c) * anchors + a];
-            if s > best {
-                best = s;
-                class_id = c as u32;
+        let boxed = |class_id: usize, score: f32| Candidate {
+            x1: cx[a] - w[a] / 2.0,
+            y1: cy[a] - h[a] / 2.0,
+            x2: cx[a] + w[a] / 2.0,
+            y2: cy[a] + h[a] / 2.0,
+            class_id: class_id as u32,
+            score,
+        };
+        let scores = (0..classes).map(|c| (c, output[(4 + c) * anchors + a]));
+        match labels {
+            Labels::Best => {
+                let (c, s) = scores.fold((0, f32::MIN), |b, x| if x.1 > b.1 { x } else { b });
+                if s >= threshold {
+                    out.push(boxed(c, s));
+                }
             }
-        }
-        if best >= threshold {
-            out.push(Candidate {
-                x1: cx[a] - w[a] / 2.0,
-                y1: cy[a] - h[a] / 2.0,
-                x2: cx[a] + w[a] / 2.0,
-                y2: cy[a] + h[a] / 2.0,
-                class_id,
-                score: best,
-            });
+            Labels::Every => out.extend(scores.filter(|&(_, s)| s >= threshold).map(|(c, s)| boxed(c, s))),
         }
     }
     Ok(out)
@@ -131,17 +142,21 @@ mod tests {
             0.9, 0.1, 0.2,
             0.3, 0.8, 0.24,
         ];
-        let c = decode(&out, 6, 3, 2, 0.25).unwrap();
+        let c = decode(&out, 6, 3, 2, 0.25, Labels::Best).unwrap();
         assert_eq!(c.len(), 2, "the third anchor scores 0.24 at best: {c:?}");
         assert_eq!(c[0], cand(8.0, 17.0, 12.0, 23.0, 0, 0.9));
         assert_eq!(c[1], cand(46.0, 55.0, 54.0, 65.0, 1, 0.8));
+        // Every class above the threshold: the first anchor's 0.3 for class 1 too.
+        let c = decode(&out, 6, 3, 2, 0.25, Labels::Every).unwrap();
+        assert_eq!(c.len(), 3);
+        assert_eq!(c[1], cand(8.0, 17.0, 12.0, 23.0, 1, 0.3));
     }
 
     #[test]
     fn decode_refuses_a_head_of_another_class_count() {
         let out = vec![0.0; 7 * 10];
         assert_eq!(
-            decode(&out, 7, 10, 2, 0.25),
+            decode(&out, 7, 10, 2, 0.25, Labels::Best),
             Err(DecodeError::Rows { rows: 7, classes: 2 })
         );
     }

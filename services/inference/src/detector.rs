@@ -2,7 +2,7 @@
 //! (letterbox → forward → decode → NMS → frame pixels), timed per stage. The same code
 //! serves the inference service, `sar detect` and `sar bench inference`.
 
-use crate::decode::{self, Candidate};
+use crate::decode::{self, Candidate, Labels};
 use crate::model::ModelSpec;
 use crate::ncnn::{Mat, Net};
 use crate::preprocess::{InputTensor, Placement, letterbox};
@@ -18,14 +18,34 @@ pub struct FrameDetections {
     pub postprocess_us: f64,
 }
 
+/// From the head's output to published boxes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Decoding {
+    /// Boxes scoring below this are dropped before NMS.
+    pub score_threshold: f32,
+    pub nms_iou: f32,
+    pub max_detections: usize,
+    /// Best class per anchor (the service) or every class above the threshold.
+    pub labels: Labels,
+}
+
+impl Decoding {
+    /// Ultralytics' validation settings: the whole PR curve for AP.
+    pub const VALIDATION: Decoding = Decoding {
+        score_threshold: 0.001,
+        nms_iou: 0.7,
+        max_detections: 300,
+        labels: Labels::Every,
+    };
+}
+
 pub struct Detector {
     pub spec: ModelSpec,
     net: Net,
     input: CString,
     output: CString,
-    pub score_threshold: f32,
-    pub nms_iou: f32,
-    pub max_detections: usize,
+    /// How `detect` turns the head into boxes (the configured service settings).
+    pub decoding: Decoding,
     /// The network input, kept across frames (filled in place, read in place by NCNN).
     tensor: InputTensor,
 }
@@ -46,9 +66,12 @@ impl Detector {
             output: CString::new(spec.output_blob.as_str())?,
             net,
             spec,
-            score_threshold,
-            nms_iou,
-            max_detections: sar_interfaces::messages::MAX_DETECTIONS,
+            decoding: Decoding {
+                score_threshold,
+                nms_iou,
+                max_detections: sar_interfaces::messages::MAX_DETECTIONS,
+                labels: Labels::Best,
+            },
             tensor: InputTensor::default(),
         };
         let size = detector.spec.imgsz;
@@ -87,16 +110,28 @@ impl Detector {
 
     /// Decodes a forward pass's output into boxes in frame pixels.
     pub fn postprocess(&self, out: &Mat, width: u32, height: u32) -> anyhow::Result<Vec<Candidate>> {
+        self.postprocess_with(out, width, height, &self.decoding)
+    }
+
+    /// The same with other decoding settings (the evaluation's).
+    pub fn postprocess_with(
+        &self,
+        out: &Mat,
+        width: u32,
+        height: u32,
+        how: &Decoding,
+    ) -> anyhow::Result<Vec<Candidate>> {
         let (data, rows, anchors) = out.as_2d(&self.spec.output_blob)?;
         let candidates = decode::decode(
             data,
             rows,
             anchors,
             self.spec.class_names.len(),
-            self.score_threshold,
+            how.score_threshold,
+            how.labels,
         )?;
         let at = self.placement(width, height);
-        Ok(decode::nms(candidates, self.nms_iou, self.max_detections)
+        Ok(decode::nms(candidates, how.nms_iou, how.max_detections)
             .iter()
             .map(|c| decode::to_frame(c, &at, width, height))
             .collect())

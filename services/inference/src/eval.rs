@@ -1,6 +1,6 @@
 //! Detector evaluation on a YOLO-format set (`images/*.png`, `labels/*.txt`, as
 //! `sar-camera dataset` writes): precision and recall at the operating threshold, AP at
-//! IoU 0.5 per class and its mean (COCO's 101-point interpolation, as Ultralytics reports).
+//! IoU 0.5 per class and its mean (computed as Ultralytics does).
 //! Matching: best score first, each ground-truth box taken by at most one detection of its
 //! class with IoU >= 0.5.
 
@@ -96,6 +96,8 @@ pub struct Evaluation {
     /// (class, score, true positive) of every detection.
     scored: Vec<(u32, f32, bool)>,
     truths_per_class: Vec<usize>,
+    /// Truths matched by a detection of any class at the operating threshold.
+    found_any_class: usize,
     pub frames: usize,
     pub score_threshold: f32,
 }
@@ -108,6 +110,8 @@ pub struct Summary {
     /// At the operating threshold.
     pub precision: f64,
     pub recall: f64,
+    /// Recall when the class does not matter (a victim found, lying or standing).
+    pub victim_recall: f64,
     pub false_positives_per_frame: f64,
     pub map50: f64,
     pub ap50_per_class: Vec<f64>,
@@ -131,6 +135,25 @@ impl Evaluation {
         for t in truths {
             if (t.class_id as usize) < self.classes {
                 self.truths_per_class[t.class_id as usize] += 1;
+            }
+        }
+        let mut taken_any = vec![false; truths.len()];
+        let mut confident: Vec<&Candidate> = detections
+            .iter()
+            .filter(|d| d.score >= self.score_threshold)
+            .collect();
+        confident.sort_by(|a, b| b.score.total_cmp(&a.score));
+        for d in confident {
+            let best = truths
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| !taken_any[*i])
+                .map(|(i, t)| (i, d.iou(&t.as_candidate())))
+                .filter(|&(_, iou)| iou >= 0.5)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((i, _)) = best {
+                taken_any[i] = true;
+                self.found_any_class += 1;
             }
         }
         let mut order: Vec<&Candidate> = detections.iter().collect();
@@ -177,6 +200,7 @@ impl Evaluation {
             truths,
             precision: ratio(tp, tp + fp),
             recall: ratio(tp, truths),
+            victim_recall: ratio(self.found_any_class, truths),
             false_positives_per_frame: ratio(fp, self.frames),
             map50: if ap.is_empty() {
                 0.0
@@ -188,25 +212,41 @@ impl Evaluation {
     }
 }
 
-/// AP of detections sorted best first (`true` = matched), 101-point interpolated.
+/// AP of detections sorted best first (`true` = matched), computed as Ultralytics does
+/// (`ultralytics.utils.metrics.compute_ap`), so the figure compares with training's: the
+/// precision envelope over recall, with sentinels (0, 1) before and (last recall, 0),
+/// (1, 0) after, sampled at 101 recall points as `numpy.interp` does and integrated with
+/// the trapezoid rule.
 fn average_precision(hits: &[bool], truths: usize) -> f64 {
+    let mut mrec = vec![0.0];
+    let mut mpre = vec![1.0];
     let mut tp = 0usize;
-    let mut curve: Vec<(f64, f64)> = Vec::with_capacity(hits.len());
     for (i, &hit) in hits.iter().enumerate() {
         tp += hit as usize;
-        curve.push((tp as f64 / truths as f64, tp as f64 / (i + 1) as f64));
+        mrec.push(tp as f64 / truths as f64);
+        mpre.push(tp as f64 / (i + 1) as f64);
     }
-    // Precision envelope: the best precision at any recall at least this high.
-    for i in (0..curve.len().saturating_sub(1)).rev() {
-        curve[i].1 = curve[i].1.max(curve[i + 1].1);
+    mrec.push(*mrec.last().unwrap());
+    mpre.push(0.0);
+    mrec.push(1.0);
+    mpre.push(0.0);
+    for i in (0..mpre.len() - 1).rev() {
+        mpre[i] = mpre[i].max(mpre[i + 1]);
     }
-    (0..=100)
-        .map(|k| {
-            let r = k as f64 / 100.0;
-            curve.iter().find(|p| p.0 >= r).map_or(0.0, |p| p.1)
-        })
-        .sum::<f64>()
-        / 101.0
+    // numpy.interp: the segment from the last point at or left of x to the next one.
+    let interp = |x: f64| -> f64 {
+        let j = mrec.partition_point(|&r| r <= x);
+        if j == 0 {
+            return mpre[0];
+        }
+        if j == mrec.len() {
+            return mpre[j - 1];
+        }
+        let (x0, x1, y0, y1) = (mrec[j - 1], mrec[j], mpre[j - 1], mpre[j]);
+        y0 + (y1 - y0) * (x - x0) / (x1 - x0)
+    };
+    let ys: Vec<f64> = (0..=100).map(|k| interp(k as f64 / 100.0)).collect();
+    ys.windows(2).map(|w| (w[0] + w[1]) / 2.0 / 100.0).sum()
 }
 
 #[cfg(test)]
@@ -242,7 +282,9 @@ mod tests {
             &[truth(0.0, 0), truth(51.0, 1)],
         );
         let s = e.summary();
-        assert_eq!((s.precision, s.recall, s.map50), (1.0, 1.0, 1.0));
+        assert_eq!((s.precision, s.recall), (1.0, 1.0));
+        // Ultralytics' AP of a perfect detector: the last trapezoid step drops to 0.
+        assert!((s.map50 - 0.995).abs() < 1e-9, "{}", s.map50);
         assert_eq!(s.false_positives_per_frame, 0.0);
     }
 
@@ -260,6 +302,8 @@ mod tests {
         assert_eq!(s.truths, 3);
         assert_eq!(s.precision, 1.0 / 3.0);
         assert_eq!(s.recall, 1.0 / 3.0);
+        // The wrong-class box still finds that victim.
+        assert_eq!(s.victim_recall, 2.0 / 3.0);
         assert_eq!(s.false_positives_per_frame, 1.0);
         // Class 0: hits at ranks 1 and 4 of 4 -> AP between 0.5 and 1; class 1: 0.
         assert!(
@@ -268,6 +312,18 @@ mod tests {
             s.ap50_per_class
         );
         assert_eq!(s.ap50_per_class[1], 0.0);
+    }
+
+    #[test]
+    fn average_precision_matches_ultralytics_compute_ap() {
+        // Figures from ultralytics 8.4's compute_ap on the same recall/precision curves.
+        let ap = average_precision(&[true, false, false, true], 2);
+        assert!((ap - 0.745).abs() < 1e-9, "{ap}");
+        let ap = average_precision(&[true, true], 2);
+        assert!((ap - 0.995).abs() < 1e-9, "{ap}");
+        // Half the truths never found: the area stops at recall 0.5.
+        let ap = average_precision(&[true, true, false], 4);
+        assert!((ap - 0.495).abs() < 1e-9, "{ap}");
     }
 
     #[test]

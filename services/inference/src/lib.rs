@@ -11,7 +11,7 @@ pub mod model;
 pub mod ncnn;
 pub mod preprocess;
 
-pub use detector::{Detector, FrameDetections};
+pub use detector::{Decoding, Detector, FrameDetections};
 pub use model::ModelSpec;
 
 /// Loads the detector `[inference]` describes, with every failure naming its field or file.

@@ -4,7 +4,9 @@
 //! see the same machine load, at 1 and 2 threads. Quality: the Rust path over a held-out
 //! set rendered from a world the committed model was not trained on.
 
-use sar_inference::eval::{Evaluation, dataset_images, read_labels};
+use sar_inference::Decoding;
+use sar_inference::eval::{Evaluation, Summary, dataset_images, read_labels};
+use sar_inference::preprocess::InputTensor;
 use sar_interfaces::config::InferenceConfig;
 use sar_supervisor::LatencyStats;
 use serde::Serialize;
@@ -70,7 +72,7 @@ pub fn run(
             threads,
             ..cfg.clone()
         })?;
-        let mut input = sar_inference::preprocess::InputTensor::default();
+        let mut input = InputTensor::default();
         detector.preprocess(
             &mut input,
             &frame.pixels,
@@ -115,24 +117,34 @@ pub fn run(
         images.len(),
         dir.display()
     );
-    // AP needs the whole score range: detect down to 0.001 and read precision and recall
-    // at the configured threshold from the same detections.
-    let mut detector = sar_inference::load(cfg)?;
-    detector.score_threshold = 0.001;
-    detector.max_detections = 300;
-    let mut eval = Evaluation::new(detector.spec.class_names.len(), cfg.score_threshold);
+    // Precision and recall with the service's own settings; AP as Ultralytics validates
+    // (every class of an anchor down to 0.001, NMS at 0.7: the whole PR curve), so the
+    // figure compares with the training metrics. One forward pass serves both.
+    let detector = sar_inference::load(cfg)?;
+    let classes = detector.spec.class_names.len();
+    let mut at_threshold = Evaluation::new(classes, cfg.score_threshold);
+    let mut curve = Evaluation::new(classes, cfg.score_threshold);
+    let mut tensor = InputTensor::default();
     for (i, (img_path, label_path)) in images.iter().enumerate() {
         let img = sar_inference::image::load_rgb(img_path)?;
-        let found = detector.detect(&img.pixels, img.width, img.height, img.width * 3)?;
-        eval.add(
-            &found.detections,
-            &read_labels(label_path, img.width, img.height)?,
+        detector.preprocess(&mut tensor, &img.pixels, img.width, img.height, img.width * 3);
+        let out = detector.forward(&tensor)?;
+        let truths = read_labels(label_path, img.width, img.height)?;
+        at_threshold.add(&detector.postprocess(&out, img.width, img.height)?, &truths);
+        curve.add(
+            &detector.postprocess_with(&out, img.width, img.height, &Decoding::VALIDATION)?,
+            &truths,
         );
         if (i + 1) % 20 == 0 {
             eprintln!("  {}/{} frames", i + 1, images.len());
         }
     }
-    let summary = eval.summary();
+    let ap = curve.summary();
+    let summary = Summary {
+        map50: ap.map50,
+        ap50_per_class: ap.ap50_per_class,
+        ..at_threshold.summary()
+    };
     if eval_dir.is_none() {
         let _ = std::fs::remove_dir_all(&tmp);
     }
@@ -161,11 +173,12 @@ pub fn run(
         );
     }
     println!(
-        "held-out set ({} frames, {} victims): precision {:.3}, recall {:.3} at score {:.2}, {:.2} false positives a frame; mAP50 {:.3} (per class {:?})",
+        "held-out set ({} frames, {} victims): precision {:.3}, recall {:.3} (victims found, any class: {:.3}) at score {:.2}, {:.2} false positives a frame; mAP50 {:.3} (per class {:?})",
         summary.frames,
         summary.truths,
         summary.precision,
         summary.recall,
+        summary.victim_recall,
         cfg.score_threshold,
         summary.false_positives_per_frame,
         summary.map50,
