@@ -586,6 +586,27 @@ mod tests {
     }
 
     #[test]
+    fn inference_settings_out_of_range_are_named() {
+        for (text, field) in [
+            ("[inference]\nimgsz = 300\n", "inference.imgsz"),
+            ("[inference]\nthreads = 0\n", "inference.threads"),
+            (
+                "[inference]\nscore_threshold = 1.5\n",
+                "inference.score_threshold",
+            ),
+            ("[inference]\nnms_iou = 0.0\n", "inference.nms_iou"),
+        ] {
+            let e = parse(text).unwrap_err();
+            assert_eq!(e.field(), Some(field), "{e}");
+            assert!(e.to_string().starts_with("test.toml:2:"), "{e}");
+        }
+        let c = parse("[inference]\nimgsz = 320\nclass_names = [\"victim\"]\n").unwrap();
+        assert_eq!(c.inference.imgsz, Some(320));
+        let moved = c.inference.with_model("other/m.param".into());
+        assert_eq!((moved.weights, moved.metadata), (None, None));
+    }
+
+    #[test]
     fn syntax_error_has_a_line() {
         let e = parse("[camera\nwidth = 1\n").unwrap_err();
         assert!(e.to_string().starts_with("test.toml:1:"), "{e}");
