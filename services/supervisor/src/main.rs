@@ -164,6 +164,11 @@ enum BenchCmd {
 }
 
 fn main() {
+    // `sar detect ... | head` should end quietly when the reader goes, as other tools do.
+    // SAFETY: restoring the default disposition of a signal before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     sar_interfaces::logging::init("sar");
     let result = match Cli::parse().command {
         Cmd::Up { manifest } => up::up(&manifest),
