@@ -25,6 +25,8 @@ pub struct TelemetryTracker {
     frame: Option<LocalFrame>,
     /// Home in PX4's local frame (HOME_POSITION x, y, z).
     home_local: Ned,
+    /// A GLOBAL_POSITION_INT has arrived: `position_geo` is the vehicle's, not a default.
+    have_geo: bool,
     /// Silence longer than this (ns) means the link is lost.
     link_timeout_ns: u64,
     /// Our monotonic ns of the last frame from the autopilot.
@@ -44,6 +46,7 @@ impl TelemetryTracker {
             state: VehicleState::default(),
             frame: None,
             home_local: Ned::default(),
+            have_geo: false,
             link_timeout_ns: (link_timeout_s * 1e9) as u64,
             last_rx_ns: None,
             losses: 0,
@@ -104,6 +107,7 @@ impl TelemetryTracker {
                     alt_m: g.alt as f64 * 1e-3,
                 };
                 s.velocity_ned = Ned::new(g.vx as f64 * 0.01, g.vy as f64 * 0.01, g.vz as f64 * 0.01);
+                self.have_geo = true;
                 if let Some(f) = &self.frame {
                     s.position_ned = f.to_ned(&s.position_geo);
                 }
@@ -173,7 +177,11 @@ impl TelemetryTracker {
                     s.home = home;
                     s.home_valid = true;
                     let frame = LocalFrame::new(home);
-                    s.position_ned = frame.to_ned(&s.position_geo);
+                    // Home before the first global position: keep PX4's local position
+                    // rather than put the vehicle at 0°N 0°E, thousands of km away.
+                    if self.have_geo {
+                        s.position_ned = frame.to_ned(&s.position_geo);
+                    }
                     self.frame = Some(frame);
                 }
             }
@@ -261,6 +269,25 @@ mod tests {
             t.to_px4_local(&Ned::new(10.0, 10.0, -40.0)),
             Ned::new(11.0, 8.0, -39.5)
         );
+    }
+
+    #[test]
+    fn home_before_any_global_position_leaves_the_local_position() {
+        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        t.apply(
+            1,
+            1,
+            &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                x: 1.0,
+                y: -2.0,
+                z: 0.5,
+                ..Default::default()
+            }),
+            0,
+        );
+        t.apply(1, 1, &home_msg(), 0);
+        assert!(t.state.home_valid);
+        assert_eq!(t.state.position_ned, Ned::new(1.0, -2.0, 0.5));
     }
 
     #[test]

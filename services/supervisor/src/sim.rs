@@ -291,12 +291,18 @@ pub fn sim(
         flight.states += 1;
         flight.first_stamp_ns.get_or_insert(v.stamp_ns);
         if let Some(prev) = flight.last {
-            flight.distance_m += prev.position_ned.horizontal_distance(&v.position_ned);
+            // Positions about home mean nothing until home is known (a run once counted
+            // the jump from the origin as 4,700 km flown).
+            if prev.home_valid && v.home_valid {
+                flight.distance_m += prev.position_ned.horizontal_distance(&v.position_ned);
+            }
             if prev.link == LinkStatus::Connected && v.link == LinkStatus::Lost {
                 flight.link_losses += 1;
             }
         }
-        flight.max_altitude_m = flight.max_altitude_m.max(-v.position_ned.down);
+        if v.home_valid {
+            flight.max_altitude_m = flight.max_altitude_m.max(-v.position_ned.down);
+        }
         if v.landed_state == LandedState::InAir
             && !fence.contains([v.position_ned.north, v.position_ned.east])
         {
