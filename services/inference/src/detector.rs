@@ -146,12 +146,10 @@ impl Detector {
         stride: u32,
     ) -> anyhow::Result<FrameDetections> {
         let t0 = Instant::now();
-        let mut tensor = std::mem::take(&mut self.tensor);
-        self.preprocess(&mut tensor, rgb, width, height, stride);
+        let at = self.placement(width, height);
+        self.tensor.fill(rgb, width, height, stride, &at);
         let t1 = Instant::now();
-        let out = self.forward(&tensor);
-        self.tensor = tensor;
-        let out = out?;
+        let out = self.forward(&self.tensor)?;
         let t2 = Instant::now();
         let detections = self.postprocess(&out, width, height)?;
         let t3 = Instant::now();

@@ -137,41 +137,20 @@ impl Evaluation {
                 self.truths_per_class[t.class_id as usize] += 1;
             }
         }
-        let mut taken_any = vec![false; truths.len()];
-        let mut confident: Vec<&Candidate> = detections
+        let confident: Vec<Candidate> = detections
             .iter()
             .filter(|d| d.score >= self.score_threshold)
+            .copied()
             .collect();
-        confident.sort_by(|a, b| b.score.total_cmp(&a.score));
-        for d in confident {
-            let best = truths
-                .iter()
-                .enumerate()
-                .filter(|(i, _)| !taken_any[*i])
-                .map(|(i, t)| (i, d.iou(&t.as_candidate())))
-                .filter(|&(_, iou)| iou >= 0.5)
-                .max_by(|a, b| a.1.total_cmp(&b.1));
-            if let Some((i, _)) = best {
-                taken_any[i] = true;
-                self.found_any_class += 1;
-            }
-        }
-        let mut order: Vec<&Candidate> = detections.iter().collect();
+        self.found_any_class += match_truths(&confident, truths, false)
+            .iter()
+            .filter(|h| **h)
+            .count();
+        let mut order = detections.to_vec();
         order.sort_by(|a, b| b.score.total_cmp(&a.score));
-        let mut taken = vec![false; truths.len()];
-        for d in order {
-            let best = truths
-                .iter()
-                .enumerate()
-                .filter(|(i, t)| !taken[*i] && t.class_id == d.class_id)
-                .map(|(i, t)| (i, d.iou(&t.as_candidate())))
-                .filter(|&(_, iou)| iou >= 0.5)
-                .max_by(|a, b| a.1.total_cmp(&b.1));
-            if let Some((i, _)) = best {
-                taken[i] = true;
-            }
-            self.scored.push((d.class_id, d.score, best.is_some()));
-        }
+        let hits = match_truths(&order, truths, true);
+        self.scored
+            .extend(order.iter().zip(hits).map(|(d, hit)| (d.class_id, d.score, hit)));
     }
 
     pub fn summary(&self) -> Summary {
@@ -210,6 +189,31 @@ impl Evaluation {
             ap50_per_class: ap,
         }
     }
+}
+
+/// Greedy matching, best score first: each detection takes the unmatched truth it overlaps
+/// most at IoU >= 0.5 (of its own class if `same_class`). Returns a hit flag per detection
+/// in score order, best first (a stable sort: equal scores keep their order).
+fn match_truths(detections: &[Candidate], truths: &[Truth], same_class: bool) -> Vec<bool> {
+    let mut order: Vec<&Candidate> = detections.iter().collect();
+    order.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let mut taken = vec![false; truths.len()];
+    order
+        .into_iter()
+        .map(|d| {
+            let best = truths
+                .iter()
+                .enumerate()
+                .filter(|(i, t)| !taken[*i] && (!same_class || t.class_id == d.class_id))
+                .map(|(i, t)| (i, d.iou(&t.as_candidate())))
+                .filter(|&(_, iou)| iou >= 0.5)
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((i, _)) = best {
+                taken[i] = true;
+            }
+            best.is_some()
+        })
+        .collect()
 }
 
 /// AP of detections sorted best first (`true` = matched), computed as Ultralytics does

@@ -145,14 +145,6 @@ impl Net {
         Ok(net)
     }
 
-    pub fn input_names(&self) -> &[String] {
-        &self.inputs
-    }
-
-    pub fn output_names(&self) -> &[String] {
-        &self.outputs
-    }
-
     /// Checks that the model has these blobs, so a wrong name fails at start, not per frame.
     pub fn check_blobs(&self, input: &str, output: &str) -> Result<(), NcnnError> {
         for (kind, name, available) in [("input", input, &self.inputs), ("output", output, &self.outputs)] {
