@@ -17,6 +17,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+use iceoryx2::waitset::WaitSetRunResult;
 use std::time::Duration;
 
 /// The environment variable naming the IPC namespace (default: none).
@@ -136,6 +137,30 @@ impl Bus {
     /// Sleeps up to `timeout`; `false` once SIGINT or SIGTERM has arrived.
     pub fn wait(&self, timeout: Duration) -> bool {
         self.node.wait(timeout).is_ok()
+    }
+
+    /// Sleeps until any of `topics` is published to or `timeout` passes, then consumes
+    /// their wake-ups (drain them with `try_recv` next: a sample published after the
+    /// wake-up was consumed wakes the next wait). `false` once SIGINT or SIGTERM arrived.
+    pub fn wait_any(&self, topics: &[&dyn Wakeable], timeout: Duration) -> Result<bool, IpcError> {
+        let waitset = ctx!(WaitSetBuilder::new().create::<Svc>(), "creating a wait set")?;
+        let mut guards = Vec::with_capacity(topics.len());
+        for t in topics {
+            guards.push(ctx!(
+                waitset.attach_notification(t.listener()),
+                "attaching a topic to a wait set"
+            )?);
+        }
+        let result = waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
+        drop(guards);
+        for t in topics {
+            t.clear_wakeups();
+        }
+        match result {
+            Ok(WaitSetRunResult::Interrupt | WaitSetRunResult::TerminationRequest) => Ok(false),
+            Ok(_) => Ok(true),
+            Err(e) => Err(err("waiting on topics")(&e)),
+        }
     }
 
     fn event(
@@ -331,15 +356,10 @@ impl<T: Message> Subscriber<T> {
     pub fn recv_timeout(&self, timeout: Duration) -> Result<Option<Sample<Svc, T, ()>>, IpcError> {
         wait_for(&self.listener, timeout, || self.try_recv(), T::TOPIC.name)
     }
+}
 
-    /// Consumes pending wake-ups; call after draining with `try_recv` inside a WaitSet
-    /// callback so the WaitSet does not fire again for samples already read.
-    pub fn clear_wakeups(&self) {
-        let _ = self.listener.try_wait(|_| {});
-    }
-
-    /// The listener to attach to an iceoryx2 `WaitSet` when waiting on several topics.
-    pub fn listener(&self) -> &Listener<Svc> {
+impl<T: Message> Wakeable for Subscriber<T> {
+    fn listener(&self) -> &Listener<Svc> {
         &self.listener
     }
 }
@@ -379,19 +399,14 @@ impl FramePublisher {
                 detail: format!("{len} bytes exceed the publisher's {} bytes", self.max_bytes),
             });
         }
-        let mut sample = ctx!(self.port.loan_slice_uninit(len), "loaning a {len}-byte frame")?;
-        // SAFETY: as in `publish`: shared memory, every byte a defined u8.
-        let pixels: &mut [u8] = unsafe {
-            let raw = sample.payload_mut();
-            std::slice::from_raw_parts_mut(raw.as_mut_ptr().cast::<u8>(), raw.len())
-        };
-        if let Err(e) = fill(pixels) {
+        // An initialised loan (zeroed): `fill` gets a plain `&mut [u8]` with no unsafe
+        // code, at the cost of one memset (about 50 us for 640x480 RGB here).
+        let mut sample = ctx!(self.port.loan_slice(len), "loaning a {len}-byte frame")?;
+        if let Err(e) = fill(sample.payload_mut()) {
             return Ok(Err(e));
         }
         header.publish_time_ns = monotonic_ns();
         *sample.user_header_mut() = header;
-        // SAFETY: as above.
-        let sample = unsafe { sample.assume_init() };
         ctx!(sample.send(), "sending a frame")?;
         if let Err(e) = self.notifier.notify() {
             tracing::debug!("frame wake-up failed: {e:?}");
@@ -430,13 +445,21 @@ impl FrameSubscriber {
         }
         Ok(newest)
     }
+}
 
-    pub fn clear_wakeups(&self) {
-        let _ = self.listener.try_wait(|_| {});
-    }
-
-    pub fn listener(&self) -> &Listener<Svc> {
+impl Wakeable for FrameSubscriber {
+    fn listener(&self) -> &Listener<Svc> {
         &self.listener
+    }
+}
+
+/// A subscriber whose wake-ups [`Bus::wait_any`] can wait on.
+pub trait Wakeable {
+    fn listener(&self) -> &Listener<Svc>;
+
+    /// Consumes pending wake-ups, so a wait does not fire again for samples already read.
+    fn clear_wakeups(&self) {
+        let _ = self.listener().try_wait(|_| {});
     }
 }
 

@@ -11,7 +11,9 @@ pub mod logging;
 pub mod messages;
 pub mod optics;
 pub mod scenario;
+pub mod score;
 pub mod state;
+pub mod stats;
 pub mod time;
 pub mod topics;
 

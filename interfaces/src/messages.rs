@@ -483,6 +483,9 @@ pub struct LinkReport {
     /// Bytes that were not part of a valid, known frame: counted and dropped.
     pub garbage_bytes: u64,
     pub malformed_chunks: u64,
+    /// Valid frames dropped for values that are not finite or not plausible (a NaN, a
+    /// zero quaternion, a position off the Earth).
+    pub implausible_messages: u64,
     /// Milliseconds since the last frame from the autopilot.
     pub silence_ms: u32,
 }
@@ -575,3 +578,47 @@ pub struct PlannerStatus {
 pub fn pixel_checksum(pixels: &[u8]) -> u32 {
     crc32fast::hash(pixels)
 }
+
+/// The layout of every message, asserted at compile time: it is the ABI between processes
+/// (and recordings), so a change must be deliberate, here, with a new type version.
+#[allow(clippy::let_unit_value)]
+const _: () = {
+    macro_rules! layout {
+        ($t:ty, $size:expr, $align:expr) => {
+            assert!(std::mem::size_of::<$t>() == $size && std::mem::align_of::<$t>() == $align);
+        };
+    }
+    layout!(Ned, 24, 8);
+    layout!(GeoPoint, 24, 8);
+    layout!(Quaternion, 32, 8);
+    layout!(GroundPoint, 8, 4);
+    layout!(PixelFormat, 4, 4);
+    layout!(FrameOrigin, 4, 4);
+    layout!(FrameHeader, 48, 8);
+    layout!(BoundingBox, 16, 4);
+    layout!(Detection, 24, 4);
+    layout!(InferenceTimings, 16, 4);
+    layout!(Detections, 1592, 8);
+    layout!(RoiState, 4, 4);
+    layout!(Roi, 104, 8);
+    layout!(RoiArray, 13336, 8);
+    layout!(FlightMode, 4, 4);
+    layout!(LandedState, 4, 4);
+    layout!(GpsFix, 4, 4);
+    layout!(LinkStatus, 4, 4);
+    layout!(VehicleState, 176, 8);
+    layout!(SetpointPurpose, 4, 4);
+    layout!(Setpoint, 48, 8);
+    layout!(CommandKind, 4, 4);
+    layout!(CommandSource, 4, 4);
+    layout!(VehicleCommand, 32, 8);
+    layout!(CommandOutcome, 4, 4);
+    layout!(CommandResult, 32, 8);
+    layout!(LinkReport, 72, 8);
+    layout!(FailsafeLevel, 4, 4);
+    layout!(FailsafeAction, 4, 4);
+    layout!(FailsafeReason, 4, 4);
+    layout!(FailsafeState, 32, 8);
+    layout!(PlannerMode, 4, 4);
+    layout!(PlannerStatus, 1104, 8);
+};

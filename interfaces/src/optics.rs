@@ -78,8 +78,17 @@ impl Pose {
 }
 
 /// The ground point seen at pixel (u, v), or `None` when the ray does not meet the
-/// ground ahead (above the horizon).
+/// ground ahead (above the horizon), or when any input is not finite (a NaN pose must
+/// never become a NaN ROI).
 pub fn project(cam: &Camera, pose: &Pose, u: f64, v: f64, terrain: &dyn Terrain) -> Option<[f64; 2]> {
+    let q = pose.attitude.quaternion();
+    let finite = [u, v, q.w, q.i, q.j, q.k]
+        .iter()
+        .chain(pose.position.iter())
+        .all(|x| x.is_finite());
+    if !finite {
+        return None;
+    }
     let d_cam = Vector3::new((u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, 1.0);
     let d = pose.attitude * (cam.r_body_cam * d_cam);
     if d.z <= 1e-6 {
@@ -100,7 +109,7 @@ pub fn project(cam: &Camera, pose: &Pose, u: f64, v: f64, terrain: &dyn Terrain)
         }
         ground = g;
     }
-    Some([p.x, p.y])
+    (p.x.is_finite() && p.y.is_finite()).then_some([p.x, p.y])
 }
 
 /// The pixel where ground point `p` appears, if in front of the camera.
@@ -162,4 +171,57 @@ pub fn victim_box(cam: &Camera, pose: &Pose, v: &Victim) -> Option<(BoundingBox,
         },
         if v.lying { 0 } else { 1 },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn nadir(at: Vector3<f64>) -> Pose {
+        Pose {
+            position: at,
+            attitude: UnitQuaternion::identity(),
+        }
+    }
+
+    #[test]
+    fn non_finite_input_projects_to_nothing() {
+        let cam = Camera::new(640, 480, 69.0, -90.0);
+        let ok = nadir(Vector3::new(10.0, 20.0, -40.0));
+        let centre = project(&cam, &ok, 320.0, 240.0, &FlatGround).unwrap();
+        assert!(
+            (centre[0] - 10.0).abs() < 1e-9 && (centre[1] - 20.0).abs() < 1e-9,
+            "{centre:?}"
+        );
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert_eq!(project(&cam, &ok, bad, 240.0, &FlatGround), None);
+            assert_eq!(project(&cam, &ok, 320.0, bad, &FlatGround), None);
+            assert_eq!(
+                project(
+                    &cam,
+                    &nadir(Vector3::new(bad, 0.0, -40.0)),
+                    320.0,
+                    240.0,
+                    &FlatGround
+                ),
+                None
+            );
+            assert_eq!(
+                project(
+                    &cam,
+                    &nadir(Vector3::new(0.0, 0.0, bad)),
+                    320.0,
+                    240.0,
+                    &FlatGround
+                ),
+                None
+            );
+            let q = UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(bad, 0.0, 0.0, 0.0));
+            let pose = Pose {
+                position: ok.position,
+                attitude: q,
+            };
+            assert_eq!(project(&cam, &pose, 320.0, 240.0, &FlatGround), None);
+        }
+    }
 }

@@ -30,6 +30,8 @@ def fail(summary, why):
 
 def decode_sim(port, seconds):
     conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    # Readiness: the socket is bound, nothing the simulator sends from now on is lost.
+    print("ready", file=sys.stderr, flush=True)
     summary = {"failures": []}
     hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
     if hb is None:

@@ -117,7 +117,9 @@ impl Drop for Proc {
     }
 }
 
-fn lines(stream: impl std::io::Read + Send + 'static, echo: bool) -> Receiver<String> {
+/// The lines of `stream` (a child's stdout or stderr) as they come, echoed to the test's
+/// output when `echo` is set.
+pub fn lines(stream: impl std::io::Read + Send + 'static, echo: bool) -> Receiver<String> {
     let (tx, rx) = channel();
     std::thread::spawn(move || {
         for line in BufReader::new(stream).lines() {
@@ -180,15 +182,35 @@ pub fn scratch(ns: &str) -> PathBuf {
 /// Writes `deploy/sar.toml` with `extra` appended (later keys override nothing: use it to
 /// add sections the shipped file does not have) and the bridge's link replaced by `link`.
 pub fn config_with_link(dir: &std::path::Path, link: &str) -> PathBuf {
-    let shipped = std::fs::read_to_string(repo_root().join("deploy/sar.toml")).unwrap();
-    let text = shipped.replace("link = \"udpin:0.0.0.0:14540\"", &format!("link = \"{link}\""));
-    assert_ne!(
-        text, shipped,
-        "deploy/sar.toml no longer has the default link line"
-    );
     let path = dir.join("sar.toml");
-    std::fs::write(&path, text).unwrap();
+    std::fs::copy(repo_root().join("deploy/sar.toml"), &path).unwrap();
+    edit_config(
+        &path,
+        "link = \"udpin:0.0.0.0:14540\"",
+        &format!("link = \"{link}\""),
+    );
     path
+}
+
+/// Replaces `from` with `to` in the file at `path`, failing the test if `from` is not
+/// there (a test that edits a config line which no longer exists tests nothing).
+pub fn edit_config(path: &std::path::Path, from: &str, to: &str) {
+    let text = std::fs::read_to_string(path).unwrap();
+    assert!(
+        text.contains(from),
+        "{}: no `{from}` to replace: the test no longer changes what it means to",
+        path.display()
+    );
+    std::fs::write(path, text.replace(from, to)).unwrap();
+}
+
+/// Points the mission of the config at `path` to `scenario` (a fixture).
+pub fn set_scenario(path: &std::path::Path, scenario: &str) {
+    edit_config(
+        path,
+        "scenario = \"deploy/scenarios/paper.toml\"",
+        &format!("scenario = \"{}\"", repo_root().join(scenario).display()),
+    );
 }
 
 /// Receives from `sub` until `pred` holds for a message or `timeout` passes.

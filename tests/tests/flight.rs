@@ -229,8 +229,12 @@ fn python(args: &[&str]) -> std::process::Child {
 fn pymavlink_decodes_the_simulator_as_px4() {
     let ns = namespace();
     let port = free_udp_port();
-    let peer = python(&["decode-sim", &port.to_string(), "4"]);
-    std::thread::sleep(Duration::from_millis(800));
+    let mut peer = python(&["decode-sim", &port.to_string(), "4"]);
+    let peer_log = lines(peer.stderr.take().unwrap(), true);
+    assert!(
+        wait_line(&peer_log, &["ready"], Duration::from_secs(30)).is_some(),
+        "the pymavlink peer never bound its socket"
+    );
     let mut sim = command("sar-sim-vehicle", &ns);
     sim.args(["--bind", "127.0.0.1:0", "--peer", &format!("127.0.0.1:{port}")]);
     let _sim = Proc::spawn(sim);
@@ -262,7 +266,12 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
     let mut bridge = command("sar-px4-bridge", &ns);
     bridge.arg("--config").arg(&config);
     let bridge = Proc::spawn(bridge);
-    std::thread::sleep(Duration::from_millis(300));
+    // The bridge says "bridging" once its socket is bound and its topics are open.
+    assert!(
+        bridge
+            .wait_stderr(&["bridging"], Duration::from_secs(10))
+            .is_some()
+    );
     let peer = python(&["vehicle", &port.to_string(), "5"]);
 
     let s = wait_for(&state, Duration::from_secs(5), |s| {
@@ -330,18 +339,18 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
 #[test]
 fn the_raw_stream_is_forwarded_to_a_ground_station_both_ways() {
     use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd, MavMessage};
-    use sar_px4_bridge::codec::{Decoder, Encoder};
+    use sar_mavlink::codec::{Decoder, Encoder};
     let ns = namespace();
     let dir = scratch(&ns);
     let port = free_udp_port();
     let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     gcs.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
     let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
-    let text = std::fs::read_to_string(&config).unwrap().replace(
+    edit_config(
+        &config,
         "# gcs_forward = \"udpout:127.0.0.1:14550\"",
         &format!("gcs_forward = \"udpout:{}\"", gcs.local_addr().unwrap()),
     );
-    std::fs::write(&config, text).unwrap();
     let bus = Bus::in_namespace("gcs-test", &ns).unwrap();
     let state = bus.subscriber::<VehicleState>().unwrap();
     let mut bridge = command("sar-px4-bridge", &ns);

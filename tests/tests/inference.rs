@@ -109,26 +109,9 @@ fn the_inference_process_finds_victims_in_frames_rendered_by_the_camera_process(
             .iter()
             .filter(|v| world.visible_fraction(v) >= MIN_VISIBLE)
             .filter_map(|v| victim_box(&optics, &pose, v))
-            .map(|(b, class_id)| Truth {
-                class_id,
-                x1: b.x1,
-                y1: b.y1,
-                x2: b.x2,
-                y2: b.y2,
-            })
+            .map(Truth::from)
             .collect();
-        let dets: Vec<Candidate> = found
-            .items
-            .iter()
-            .map(|d| Candidate {
-                x1: d.bbox.x1,
-                y1: d.bbox.y1,
-                x2: d.bbox.x2,
-                y2: d.bbox.y2,
-                class_id: d.class_id,
-                score: d.score,
-            })
-            .collect();
+        let dets: Vec<Candidate> = found.items.iter().map(Candidate::from).collect();
         eval.add(&dets, &truths);
     }
     let s = eval.summary();
@@ -322,15 +305,18 @@ fn the_inference_benchmark_reports_raw_and_service_times_and_the_evaluation() {
         [1, 2]
     );
     for r in runs {
-        let (raw, service, ratio) = (
-            r["raw_median_ms"].as_f64().unwrap(),
-            r["service_median_ms"].as_f64().unwrap(),
-            r["ratio"].as_f64().unwrap(),
+        assert_eq!(
+            r["frames"].as_u64(),
+            Some(10),
+            "every frame asked for was timed: {r}"
         );
-        assert!(raw > 0.0 && service > 0.0, "{r}");
-        assert!((ratio - service / raw).abs() < 1e-9, "{r}");
+        assert!(r["raw_median_ms"].as_f64().unwrap() > 0.0, "{r}");
     }
+    // The evaluation ran the committed model on held-out rendered frames with victims in
+    // them: a broken decode, letterbox or matching gives an mAP near 0, the model about
+    // 0.86 (model card); eight frames leave room either way.
     assert_eq!(v["eval"]["frames"].as_u64(), Some(8));
+    assert!(v["eval"]["truths"].as_u64().unwrap() >= 4, "{v}");
     let map50 = v["eval"]["map50"].as_f64().unwrap();
-    assert!((0.0..=1.0).contains(&map50), "{v}");
+    assert!(map50 > 0.5, "mAP50 {map50} on held-out frames: {v}");
 }

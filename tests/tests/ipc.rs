@@ -16,7 +16,10 @@ fn frames_arrive_intact_and_in_order_across_processes() {
     echo.args(["echo", "frames", "--json", "--count", "40", "--timeout", "20"]);
     let mut echo = Proc::spawn(echo);
     // The subscriber exists before the first frame, so none is missed.
-    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        echo.wait_stderr(&["subscribed"], Duration::from_secs(20))
+            .is_some()
+    );
     let mut camera = command("sar-camera", &ns);
     camera.args(["--fps", "30", "--count", "400"]);
     let _camera = Proc::spawn(camera);
@@ -89,7 +92,10 @@ fn roi_arrays_arrive_intact_and_in_order_across_processes() {
     let mut echo = command("sar", &ns);
     echo.args(["echo", "rois", "--json", "--count", "20", "--timeout", "20"]);
     let mut echo = Proc::spawn(echo);
-    std::thread::sleep(Duration::from_millis(500));
+    assert!(
+        echo.wait_stderr(&["subscribed"], Duration::from_secs(20))
+            .is_some()
+    );
 
     let sent: Vec<RoiArray> = (0..20).map(|r| roi_array(r, 100 + r as u32)).collect();
     let mut publisher = command("sar", &ns);
@@ -150,17 +156,29 @@ fn ipc_benchmark_reports_both_transports_as_json() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let results = v["results"].as_array().unwrap();
-    assert_eq!(results.len(), 4);
-    for r in results {
-        assert!(["iceoryx2", "unix_socket"].contains(&r["transport"].as_str().unwrap()));
-        assert_eq!(r["samples"], 30);
-        let (p50, p99, max) = (
-            r["p50_us"].as_f64().unwrap(),
-            r["p99_us"].as_f64().unwrap(),
-            r["max_us"].as_f64().unwrap(),
-        );
-        assert!(p50 > 0.0 && p50 <= p99 && p99 <= max, "{r}");
-    }
+    // Every transport at every size asked for, each with every sample measured.
+    let mut rows: Vec<(String, u64)> = results
+        .iter()
+        .map(|r| {
+            assert_eq!(r["samples"], 30, "{r}");
+            (
+                r["transport"].as_str().unwrap().to_string(),
+                r["bytes"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    rows.sort();
+    let want: Vec<(String, u64)> = [
+        ("iceoryx2", 65536),
+        ("iceoryx2", 921600),
+        ("unix_socket", 65536),
+        ("unix_socket", 921600),
+    ]
+    .iter()
+    .map(|(t, b)| (t.to_string(), *b))
+    .collect();
+    assert_eq!(rows, want);
+    assert_eq!(v["ratios"].as_array().map(Vec::len), Some(2), "{v}");
 }
 
 #[test]

@@ -137,14 +137,7 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
     let dir = scratch(&ns);
     let (h, entries) = load();
     let config = config_with_link(&dir, "udpin:127.0.0.1:1");
-    let text = std::fs::read_to_string(&config).unwrap().replace(
-        "scenario = \"deploy/scenarios/paper.toml\"",
-        &format!(
-            "scenario = \"{}\"",
-            repo_root().join("tests/fixtures/tracker_world.toml").display()
-        ),
-    );
-    std::fs::write(&config, text).unwrap();
+    set_scenario(&config, "tests/fixtures/tracker_world.toml");
     let bus = Bus::in_namespace("tracker-test", &ns).unwrap();
     let states = bus.publisher::<VehicleState>().unwrap();
     let detections = bus.publisher::<Detections>().unwrap();
@@ -153,7 +146,8 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
         let mut c = command("sar-tracker", &ns);
         c.arg("--config")
             .arg(&config)
-            .env("SAR_STATE_DIR", dir.join("state"));
+            .env("SAR_STATE_DIR", dir.join("state"))
+            .env("RUST_LOG", "info,sar_tracker=debug");
         Proc::spawn(c)
     };
     let mut tracker = spawn();
@@ -188,14 +182,22 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
         }
         match e {
             Entry::VehicleState(s) => states.publish_copy(s).unwrap(),
-            Entry::Detections(d) => detections.publish_copy(d).unwrap(),
-        }
-        // Paced so no subscriber queue overflows.
-        let t = Instant::now();
-        while t.elapsed() < Duration::from_micros(700) {
-            while let Some(s) = rois.try_recv().unwrap() {
-                latest = s.payload().clone();
+            Entry::Detections(d) => {
+                detections.publish_copy(d).unwrap();
+                // Paced by the tracker itself: the next input goes once this frame is
+                // handled, so no queue overflows whatever the machine's load.
+                let handled = format!("frame={}", d.frame_sequence);
+                assert!(
+                    tracker
+                        .wait_stderr(&["detections handled", &handled], Duration::from_secs(10))
+                        .is_some(),
+                    "the tracker did not handle frame {}",
+                    d.frame_sequence
+                );
             }
+        }
+        while let Some(s) = rois.try_recv().unwrap() {
+            latest = s.payload().clone();
         }
     }
     let end = Instant::now();

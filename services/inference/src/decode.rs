@@ -4,6 +4,7 @@
 //! `LetterBox` and `non_max_suppression` so a model behaves as it did in training.
 
 use crate::preprocess::Placement;
+use sar_interfaces::messages::{BoundingBox, Detection};
 
 /// A box in pixels, its class and score.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -14,6 +15,36 @@ pub struct Candidate {
     pub y2: f32,
     pub class_id: u32,
     pub score: f32,
+}
+
+/// What the service publishes for a decoded box.
+impl From<&Candidate> for Detection {
+    fn from(c: &Candidate) -> Self {
+        Detection {
+            bbox: BoundingBox {
+                x1: c.x1,
+                y1: c.y1,
+                x2: c.x2,
+                y2: c.y2,
+            },
+            class_id: c.class_id,
+            score: c.score,
+        }
+    }
+}
+
+/// A published box back as a candidate (evaluating what came over the bus).
+impl From<&Detection> for Candidate {
+    fn from(d: &Detection) -> Self {
+        Candidate {
+            x1: d.bbox.x1,
+            y1: d.bbox.y1,
+            x2: d.bbox.x2,
+            y2: d.bbox.y2,
+            class_id: d.class_id,
+            score: d.score,
+        }
+    }
 }
 
 impl Candidate {

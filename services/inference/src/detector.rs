@@ -77,7 +77,7 @@ impl Detector {
         let size = detector.spec.imgsz;
         let probe = vec![114u8; (size * size * 3) as usize];
         let mut tensor = InputTensor::default();
-        detector.preprocess(&mut tensor, &probe, size, size, size * 3);
+        detector.preprocess(&mut tensor, &probe, size, size, size * 3)?;
         let out = detector.forward(&tensor)?;
         let (_, rows, anchors) = out.as_2d(&detector.spec.output_blob)?;
         let classes = detector.spec.class_names.len();
@@ -98,9 +98,19 @@ impl Detector {
         letterbox(width, height, self.spec.imgsz)
     }
 
-    /// Fills `tensor` with the network input for an RGB8 frame.
-    pub fn preprocess(&self, tensor: &mut InputTensor, rgb: &[u8], width: u32, height: u32, stride: u32) {
-        tensor.fill(rgb, width, height, stride, &self.placement(width, height));
+    /// Fills `tensor` with the network input for an RGB8 frame (refused with the reason
+    /// if the frame is not what its description says).
+    pub fn preprocess(
+        &self,
+        tensor: &mut InputTensor,
+        rgb: &[u8],
+        width: u32,
+        height: u32,
+        stride: u32,
+    ) -> anyhow::Result<()> {
+        tensor
+            .fill(rgb, width, height, stride, &self.placement(width, height))
+            .map_err(anyhow::Error::msg)
     }
 
     /// NCNN's forward pass alone (what `sar bench inference` calls raw).
@@ -147,7 +157,9 @@ impl Detector {
     ) -> anyhow::Result<FrameDetections> {
         let t0 = Instant::now();
         let at = self.placement(width, height);
-        self.tensor.fill(rgb, width, height, stride, &at);
+        self.tensor
+            .fill(rgb, width, height, stride, &at)
+            .map_err(anyhow::Error::msg)?;
         let t1 = Instant::now();
         let out = self.forward(&self.tensor)?;
         let t2 = Instant::now();

@@ -5,6 +5,7 @@
 //! class with IoU >= 0.5.
 
 use crate::decode::Candidate;
+use sar_interfaces::messages::BoundingBox;
 use std::path::{Path, PathBuf};
 
 /// A ground-truth box in pixels.
@@ -17,15 +18,29 @@ pub struct Truth {
     pub y2: f32,
 }
 
-impl Truth {
-    fn as_candidate(&self) -> Candidate {
+/// A truth as a certain candidate, for IoU against detections.
+impl From<&Truth> for Candidate {
+    fn from(t: &Truth) -> Self {
         Candidate {
-            x1: self.x1,
-            y1: self.y1,
-            x2: self.x2,
-            y2: self.y2,
-            class_id: self.class_id,
+            x1: t.x1,
+            y1: t.y1,
+            x2: t.x2,
+            y2: t.y2,
+            class_id: t.class_id,
             score: 1.0,
+        }
+    }
+}
+
+/// A box and its class (as `optics::victim_box` gives them) as a truth.
+impl From<(BoundingBox, u32)> for Truth {
+    fn from((b, class_id): (BoundingBox, u32)) -> Self {
+        Truth {
+            class_id,
+            x1: b.x1,
+            y1: b.y1,
+            x2: b.x2,
+            y2: b.y2,
         }
     }
 }
@@ -205,7 +220,7 @@ fn match_truths(detections: &[Candidate], truths: &[Truth], same_class: bool) ->
                 .iter()
                 .enumerate()
                 .filter(|(i, t)| !taken[*i] && (!same_class || t.class_id == d.class_id))
-                .map(|(i, t)| (i, d.iou(&t.as_candidate())))
+                .map(|(i, t)| (i, d.iou(&Candidate::from(t))))
                 .filter(|&(_, iou)| iou >= 0.5)
                 .max_by(|a, b| a.1.total_cmp(&b.1));
             if let Some((i, _)) = best {

@@ -3,10 +3,11 @@
 //! so detections never lag behind the vehicle; skipped frames are counted and logged.
 
 use clap::Parser;
+use sar_inference::preprocess::check_frame;
 use sar_interfaces::Vector;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{BoundingBox, Detection, Detections, InferenceTimings, PixelFormat};
+use sar_interfaces::messages::{Detection, Detections, InferenceTimings, PixelFormat};
 use sar_interfaces::time::monotonic_ns;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -73,15 +74,18 @@ fn run(args: Args) -> anyhow::Result<()> {
             skipped += h.sequence - prev - 1;
         }
         last_seq = Some(h.sequence);
-        if h.pixel_format != PixelFormat::Rgb8 || frame.payload().len() < h.payload_len() {
+        let unusable = if h.pixel_format != PixelFormat::Rgb8 {
+            Err(format!(
+                "pixel format {:?}: the detector takes RGB8",
+                h.pixel_format
+            ))
+        } else {
+            check_frame(frame.payload().len(), h.width, h.height, h.stride)
+        };
+        if let Err(why) = unusable {
             refused += 1;
             if refused == 1 || refused.is_power_of_two() {
-                tracing::warn!(
-                    format = ?h.pixel_format,
-                    bytes = frame.payload().len(),
-                    refused,
-                    "frame refused: the detector takes RGB8 frames of the size their header gives"
-                );
+                tracing::warn!(refused, "frame {} refused: {why}", h.sequence);
             }
             continue;
         }
@@ -94,16 +98,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             d.image_width = h.width;
             d.image_height = h.height;
             for c in &found.detections {
-                let _ = d.items.push(Detection {
-                    bbox: BoundingBox {
-                        x1: c.x1,
-                        y1: c.y1,
-                        x2: c.x2,
-                        y2: c.y2,
-                    },
-                    class_id: c.class_id,
-                    score: c.score,
-                });
+                let _ = d.items.push(Detection::from(c));
             }
             d.timings = InferenceTimings {
                 preprocess_us: found.preprocess_us as f32,

@@ -2,7 +2,7 @@
 //! and class names, from `[inference]` and the export's `metadata.yaml` (config wins).
 //! Every missing or inconsistent piece is refused here with the field and path named.
 
-use sar_interfaces::config::InferenceConfig;
+use sar_interfaces::config::{InferenceConfig, check_imgsz};
 use serde::Deserialize;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -80,6 +80,11 @@ impl ModelSpec {
             (None, Some(v)) => return Err(ModelError::NotSquare(v)),
             (None, None) => 640,
         };
+        // The same range as `[inference] imgsz`, wherever the size came from.
+        check_imgsz(imgsz).map_err(|message| ModelError::Metadata {
+            path: meta_path.clone(),
+            message: format!("imgsz {message}"),
+        })?;
         let class_names = match (&cfg.class_names, meta.as_ref().and_then(|m| m.names.clone())) {
             (Some(n), _) => n.clone(),
             (None, Some(names)) => {
@@ -177,6 +182,18 @@ mod tests {
         std::fs::write(dir.join("metadata.yaml"), "imgsz: [320, 256]\nnames: {0: a}\n").unwrap();
         let e = ModelSpec::resolve(&cfg(&dir)).unwrap_err().to_string();
         assert!(e.contains("square"), "{e}");
+        for bad in ["[0, 0]", "[300, 300]", "[100000]", "[31, 31]"] {
+            std::fs::write(
+                dir.join("metadata.yaml"),
+                format!("imgsz: {bad}\nnames: {{0: a}}\n"),
+            )
+            .unwrap();
+            let e = ModelSpec::resolve(&cfg(&dir)).unwrap_err().to_string();
+            assert!(
+                e.starts_with("inference.metadata:") && e.contains("imgsz") && e.contains("multiple of 32"),
+                "imgsz {bad}: {e}"
+            );
+        }
         std::fs::write(dir.join("metadata.yaml"), "names: {0: a, 2: b}\n").unwrap();
         let e = ModelSpec::resolve(&cfg(&dir)).unwrap_err().to_string();
         assert!(e.contains("do not run 0..2"), "{e}");

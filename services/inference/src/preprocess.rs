@@ -45,14 +45,44 @@ pub struct InputTensor {
 
 const PAD: f32 = 114.0 / 255.0;
 
+/// Why an RGB8 frame of `len` bytes described as `width` x `height`, `stride` bytes a row,
+/// cannot be read, if it cannot: empty, rows shorter than the width, or fewer bytes than
+/// the rows need (the description comes from another process: never trusted).
+pub fn check_frame(len: usize, width: u32, height: u32, stride: u32) -> Result<(), String> {
+    let (w, h, s) = (width as u64, height as u64, stride as u64);
+    if w == 0 || h == 0 {
+        return Err(format!(
+            "frame {width}x{height}: width and height must be at least 1"
+        ));
+    }
+    if s < w * 3 {
+        return Err(format!(
+            "frame {width}x{height}: stride {stride} is shorter than a row of RGB8 ({} bytes)",
+            w * 3
+        ));
+    }
+    let need = s * (h - 1) + w * 3;
+    if (len as u64) < need {
+        return Err(format!(
+            "frame {width}x{height} stride {stride}: {len} bytes, {need} needed"
+        ));
+    }
+    Ok(())
+}
+
 impl InputTensor {
-    /// Fills the tensor from RGB8 pixels (`stride` bytes a row) placed as `at` says.
-    pub fn fill(&mut self, rgb: &[u8], width: u32, height: u32, stride: u32, at: &Placement) {
+    /// Fills the tensor from RGB8 pixels (`stride` bytes a row) placed as `at` says; a
+    /// frame [`check_frame`] refuses is refused with its reason and leaves the tensor.
+    pub fn fill(
+        &mut self,
+        rgb: &[u8],
+        width: u32,
+        height: u32,
+        stride: u32,
+        at: &Placement,
+    ) -> Result<(), String> {
+        check_frame(rgb.len(), width, height, stride)?;
         let (w, h, stride) = (width as usize, height as usize, stride as usize);
-        assert!(
-            stride >= w * 3 && rgb.len() >= stride * (h - 1) + w * 3,
-            "pixel buffer smaller than its header says"
-        );
         let size = at.size as usize;
         // NCNN aligns each channel to 16 bytes.
         let cstep = (size * size).div_ceil(4) * 4;
@@ -85,7 +115,7 @@ impl InputTensor {
                     b_plane[o + x] = px[2] as f32 * k;
                 }
             }
-            return;
+            return Ok(());
         }
         // Bilinear with half-pixel centres; the horizontal taps are the same for every row.
         let taps = |dst: usize, src: usize| -> Vec<(usize, usize, f32)> {
@@ -115,6 +145,7 @@ impl InputTensor {
                 b_plane[o + dx] = v[2];
             }
         }
+        Ok(())
     }
 
     /// The value of channel `c` at (x, y) of the input.
@@ -126,6 +157,30 @@ impl InputTensor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn frames_that_are_not_what_their_header_says_are_refused() {
+        let at = letterbox(4, 4, 32);
+        let mut t = InputTensor::default();
+        for (len, w, h, stride, why) in [
+            (48, 0, 4, 12, "at least 1"),
+            (48, 4, 0, 12, "at least 1"),
+            (48, 4, 4, 11, "shorter than a row"),
+            (47, 4, 4, 12, "needed"),
+            (48, 4, 5, 12, "needed"),
+            (1000, 100, u32::MAX, 300, "needed"),
+        ] {
+            let e = check_frame(len, w, h, stride).unwrap_err();
+            assert!(e.contains(why), "{w}x{h} stride {stride}, {len} bytes: {e}");
+            if len < 1000 {
+                assert!(t.fill(&vec![0u8; len], w, h, stride, &at).is_err());
+            }
+        }
+        check_frame(48, 4, 4, 12).unwrap();
+        // The last row need not be padded to the stride.
+        check_frame(16 * 3 + 12, 4, 4, 16).unwrap();
+        t.fill(&[7u8; 48], 4, 4, 12, &at).unwrap();
+    }
 
     #[test]
     fn letterbox_matches_ultralytics_for_camera_frames() {
@@ -167,7 +222,7 @@ mod tests {
         let px = frame(w, h, stride);
         let at = letterbox(w as u32, h as u32, 64);
         let mut t = InputTensor::default();
-        t.fill(&px, w as u32, h as u32, stride as u32, &at);
+        t.fill(&px, w as u32, h as u32, stride as u32, &at).unwrap();
         assert_eq!(t.cstep, 64 * 64);
         assert_eq!(t.at(0, 5, 0), PAD, "padding above");
         assert_eq!(t.at(2, 5, 63), PAD, "padding below");
@@ -185,7 +240,7 @@ mod tests {
         let at = letterbox(w as u32, h as u32, 4); // halves: 4x2, 1 row of padding above
         assert_eq!((at.resized_w, at.resized_h, at.top), (4, 2, 1));
         let mut t = InputTensor::default();
-        t.fill(&px, w as u32, h as u32, (w * 3) as u32, &at);
+        t.fill(&px, w as u32, h as u32, (w * 3) as u32, &at).unwrap();
         // Output x = 1 samples source x = 2.5: the mean of columns 2 and 3 (14 and 21).
         assert!((t.at(0, 1, 1) - 17.5 / 255.0).abs() < 1e-6);
         // Output y = 0 samples source y = 0.5: rows 0 and 1 (0 and 5).
@@ -194,7 +249,7 @@ mod tests {
         assert_eq!(t.at(0, 0, 3), PAD);
         // A second, smaller frame into the same tensor leaves no trace of the first.
         let small = frame(4, 4, 12);
-        t.fill(&small, 4, 4, 12, &letterbox(4, 4, 4));
+        t.fill(&small, 4, 4, 12, &letterbox(4, 4, 4)).unwrap();
         assert_eq!(t.at(1, 0, 0), 0.0);
     }
 }

@@ -3,12 +3,16 @@
 //! latency as the pending list grows. Latencies are measured here, on this machine, in
 //! the same run for every router.
 
-use crate::coverage::{CoverageParams, lawn_mower};
-use crate::fence::Fence;
+use crate::coverage::CoverageParams;
+use crate::mission::{Mission, Progress};
 use crate::route::{BestKnown, Instance, Lig, NearestNeighbour, Ours, Router};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use sar_interfaces::geo::{Point2, Polygon};
+use sar_interfaces::Vector;
+use sar_interfaces::config::{PlannerConfig, RouterKind};
+use sar_interfaces::geo::Point2;
+use sar_interfaces::messages::*;
+use sar_interfaces::scenario::Scenario;
 use serde::Serialize;
 use std::time::Instant;
 
@@ -48,6 +52,14 @@ fn mean(v: &[f64]) -> f64 {
         0.0
     } else {
         v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+fn router_name(r: RouterKind) -> &'static str {
+    match r {
+        RouterKind::Nn => "nn",
+        RouterKind::Lig => "lig",
+        RouterKind::Ours => "ours",
     }
 }
 
@@ -118,118 +130,96 @@ pub struct DynamicRow {
     pub replan_p99_us: f64,
 }
 
-fn dist(a: Point2, b: Point2) -> f64 {
-    (a[0] - b[0]).hypot(a[1] - b[1])
-}
+/// The kinematic vehicle the dynamic case flies: moves straight at the scenario's speed
+/// toward the newest setpoint, one `DT_NS` of mission time per step.
+const DT_NS: u64 = 200_000_000;
 
-/// Flies the sweep over the paper's box at 40 m; an ROI becomes known when it enters the
-/// camera footprint (a circle of half the footprint width under the vehicle). The router
-/// decides the visiting order of known ROIs, ending at the sweep resume point; LIG follows
-/// Algorithm 1's batches. Returns mission time (s), replans and their latencies (µs).
-pub fn dynamic_mission(router: &str, victims: &[Point2]) -> (f64, usize, Vec<f64>) {
-    let fence = Fence::new(Polygon::new(vec![
-        [0.0, 0.0],
-        [0.0, BOX_EAST_M],
-        [BOX_NORTH_M, BOX_EAST_M],
-        [BOX_NORTH_M, 0.0],
-    ]));
-    let params = CoverageParams {
-        altitude_m: 40.0,
-        hfov_deg: 69.0,
-        side_overlap: 0.2,
+/// Flies [`Mission`] itself (the planner process's executive, with `router`) over the
+/// paper's box at 40 m on a kinematic vehicle; an ROI becomes known (confirmed, exactly
+/// placed) when it enters the camera footprint (a circle of half the footprint width
+/// under the vehicle). Ends when the mission commands the return home. Returns mission
+/// time (s), replans and their latencies (µs).
+pub fn dynamic_mission(router: RouterKind, victims: &[Point2]) -> (f64, usize, Vec<f64>) {
+    let scenario = Scenario::paper_default();
+    let cfg = PlannerConfig {
+        router,
+        ..Default::default()
+    };
+    let seen_radius = CoverageParams {
+        altitude_m: scenario.flight.altitude_m,
+        hfov_deg: scenario.camera.hfov_deg,
+        side_overlap: scenario.camera.side_overlap,
         angle_rad: None,
         margin_m: 0.0,
-    };
-    let sweep = lawn_mower(&fence, &params, [0.0, 0.0]).waypoints;
-    let seen_radius = params.footprint_m() / 2.0;
-    let mut ours = Ours::default();
+    }
+    .footprint_m()
+        / 2.0;
+    let step_m = scenario.flight.speed_m_s * DT_NS as f64 / 1e9;
+    let mut mission = Mission::new(&scenario, cfg, Progress::default());
     let mut pos: Point2 = [0.0, 0.0];
-    let mut travelled = 0.0;
-    let mut known = vec![false; victims.len()];
-    let mut visited = vec![false; victims.len()];
-    let mut next_sweep = 0usize;
-    let mut plan: Vec<usize> = Vec::new(); // victim indices to fly, in order
+    let mut known = RoiArray::default();
     let mut latencies = Vec::new();
-    let mut replans = 0usize;
-    let step = 1.0;
-    let mut guard = 0usize;
-    loop {
-        guard += 1;
-        if guard > 2_000_000 {
-            break;
-        }
-        // Detections under the footprint.
+    let mut replans = 0;
+    // A bound far above any mission (the sweep alone is about 1300 s).
+    for k in 0..50_000u64 {
+        let now = k * DT_NS;
         let mut new = false;
         for (i, v) in victims.iter().enumerate() {
-            if !known[i] && dist(pos, *v) <= seen_radius {
-                known[i] = true;
+            let id = i as u32 + 1;
+            if (pos[0] - v[0]).hypot(pos[1] - v[1]) <= seen_radius && !known.items.iter().any(|r| r.id == id)
+            {
+                let _ = known.items.push(Roi {
+                    id,
+                    state: RoiState::Confirmed,
+                    position_ned: Ned::new(v[0], v[1], 0.0),
+                    ..Default::default()
+                });
                 new = true;
             }
         }
-        let pending: Vec<usize> = (0..victims.len()).filter(|&i| known[i] && !visited[i]).collect();
-        let resume = sweep.get(next_sweep).copied();
-        let replan_needed = match router {
-            "lig" => plan.is_empty() && !pending.is_empty(),
-            _ => new || (plan.is_empty() && !pending.is_empty()),
-        };
-        if replan_needed {
-            let t0 = Instant::now();
-            let coords: Vec<Point2> = pending.iter().map(|&i| victims[i]).collect();
-            let inst = Instance::euclidean(pos, &coords, resume);
-            let order: Vec<usize> = match router {
-                "nn" => NearestNeighbour.route(&inst).into_iter().take(1).collect(),
-                // Algorithm 1: the batch of K = 3 nearest to Q, in order; new detections
-                // join S but the batch is flown before S is looked at again.
-                "lig" => Lig::batch(&inst, inst.start(), &(0..pending.len()).collect::<Vec<_>>(), 3),
-                "ours" => {
-                    let ids: Vec<u64> = pending.iter().map(|&i| i as u64).collect();
-                    ours.replan(&inst, &ids)
-                }
-                other => panic!("unknown router {other}"),
-            };
-            latencies.push(t0.elapsed().as_secs_f64() * 1e6);
-            replans += 1;
-            plan = order.into_iter().map(|k| pending[k]).collect();
+        if new {
+            known.revision += 1;
+            mission.on_rois(&known);
         }
-        let target = match plan.first() {
-            Some(&v) => victims[v],
-            None => match resume {
-                Some(w) => w,
-                None => break,
-            },
-        };
-        let d = dist(pos, target);
-        if d <= step {
-            travelled += d;
-            pos = target;
-            match plan.first() {
-                Some(&v) => {
-                    visited[v] = true;
-                    plan.remove(0);
-                }
-                None => next_sweep += 1,
-            }
-            if next_sweep >= sweep.len()
-                && plan.is_empty()
-                && (0..victims.len()).all(|i| !known[i] || visited[i])
-            {
-                break;
-            }
-        } else {
-            pos = [
-                pos[0] + (target[0] - pos[0]) / d * step,
-                pos[1] + (target[1] - pos[1]) / d * step,
-            ];
-            travelled += step;
+        mission.on_vehicle(&VehicleState {
+            stamp_ns: now,
+            position_ned: Ned::new(pos[0], pos[1], -scenario.flight.altitude_m),
+            armed: true,
+            home_valid: true,
+            flight_mode: FlightMode::Offboard,
+            link: LinkStatus::Connected,
+            gps_fix: GpsFix::Fix3d,
+            landed_state: LandedState::InAir,
+            ..Default::default()
+        });
+        let out = mission.step();
+        if mission.replans() > replans {
+            replans = mission.replans();
+            latencies.push(mission.status().replan_us as f64);
+        }
+        if out.command.is_some_and(|c| c.kind == CommandKind::ReturnToLaunch) {
+            return (now as f64 / 1e9, replans as usize, latencies);
+        }
+        if let Some(sp) = out.setpoint {
+            let target = [sp.position.north, sp.position.east];
+            let d = (target[0] - pos[0]).hypot(target[1] - pos[1]);
+            pos = if d <= step_m {
+                target
+            } else {
+                [
+                    pos[0] + (target[0] - pos[0]) / d * step_m,
+                    pos[1] + (target[1] - pos[1]) / d * step_m,
+                ]
+            };
         }
     }
-    (travelled / SPEED_M_S, replans, latencies)
+    panic!("the mission did not end in 10,000 s of mission time");
 }
 
 pub fn dynamic_case(seeds: u64, n: usize, mut progress: impl FnMut(u64)) -> Vec<DynamicRow> {
-    ["nn", "lig", "ours"]
-        .iter()
-        .map(|&r| {
+    [RouterKind::Nn, RouterKind::Lig, RouterKind::Ours]
+        .into_iter()
+        .map(|r| {
             let mut times = Vec::new();
             let mut replans = Vec::new();
             let mut lat = Vec::new();
@@ -241,7 +231,7 @@ pub fn dynamic_case(seeds: u64, n: usize, mut progress: impl FnMut(u64)) -> Vec<
                 lat.extend(l);
             }
             DynamicRow {
-                router: r.into(),
+                router: router_name(r).into(),
                 mean_mission_s: mean(&times),
                 mean_replans: mean(&replans),
                 replan_mean_us: mean(&lat),
@@ -339,11 +329,14 @@ mod tests {
     #[test]
     fn dynamic_missions_visit_every_victim_and_end() {
         let victims = uniform_points(3, 10);
-        for r in ["nn", "lig", "ours"] {
+        let sweep_only = dynamic_mission(RouterKind::Ours, &[]).0;
+        // The sweep alone is about 10 legs of 600 m: over 1200 s at 5 m/s.
+        assert!(sweep_only > 1200.0 && sweep_only < 1500.0, "{sweep_only} s");
+        for r in [RouterKind::Nn, RouterKind::Lig, RouterKind::Ours] {
             let (t, replans, lat) = dynamic_mission(r, &victims);
-            // The sweep alone is about 10 legs of 600 m: over 1200 s at 5 m/s.
-            assert!(t > 1200.0 && t < 2500.0, "{r}: {t} s");
-            assert!(replans >= 1 && lat.len() == replans);
+            // Diversions to 10 victims cost time, but not another sweep.
+            assert!(t > sweep_only && t < sweep_only + 600.0, "{r:?}: {t} s");
+            assert!(replans >= 1 && lat.len() == replans, "{r:?}: {replans}");
         }
     }
 

@@ -3,11 +3,12 @@
 //! as they come. Progress is saved on every change so a restart carries on.
 
 use clap::Parser;
-use sar_interfaces::config::{SarConfig, state_dir};
+use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{
     CommandResult, PlannerStatus, RoiArray, Setpoint, VehicleCommand, VehicleState,
 };
+use sar_interfaces::state::{self, Restored, mission_id, state_dir};
 use sar_planner::mission::{Mission, Progress};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -35,19 +36,25 @@ fn run(args: Args) -> anyhow::Result<()> {
         .state_path
         .clone()
         .unwrap_or_else(|| state_dir().join("planner.json"));
+    let mission_id = mission_id();
     let progress = if args.fresh {
         Progress::default()
     } else {
-        sar_interfaces::state::load_json(&state_path).map_err(anyhow::Error::msg)?
+        match state::load::<Progress>(&state_path, &mission_id).map_err(anyhow::Error::msg)? {
+            Restored::Resumed(p) => {
+                tracing::info!(
+                    mission = %mission_id,
+                    sweep_index = p.sweep_index,
+                    serviced = p.serviced.len(),
+                    path = %state_path.display(),
+                    "carrying on from saved progress"
+                );
+                p
+            }
+            // Already logged with the reason (damaged, another mission's).
+            Restored::Fresh | Restored::Discarded(_) => Progress::default(),
+        }
     };
-    if progress != Progress::default() {
-        tracing::info!(
-            sweep_index = progress.sweep_index,
-            serviced = progress.serviced.len(),
-            path = %state_path.display(),
-            "carrying on from saved progress"
-        );
-    }
     let mut mission = Mission::new(&scenario, config.planner.clone(), progress);
     tracing::info!(
         scenario = %scenario.name,
@@ -83,7 +90,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         let out = mission.step();
         // Persist before announcing: whatever anyone has seen us report survives a kill.
         if mission.progress != saved {
-            sar_interfaces::state::save_json(&state_path, &mission.progress).map_err(anyhow::Error::msg)?;
+            state::save(&state_path, &mission_id, &mission.progress).map_err(anyhow::Error::msg)?;
             saved = mission.progress.clone();
         }
         for note in &out.notes {

@@ -65,9 +65,10 @@ pub struct Mission {
     route: Vec<u32>,
     ours: Ours,
     replan_us: f32,
+    replans: u64,
     command_seq: u64,
-    /// The command in flight: its sequence and kind.
-    awaiting: Option<(u64, CommandKind)>,
+    /// The command in flight: its sequence, kind and when it was sent (mission time).
+    awaiting: Option<(u64, CommandKind, u64)>,
     retry_at_ns: u64,
     offboard_lost_since: Option<u64>,
 }
@@ -103,6 +104,7 @@ impl Mission {
             route: Vec::new(),
             ours: Ours::default(),
             replan_us: 0.0,
+            replans: 0,
             command_seq: 0,
             awaiting: None,
             retry_at_ns: 0,
@@ -148,7 +150,7 @@ impl Mission {
     }
 
     pub fn on_result(&mut self, r: &CommandResult) -> Vec<String> {
-        let Some((seq, kind)) = self.awaiting else {
+        let Some((seq, kind, _)) = self.awaiting else {
             return vec![];
         };
         if r.sequence != seq || r.source != CommandSource::Planner {
@@ -185,7 +187,7 @@ impl Mission {
 
     fn command(&mut self, kind: CommandKind, now: u64) -> VehicleCommand {
         self.command_seq += 1;
-        self.awaiting = Some((self.command_seq, kind));
+        self.awaiting = Some((self.command_seq, kind, now));
         VehicleCommand {
             stamp_ns: now,
             sequence: self.command_seq,
@@ -236,6 +238,7 @@ impl Mission {
             }
         };
         self.replan_us = t0.elapsed().as_secs_f32() * 1e6;
+        self.replans += 1;
         self.route = order.into_iter().map(|k| pending[k]).collect();
     }
 
@@ -245,6 +248,18 @@ impl Mission {
         let Some(v) = self.vehicle else { return out };
         let now = v.stamp_ns;
         let pos = [v.position_ned.north, v.position_ned.east];
+        // A command nobody answers (a bridge that restarted, a lost result) is given up
+        // after `command_timeout_s`, so the mission never waits forever.
+        if let Some((seq, kind, sent)) = self.awaiting
+            && now.saturating_sub(sent) as f64 > self.cfg.command_timeout_s * 1e9
+        {
+            self.awaiting = None;
+            self.retry_at_ns = now;
+            out.notes.push(format!(
+                "{kind:?} (sequence {seq}) got no result in {} s: given up, deciding again",
+                self.cfg.command_timeout_s
+            ));
+        }
         let can_send = self.awaiting.is_none() && now >= self.retry_at_ns;
         // A restarted planner finds the vehicle already flying offboard: carry on.
         if matches!(self.step, Step::WaitReady) && v.armed && v.flight_mode == FlightMode::Offboard {
@@ -412,6 +427,11 @@ impl Mission {
         status
     }
 
+    /// How many times the pending ROIs were routed.
+    pub fn replans(&self) -> u64 {
+        self.replans
+    }
+
     pub fn done(&self) -> bool {
         self.step == Step::Done
     }
@@ -516,6 +536,44 @@ mod tests {
             back.horizontal_distance(&left_at) < 10.0,
             "left the sweep at {left_at:?}, came back at {back:?}"
         );
+    }
+
+    #[test]
+    fn a_command_without_a_result_is_given_up_and_sent_again() {
+        let s = Scenario::paper_default();
+        let cfg = PlannerConfig {
+            command_timeout_s: 3.0,
+            ..Default::default()
+        };
+        let mut m = Mission::new(&s, cfg, Progress::default());
+        let on_ground = |t: u64| VehicleState {
+            armed: false,
+            flight_mode: FlightMode::Hold,
+            landed_state: LandedState::OnGround,
+            ..vehicle(0.0, 0.0, FlightMode::Hold, t)
+        };
+        const S: u64 = 1_000_000_000;
+        m.on_vehicle(&on_ground(0));
+        m.step();
+        m.on_vehicle(&on_ground(S / 10));
+        let first = m.step().command.expect("arm is sent");
+        assert_eq!(first.kind, CommandKind::Arm);
+        // No result: nothing else is sent while the command is in flight...
+        for t in 1..=30 {
+            m.on_vehicle(&on_ground(S / 10 + t * S / 10));
+            assert!(m.step().command.is_none(), "sent again at {t}/10 s");
+        }
+        // ...and after the timeout it is given up and sent again with a new sequence.
+        m.on_vehicle(&on_ground(S / 10 + 31 * S / 10));
+        let out = m.step();
+        assert!(
+            out.notes.iter().any(|n| n.contains("no result")),
+            "{:?}",
+            out.notes
+        );
+        let again = out.command.expect("arm is sent again");
+        assert_eq!(again.kind, CommandKind::Arm);
+        assert!(again.sequence > first.sequence);
     }
 
     #[test]

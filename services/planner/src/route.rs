@@ -628,7 +628,10 @@ impl Ours {
             }
         }
         let n = inst.len();
-        if (2..=self.full_limit).contains(&n) {
+        if inserted_at.is_empty() {
+            // Nothing new (only ROIs visited or gone): the remembered route is kept as it
+            // is, so a replan never churns a route nobody changed.
+        } else if (2..=self.full_limit).contains(&n) {
             let ls = LocalSearch::new(inst);
             iterated(inst, &ls, &mut order, self.kick_work / n, &mut self.rng);
         } else if n > self.full_limit && inserted_at.len() <= self.full_limit {
@@ -772,14 +775,32 @@ mod tests {
         let mut ours = Ours::default();
         let pts = random_points(42, 40);
         let mut pending: Vec<u64> = (0..20).collect();
+        let route_ids =
+            |order: &[usize], pending: &[u64]| order.iter().map(|&k| pending[k]).collect::<Vec<u64>>();
         for step in 0..20 {
             let coords: Vec<Point2> = pending.iter().map(|&id| pts[id as usize]).collect();
             let inst = Instance::euclidean([0.0, 0.0], &coords, Some([400.0, 0.0]));
             let order = ours.replan(&inst, &pending);
             assert!(is_permutation(&order, pending.len()), "step {step}");
-            // Visit the first, reveal a new one.
-            let visited = pending[order[0]];
+            // The same problem again: the same route, not a reshuffle.
+            assert_eq!(
+                ours.replan(&inst, &pending),
+                order,
+                "step {step}: unchanged problem, new route"
+            );
+            let before = route_ids(&order, &pending);
+            // Visit the first: the rest of the route is flown as planned.
+            let visited = before[0];
             pending.retain(|&id| id != visited);
+            let coords: Vec<Point2> = pending.iter().map(|&id| pts[id as usize]).collect();
+            let inst = Instance::euclidean(pts[visited as usize], &coords, Some([400.0, 0.0]));
+            let after = route_ids(&ours.replan(&inst, &pending), &pending);
+            assert_eq!(
+                after,
+                before[1..],
+                "step {step}: visiting the first reordered the rest"
+            );
+            // Reveal a new one.
             pending.push(20 + step);
         }
     }

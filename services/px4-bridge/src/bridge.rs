@@ -9,7 +9,6 @@
 
 use crate::commands::{CommandQueue, Finished, Outgoing};
 use crate::params::{ParamCheck, ParamReport, policy_params};
-use crate::px4;
 use crate::telemetry::{LinkEvent, TelemetryTracker};
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
@@ -21,6 +20,7 @@ use sar_interfaces::messages::{
     CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode,
     Ned, Setpoint, VehicleCommand,
 };
+use sar_mavlink::px4;
 
 /// Something the bridge wants the rest of the stack (or the log) to know.
 #[derive(Debug, Clone, PartialEq)]
@@ -60,6 +60,8 @@ pub struct Bridge {
     next_heartbeat_ns: u64,
     boot_ns: Option<u64>,
     reports: Vec<Report>,
+    /// Planner setpoints dropped for a non-finite value.
+    pub refused_setpoints: u64,
 }
 
 impl Bridge {
@@ -88,6 +90,7 @@ impl Bridge {
             next_heartbeat_ns: 0,
             boot_ns: None,
             reports: Vec::new(),
+            refused_setpoints: 0,
         }
     }
 
@@ -145,8 +148,33 @@ impl Bridge {
         self.reports.push(Report::Command(r));
     }
 
+    /// Takes the planner's newest setpoint; one with a non-finite value is dropped (and
+    /// counted): the stream keeps the previous one.
     pub fn on_setpoint(&mut self, sp: Setpoint) {
-        self.setpoint = Some(sp);
+        let p = sp.position;
+        if [p.north, p.east, p.down].iter().all(|v| v.is_finite()) && !sp.yaw_rad.is_infinite() {
+            self.setpoint = Some(sp);
+        } else {
+            self.refused_setpoints += 1;
+            tracing::warn!(?p, "setpoint with a non-finite value dropped");
+        }
+    }
+
+    /// Ends the offboard stream; an offboard request still priming is answered as
+    /// superseded, so whoever asked for it never waits for an answer that cannot come.
+    fn stop_offboard(&mut self, now_ns: u64) {
+        if let Offboard::Priming { request, .. } = self.offboard {
+            self.reports.push(Report::Command(CommandResult {
+                stamp_ns: now_ns,
+                sequence: request.sequence,
+                kind: request.kind,
+                source: request.source,
+                outcome: CommandOutcome::Superseded,
+                mav_result: 255,
+                attempts: 0,
+            }));
+        }
+        self.offboard = Offboard::Off;
     }
 
     fn refuse(&mut self, cmd: &VehicleCommand, now_ns: u64) {
@@ -198,6 +226,7 @@ impl Bridge {
                 (MavCmd::MAV_CMD_NAV_TAKEOFF, [nan, 0.0, 0.0, nan, nan, nan, amsl])
             }
             CommandKind::StartOffboard => {
+                self.stop_offboard(now_ns);
                 self.hold_point = Some(self.telemetry.state.position_ned);
                 self.offboard = Offboard::Priming {
                     since_ns: now_ns,
@@ -206,7 +235,7 @@ impl Bridge {
                 return;
             }
             CommandKind::Hold => {
-                self.offboard = Offboard::Off;
+                self.stop_offboard(now_ns);
                 let (main, sub) = px4::encode_mode(FlightMode::Hold);
                 (
                     MavCmd::MAV_CMD_DO_SET_MODE,
@@ -214,11 +243,11 @@ impl Bridge {
                 )
             }
             CommandKind::ReturnToLaunch => {
-                self.offboard = Offboard::Off;
+                self.stop_offboard(now_ns);
                 (MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7])
             }
             CommandKind::Land => {
-                self.offboard = Offboard::Off;
+                self.stop_offboard(now_ns);
                 (MavCmd::MAV_CMD_NAV_LAND, [0.0, 0.0, 0.0, nan, nan, nan, nan])
             }
         };
@@ -244,7 +273,7 @@ impl Bridge {
         for done in self.commands.clear(now_ns) {
             self.finish(done);
         }
-        self.offboard = Offboard::Off;
+        self.stop_offboard(now_ns);
         self.reports.push(Report::Failsafe(fs.action));
         self.on_command(
             VehicleCommand {
@@ -426,6 +455,68 @@ mod tests {
             |r| matches!(r, Report::Command(c) if c.sequence == 3 && c.outcome == CommandOutcome::Accepted)
         ));
         assert_eq!(b.offboard, Offboard::Active);
+    }
+
+    fn command_results(b: &mut Bridge) -> Vec<CommandResult> {
+        b.take_reports()
+            .into_iter()
+            .filter_map(|r| match r {
+                Report::Command(c) => Some(c),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_offboard_request_dropped_while_priming_is_answered_superseded() {
+        for interrupt in ["hold", "land", "failsafe"] {
+            let mut b = bridge();
+            b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 7), 0);
+            b.tick(100 * MS);
+            match interrupt {
+                "hold" => b.on_command(cmd(CommandKind::Hold, CommandSource::Operator, 8), 200 * MS),
+                "land" => b.on_command(cmd(CommandKind::Land, CommandSource::Operator, 8), 200 * MS),
+                _ => b.on_failsafe(
+                    &FailsafeState {
+                        action: FailsafeAction::Hold,
+                        ..Default::default()
+                    },
+                    200 * MS,
+                ),
+            }
+            let results = command_results(&mut b);
+            let answer = results.iter().find(|r| r.sequence == 7);
+            assert!(
+                matches!(answer, Some(r) if r.outcome == CommandOutcome::Superseded && r.kind == CommandKind::StartOffboard),
+                "{interrupt}: {results:?}"
+            );
+            // And offboard is never requested afterwards.
+            let later = b.tick(2_000 * MS);
+            assert!(
+                longs(&later)
+                    .iter()
+                    .all(|c| c.command != MavCmd::MAV_CMD_DO_SET_MODE || c.param2 as u8 != 6),
+                "{interrupt}: offboard requested after being dropped"
+            );
+        }
+    }
+
+    #[test]
+    fn a_non_finite_setpoint_is_dropped_and_the_previous_one_kept() {
+        let mut b = bridge();
+        let good = Setpoint {
+            position: Ned::new(10.0, 20.0, -40.0),
+            ..Default::default()
+        };
+        b.on_setpoint(good);
+        for bad in [f64::NAN, f64::INFINITY] {
+            b.on_setpoint(Setpoint {
+                position: Ned::new(bad, 0.0, -40.0),
+                ..Default::default()
+            });
+        }
+        assert_eq!(b.refused_setpoints, 2);
+        assert_eq!(b.setpoint, Some(good));
     }
 
     #[test]

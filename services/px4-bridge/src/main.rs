@@ -10,9 +10,9 @@ use sar_interfaces::messages::{
     CommandResult, FailsafeState, LinkReport, Setpoint, VehicleCommand, VehicleState,
 };
 use sar_interfaces::time::monotonic_ns;
+use sar_mavlink::codec::{Decoder, Encoder};
+use sar_mavlink::link::{Link, LinkAddress};
 use sar_px4_bridge::bridge::{Bridge, Report};
-use sar_px4_bridge::codec::{Decoder, Encoder};
-use sar_px4_bridge::link::{Link, LinkAddress};
 use sar_px4_bridge::params::ParamReport;
 use sar_px4_bridge::telemetry::LinkEvent;
 use std::path::PathBuf;
@@ -82,6 +82,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut state_dirty = false;
     let mut last_garbage = 0u64;
     let mut next_garbage_warning_ns = 0u64;
+    let mut last_implausible = 0u64;
+    let mut next_implausible_warning_ns = 0u64;
     while bus.wait(Duration::ZERO) {
         // The link read is the loop's sleep: it returns as soon as the autopilot speaks.
         let n = link
@@ -104,6 +106,15 @@ fn run(args: Args) -> anyhow::Result<()> {
                     "dropped bytes that were no valid MAVLink frame (reported at most every 5 s)"
                 );
                 last_garbage = decoder.stats.garbage_bytes;
+            }
+            if bridge.telemetry.implausible > last_implausible && now >= next_implausible_warning_ns {
+                next_implausible_warning_ns = now + 5_000_000_000;
+                tracing::warn!(
+                    implausible = bridge.telemetry.implausible,
+                    last = bridge.telemetry.last_implausible.as_deref().unwrap_or(""),
+                    "dropped telemetry with values that are not finite or not plausible (reported at most every 5 s)"
+                );
+                last_implausible = bridge.telemetry.implausible;
             }
         }
         if let Some(g) = gcs.as_mut() {
@@ -179,6 +190,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 bytes_in: s.bytes_in,
                 garbage_bytes: s.garbage_bytes,
                 malformed_chunks: s.malformed_chunks,
+                implausible_messages: bridge.telemetry.implausible,
                 silence_ms: bridge.telemetry.silence_ms(now),
             })?;
             next_link_report_ns = now + LINK_REPORT_PERIOD_NS;

@@ -5,9 +5,9 @@
 //! Invariant: every parameter of the policy ends in one report: it matches, it differs
 //! (with what PX4 has and what we want), it was set, or PX4 never answered.
 
-use crate::px4::{ParamValue, param_id, param_name};
 use mavlink::dialects::common::{MavMessage, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, PARAM_VALUE_DATA};
 use sar_interfaces::config::FailsafePolicy;
+use sar_mavlink::px4::{ParamValue, param_id, param_name};
 
 /// One parameter the policy fixes.
 #[derive(Debug, Clone, PartialEq)]

@@ -2,14 +2,72 @@
 //!
 //! Invariant: positions in the state are NED about *home* (from HOME_POSITION), computed
 //! from WGS84 through ECEF, whatever origin PX4's own local frame has; `px4_offset` is
-//! what must be added to a home-NED point to get PX4's local NED (for setpoints).
+//! what must be added to a home-NED point to get PX4's local NED (for setpoints). Every
+//! value in the state is finite and physically plausible: a message carrying a NaN, a zero
+//! quaternion or an absurd position is counted and dropped whole ([`implausible`]).
 
-use crate::px4;
+use mavlink::Message;
 use mavlink::dialects::common::{GpsFixType, MavLandedState, MavMessage, MavModeFlag, MavType};
 use sar_interfaces::geo::LocalFrame;
 use sar_interfaces::messages::{
     FlightMode, GeoPoint, GpsFix, LandedState, LinkStatus, Ned, Quaternion, VehicleState,
 };
+use sar_mavlink::px4;
+
+/// Limits beyond which a value is a corrupt or hostile message, not a flight.
+const MAX_LOCAL_M: f32 = 100_000.0;
+const MAX_SPEED_M_S: f32 = 200.0;
+const ALT_RANGE_M: std::ops::RangeInclusive<f64> = -1_000.0..=20_000.0;
+
+fn quaternion_norm(a: &mavlink::dialects::common::ATTITUDE_QUATERNION_DATA) -> f64 {
+    [a.q1, a.q2, a.q3, a.q4]
+        .iter()
+        .map(|&q| (q as f64).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}
+
+fn geo_ok(lat_e7: i32, lon_e7: i32, alt_mm: i32) -> bool {
+    lat_e7.unsigned_abs() <= 900_000_000
+        && lon_e7.unsigned_abs() <= 1_800_000_000
+        && ALT_RANGE_M.contains(&(alt_mm as f64 * 1e-3))
+}
+
+fn local_ok(values: &[f32], limit: f32) -> bool {
+    values.iter().all(|v| v.is_finite() && v.abs() <= limit)
+}
+
+/// Why `msg` cannot be folded into the state, if it cannot: a value that is not finite,
+/// a quaternion that is not (close to) unit, a position off the Earth or absurdly far.
+pub fn implausible(msg: &MavMessage) -> Result<(), String> {
+    let bad = |what: &str| Err(format!("{}: {what}", msg.message_name()));
+    match msg {
+        MavMessage::GLOBAL_POSITION_INT(g) if !geo_ok(g.lat, g.lon, g.alt) => {
+            bad("latitude, longitude or altitude out of range")
+        }
+        MavMessage::LOCAL_POSITION_NED(l)
+            if !local_ok(&[l.x, l.y, l.z], MAX_LOCAL_M) || !local_ok(&[l.vx, l.vy, l.vz], MAX_SPEED_M_S) =>
+        {
+            bad("position or velocity not finite or out of range")
+        }
+        MavMessage::ATTITUDE_QUATERNION(a) => {
+            let n = quaternion_norm(a);
+            if n.is_finite() && (0.9..=1.1).contains(&n) {
+                Ok(())
+            } else {
+                bad("quaternion not finite or not unit")
+            }
+        }
+        MavMessage::HOME_POSITION(h)
+            if !geo_ok(h.latitude, h.longitude, h.altitude) || !local_ok(&[h.x, h.y, h.z], MAX_LOCAL_M) =>
+        {
+            bad("home out of range")
+        }
+        MavMessage::BATTERY_STATUS(b) if b.battery_remaining > 100 => bad("remaining charge above 100 %"),
+        MavMessage::SYS_STATUS(st) if st.battery_remaining > 100 => bad("remaining charge above 100 %"),
+        _ => Ok(()),
+    }
+}
 
 /// A change of link status worth telling the rest of the stack.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -32,6 +90,10 @@ pub struct TelemetryTracker {
     /// Our monotonic ns of the last frame from the autopilot.
     last_rx_ns: Option<u64>,
     pub losses: u32,
+    /// Messages dropped because a value was not finite or not plausible.
+    pub implausible: u64,
+    /// Why the last one was dropped, for the log.
+    pub last_implausible: Option<String>,
     target_system: u8,
     target_component: u8,
 }
@@ -50,6 +112,8 @@ impl TelemetryTracker {
             link_timeout_ns: (link_timeout_s * 1e9) as u64,
             last_rx_ns: None,
             losses: 0,
+            implausible: 0,
+            last_implausible: None,
             target_system,
             target_component,
         }
@@ -82,6 +146,11 @@ impl TelemetryTracker {
         };
         self.state.link = LinkStatus::Connected;
         self.last_rx_ns = Some(now_ns);
+        if let Err(why) = implausible(msg) {
+            self.implausible += 1;
+            self.last_implausible = Some(why);
+            return event;
+        }
         let s = &mut self.state;
         match msg {
             MavMessage::HEARTBEAT(hb) => {
@@ -122,11 +191,13 @@ impl TelemetryTracker {
             }
             MavMessage::ATTITUDE_QUATERNION(a) => {
                 s.stamp_ns = s.stamp_ns.max(ms_to_ns(a.time_boot_ms));
+                // Normalised: PX4's is unit to float precision; ours must be exactly.
+                let n = quaternion_norm(a);
                 s.attitude = Quaternion {
-                    w: a.q1 as f64,
-                    x: a.q2 as f64,
-                    y: a.q3 as f64,
-                    z: a.q4 as f64,
+                    w: a.q1 as f64 / n,
+                    x: a.q2 as f64 / n,
+                    y: a.q3 as f64 / n,
+                    z: a.q4 as f64 / n,
                 };
             }
             MavMessage::BATTERY_STATUS(b) => {
@@ -269,6 +340,73 @@ mod tests {
             t.to_px4_local(&Ned::new(10.0, 10.0, -40.0)),
             Ned::new(11.0, 8.0, -39.5)
         );
+    }
+
+    fn quat(q: [f32; 4]) -> MavMessage {
+        MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+            time_boot_ms: 5_000,
+            q1: q[0],
+            q2: q[1],
+            q3: q[2],
+            q4: q[3],
+            ..Default::default()
+        })
+    }
+
+    fn local(x: f32, z: f32, vx: f32) -> MavMessage {
+        MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+            time_boot_ms: 5_000,
+            x,
+            z,
+            vx,
+            ..Default::default()
+        })
+    }
+
+    #[test]
+    fn non_finite_or_absurd_telemetry_is_counted_and_dropped_whole() {
+        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        t.apply(1, 1, &home_msg(), 0);
+        t.apply(1, 1, &quat([0.0, 0.0, 0.0, 1.05]), 0);
+        t.apply(1, 1, &local(3.0, -40.0, 1.0), 0);
+        let good = t.state;
+        assert_eq!(good.attitude.z, 1.0, "a near-unit quaternion is normalised");
+        let nan = f32::NAN;
+        let bad = [
+            quat([nan, 0.0, 0.0, 1.0]),
+            quat([f32::INFINITY, 0.0, 0.0, 0.0]),
+            quat([0.0; 4]),
+            quat([3.0, 0.0, 0.0, 0.0]),
+            local(nan, -40.0, 0.0),
+            local(3.0, f32::NEG_INFINITY, 0.0),
+            local(3.0, -40.0, nan),
+            local(1e9, -40.0, 0.0),
+            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                lat: 473_977_420,
+                lon: 85_455_940,
+                alt: 900_000_000,
+                ..Default::default()
+            }),
+            MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                lat: 950_000_000,
+                ..Default::default()
+            }),
+            MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                latitude: 473_977_420,
+                x: nan,
+                ..Default::default()
+            }),
+            MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+                battery_remaining: 101,
+                ..Default::default()
+            }),
+        ];
+        for (i, m) in bad.iter().enumerate() {
+            t.apply(1, 1, m, 0);
+            assert_eq!(t.implausible, i as u64 + 1, "{m:?} was not refused");
+            assert_eq!(t.state, good, "{m:?} changed the state");
+            assert!(t.last_implausible.as_deref().unwrap().contains(m.message_name()));
+        }
     }
 
     #[test]

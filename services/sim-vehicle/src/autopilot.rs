@@ -12,7 +12,7 @@ use mavlink::dialects::common::*;
 use sar_interfaces::geo::LocalFrame;
 use sar_interfaces::messages::{FlightMode, GeoPoint, Ned};
 use sar_interfaces::scenario::Scenario;
-use sar_px4_bridge::px4::{self, ParamValue, param_id, param_name};
+use sar_mavlink::px4::{self, ParamValue, param_id, param_name};
 use std::collections::BTreeMap;
 
 /// What the autopilot is doing, finer than the mode it reports.

@@ -5,8 +5,8 @@
 use anyhow::Context;
 use clap::Parser;
 use sar_interfaces::scenario::Scenario;
-use sar_px4_bridge::codec::{Decoder, Encoder};
-use sar_px4_bridge::link::{Link, LinkAddress};
+use sar_mavlink::codec::{Decoder, Encoder};
+use sar_mavlink::link::{Link, LinkAddress};
 use sar_sim_vehicle::autopilot::Autopilot;
 use sar_sim_vehicle::faults::FaultClock;
 use std::path::PathBuf;

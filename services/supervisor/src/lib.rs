@@ -1,56 +1,11 @@
-//! The supervisor's logic: the launch manifest ([`manifest`]), restart decisions
-//! ([`restart`], pure and unit-tested) and the process runner ([`run`]) behind `sar up`.
-//! The `sar` binary's other subcommands (sim, topics, echo, pub, bench) live beside its
-//! `main.rs`.
+//! The supervisor: the launch manifest ([`manifest`]), restart decisions ([`restart`],
+//! pure and unit-tested), the process runner ([`run`]) and `sar up` itself ([`up`]).
+//!
+//! Invariant: this crate links no service's logic (only `sar-interfaces`), so the process
+//! systemd keeps alive on the vehicle is small and cannot be taken down by a detector or
+//! planner bug.
 
 pub mod manifest;
 pub mod restart;
 pub mod run;
-
-/// Latency statistics of a set of samples, in microseconds.
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct LatencyStats {
-    pub samples: usize,
-    pub p50_us: f64,
-    pub p90_us: f64,
-    pub p99_us: f64,
-    pub max_us: f64,
-    pub mean_us: f64,
-}
-
-impl LatencyStats {
-    /// Nearest-rank percentiles of `values_us`; `None` for no samples.
-    pub fn from_us(values_us: &[f64]) -> Option<Self> {
-        if values_us.is_empty() {
-            return None;
-        }
-        let mut v = values_us.to_vec();
-        v.sort_by(f64::total_cmp);
-        let rank = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
-        Some(Self {
-            samples: v.len(),
-            p50_us: rank(0.50),
-            p90_us: rank(0.90),
-            p99_us: rank(0.99),
-            max_us: v[v.len() - 1],
-            mean_us: v.iter().sum::<f64>() / v.len() as f64,
-        })
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::LatencyStats;
-
-    #[test]
-    fn percentiles_use_nearest_rank() {
-        let v: Vec<f64> = (1..=100).map(f64::from).collect();
-        let s = LatencyStats::from_us(&v).unwrap();
-        assert_eq!(
-            (s.p50_us, s.p99_us, s.max_us, s.samples),
-            (50.0, 99.0, 100.0, 100)
-        );
-        assert_eq!(LatencyStats::from_us(&[7.0]).unwrap().p99_us, 7.0);
-        assert!(LatencyStats::from_us(&[]).is_none());
-    }
-}
+pub mod up;

@@ -1,275 +1,34 @@
-//! `sar`: the user's entry point to the SAR stack.
+//! `sar-supervisor`: the process systemd keeps alive on the vehicle (the same as `sar up`,
+//! without the rest of the `sar` tool linked in).
 
-mod bench_inference;
-mod bench_ipc;
-mod bench_planner;
-mod detect;
-mod introspect;
-mod sim;
-mod up;
-
-use clap::{Parser, Subcommand};
-use sar_interfaces::config::SarConfig;
+use clap::Parser;
+use sar_supervisor::up::{MissionStart, up};
 use std::path::PathBuf;
-use std::time::Duration;
 
 #[derive(Parser)]
-#[command(name = "sar", version, about = "Search-and-rescue autonomy stack")]
-struct Cli {
-    #[command(subcommand)]
-    command: Cmd,
-}
-
-#[derive(Subcommand)]
-enum Cmd {
-    /// Launch, watch and restart the services of a manifest until SIGINT/SIGTERM.
-    Up {
-        #[arg(long, default_value = "deploy/launch.toml")]
-        manifest: PathBuf,
-    },
-    /// Run a complete simulated mission and print what happened.
-    Sim {
-        #[arg(long, default_value = "deploy/sim.toml")]
-        manifest: PathBuf,
-        /// Configuration the services use (the manifest passes it to them too).
-        #[arg(long, default_value = "deploy/sar.toml")]
-        config: PathBuf,
-        /// Give up after this many (wall-clock) seconds.
-        #[arg(long, default_value_t = 600.0)]
-        duration: f64,
-        /// `ncnn`: the manifest's inference service; `synthetic`: detections made here
-        /// from the vehicle pose (the manifest must not run sar-inference then).
-        #[arg(long, value_enum, default_value = "ncnn")]
-        detector: sim::DetectorChoice,
-    },
-    /// List the live topics with their publishers, subscribers and nodes.
-    Topics {
-        #[arg(long)]
-        json: bool,
-    },
-    /// Print the messages of a topic as they arrive.
-    Echo {
-        /// Full name (sar/tracker/rois/v1) or a short one (rois, vehicle/state).
-        topic: String,
-        /// Stop after this many messages.
-        #[arg(long)]
-        count: Option<u64>,
-        /// One JSON object a line.
-        #[arg(long)]
-        json: bool,
-        /// Fail if nothing arrives for this many seconds.
-        #[arg(long)]
-        timeout: Option<f64>,
-    },
-    /// Publish a message given as JSON (as `sar echo --json` prints it).
-    Pub {
-        topic: String,
-        /// The message as JSON, or `-` for one JSON message a line from stdin.
-        message: String,
-        #[arg(long, default_value_t = 1)]
-        count: u64,
-        #[arg(long, default_value_t = 10.0)]
-        rate: f64,
-        /// Seconds to stay up after the last message, for late subscribers.
-        #[arg(long, default_value_t = 0.5)]
-        linger: f64,
-    },
-    /// Run the detector on image files (PNG/JPEG) and print the boxes.
-    Detect {
-        /// A YOLOv8 NCNN export's param file (default: `inference.model` of the config).
-        #[arg(long)]
-        model: Option<PathBuf>,
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// One JSON object: {"images":[{"path","detections":[{"class","score","box"}]}]}.
-        #[arg(long)]
-        json: bool,
-        #[arg(required = true)]
-        images: Vec<PathBuf>,
-    },
-    /// Check a configuration file or print the defaults.
-    Config {
-        #[command(subcommand)]
-        action: ConfigCmd,
-    },
-    /// Benchmarks that print figures.
-    Bench {
-        #[command(subcommand)]
-        which: BenchCmd,
-    },
-}
-
-#[derive(Subcommand)]
-enum ConfigCmd {
-    /// Load FILE as the services would and report the first problem.
-    Check { file: PathBuf },
-    /// Print every setting with its default value.
-    Defaults,
-}
-
-#[derive(Subcommand)]
-enum BenchCmd {
-    /// Frame hop latency: iceoryx2 zero-copy versus a Unix socket copy.
-    Ipc {
-        #[arg(long, default_value_t = 300)]
-        samples: u64,
-        /// Payload sizes in bytes (default 65536, 921600, 4 MiB, 8 MiB).
-        #[arg(long, value_delimiter = ',')]
-        sizes: Option<Vec<usize>>,
-        #[arg(long)]
-        json: bool,
-    },
-    /// Routers side by side with the paper's Table 4, a dynamic case and scaling.
-    Planner {
-        /// Instances in the static case.
-        #[arg(long, default_value_t = 100)]
-        seeds: u64,
-        /// One instance from a JSON file: {"start":[x,y],"points":[[x,y],...]}.
-        #[arg(long)]
-        instance: Option<PathBuf>,
-        #[arg(long)]
-        json: bool,
-    },
-    /// Detector speed (raw NCNN against the service path) and quality on held-out frames.
-    Inference {
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Override `inference.model`.
-        #[arg(long)]
-        model: Option<PathBuf>,
-        /// Timed frames per thread count.
-        #[arg(long, default_value_t = 100)]
-        frames: usize,
-        /// Held-out frames rendered for the evaluation.
-        #[arg(long, default_value_t = 60)]
-        eval_frames: usize,
-        /// Evaluate on this YOLO-format set (images/, labels/) instead.
-        #[arg(long)]
-        eval_dir: Option<PathBuf>,
-        #[arg(long)]
-        json: bool,
-    },
-    /// The sending side of `bench ipc` (started by it).
-    #[command(hide = true)]
-    IpcPeer {
-        #[arg(long)]
-        transport: bench_ipc::Transport,
-        #[arg(long)]
-        bytes: usize,
-        #[arg(long)]
-        samples: u64,
-        #[arg(long)]
-        socket: PathBuf,
-    },
+#[command(
+    name = "sar-supervisor",
+    version,
+    about = "Launch, watch and restart the services of a manifest"
+)]
+struct Args {
+    #[arg(long, default_value = "deploy/launch.toml")]
+    manifest: PathBuf,
+    /// Continue the last mission (its sweep and ROIs) instead of starting a new one.
+    #[arg(long)]
+    resume: bool,
 }
 
 fn main() {
-    // `sar detect ... | head` should end quietly when the reader goes, as other tools do.
-    // SAFETY: restoring the default disposition of a signal before any thread starts.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
-    }
-    sar_interfaces::logging::init("sar");
-    let result = match Cli::parse().command {
-        Cmd::Up { manifest } => up::up(&manifest),
-        Cmd::Sim {
-            manifest,
-            config,
-            duration,
-            detector,
-        } => sim::sim(
-            &manifest,
-            Some(&config),
-            Duration::from_secs_f64(duration),
-            detector,
-        ),
-        Cmd::Topics { json } => introspect::topics(json),
-        Cmd::Echo {
-            topic,
-            count,
-            json,
-            timeout,
-        } => introspect::echo(&topic, count, json, timeout),
-        Cmd::Pub {
-            topic,
-            message,
-            count,
-            rate,
-            linger,
-        } => introspect::publish(&topic, &message, count, rate, linger),
-        Cmd::Detect {
-            model,
-            config,
-            json,
-            images,
-        } => SarConfig::load_or_default(config.as_deref())
-            .map_err(Into::into)
-            .and_then(|c| detect::detect(&c.inference, model.as_deref(), &images, json)),
-        Cmd::Bench {
-            which:
-                BenchCmd::Inference {
-                    config,
-                    model,
-                    frames,
-                    eval_frames,
-                    eval_dir,
-                    json,
-                },
-        } => SarConfig::load_or_default(config.as_deref())
-            .map_err(anyhow::Error::from)
-            .and_then(|mut c| {
-                if let Some(m) = model {
-                    c.inference = c.inference.with_model(m);
-                }
-                let scenario = c.scenario().map_err(anyhow::Error::msg)?;
-                bench_inference::run(
-                    &c.inference,
-                    &scenario,
-                    (c.camera.width, c.camera.height),
-                    frames,
-                    eval_frames,
-                    eval_dir.as_deref(),
-                    json,
-                )
-            }),
-        Cmd::Config {
-            action: ConfigCmd::Check { file },
-        } => SarConfig::load(&file)
-            .map(|_| println!("{}: OK", file.display()))
-            .map_err(Into::into),
-        Cmd::Config {
-            action: ConfigCmd::Defaults,
-        } => {
-            print!("{}", SarConfig::defaults_toml());
-            Ok(())
-        }
-        Cmd::Bench {
-            which: BenchCmd::Ipc { samples, sizes, json },
-        } => bench_ipc::run(
-            sizes.as_deref().unwrap_or(bench_ipc::DEFAULT_SIZES),
-            samples,
-            json,
-        ),
-        Cmd::Bench {
-            which:
-                BenchCmd::Planner {
-                    seeds,
-                    instance,
-                    json,
-                },
-        } => bench_planner::run(seeds, json, instance.as_deref()),
-        Cmd::Bench {
-            which:
-                BenchCmd::IpcPeer {
-                    transport,
-                    bytes,
-                    samples,
-                    socket,
-                },
-        } => bench_ipc::peer(transport, bytes, samples, &socket),
+    sar_interfaces::logging::init("supervisor");
+    let args = Args::parse();
+    let start = if args.resume {
+        MissionStart::Resume
+    } else {
+        MissionStart::New
     };
-    if let Err(e) = result {
-        eprintln!("sar: error: {e:#}");
+    if let Err(e) = up(&args.manifest, start) {
+        eprintln!("sar-supervisor: error: {e:#}");
         std::process::exit(1);
     }
 }

@@ -3,14 +3,17 @@
 //! back both its journal and the last snapshot on the topic, so no victim found is lost.
 
 use clap::Parser;
-use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
-use sar_interfaces::config::{SarConfig, state_dir};
+use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{Detections, PlannerStatus, RoiArray, VehicleState};
+use sar_interfaces::messages::{Detections, MAX_ROIS, PlannerStatus, RoiArray, VehicleState};
+use sar_interfaces::state::{self, mission_id, state_dir};
 use sar_tracker::pipeline::Pipeline;
 use sar_tracker::tracks::Track;
 use std::path::PathBuf;
 use std::time::Duration;
+
+/// How often, in mission time, refined positions of already journalled ROIs are written.
+const JOURNAL_REFINE_NS: u64 = 5_000_000_000;
 
 #[derive(Parser)]
 #[command(name = "sar-tracker", about = "Turns detections into geo-tagged ROIs")]
@@ -46,7 +49,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     let previous = bus.subscriber::<RoiArray>()?;
     let rois = bus.publisher::<RoiArray>()?;
     let mut revision = 0;
-    let journal: Vec<Track> = sar_interfaces::state::load_json(&journal_path).map_err(anyhow::Error::msg)?;
+    let mission_id = mission_id();
+    let journal: Vec<Track> = state::load(&journal_path, &mission_id)
+        .map_err(anyhow::Error::msg)?
+        .into_state()
+        .unwrap_or_default();
     let mut restored = journal.len();
     pipeline.restore(journal);
     if let Some(last) = previous.recv_timeout(Duration::from_millis(200))? {
@@ -60,37 +67,31 @@ fn run(args: Args) -> anyhow::Result<()> {
         tracing::info!(rois = pipeline.tracker.rois().count(), journal = %journal_path.display(), "restored ROIs");
     }
 
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let _g1 = waitset
-        .attach_notification(detections.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let _g2 = waitset
-        .attach_notification(states.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let _g3 = waitset
-        .attach_notification(planner.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut last_stamp = 0u64;
     let mut publish_needed = restored > 0;
+    let mut journalled_key = pipeline.journal_key();
+    let mut journalled_ns = 0u64;
     tracing::info!(hfov_deg = scenario.camera.hfov_deg, "tracking");
-    while bus.wait(Duration::ZERO) {
-        waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(500))
-            .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-        detections.clear_wakeups();
-        states.clear_wakeups();
-        planner.clear_wakeups();
+    while bus.wait_any(&[&detections, &states, &planner], Duration::from_millis(500))? {
         // States first, so the pose history covers the detections that follow.
         while let Some(s) = states.try_recv()? {
             pipeline.on_vehicle_state(&s);
             last_stamp = s.stamp_ns;
         }
         while let Some(d) = detections.try_recv()? {
-            if let Some(out) = pipeline.on_detections(&d) {
+            let outcome = pipeline.on_detections(&d);
+            // Per-frame progress, at debug: what a test feeding a recording waits on.
+            tracing::debug!(frame = d.frame_sequence, "detections handled");
+            if let Some(out) = outcome {
                 for id in &out.confirmed {
                     tracing::info!(id, "ROI confirmed");
+                }
+                for id in &out.refused {
+                    tracing::warn!(
+                        id,
+                        max = MAX_ROIS,
+                        "ROI not confirmed: the snapshot holds no more ROIs"
+                    );
                 }
                 publish_needed |= out.changed();
             }
@@ -99,8 +100,15 @@ fn run(args: Args) -> anyhow::Result<()> {
             publish_needed |= pipeline.on_planner(&p);
         }
         if publish_needed {
-            sar_interfaces::state::save_json(&journal_path, &pipeline.journal())
-                .map_err(anyhow::Error::msg)?;
+            // Journal (a synchronous, fsynced write) only when the set of ROIs or their
+            // states change, and position refinements at most every JOURNAL_REFINE_NS:
+            // an SD card should not be rewritten on every frame.
+            let key = pipeline.journal_key();
+            if key != journalled_key || last_stamp >= journalled_ns + JOURNAL_REFINE_NS {
+                state::save(&journal_path, &mission_id, &pipeline.journal()).map_err(anyhow::Error::msg)?;
+                journalled_key = key;
+                journalled_ns = last_stamp;
+            }
             revision += 1;
             let snapshot = pipeline.snapshot(last_stamp, revision);
             rois.publish(|m| m.clone_from(&snapshot))?;

@@ -13,7 +13,7 @@ use sar_interfaces::Vector;
 use sar_interfaces::config::TrackerConfig;
 use sar_interfaces::geo::LocalFrame;
 use sar_interfaces::messages::{
-    Detections, GeoPoint, MAX_ROIS, Ned, PlannerStatus, Roi, RoiArray, VehicleState,
+    Detections, GeoPoint, MAX_ROIS, Ned, PlannerStatus, Roi, RoiArray, RoiState, VehicleState,
 };
 
 pub struct Pipeline {
@@ -146,6 +146,12 @@ impl Pipeline {
     /// Tracks to journal: everything that is an ROI.
     pub fn journal(&self) -> Vec<Track> {
         self.tracker.rois().cloned().collect()
+    }
+
+    /// What a journal must follow at once: which ROIs exist and their states (positions
+    /// only refine and may be journalled later).
+    pub fn journal_key(&self) -> Vec<(u32, RoiState)> {
+        self.tracker.rois().map(|t| (t.id, t.state)).collect()
     }
 
     /// Tracks from a published snapshot (a restarted tracker catching up).

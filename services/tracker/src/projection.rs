@@ -181,18 +181,49 @@ mod tests {
         };
         let p = project(&cam, &pose, 320.0, 240.0, &FlatGround).unwrap();
         assert!((p[0] - 40.0 / 60f64.to_radians().tan()).abs() < 1e-9, "{p:?}");
-        // Any attitude: a ground point maps to a pixel and back to itself.
-        let pose = Pose {
-            position: Vector3::new(5.0, -3.0, -35.0),
-            attitude: UnitQuaternion::from_euler_angles(0.1, -0.2, 2.5),
+    }
+
+    /// Roll and yaw against numbers worked by hand from the conventions (NED world, FRD
+    /// body, roll right wing down, image top ahead for a nadir camera), not from `optics`:
+    /// the golden recording is made with the same `optics` the tracker inverts, so a
+    /// convention error there would cancel out.
+    #[test]
+    fn roll_and_yaw_move_the_ground_point_where_worked_out_by_hand() {
+        let nadir = Camera::new(640, 480, 69.0, -90.0);
+        let roll = 10f64.to_radians();
+        let at = |roll: f64, yaw: f64| Pose {
+            position: Vector3::new(0.0, 0.0, -40.0),
+            attitude: UnitQuaternion::from_euler_angles(roll, 0.0, yaw),
         };
-        let target = Ned::new(20.0, -10.0, 0.0);
-        let px = pixel_of(&cam, &pose, target).unwrap();
-        let back = project(&cam, &pose, px[0], px[1], &FlatGround).unwrap();
-        assert!(
-            (back[0] - 20.0).abs() < 1e-6 && (back[1] + 10.0).abs() < 1e-6,
-            "{back:?}"
-        );
+        let close = |p: [f64; 2], n: f64, e: f64| (p[0] - n).abs() < 1e-6 && (p[1] - e).abs() < 1e-6;
+        // Heading north, right wing down: the belly faces west, the centre ray lands
+        // 40 tan 10° = 7.053 m west.
+        let p = project(&nadir, &at(roll, 0.0), 320.0, 240.0, &FlatGround).unwrap();
+        assert!(close(p, 0.0, -7.053_079_2), "{p:?}");
+        // The image's right edge is 34.5° right of the belly: 24.5° east of vertical,
+        // 40 tan 24.5° = 18.229 m east.
+        let p = project(&nadir, &at(roll, 0.0), 640.0, 240.0, &FlatGround).unwrap();
+        assert!(close(p, 0.0, 18.229_050_2), "{p:?}");
+        // Heading east, right wing (south) down: the belly faces north.
+        let p = project(
+            &nadir,
+            &at(roll, std::f64::consts::FRAC_PI_2),
+            320.0,
+            240.0,
+            &FlatGround,
+        )
+        .unwrap();
+        assert!(close(p, 7.053_079_2, 0.0), "{p:?}");
+        // Camera 45° down, heading east, level: the centre ray lands 40 m east. The image's
+        // right edge adds tan 34.5° of the camera's x axis (body right: south) to its unit
+        // axis; the ray meets the ground at 40 / sin 45° along it: 40 tan 34.5° / sin 45°
+        // = 38.878 m south, still 40 m east.
+        let forward = Camera::new(640, 480, 69.0, -45.0);
+        let east = at(0.0, std::f64::consts::FRAC_PI_2);
+        let p = project(&forward, &east, 320.0, 240.0, &FlatGround).unwrap();
+        assert!(close(p, 0.0, 40.0), "{p:?}");
+        let right = project(&forward, &east, 640.0, 240.0, &FlatGround).unwrap();
+        assert!(close(right, -38.878_482_1, 40.0), "{right:?}");
     }
 
     #[test]

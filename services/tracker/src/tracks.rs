@@ -11,7 +11,7 @@ use crate::projection::{Camera, Pose, in_image, pixel_of};
 use nalgebra::{Matrix2, Vector2};
 use pathfinding::prelude::{Matrix, kuhn_munkres};
 use sar_interfaces::config::TrackerConfig;
-use sar_interfaces::messages::{Ned, RoiState};
+use sar_interfaces::messages::{MAX_ROIS, Ned, RoiState};
 use serde::{Deserialize, Serialize};
 
 /// A located detection: ground point, covariance, detector score, class.
@@ -87,6 +87,8 @@ pub struct FrameOutcome {
     pub created: Vec<u32>,
     pub confirmed: Vec<u32>,
     pub dropped: Vec<u32>,
+    /// Tracks that met the confirmation rule when MAX_ROIS ROIs already existed.
+    pub refused: Vec<u32>,
 }
 
 impl FrameOutcome {
@@ -227,16 +229,25 @@ impl Tracker {
             });
             out.created.push(id);
         }
-        // Confirm M of N; drop tentative tracks whose window is full without M hits.
+        // Confirm M of N; drop tentative tracks whose window is full without M hits, and
+        // those not seen for `tentative_expiry_s` (they left the view unconfirmed: kept,
+        // they would gate out the detections of a later pass). No more than MAX_ROIS are
+        // ever confirmed, so a snapshot always holds every ROI.
         let hits_needed = self.cfg.confirm_hits as usize;
+        let expiry_ns = (self.cfg.tentative_expiry_s * 1e9) as u64;
+        let mut rois = self.rois().count();
         let mut keep = Vec::with_capacity(self.tracks.len());
         for mut t in std::mem::take(&mut self.tracks) {
             if t.state == RoiState::Tentative {
                 let hits = t.window.iter().filter(|&&h| h).count();
-                if hits >= hits_needed {
+                if hits >= hits_needed && rois >= MAX_ROIS {
+                    out.refused.push(t.id);
+                    continue;
+                } else if hits >= hits_needed {
                     t.state = RoiState::Confirmed;
                     out.confirmed.push(t.id);
-                } else if t.window.len() >= window {
+                    rois += 1;
+                } else if t.window.len() >= window || stamp_ns.saturating_sub(t.last_seen_ns) > expiry_ns {
                     out.dropped.push(t.id);
                     continue;
                 }
@@ -362,5 +373,53 @@ mod tests {
             t.frame(&cam(), &p, &ms, k);
         }
         assert_eq!(t.rois().count(), 2);
+    }
+
+    const S: u64 = 1_000_000_000;
+
+    #[test]
+    fn a_tentative_track_that_leaves_view_unconfirmed_expires() {
+        let mut t = Tracker::new(TrackerConfig::default());
+        let here = pose(0.0, 0.0);
+        let far = pose(500.0, 0.0);
+        t.frame(&cam(), &here, &[meas(&here, [0.0, 0.0], [0.0, 0.0])], 0);
+        t.frame(&cam(), &far, &[], 4 * S);
+        assert_eq!(t.tracks.len(), 1, "within tentative_expiry_s it is kept");
+        let out = t.frame(&cam(), &far, &[], 6 * S);
+        assert_eq!(out.dropped, vec![1], "{out:?}");
+        assert!(t.tracks.is_empty());
+        // A confirmed one is never dropped, however long out of view.
+        for k in 0..3 {
+            t.frame(&cam(), &here, &[meas(&here, [0.0, 0.0], [0.0, 0.0])], 10 * S + k);
+        }
+        t.frame(&cam(), &far, &[], 1000 * S);
+        assert_eq!(t.rois().count(), 1);
+    }
+
+    #[test]
+    fn no_more_than_max_rois_are_confirmed_and_the_rest_are_refused() {
+        let mut t = Tracker::new(TrackerConfig::default());
+        t.restore((0..MAX_ROIS as u32).map(|i| Track {
+            id: i + 1,
+            state: RoiState::Confirmed,
+            position: [1000.0 + 10.0 * i as f64, 0.0],
+            covariance: [1.0, 0.0, 0.0, 1.0],
+            hits: 3,
+            window: vec![true; 3],
+            confidence: 0.9,
+            class_id: 0,
+            first_seen_ns: 0,
+            last_seen_ns: 0,
+        }));
+        let p = pose(0.0, 0.0);
+        let mut refused = Vec::new();
+        for k in 0..3 {
+            refused.extend(
+                t.frame(&cam(), &p, &[meas(&p, [0.0, 0.0], [0.0, 0.0])], k)
+                    .refused,
+            );
+        }
+        assert_eq!(refused.len(), 1, "the 129th ROI is refused, and said");
+        assert_eq!(t.rois().count(), MAX_ROIS);
     }
 }

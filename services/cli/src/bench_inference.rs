@@ -8,7 +8,7 @@ use sar_inference::Decoding;
 use sar_inference::eval::{Evaluation, Summary, dataset_images, read_labels};
 use sar_inference::preprocess::InputTensor;
 use sar_interfaces::config::InferenceConfig;
-use sar_supervisor::LatencyStats;
+use sar_interfaces::stats::LatencyStats;
 use serde::Serialize;
 use std::path::Path;
 use std::time::Instant;
@@ -79,7 +79,7 @@ pub fn run(
             frame.width,
             frame.height,
             frame.width * 3,
-        );
+        )?;
         for _ in 0..5 {
             detector.forward(&input)?; // warm caches and NCNN's allocator
         }
@@ -127,7 +127,7 @@ pub fn run(
     let mut tensor = InputTensor::default();
     for (i, (img_path, label_path)) in images.iter().enumerate() {
         let img = sar_inference::image::load_rgb(img_path)?;
-        detector.preprocess(&mut tensor, &img.pixels, img.width, img.height, img.width * 3);
+        detector.preprocess(&mut tensor, &img.pixels, img.width, img.height, img.width * 3)?;
         let out = detector.forward(&tensor)?;
         let truths = read_labels(label_path, img.width, img.height)?;
         at_threshold.add(&detector.postprocess(&out, img.width, img.height)?, &truths);

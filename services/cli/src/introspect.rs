@@ -167,6 +167,8 @@ fn echo_loop(
 ) -> anyhow::Result<()> {
     let mut seen = 0u64;
     let mut last = Instant::now();
+    // A readiness signal for scripts and tests: from here on nothing published is missed.
+    tracing::info!(topic = name, "subscribed");
     while count.is_none_or(|c| seen < c) && bus.wait(Duration::ZERO) {
         match next()? {
             Some(line) => {

@@ -1,4 +1,4 @@
-//! `sar sim`: a complete simulated mission. It runs the simulation manifest under the
+//! The `sar sim` runner: a complete simulated mission. It runs the simulation manifest under the
 //! supervisor in a fresh IPC namespace and state folder, and watches from outside: the
 //! vehicle (through the bridge), the tracker's ROIs, the planner, the camera frames
 //! (re-rendered here and compared byte for byte), the detections. The detector is the
@@ -7,43 +7,21 @@
 //! the vehicle's pose (misses, pixel noise, one-frame false positives), to tell tracker and
 //! planner problems apart from detector ones.
 
-use crate::up::install_stop_flag;
-use iceoryx2::prelude::{CallbackProgression, WaitSetBuilder, ipc};
+use crate::frames::FrameCheck;
 use sar_camera::TestPattern;
 use sar_interfaces::Vector;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::*;
+use sar_interfaces::score::{MATCH_RADIUS_M, score};
+use sar_interfaces::stats::LatencyStats;
 use sar_interfaces::time::monotonic_ns;
-use sar_supervisor::LatencyStats;
 use sar_supervisor::manifest::Manifest;
 use sar_supervisor::run::{FinalState, run};
+use sar_supervisor::up::{MissionStart, install_stop_flag};
 use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
-
-#[derive(Debug, Default)]
-struct FrameCheck {
-    received: u64,
-    rendered_checked: u64,
-    /// Rendered frames whose vehicle state never arrived here (not counted either way).
-    unverified: u64,
-    intact: u64,
-    corrupt: u64,
-    gaps: u64,
-    latencies_us: Vec<f64>,
-    last_seq: Option<u64>,
-}
-
-impl FrameCheck {
-    fn tally(&mut self, intact: bool) {
-        if intact {
-            self.intact += 1;
-        } else {
-            self.corrupt += 1;
-        }
-    }
-}
 
 /// What the inference service published, as seen here.
 #[derive(Debug, Default)]
@@ -92,7 +70,8 @@ struct FlightLog {
     link_losses: u32,
 }
 
-/// Sets the children's namespace and state folder. Must run before any thread starts.
+/// Sets the children's namespace, state folder and (new) mission. Must run before any
+/// thread starts.
 fn isolate_run() -> anyhow::Result<String> {
     let ns = format!("sim{}", std::process::id());
     let state = std::env::temp_dir().join(format!("sar-sim-state-{}", std::process::id()));
@@ -101,8 +80,9 @@ fn isolate_run() -> anyhow::Result<String> {
     // SAFETY: called at the start of `sar sim`, before any other thread exists.
     unsafe {
         std::env::set_var(sar_interfaces::ipc::NAMESPACE_ENV, &ns);
-        std::env::set_var("SAR_STATE_DIR", &state);
+        std::env::set_var(sar_interfaces::state::STATE_DIR_ENV, &state);
     }
+    sar_supervisor::up::enter_mission(MissionStart::New)?;
     Ok(ns)
 }
 
@@ -194,28 +174,14 @@ pub fn sim(
     let start = Instant::now();
     let mut last_progress = Instant::now();
     let mut done = false;
-    // Wake on whichever comes first, a frame or a vehicle state: no polling, and frames
-    // do not wait behind states (their latency is measured).
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let _frame_guard = waitset
-        .attach_notification(frames.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let _state_guard = waitset
-        .attach_notification(states.listener())
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let mut pending_states: Vec<VehicleState> = Vec::new();
-    while start.elapsed() < duration && !stop.load(Ordering::SeqCst) && !done {
-        if pending_states.is_empty() {
-            waitset
-                .wait_and_process_once_with_timeout(
-                    |_| CallbackProgression::Continue,
-                    Duration::from_millis(50),
-                )
-                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-            frames.clear_wakeups();
-            states.clear_wakeups();
+    // Ends once the planner says Done and every state published before that has been
+    // read (the planner decides Done on a disarmed state: the summary must see it too).
+    while start.elapsed() < duration && !stop.load(Ordering::SeqCst) && !(done && pending_states.is_empty()) {
+        // Wake on whichever comes first, a frame or a vehicle state: no polling, and
+        // frames do not wait behind states (their latency is measured).
+        if pending_states.is_empty() && !bus.wait_any(&[&frames, &states], Duration::from_millis(50))? {
+            break;
         }
         while let Some(frame) = frames.try_recv()? {
             let h = *frame.user_header();
@@ -279,6 +245,11 @@ pub fn sim(
                 last_replan = status.replan_us;
             }
             done = status.mode == PlannerMode::Done;
+        }
+        if done {
+            while let Some(s) = states.try_recv()? {
+                pending_states.push(*s.payload());
+            }
         }
         if pending_states.is_empty() {
             continue;
@@ -361,42 +332,11 @@ pub fn sim(
         .map(|t| (last.stamp_ns - t) as f64 / 1e9)
         .unwrap_or(0.0);
     let found_n = rois.items.len();
-    // Each ROI belongs to its nearest victim within 8 m (a ghost if none); a victim is
-    // found once when exactly one ROI belongs to it.
-    let owner = |r: &Roi| -> Option<usize> {
-        victims
-            .iter()
-            .enumerate()
-            .map(|(i, v)| {
-                (
-                    i,
-                    (r.position_ned.north - v.position[0]).hypot(r.position_ned.east - v.position[1]),
-                )
-            })
-            .filter(|(_, d)| *d < 8.0)
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .map(|(i, _)| i)
-    };
-    let mut per_victim = vec![0usize; victims.len()];
-    for r in rois.items.iter() {
-        if let Some(i) = owner(r) {
-            per_victim[i] += 1;
-        }
-    }
-    let found_once = per_victim.iter().filter(|&&n| n == 1).count();
+    let s = score(&victims, rois.items.iter(), MATCH_RADIUS_M);
+    let (found_once, duplicated, ghosts) = (s.found(), s.duplicated(), s.ghosts.len());
     let hidden = victims
         .iter()
         .filter(|v| world.visible_fraction(v) < sar_camera::world::MIN_VISIBLE)
-        .count();
-    let duplicated = per_victim.iter().filter(|&&n| n > 1).count();
-    let ghosts = rois
-        .items
-        .iter()
-        .filter(|r| {
-            !victims.iter().any(|v| {
-                (r.position_ned.north - v.position[0]).hypot(r.position_ned.east - v.position[1]) < 8.0
-            })
-        })
         .count();
     println!("mission ({}):", scenario.name);
     println!(

@@ -1,0 +1,76 @@
+//! `[inference]`: the detector. Any Ultralytics YOLOv8 NCNN export works: the input size
+//! and class names come from the export's `metadata.yaml` unless given here.
+
+use super::section::{Section, section};
+use std::path::PathBuf;
+
+section! {
+    /// `[inference]`: the detector.
+    pub struct InferenceConfig {
+        /// The NCNN param file.
+        pub model: PathBuf = PathBuf::from("models/yolov8n-sar/model.ncnn.param"),
+        /// The weights; unset: `model.ncnn.bin` beside the param file.
+        pub weights: Option<PathBuf> = None,
+        /// Ultralytics' metadata (imgsz, names); unset: `metadata.yaml` beside the param
+        /// file, when present.
+        pub metadata: Option<PathBuf> = None,
+        /// Input blob name of the export (Ultralytics' NCNN export: `in0`).
+        pub input_blob: String = "in0".into(),
+        /// Output blob name of the export (Ultralytics' NCNN export: `out0`).
+        pub output_blob: String = "out0".into(),
+        /// Square network input, px; unset: from the metadata, else 640.
+        pub imgsz: Option<u32> = None,
+        /// Class names in id order; unset: from the metadata.
+        pub class_names: Option<Vec<String>> = None,
+        /// NCNN threads.
+        pub threads: u32 = 2,
+        /// Boxes scoring below this are dropped before NMS.
+        pub score_threshold: f32 = 0.25,
+        /// NMS overlap (IoU) above which the weaker box of a class is dropped.
+        pub nms_iou: f32 = 0.45,
+    }
+}
+
+impl InferenceConfig {
+    /// Another export in place of the configured one: its weights and metadata are looked
+    /// for beside it, not taken from the configured model.
+    pub fn with_model(mut self, param: PathBuf) -> Self {
+        self.model = param;
+        self.weights = None;
+        self.metadata = None;
+        self
+    }
+}
+
+/// The range an input size must be in, wherever it comes from (this file or an export's
+/// `metadata.yaml`): a multiple of 32 (YOLOv8's largest stride), 32 to 2048.
+pub fn check_imgsz(sz: u32) -> Result<(), String> {
+    if (32..=2048).contains(&sz) && sz.is_multiple_of(32) {
+        Ok(())
+    } else {
+        Err(format!(
+            "{sz}: use a multiple of 32 (YOLOv8's largest stride) from 32 to 2048"
+        ))
+    }
+}
+
+impl Section for InferenceConfig {
+    fn validate(&self) -> Result<(), (String, String)> {
+        if !(1..=64).contains(&self.threads) {
+            return Err((
+                "threads".into(),
+                format!("{} is out of range: use 1 to 64", self.threads),
+            ));
+        }
+        if let Some(sz) = self.imgsz {
+            check_imgsz(sz).map_err(|e| ("imgsz".to_string(), e))?;
+        }
+        if !(0.0..1.0).contains(&self.score_threshold) {
+            return Err(("score_threshold".into(), "use 0 to below 1".into()));
+        }
+        if !(self.nms_iou > 0.0 && self.nms_iou <= 1.0) {
+            return Err(("nms_iou".into(), "use more than 0 and at most 1".into()));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,252 @@
+//! The deployment configuration: one TOML file (`deploy/sar.toml`), one section per service.
+//!
+//! Invariant: a file that loads is complete and valid. Unknown sections or fields, wrong
+//! types and out-of-range values are refused at start with the file, line, column and
+//! dotted field named; anything left out takes the default written once, beside its field
+//! in the section's file (`sar config defaults` prints them all). One file per section,
+//! each with its own range checks ([`section::Section`]).
+
+mod camera;
+mod failsafe;
+mod inference;
+mod mission;
+mod planner;
+mod px4_bridge;
+mod section;
+mod tracker;
+
+pub use camera::{CameraConfig, FrameSourceKind};
+pub use failsafe::FailsafePolicy;
+pub use inference::{InferenceConfig, check_imgsz};
+pub use mission::MissionConfig;
+pub use planner::{PlannerConfig, RouterKind};
+pub use px4_bridge::Px4BridgeConfig;
+pub use section::Section;
+pub use tracker::TrackerConfig;
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// Where services look for the configuration when not given `--config`.
+pub const CONFIG_ENV: &str = "SAR_CONFIG";
+
+/// The whole file.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SarConfig {
+    pub camera: CameraConfig,
+    pub px4_bridge: Px4BridgeConfig,
+    pub failsafe: FailsafePolicy,
+    pub mission: MissionConfig,
+    pub planner: PlannerConfig,
+    pub tracker: TrackerConfig,
+    pub inference: InferenceConfig,
+}
+
+/// A configuration that could not be used, with where and why.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: cannot read: {source}")]
+    Read { path: PathBuf, source: std::io::Error },
+    #[error("{path}:{line}:{column}: {field}: {message}")]
+    Invalid {
+        path: PathBuf,
+        line: usize,
+        column: usize,
+        field: String,
+        message: String,
+    },
+}
+
+impl ConfigError {
+    /// The dotted name of the offending field (`camera.fps`), if the error is about one.
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            ConfigError::Invalid { field, .. } => Some(field),
+            ConfigError::Read { .. } => None,
+        }
+    }
+}
+
+impl SarConfig {
+    /// Reads and checks `path`.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// The file named by `explicit`, else by `$SAR_CONFIG`, else the defaults.
+    pub fn load_or_default(explicit: Option<&Path>) -> Result<Self, ConfigError> {
+        match explicit
+            .map(Path::to_owned)
+            .or_else(|| std::env::var_os(CONFIG_ENV).map(PathBuf::from))
+        {
+            Some(path) => Self::load(&path),
+            None => Ok(Self::default()),
+        }
+    }
+
+    /// Parses `text` (named `path` in errors) and validates every section.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let located = |span: Option<std::ops::Range<usize>>, field: String, message: String| {
+            let (line, column) = span.map(|s| line_column(text, s.start)).unwrap_or((0, 0));
+            ConfigError::Invalid {
+                path: path.to_owned(),
+                line,
+                column,
+                field,
+                message,
+            }
+        };
+        let de = toml::de::Deserializer::parse(text)
+            .map_err(|e| located(e.span(), "(syntax)".into(), e.message().trim().to_string()))?;
+        let config: SarConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+            let field = e.path().to_string();
+            let inner = e.into_inner();
+            located(inner.span(), field, inner.message().trim().to_string())
+        })?;
+        config
+            .validate()
+            .map_err(|(field, message)| located(find_key(text, &field), field, message))?;
+        Ok(config)
+    }
+
+    /// Range checks serde cannot express, section by section; returns the dotted field
+    /// and what is wrong.
+    fn validate(&self) -> Result<(), (String, String)> {
+        let sections: [(&str, &dyn Section); 7] = [
+            ("camera", &self.camera),
+            ("px4_bridge", &self.px4_bridge),
+            ("failsafe", &self.failsafe),
+            ("mission", &self.mission),
+            ("planner", &self.planner),
+            ("tracker", &self.tracker),
+            ("inference", &self.inference),
+        ];
+        for (name, s) in sections {
+            s.validate()
+                .map_err(|(field, message)| (format!("{name}.{field}"), message))?;
+        }
+        Ok(())
+    }
+
+    /// The mission's scenario (`[mission] scenario`), with the field named on failure.
+    pub fn scenario(&self) -> Result<crate::scenario::Scenario, String> {
+        crate::scenario::Scenario::load(&self.mission.scenario).map_err(|e| format!("mission.scenario: {e}"))
+    }
+
+    /// The defaults as TOML, every section written out.
+    pub fn defaults_toml() -> String {
+        toml::to_string_pretty(&SarConfig::default()).expect("defaults serialise")
+    }
+}
+
+fn line_column(text: &str, offset: usize) -> (usize, usize) {
+    let before = &text[..offset.min(text.len())];
+    let line = before.matches('\n').count() + 1;
+    let column = before.len() - before.rfind('\n').map(|i| i + 1).unwrap_or(0) + 1;
+    (line, column)
+}
+
+/// Where `section.key` is written in `text`, for pointing at a value that parsed but is
+/// out of range.
+fn find_key(text: &str, dotted: &str) -> Option<std::ops::Range<usize>> {
+    let (section, key) = dotted.rsplit_once('.')?;
+    let mut in_section = false;
+    let mut offset = 0;
+    for line in text.split_inclusive('\n') {
+        let trimmed = line.trim();
+        if trimmed.starts_with('[') {
+            in_section = trimmed.trim_matches(|c| c == '[' || c == ']').trim() == section;
+        } else if in_section && trimmed.split('=').next().map(str::trim) == Some(key) {
+            let start = offset + line.find(key).unwrap_or(0);
+            return Some(start..start + key.len());
+        }
+        offset += line.len();
+    }
+    None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<SarConfig, ConfigError> {
+        SarConfig::parse(text, Path::new("test.toml"))
+    }
+
+    #[test]
+    fn empty_file_gives_defaults() {
+        assert_eq!(parse("").unwrap(), SarConfig::default());
+    }
+
+    #[test]
+    fn the_shipped_file_loads() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/sar.toml");
+        SarConfig::load(&path).unwrap();
+    }
+
+    #[test]
+    fn defaults_round_trip_through_toml() {
+        assert_eq!(parse(&SarConfig::defaults_toml()).unwrap(), SarConfig::default());
+    }
+
+    #[test]
+    fn unknown_field_is_named_with_its_line() {
+        let e = parse("[camera]\nwidth = 320\nfsp = 5\n").unwrap_err();
+        let text = e.to_string();
+        assert_eq!(e.field(), Some("camera.fsp"), "{text}");
+        assert!(text.starts_with("test.toml:3:"), "{text}");
+        assert!(text.contains("unknown field"), "{text}");
+    }
+
+    #[test]
+    fn unknown_section_is_refused() {
+        let e = parse("[camra]\nwidth = 320\n").unwrap_err();
+        assert!(e.to_string().contains("camra"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let e = parse("[camera]\nwidth = \"wide\"\n").unwrap_err();
+        assert_eq!(e.field(), Some("camera.width"), "{e}");
+        assert!(e.to_string().starts_with("test.toml:2:"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_value_points_at_its_line() {
+        let e = parse("# comment\n[camera]\nfps = 0\n").unwrap_err();
+        assert_eq!(e.field(), Some("camera.fps"));
+        assert!(e.to_string().starts_with("test.toml:3:1:"), "{e}");
+    }
+
+    #[test]
+    fn inference_settings_out_of_range_are_named() {
+        for (text, field) in [
+            ("[inference]\nimgsz = 300\n", "inference.imgsz"),
+            ("[inference]\nthreads = 0\n", "inference.threads"),
+            (
+                "[inference]\nscore_threshold = 1.5\n",
+                "inference.score_threshold",
+            ),
+            ("[inference]\nnms_iou = 0.0\n", "inference.nms_iou"),
+        ] {
+            let e = parse(text).unwrap_err();
+            assert_eq!(e.field(), Some(field), "{e}");
+            assert!(e.to_string().starts_with("test.toml:2:"), "{e}");
+        }
+        let c = parse("[inference]\nimgsz = 320\nclass_names = [\"victim\"]\n").unwrap();
+        assert_eq!(c.inference.imgsz, Some(320));
+        let moved = c.inference.with_model("other/m.param".into());
+        assert_eq!((moved.weights, moved.metadata), (None, None));
+    }
+
+    #[test]
+    fn syntax_error_has_a_line() {
+        let e = parse("[camera\nwidth = 1\n").unwrap_err();
+        assert!(e.to_string().starts_with("test.toml:1:"), "{e}");
+    }
+}

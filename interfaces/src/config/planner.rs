@@ -1,0 +1,49 @@
+//! `[planner]`: the planner service.
+
+use super::section::{Section, positive, section};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// Which router services ROIs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RouterKind {
+    /// Nearest neighbour.
+    Nn,
+    /// The paper's LIG (Algorithm 1).
+    Lig,
+    /// Incremental insertion plus local search (near-optimal).
+    #[default]
+    Ours,
+}
+
+section! {
+    /// `[planner]`: the planner service.
+    pub struct PlannerConfig {
+        /// `nn`, `lig` or `ours`.
+        pub router: RouterKind = RouterKind::Ours,
+        /// A waypoint or ROI counts as reached within this horizontal distance, m.
+        pub acceptance_radius_m: f64 = 2.0,
+        /// Sweep legs stop this far short of the fence, m.
+        pub fence_margin_m: f64 = 2.0,
+        /// Arm, take off and start the sweep by itself once the vehicle is ready.
+        pub auto_start: bool = true,
+        /// A command to the vehicle with no result after this long is given up (and the
+        /// mission logic decides again), s.
+        pub command_timeout_s: f64 = 10.0,
+        /// Where the planner keeps its progress (sweep index, serviced ROIs) across
+        /// restarts; unset: `$SAR_STATE_DIR/planner.json`.
+        pub state_path: Option<PathBuf> = None,
+    }
+}
+
+impl Section for PlannerConfig {
+    fn validate(&self) -> Result<(), (String, String)> {
+        positive("acceptance_radius_m", self.acceptance_radius_m)?;
+        positive("command_timeout_s", self.command_timeout_s)?;
+        if !(self.fence_margin_m >= 0.0 && self.fence_margin_m < 50.0) {
+            return Err(("fence_margin_m".into(), "use 0 to 50 m".into()));
+        }
+        Ok(())
+    }
+}

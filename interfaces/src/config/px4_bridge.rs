@@ -1,0 +1,63 @@
+//! `[px4_bridge]`: the link to the autopilot.
+
+use super::section::{Section, positive, section};
+
+section! {
+    /// `[px4_bridge]`: the link to the autopilot.
+    pub struct Px4BridgeConfig {
+        /// `udpin:HOST:PORT` (PX4 SITL: `udpin:0.0.0.0:14540`), `udpout:HOST:PORT`,
+        /// `udp:BIND->PEER` or `serial:/dev/ttyAMA0:921600`.
+        pub link: String = "udpin:0.0.0.0:14540".into(),
+        /// Our MAVLink system id (the vehicle's own system, as a companion).
+        pub system_id: u8 = 1,
+        /// Our component id (MAV_COMP_ID_ONBOARD_COMPUTER).
+        pub component_id: u8 = 191,
+        /// The autopilot's system id.
+        pub target_system: u8 = 1,
+        /// The autopilot's component id.
+        pub target_component: u8 = 1,
+        /// Offboard setpoint stream rate, Hz (PX4 needs at least 2).
+        pub setpoint_rate_hz: f64 = 20.0,
+        /// Setpoints streamed before asking for offboard, s.
+        pub offboard_priming_s: f64 = 0.5,
+        /// No frame from the autopilot for this long means the link is lost, s.
+        pub link_timeout_s: f64 = 0.6,
+        /// Wait for a COMMAND_ACK this long before retrying, s.
+        pub command_timeout_s: f64 = 0.5,
+        /// Retries after the first attempt.
+        pub command_retries: u32 = 3,
+        /// Forward the raw MAVLink stream to a ground station, e.g.
+        /// `udpout:127.0.0.1:14550` for QGroundControl; unset: off.
+        pub gcs_forward: Option<String> = None,
+        /// Write the failsafe parameters of `[failsafe]` to PX4 at start (else only read
+        /// them and report differences).
+        pub set_failsafe_params: bool = false,
+    }
+}
+
+impl Section for Px4BridgeConfig {
+    fn validate(&self) -> Result<(), (String, String)> {
+        validate_link(&self.link).map_err(|e| ("link".to_string(), e))?;
+        if let Some(fwd) = &self.gcs_forward {
+            validate_link(fwd).map_err(|e| ("gcs_forward".to_string(), e))?;
+        }
+        if !(self.setpoint_rate_hz >= 2.0 && self.setpoint_rate_hz <= 100.0) {
+            return Err((
+                "setpoint_rate_hz".into(),
+                "use 2 to 100 Hz (PX4 needs at least 2)".into(),
+            ));
+        }
+        positive("link_timeout_s", self.link_timeout_s)?;
+        positive("command_timeout_s", self.command_timeout_s)
+    }
+}
+
+/// Checks the form of a link address (the bridge parses it fully).
+fn validate_link(s: &str) -> Result<(), String> {
+    match s.split_once(':') {
+        Some(("udpin" | "udpout" | "udp" | "serial", rest)) if !rest.is_empty() => Ok(()),
+        _ => Err(format!(
+            "`{s}` is no link address: use udpin:HOST:PORT, udpout:HOST:PORT, udp:BIND->PEER or serial:PATH:BAUD"
+        )),
+    }
+}

@@ -1,0 +1,10 @@
+//! The simulated-mission harness behind `sar sim`: it runs the simulation manifest under
+//! the supervisor in a fresh IPC namespace, state folder and mission, watches the bus from
+//! outside (vehicle, ROIs, planner, frames, detections), plays the synthetic detector when
+//! asked, verifies frames ([`frames`]) and scores the ROIs against the scenario's victims
+//! (`sar_interfaces::score`, the scoring the tracker tests share).
+
+pub mod frames;
+mod run;
+
+pub use run::{DetectorChoice, sim};
