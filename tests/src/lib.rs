@@ -229,5 +229,3 @@ pub fn wait_for<T: sar_interfaces::topics::Message + Clone>(
     }
     None
 }
-
-pub mod recording;

@@ -1,134 +1,17 @@
-//! The tracker against its golden recording (made with the simulator's dynamics and the
-//! synthetic detector: `make-tracker-recording`), and the tracker process surviving a
-//! SIGKILL mid-run.
+//! The tracker process surviving a SIGKILL mid-run, fed its golden recording over the bus
+//! (the recording's own test is the tracker crate's `tests/golden.rs`).
 
-use sar_interfaces::config::TrackerConfig;
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{Detections, RoiArray, RoiState, VehicleState};
-use sar_system_tests::recording::{self, Entry, Header};
+use sar_interfaces::messages::{Detections, RoiArray, VehicleState};
+use sar_interfaces::score::{MATCH_RADIUS_M, score};
 use sar_system_tests::*;
-use sar_tracker::pipeline::Pipeline;
-use serde::{Deserialize, Serialize};
+use sar_tracker::recording::{self, Entry, Header};
 use std::time::{Duration, Instant};
 
 const RECORDING: &str = "recordings/tracker/sweep-40m.jsonl";
-const EXPECTED: &str = "recordings/tracker/sweep-40m.expected.json";
 
 fn load() -> (Header, Vec<Entry>) {
     recording::read(&std::fs::read_to_string(repo_root().join(RECORDING)).unwrap()).unwrap()
-}
-
-#[derive(Debug, Serialize, Deserialize, PartialEq)]
-struct ExpectedRoi {
-    id: u32,
-    north: f64,
-    east: f64,
-    hits: u32,
-}
-
-/// Each victim matched to the ROIs within `radius`: (victim index, ROI ids near it).
-fn match_victims(h: &Header, rois: &RoiArray, radius: f64) -> Vec<Vec<u32>> {
-    h.victims
-        .iter()
-        .map(|v| {
-            rois.items
-                .iter()
-                .filter(|r| {
-                    (r.position_ned.north - v.position[0]).hypot(r.position_ned.east - v.position[1]) < radius
-                })
-                .map(|r| r.id)
-                .collect()
-        })
-        .collect()
-}
-
-#[test]
-fn golden_recording_gives_every_victim_once_within_3_m_rms_and_no_ghost() {
-    let (h, entries) = load();
-    let mut p = Pipeline::new(TrackerConfig::default(), h.hfov_deg, h.mount_pitch_deg);
-    let false_positives: usize = entries
-        .iter()
-        .filter_map(|e| match e {
-            Entry::Detections(d) => Some(
-                d.items
-                    .iter()
-                    .filter(|x| x.score < 0.6 && x.bbox.x2 - x.bbox.x1 == 14.0)
-                    .count(),
-            ),
-            _ => None,
-        })
-        .sum();
-    assert!(
-        false_positives > 5,
-        "the recording has one-frame false positives to reject ({false_positives})"
-    );
-    for e in &entries {
-        match e {
-            Entry::VehicleState(s) => p.on_vehicle_state(s),
-            Entry::Detections(d) => {
-                p.on_detections(d);
-            }
-        }
-    }
-    let rois = p.snapshot(0, 1);
-    assert!(rois.items.iter().all(|r| r.state == RoiState::Confirmed));
-    let matches = match_victims(&h, &rois, 8.0);
-    for (i, m) in matches.iter().enumerate() {
-        assert_eq!(
-            m.len(),
-            1,
-            "victim {i} at {:?} has ROIs {m:?}",
-            h.victims[i].position
-        );
-    }
-    assert_eq!(rois.items.len(), h.victims.len(), "a ghost ROI: {:?}", rois.items);
-    let sq: f64 = h
-        .victims
-        .iter()
-        .zip(&matches)
-        .map(|(v, m)| {
-            let r = rois.items.iter().find(|r| r.id == m[0]).unwrap();
-            (r.position_ned.north - v.position[0]).powi(2) + (r.position_ned.east - v.position[1]).powi(2)
-        })
-        .sum();
-    let rms = (sq / h.victims.len() as f64).sqrt();
-    assert!(rms <= 3.0, "localisation error {rms:.2} m RMS");
-    eprintln!(
-        "golden: {} ROIs, localisation {rms:.2} m RMS, {false_positives} false positives rejected",
-        rois.items.len()
-    );
-
-    // The exact output, as recorded when the tracker was last changed on purpose
-    // (UPDATE_GOLDEN=1 rewrites it).
-    let got: Vec<ExpectedRoi> = rois
-        .items
-        .iter()
-        .map(|r| ExpectedRoi {
-            id: r.id,
-            north: (r.position_ned.north * 100.0).round() / 100.0,
-            east: (r.position_ned.east * 100.0).round() / 100.0,
-            hits: r.hits,
-        })
-        .collect();
-    let path = repo_root().join(EXPECTED);
-    if std::env::var_os("UPDATE_GOLDEN").is_some() {
-        std::fs::write(&path, serde_json::to_string_pretty(&got).unwrap()).unwrap();
-    }
-    let expected: Vec<ExpectedRoi> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    assert_eq!(
-        got, expected,
-        "tracker output changed (UPDATE_GOLDEN=1 to accept)"
-    );
-}
-
-#[test]
-fn a_truncated_recording_is_read_up_to_the_damage() {
-    let text = std::fs::read_to_string(repo_root().join(RECORDING)).unwrap();
-    let lines: Vec<&str> = text.lines().take(50).collect();
-    let mut cut = lines.join("\n");
-    cut.truncate(cut.len() - 40);
-    let (_, entries) = recording::read(&cut).unwrap();
-    assert_eq!(entries.len(), 48, "all but the damaged last line");
 }
 
 #[test]
@@ -213,10 +96,10 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
             "ROI {id} confirmed before the kill is gone: {ids:?}"
         );
     }
-    let matches = match_victims(&h, &latest, 8.0);
+    let s = score(&h.victims, latest.items.iter(), MATCH_RADIUS_M);
     assert!(
-        matches.iter().all(|m| m.len() == 1),
-        "{matches:?} from {:?}",
+        s.per_victim.iter().all(|m| m.len() == 1) && s.ghosts.is_empty(),
+        "{s:?} from {:?}",
         latest.items
     );
     drop(tracker);

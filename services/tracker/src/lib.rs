@@ -4,5 +4,6 @@
 
 pub mod pipeline;
 pub mod projection;
+pub mod recording;
 pub mod synth;
 pub mod tracks;

@@ -1,19 +1,27 @@
 //! A PX4-like autopilot around the point-mass body: PX4's modes and their transitions,
 //! arming checks, command acknowledgements, offboard rules, RTL, parameters, and the
 //! telemetry PX4 streams to a companion, at PX4-like rates. Pure: driven by `handle`
-//! (incoming MAVLink), `step` (sim time) and `telemetry` (what is due now).
+//! (incoming MAVLink), `step` (sim time) and `telemetry` (what is due now). This file is
+//! the mode machine; COMMAND_LONG handling is in [`commands`], the parameter server in
+//! [`params`], the telemetry encoding and its rates in [`telemetry`].
 //!
 //! Invariants: everything sent is stamped with sim time; offboard is refused unless
 //! setpoints arrived in the last 0.5 s and is left for Hold after COM_OF_LOSS_T without
 //! them; the vehicle disarms after landing.
 
+mod commands;
+mod params;
+mod telemetry;
+
 use crate::dynamics::{Battery, Body, Limits};
 use mavlink::dialects::common::*;
+use params::default_params;
 use sar_interfaces::geo::LocalFrame;
 use sar_interfaces::messages::{FlightMode, GeoPoint, Ned};
 use sar_interfaces::scenario::Scenario;
-use sar_mavlink::px4::{self, ParamValue, param_id, param_name};
+use sar_mavlink::px4::ParamValue;
 use std::collections::BTreeMap;
+use telemetry::Schedule;
 
 /// What the autopilot is doing, finer than the mode it reports.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -42,59 +50,6 @@ fn mode_of(phase: Phase) -> FlightMode {
     }
 }
 
-/// A message rate schedule in sim time.
-#[derive(Debug, Clone)]
-struct Every {
-    period: f64,
-    next: f64,
-}
-
-impl Every {
-    fn hz(rate: f64) -> Self {
-        Self {
-            period: 1.0 / rate,
-            next: 0.0,
-        }
-    }
-    fn due(&mut self, t: f64) -> bool {
-        if t + 1e-9 >= self.next {
-            self.next = (self.next + self.period).max(t);
-            true
-        } else {
-            false
-        }
-    }
-}
-
-#[derive(Debug, Clone)]
-struct Schedule {
-    heartbeat: Every,
-    attitude: Every,
-    local: Every,
-    global: Every,
-    gps: Every,
-    sys_status: Every,
-    battery: Every,
-    extended: Every,
-    home: Every,
-}
-
-impl Default for Schedule {
-    fn default() -> Self {
-        Self {
-            heartbeat: Every::hz(1.0),
-            attitude: Every::hz(50.0),
-            local: Every::hz(30.0),
-            global: Every::hz(30.0),
-            gps: Every::hz(5.0),
-            sys_status: Every::hz(2.0),
-            battery: Every::hz(1.0),
-            extended: Every::hz(2.0),
-            home: Every::hz(0.5),
-        }
-    }
-}
-
 pub struct Autopilot {
     /// Sim seconds since boot.
     pub t: f64,
@@ -115,25 +70,6 @@ pub struct Autopilot {
     schedule: Schedule,
     /// Human-readable record of mode changes and refusals, drained by the caller for its log.
     pub events: Vec<String>,
-}
-
-/// PX4's defaults for the parameters the bridge checks (v1.14).
-fn default_params() -> BTreeMap<&'static str, ParamValue> {
-    BTreeMap::from([
-        ("GF_ACTION", ParamValue::Int(2)),
-        ("NAV_DLL_ACT", ParamValue::Int(0)),
-        ("COM_DL_LOSS_T", ParamValue::Int(10)),
-        ("BAT_LOW_THR", ParamValue::Float(0.15)),
-        ("BAT_CRIT_THR", ParamValue::Float(0.07)),
-        ("COM_OF_LOSS_T", ParamValue::Float(1.0)),
-        ("MIS_TAKEOFF_ALT", ParamValue::Float(2.5)),
-        ("RTL_RETURN_ALT", ParamValue::Float(60.0)),
-        ("MPC_XY_CRUISE", ParamValue::Float(5.0)),
-    ])
-}
-
-fn ack(command: MavCmd, result: MavResult) -> MavMessage {
-    MavMessage::COMMAND_ACK(COMMAND_ACK_DATA { command, result })
 }
 
 impl Autopilot {
@@ -224,143 +160,7 @@ impl Autopilot {
                 }
                 vec![]
             }
-            MavMessage::PARAM_REQUEST_READ(r) => {
-                let name = param_name(&r.param_id);
-                let found = if r.param_index >= 0 {
-                    self.params
-                        .iter()
-                        .nth(r.param_index as usize)
-                        .map(|(k, v)| (*k, *v))
-                } else {
-                    self.params.get_key_value(name.as_str()).map(|(k, v)| (*k, *v))
-                };
-                found
-                    .map(|(k, v)| vec![self.param_value(k, v)])
-                    .unwrap_or_default()
-            }
-            MavMessage::PARAM_REQUEST_LIST(_) => {
-                self.params.iter().map(|(k, v)| self.param_value(k, *v)).collect()
-            }
-            MavMessage::PARAM_SET(s) => {
-                let name = param_name(&s.param_id);
-                let Some((&key, current)) = self.params.get_key_value(name.as_str()) else {
-                    return vec![];
-                };
-                let value = match current {
-                    ParamValue::Int(_) => {
-                        ParamValue::Int(ParamValue::from_wire(s.param_value, s.param_type).as_f64() as i32)
-                    }
-                    ParamValue::Float(_) => {
-                        ParamValue::Float(ParamValue::from_wire(s.param_value, s.param_type).as_f64() as f32)
-                    }
-                };
-                self.params.insert(key, value);
-                self.events.push(format!("param {key} set to {value}"));
-                vec![self.param_value(key, value)]
-            }
-            _ => vec![],
-        }
-    }
-
-    fn param_value(&self, name: &str, v: ParamValue) -> MavMessage {
-        let (param_value, param_type) = v.to_wire();
-        let index = self.params.keys().position(|k| *k == name).unwrap_or(0);
-        MavMessage::PARAM_VALUE(PARAM_VALUE_DATA {
-            param_value,
-            param_count: self.params.len() as u16,
-            param_index: index as u16,
-            param_id: param_id(name),
-            param_type,
-        })
-    }
-
-    fn command(&mut self, c: &COMMAND_LONG_DATA) -> MavMessage {
-        use MavCmd::*;
-        use MavResult::*;
-        let refuse = |this: &mut Self, why: &str| {
-            this.events.push(format!("refused {:?}: {why}", c.command));
-            ack(c.command, MAV_RESULT_DENIED)
-        };
-        match c.command {
-            MAV_CMD_COMPONENT_ARM_DISARM if c.param1 >= 0.5 => {
-                if self.armed {
-                    return ack(c.command, MAV_RESULT_ACCEPTED);
-                }
-                if !self.gps_ok {
-                    return refuse(self, "arming check: no GPS fix");
-                }
-                if self.battery.percent < self.param_f("BAT_CRIT_THR") * 100.0 {
-                    return refuse(self, "arming check: battery critical");
-                }
-                self.armed = true;
-                self.landed_since = Some(self.t);
-                self.events.push("armed".into());
-                ack(c.command, MAV_RESULT_ACCEPTED)
-            }
-            MAV_CMD_COMPONENT_ARM_DISARM => {
-                // 21196 is PX4's force-disarm magic number.
-                if self.in_air() && c.param2 != 21196.0 {
-                    return refuse(self, "disarm in flight");
-                }
-                self.disarm("commanded");
-                ack(c.command, MAV_RESULT_ACCEPTED)
-            }
-            MAV_CMD_NAV_TAKEOFF => {
-                if !self.armed {
-                    return refuse(self, "takeoff while disarmed");
-                }
-                let amsl = c.param7 as f64;
-                let above_home = if amsl.is_finite() {
-                    amsl - self.home.alt_m
-                } else {
-                    self.param_f("MIS_TAKEOFF_ALT")
-                };
-                if above_home < 1.0 {
-                    return refuse(self, "takeoff altitude below 1 m");
-                }
-                self.set_phase(Phase::Takeoff { down: -above_home }, "takeoff command");
-                ack(c.command, MAV_RESULT_ACCEPTED)
-            }
-            MAV_CMD_DO_SET_MODE => {
-                let main = c.param2 as u8;
-                let sub = c.param3 as u8;
-                match px4::decode_mode(px4::custom_mode(main, sub)) {
-                    FlightMode::Offboard => {
-                        if !self.setpoint_fresh(0.5) {
-                            return refuse(self, "offboard without a setpoint stream");
-                        }
-                        self.set_phase(Phase::Offboard, "mode command");
-                    }
-                    FlightMode::Hold => self.hold_here("mode command"),
-                    FlightMode::ReturnToLaunch => {
-                        if !self.in_air() {
-                            return refuse(self, "RTL on the ground");
-                        }
-                        self.set_phase(Phase::RtlClimb, "mode command");
-                    }
-                    FlightMode::Land => self.set_phase(Phase::Land, "mode command"),
-                    other => {
-                        self.events.push(format!("unsupported mode {other:?}"));
-                        return ack(c.command, MAV_RESULT_UNSUPPORTED);
-                    }
-                }
-                ack(c.command, MAV_RESULT_ACCEPTED)
-            }
-            MAV_CMD_NAV_RETURN_TO_LAUNCH => {
-                if !self.in_air() {
-                    return refuse(self, "RTL on the ground");
-                }
-                self.set_phase(Phase::RtlClimb, "RTL command");
-                ack(c.command, MAV_RESULT_ACCEPTED)
-            }
-            MAV_CMD_NAV_LAND => {
-                if self.in_air() {
-                    self.set_phase(Phase::Land, "land command");
-                }
-                ack(c.command, MAV_RESULT_ACCEPTED)
-            }
-            MAV_CMD_REQUEST_MESSAGE | MAV_CMD_SET_MESSAGE_INTERVAL => ack(c.command, MAV_RESULT_ACCEPTED),
-            _ => ack(c.command, MAV_RESULT_UNSUPPORTED),
+            other => self.handle_param(other).unwrap_or_default(),
         }
     }
 
@@ -449,158 +249,13 @@ impl Autopilot {
             self.landed_since = None;
         }
     }
-
-    fn base_mode(&self) -> MavModeFlag {
-        let mut m =
-            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
-        if self.armed {
-            m |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
-        }
-        if !matches!(self.phase, Phase::Idle) {
-            m |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED | MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
-        }
-        m
-    }
-
-    fn landed_state(&self) -> MavLandedState {
-        match self.phase {
-            _ if !self.armed || self.body.on_ground() && !matches!(self.phase, Phase::Takeoff { .. }) => {
-                MavLandedState::MAV_LANDED_STATE_ON_GROUND
-            }
-            Phase::Takeoff { .. } => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
-            Phase::Land => MavLandedState::MAV_LANDED_STATE_LANDING,
-            _ => MavLandedState::MAV_LANDED_STATE_IN_AIR,
-        }
-    }
-
-    /// The telemetry due at the current sim time.
-    pub fn telemetry(&mut self) -> Vec<MavMessage> {
-        let t = self.t;
-        let ms = (t * 1000.0) as u32;
-        let mut out = Vec::new();
-        let b = self.body;
-        if self.schedule.heartbeat.due(t) {
-            let (main, sub) = px4::encode_mode(self.mode());
-            let status = if self.battery.percent < self.param_f("BAT_CRIT_THR") * 100.0 {
-                MavState::MAV_STATE_CRITICAL
-            } else if self.armed {
-                MavState::MAV_STATE_ACTIVE
-            } else {
-                MavState::MAV_STATE_STANDBY
-            };
-            out.push(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                custom_mode: px4::custom_mode(main, sub),
-                mavtype: MavType::MAV_TYPE_QUADROTOR,
-                autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-                base_mode: self.base_mode(),
-                system_status: status,
-                mavlink_version: 3,
-            }));
-        }
-        if self.schedule.attitude.due(t) {
-            let q = b.attitude();
-            out.push(MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
-                time_boot_ms: ms,
-                q1: q.w as f32,
-                q2: q.x as f32,
-                q3: q.y as f32,
-                q4: q.z as f32,
-                ..Default::default()
-            }));
-        }
-        if self.schedule.local.due(t) {
-            out.push(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
-                time_boot_ms: ms,
-                x: b.position.north as f32,
-                y: b.position.east as f32,
-                z: b.position.down as f32,
-                vx: b.velocity.north as f32,
-                vy: b.velocity.east as f32,
-                vz: b.velocity.down as f32,
-            }));
-        }
-        if self.schedule.global.due(t) && self.gps_ok {
-            let g = self.frame.to_geo(&b.position);
-            out.push(MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
-                time_boot_ms: ms,
-                lat: (g.lat_deg * 1e7).round() as i32,
-                lon: (g.lon_deg * 1e7).round() as i32,
-                alt: (g.alt_m * 1e3).round() as i32,
-                relative_alt: (-b.position.down * 1e3).round() as i32,
-                vx: (b.velocity.north * 100.0).round() as i16,
-                vy: (b.velocity.east * 100.0).round() as i16,
-                vz: (b.velocity.down * 100.0).round() as i16,
-                hdg: ((b.yaw_rad.to_degrees().rem_euclid(360.0)) * 100.0) as u16,
-            }));
-        }
-        if self.schedule.gps.due(t) {
-            let g = self.frame.to_geo(&b.position);
-            out.push(MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                time_usec: (t * 1e6) as u64,
-                lat: (g.lat_deg * 1e7).round() as i32,
-                lon: (g.lon_deg * 1e7).round() as i32,
-                alt: (g.alt_m * 1e3).round() as i32,
-                eph: if self.gps_ok { 80 } else { u16::MAX },
-                epv: if self.gps_ok { 120 } else { u16::MAX },
-                vel: (b.velocity.north.hypot(b.velocity.east) * 100.0) as u16,
-                cog: u16::MAX,
-                fix_type: if self.gps_ok {
-                    GpsFixType::GPS_FIX_TYPE_3D_FIX
-                } else {
-                    GpsFixType::GPS_FIX_TYPE_NO_FIX
-                },
-                satellites_visible: if self.gps_ok { 14 } else { 0 },
-            }));
-        }
-        if self.schedule.sys_status.due(t) {
-            out.push(MavMessage::SYS_STATUS(SYS_STATUS_DATA {
-                voltage_battery: (self.battery.voltage() * 1000.0) as u16,
-                current_battery: if self.armed { 1500 } else { 50 },
-                battery_remaining: self.battery.percent.round() as i8,
-                load: 300,
-                ..Default::default()
-            }));
-        }
-        if self.schedule.battery.due(t) {
-            let mut voltages = [u16::MAX; 10];
-            for v in voltages.iter_mut().take(self.battery.cells() as usize) {
-                *v = self.battery.cell_mv();
-            }
-            out.push(MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
-                voltages,
-                current_battery: if self.armed { 1500 } else { 50 },
-                battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
-                mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
-                battery_remaining: self.battery.percent.round() as i8,
-                temperature: i16::MAX,
-                current_consumed: -1,
-                energy_consumed: -1,
-                id: 0,
-            }));
-        }
-        if self.schedule.extended.due(t) {
-            out.push(MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
-                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
-                landed_state: self.landed_state(),
-            }));
-        }
-        if self.schedule.home.due(t) {
-            out.push(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-                latitude: (self.home.lat_deg * 1e7).round() as i32,
-                longitude: (self.home.lon_deg * 1e7).round() as i32,
-                altitude: (self.home.alt_m * 1e3).round() as i32,
-                q: [1.0, 0.0, 0.0, 0.0],
-                ..Default::default()
-            }));
-        }
-        out
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use mavlink::Message;
+    use sar_mavlink::px4::param_id;
 
     fn long(command: MavCmd, params: [f32; 7]) -> MavMessage {
         MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {

@@ -1,0 +1,208 @@
+//! What PX4 streams to a companion, at PX4-like rates in sim time: heartbeat with the
+//! PX4 mode, attitude, local and global position, GPS, system and battery status, landed
+//! state and home.
+
+use super::{Autopilot, Phase};
+use mavlink::dialects::common::*;
+use sar_mavlink::px4;
+
+/// A message rate schedule in sim time.
+#[derive(Debug, Clone)]
+struct Every {
+    period: f64,
+    next: f64,
+}
+
+impl Every {
+    fn hz(rate: f64) -> Self {
+        Self {
+            period: 1.0 / rate,
+            next: 0.0,
+        }
+    }
+    fn due(&mut self, t: f64) -> bool {
+        if t + 1e-9 >= self.next {
+            self.next = (self.next + self.period).max(t);
+            true
+        } else {
+            false
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub(super) struct Schedule {
+    heartbeat: Every,
+    attitude: Every,
+    local: Every,
+    global: Every,
+    gps: Every,
+    sys_status: Every,
+    battery: Every,
+    extended: Every,
+    home: Every,
+}
+
+impl Default for Schedule {
+    fn default() -> Self {
+        Self {
+            heartbeat: Every::hz(1.0),
+            attitude: Every::hz(50.0),
+            local: Every::hz(30.0),
+            global: Every::hz(30.0),
+            gps: Every::hz(5.0),
+            sys_status: Every::hz(2.0),
+            battery: Every::hz(1.0),
+            extended: Every::hz(2.0),
+            home: Every::hz(0.5),
+        }
+    }
+}
+
+impl Autopilot {
+    fn base_mode(&self) -> MavModeFlag {
+        let mut m =
+            MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | MavModeFlag::MAV_MODE_FLAG_STABILIZE_ENABLED;
+        if self.armed {
+            m |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        if !matches!(self.phase, Phase::Idle) {
+            m |= MavModeFlag::MAV_MODE_FLAG_GUIDED_ENABLED | MavModeFlag::MAV_MODE_FLAG_AUTO_ENABLED;
+        }
+        m
+    }
+
+    fn landed_state(&self) -> MavLandedState {
+        match self.phase {
+            _ if !self.armed || self.body.on_ground() && !matches!(self.phase, Phase::Takeoff { .. }) => {
+                MavLandedState::MAV_LANDED_STATE_ON_GROUND
+            }
+            Phase::Takeoff { .. } => MavLandedState::MAV_LANDED_STATE_TAKEOFF,
+            Phase::Land => MavLandedState::MAV_LANDED_STATE_LANDING,
+            _ => MavLandedState::MAV_LANDED_STATE_IN_AIR,
+        }
+    }
+
+    /// The telemetry due at the current sim time.
+    pub fn telemetry(&mut self) -> Vec<MavMessage> {
+        let t = self.t;
+        let ms = (t * 1000.0) as u32;
+        let mut out = Vec::new();
+        let b = self.body;
+        if self.schedule.heartbeat.due(t) {
+            let (main, sub) = px4::encode_mode(self.mode());
+            let status = if self.battery.percent < self.param_f("BAT_CRIT_THR") * 100.0 {
+                MavState::MAV_STATE_CRITICAL
+            } else if self.armed {
+                MavState::MAV_STATE_ACTIVE
+            } else {
+                MavState::MAV_STATE_STANDBY
+            };
+            out.push(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                custom_mode: px4::custom_mode(main, sub),
+                mavtype: MavType::MAV_TYPE_QUADROTOR,
+                autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+                base_mode: self.base_mode(),
+                system_status: status,
+                mavlink_version: 3,
+            }));
+        }
+        if self.schedule.attitude.due(t) {
+            let q = b.attitude();
+            out.push(MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms: ms,
+                q1: q.w as f32,
+                q2: q.x as f32,
+                q3: q.y as f32,
+                q4: q.z as f32,
+                ..Default::default()
+            }));
+        }
+        if self.schedule.local.due(t) {
+            out.push(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: ms,
+                x: b.position.north as f32,
+                y: b.position.east as f32,
+                z: b.position.down as f32,
+                vx: b.velocity.north as f32,
+                vy: b.velocity.east as f32,
+                vz: b.velocity.down as f32,
+            }));
+        }
+        if self.schedule.global.due(t) && self.gps_ok {
+            let g = self.frame.to_geo(&b.position);
+            out.push(MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
+                time_boot_ms: ms,
+                lat: (g.lat_deg * 1e7).round() as i32,
+                lon: (g.lon_deg * 1e7).round() as i32,
+                alt: (g.alt_m * 1e3).round() as i32,
+                relative_alt: (-b.position.down * 1e3).round() as i32,
+                vx: (b.velocity.north * 100.0).round() as i16,
+                vy: (b.velocity.east * 100.0).round() as i16,
+                vz: (b.velocity.down * 100.0).round() as i16,
+                hdg: ((b.yaw_rad.to_degrees().rem_euclid(360.0)) * 100.0) as u16,
+            }));
+        }
+        if self.schedule.gps.due(t) {
+            let g = self.frame.to_geo(&b.position);
+            out.push(MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
+                time_usec: (t * 1e6) as u64,
+                lat: (g.lat_deg * 1e7).round() as i32,
+                lon: (g.lon_deg * 1e7).round() as i32,
+                alt: (g.alt_m * 1e3).round() as i32,
+                eph: if self.gps_ok { 80 } else { u16::MAX },
+                epv: if self.gps_ok { 120 } else { u16::MAX },
+                vel: (b.velocity.north.hypot(b.velocity.east) * 100.0) as u16,
+                cog: u16::MAX,
+                fix_type: if self.gps_ok {
+                    GpsFixType::GPS_FIX_TYPE_3D_FIX
+                } else {
+                    GpsFixType::GPS_FIX_TYPE_NO_FIX
+                },
+                satellites_visible: if self.gps_ok { 14 } else { 0 },
+            }));
+        }
+        if self.schedule.sys_status.due(t) {
+            out.push(MavMessage::SYS_STATUS(SYS_STATUS_DATA {
+                voltage_battery: (self.battery.voltage() * 1000.0) as u16,
+                current_battery: if self.armed { 1500 } else { 50 },
+                battery_remaining: self.battery.percent.round() as i8,
+                load: 300,
+                ..Default::default()
+            }));
+        }
+        if self.schedule.battery.due(t) {
+            let mut voltages = [u16::MAX; 10];
+            for v in voltages.iter_mut().take(self.battery.cells() as usize) {
+                *v = self.battery.cell_mv();
+            }
+            out.push(MavMessage::BATTERY_STATUS(BATTERY_STATUS_DATA {
+                voltages,
+                current_battery: if self.armed { 1500 } else { 50 },
+                battery_function: MavBatteryFunction::MAV_BATTERY_FUNCTION_ALL,
+                mavtype: MavBatteryType::MAV_BATTERY_TYPE_LIPO,
+                battery_remaining: self.battery.percent.round() as i8,
+                temperature: i16::MAX,
+                current_consumed: -1,
+                energy_consumed: -1,
+                id: 0,
+            }));
+        }
+        if self.schedule.extended.due(t) {
+            out.push(MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
+                vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
+                landed_state: self.landed_state(),
+            }));
+        }
+        if self.schedule.home.due(t) {
+            out.push(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+                latitude: (self.home.lat_deg * 1e7).round() as i32,
+                longitude: (self.home.lon_deg * 1e7).round() as i32,
+                altitude: (self.home.alt_m * 1e3).round() as i32,
+                q: [1.0, 0.0, 0.0, 0.0],
+                ..Default::default()
+            }));
+        }
+        out
+    }
+}
