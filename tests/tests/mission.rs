@@ -216,3 +216,45 @@ fn sar_sim_finds_the_victims_with_the_real_detector_on_rendered_frames() {
     assert!(stdout.contains("detector (YOLOv8 on NCNN):"), "{stdout}");
     assert!(stdout.contains("result: OK"), "{stdout}");
 }
+
+#[test]
+fn a_damaged_or_old_progress_file_never_stops_the_planner() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let state = dir.join("state");
+    std::fs::create_dir_all(&state).unwrap();
+    let config = small_config(&dir, free_udp_port());
+    let progress = state.join("planner.json");
+    // A power cut mid-write on a file system without the rename guarantee: garbage.
+    std::fs::write(&progress, b"{\"mission_id\":\"m1\",\"state\":{\"sweep_ind").unwrap();
+    let p = planner(&ns, &config, &state);
+    assert!(
+        p.wait_stderr(&["damaged", "set aside"], Duration::from_secs(10))
+            .is_some(),
+        "the damaged file is reported"
+    );
+    assert!(
+        p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some(),
+        "and the planner runs"
+    );
+    assert!(progress.with_extension("bad").exists());
+    drop(p);
+    // Yesterday's mission: a valid file of another mission id is not resumed.
+    std::fs::write(
+        &progress,
+        r#"{"mission_id":"yesterday","state":{"sweep_index":7,"serviced":[1,2],"sweep_done":false,"returning":false,"resume_at":null}}"#,
+    )
+    .unwrap();
+    let mut c = command("sar-planner", &ns);
+    c.arg("--config")
+        .arg(&config)
+        .env("SAR_STATE_DIR", &state)
+        .env("SAR_MISSION_ID", "today");
+    let p = Proc::spawn(c);
+    assert!(
+        p.wait_stderr(&["yesterday", "not resumed"], Duration::from_secs(10))
+            .is_some(),
+        "another mission's progress is refused, and said"
+    );
+    assert!(p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some());
+}
