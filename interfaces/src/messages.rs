@@ -365,9 +365,41 @@ pub struct VehicleState {
     pub link: LinkStatus,
     /// Mission-clock time of the last heartbeat heard from the autopilot.
     pub last_heartbeat_ns: u64,
+    /// When `position_ned`/`position_geo` were measured (mission clock): PX4 sends position
+    /// and attitude at different instants, and a pose at a capture time interpolates each
+    /// series on its own. 0 in recordings made before the field existed: `stamp_ns` holds.
+    #[serde(default)]
+    pub position_stamp_ns: u64,
+    /// When `attitude` was measured (mission clock); 0: `stamp_ns` holds.
+    #[serde(default)]
+    pub attitude_stamp_ns: u64,
+    /// The stamps are on the mission clock through MAVLink time sync; until it has
+    /// converged they are arrival times.
+    #[serde(default)]
+    pub clock_synced: bool,
 }
 
 placement_via_default!(VehicleState);
+
+impl VehicleState {
+    /// When the position was measured.
+    pub fn position_time_ns(&self) -> u64 {
+        if self.position_stamp_ns > 0 {
+            self.position_stamp_ns
+        } else {
+            self.stamp_ns
+        }
+    }
+
+    /// When the attitude was measured.
+    pub fn attitude_time_ns(&self) -> u64 {
+        if self.attitude_stamp_ns > 0 {
+            self.attitude_stamp_ns
+        } else {
+            self.stamp_ns
+        }
+    }
+}
 
 shm_enum! {
     /// What a setpoint is for, so the bridge and the recorder can tell sweep from service.
@@ -493,6 +525,52 @@ pub struct LinkReport {
 placement_via_default!(LinkReport);
 
 // ---------------------------------------------------------------------------------------
+// Simulation clock and lock-step
+// ---------------------------------------------------------------------------------------
+
+shm_enum! {
+    /// Whose turn a lock-step tick is, in the order a step runs them (each stage sees what
+    /// the stages before it published in the same step). `Free` ticks only carry the time
+    /// (a real-time simulation: no one waits for anyone).
+    LockstepStage: "sar::LockstepStage.v1" {
+        Free = 0,
+        Vehicle = 1,
+        Bridge = 2,
+        Camera = 3,
+        Inference = 4,
+        Tracker = 5,
+        Planner = 6,
+    } default Free
+}
+
+/// The simulation's clock: its time, and in lock-step the step and whose turn it is.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::SimClock.v1")]
+pub struct SimClock {
+    /// Simulated time, ns: the mission clock under simulation.
+    pub now_ns: u64,
+    pub step: u64,
+    pub stage: LockstepStage,
+}
+
+placement_via_default!(SimClock);
+
+/// A lock-step participant's word that its turn is done: every output of that turn is
+/// published (and every MAVLink datagram sent) before this is.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::LockstepAck.v1")]
+pub struct LockstepAck {
+    pub step: u64,
+    pub stage: LockstepStage,
+    /// The process that did the turn.
+    pub pid: u32,
+}
+
+placement_via_default!(LockstepAck);
+
+// ---------------------------------------------------------------------------------------
 // Safety and planning
 // ---------------------------------------------------------------------------------------
 
@@ -606,7 +684,7 @@ const _: () = {
     layout!(LandedState, 4, 4);
     layout!(GpsFix, 4, 4);
     layout!(LinkStatus, 4, 4);
-    layout!(VehicleState, 176, 8);
+    layout!(VehicleState, 200, 8);
     layout!(SetpointPurpose, 4, 4);
     layout!(Setpoint, 48, 8);
     layout!(CommandKind, 4, 4);
@@ -621,4 +699,7 @@ const _: () = {
     layout!(FailsafeState, 32, 8);
     layout!(PlannerMode, 4, 4);
     layout!(PlannerStatus, 1104, 8);
+    layout!(LockstepStage, 4, 4);
+    layout!(SimClock, 24, 8);
+    layout!(LockstepAck, 16, 8);
 };

@@ -51,6 +51,8 @@ pub const LINK_REPORT: &str = "sar/vehicle/link/v1";
 pub const SETPOINT: &str = "sar/planner/setpoint/v1";
 pub const PLANNER_STATUS: &str = "sar/planner/status/v1";
 pub const FAILSAFE_STATE: &str = "sar/failsafe/state/v1";
+pub const SIM_CLOCK: &str = "sar/sim/clock/v1";
+pub const LOCKSTEP_ACK: &str = "sar/sim/lockstep_ack/v1";
 
 /// Frames are few and large: two in a subscriber's queue is plenty, an old frame is
 /// worth less than a new one, and a restarted consumer wants the next, not a backlog.
@@ -83,6 +85,13 @@ impl Message for PlannerStatus {
 impl Message for FailsafeState {
     const TOPIC: TopicSpec = TopicSpec::new(FAILSAFE_STATE, 16, 1);
 }
+/// Every stage sees every tick of a step (and reacts to its own): room for several steps.
+impl Message for SimClock {
+    const TOPIC: TopicSpec = TopicSpec::new(SIM_CLOCK, 64, 1);
+}
+impl Message for LockstepAck {
+    const TOPIC: TopicSpec = TopicSpec::new(LOCKSTEP_ACK, 64, 0);
+}
 
 /// Every topic of the interfaces, frames first.
 pub const ALL: &[&str] = &[
@@ -96,6 +105,8 @@ pub const ALL: &[&str] = &[
     SETPOINT,
     PLANNER_STATUS,
     FAILSAFE_STATE,
+    SIM_CLOCK,
+    LOCKSTEP_ACK,
 ];
 
 /// Runs `$body` with `$t` bound to the message type of topic `$name` (not frames);
@@ -139,6 +150,14 @@ macro_rules! with_message_type {
             }
             $crate::topics::FAILSAFE_STATE => {
                 type $t = FailsafeState;
+                Some($body)
+            }
+            $crate::topics::SIM_CLOCK => {
+                type $t = SimClock;
+                Some($body)
+            }
+            $crate::topics::LOCKSTEP_ACK => {
+                type $t = LockstepAck;
                 Some($body)
             }
             _ => None,

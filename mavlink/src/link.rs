@@ -183,6 +183,47 @@ impl Link {
         }
     }
 
+    /// What is already waiting, without blocking (0: nothing). Lock-step uses it to take
+    /// exactly what the other side sent before it said it was done.
+    pub fn try_recv(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        match &mut self.transport {
+            Transport::Udp {
+                socket,
+                peer,
+                reply_to_sender,
+            } => {
+                socket.set_nonblocking(true)?;
+                let got = socket.recv_from(buf);
+                socket.set_nonblocking(false)?;
+                match got {
+                    Ok((n, from)) => {
+                        if *reply_to_sender {
+                            *peer = Some(from);
+                        }
+                        Ok(n)
+                    }
+                    Err(e)
+                        if matches!(
+                            e.kind(),
+                            io::ErrorKind::WouldBlock
+                                | io::ErrorKind::Interrupted
+                                | io::ErrorKind::ConnectionRefused
+                        ) =>
+                    {
+                        Ok(0)
+                    }
+                    Err(e) => Err(e),
+                }
+            }
+            Transport::Serial(port) => {
+                if port.bytes_to_read().map_err(io::Error::other)? == 0 {
+                    return Ok(0);
+                }
+                self.recv(buf, Duration::from_millis(1))
+            }
+        }
+    }
+
     /// Sends `bytes`; on a `udpin` link before anyone has spoken, there is nobody to send
     /// to and the bytes are dropped (returns false).
     pub fn send(&mut self, bytes: &[u8]) -> io::Result<bool> {

@@ -68,11 +68,12 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
             Entry::Detections(d) => {
                 detections.publish_copy(d).unwrap();
                 // Paced by the tracker itself: the next input goes once this frame is
-                // handled, so no queue overflows whatever the machine's load.
-                let handled = format!("frame={}", d.frame_sequence);
+                // taken, so no queue overflows whatever the machine's load (and a frame
+                // waits for its pose in the tracker, whatever order things arrive in).
+                let handled = format!("frame={} ", d.frame_sequence);
                 assert!(
                     tracker
-                        .wait_stderr(&["detections handled", &handled], Duration::from_secs(10))
+                        .wait_stderr(&["detections taken", &handled], Duration::from_secs(10))
                         .is_some(),
                     "the tracker did not handle frame {}",
                     d.frame_sequence

@@ -28,6 +28,9 @@ section! {
         pub score_threshold: f32 = 0.25,
         /// NMS overlap (IoU) above which the weaker box of a class is dropped.
         pub nms_iou: f32 = 0.45,
+        /// In a lock-step simulation, detections are published this long (simulated
+        /// time) after the frame's capture, ms: the paper's YOLOv8n on NCNN on a Pi 5.
+        pub simulated_latency_ms: f64 = 48.0,
     }
 }
 
@@ -70,6 +73,9 @@ impl Section for InferenceConfig {
         }
         if !(self.nms_iou > 0.0 && self.nms_iou <= 1.0) {
             return Err(("nms_iou".into(), "use more than 0 and at most 1".into()));
+        }
+        if !(0.0..=10_000.0).contains(&self.simulated_latency_ms) {
+            return Err(("simulated_latency_ms".into(), "use 0 to 10000 ms".into()));
         }
         Ok(())
     }

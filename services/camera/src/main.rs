@@ -4,11 +4,11 @@
 use anyhow::Context;
 use clap::Parser;
 use sar_camera::{FrameSource, SyntheticCamera, TestPattern};
+use sar_interfaces::clock::{Every, Pace};
 use sar_interfaces::config::{FrameSourceKind, SarConfig};
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{FrameHeader, FrameOrigin, VehicleState};
+use sar_interfaces::messages::{FrameHeader, FrameOrigin, LockstepStage, VehicleState};
 use sar_interfaces::optics::Pose;
-use sar_interfaces::time::monotonic_ns;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -128,14 +128,66 @@ fn run(args: Args) -> anyhow::Result<()> {
     let publisher = bus.frame_publisher(bytes).context("opening the frame topic")?;
     tracing::info!(width = cam.width, height = cam.height, fps, source = ?cam.source, "publishing frames");
 
+    let origin = match cam.source {
+        FrameSourceKind::Pattern => FrameOrigin::TestPattern,
+        FrameSourceKind::Synthetic => FrameOrigin::Rendered,
+        FrameSourceKind::V4l => FrameOrigin::Camera,
+    };
+    let header_for = |source: &dyn FrameSource, sequence: u64, capture_time_ns: u64| FrameHeader {
+        sequence,
+        capture_time_ns,
+        width: source.width(),
+        height: source.height(),
+        stride: source.stride(),
+        pixel_format: source.pixel_format(),
+        camera_id: cam.camera_id,
+        origin,
+        ..Default::default()
+    };
+    let mut pace = Pace::from_env(&bus, LockstepStage::Camera)?;
+    let mut sequence = 0u64;
+    let mut latest: Option<VehicleState> = None;
+    if pace.is_lockstep() {
+        // A frame at every `1 / fps` of simulated time, from the state of this step: none
+        // is skipped and none depends on how fast this machine renders.
+        let mut every = Every::hz(fps);
+        while let Some(now) = pace.next(&bus, &[], Duration::ZERO)? {
+            if let Some(states) = &synthetic {
+                while let Some(s) = states.try_recv()? {
+                    latest = Some(*s);
+                }
+            }
+            let pose = latest.map(|s| (s.stamp_ns, Pose::from_state(&s)));
+            if (synthetic.is_none() || pose.is_some()) && every.due(now) {
+                let capture_time_ns = match pose {
+                    Some((stamp, pose)) => {
+                        source.set_pose(pose);
+                        stamp
+                    }
+                    None => now,
+                };
+                let header = header_for(source.as_ref(), sequence, capture_time_ns);
+                publisher
+                    .try_publish(header, |pixels| source.render(sequence, capture_time_ns, pixels))?
+                    .map_err(|e| anyhow::anyhow!("{e:#}"))?;
+                sequence += 1;
+            }
+            pace.done()?;
+            if args.count.is_some_and(|n| sequence >= n) {
+                break;
+            }
+        }
+        tracing::info!(frames = sequence, "stopped");
+        return Ok(());
+    }
+
     let period = Duration::from_secs_f64(1.0 / fps);
     let start = Instant::now();
     let mut last_report = Instant::now();
-    let mut sequence = 0u64;
-    let mut latest: Option<VehicleState> = None;
     while args.count.is_none_or(|n| sequence < n) {
-        // The synthetic camera renders from the latest vehicle pose and takes its time.
-        let mut capture_time_ns = monotonic_ns();
+        // The synthetic camera renders from the latest vehicle pose and takes its time;
+        // a real camera's frame carries the driver's capture time.
+        let mut capture_time_ns = pace.now_ns()?;
         if let Some(states) = &synthetic {
             while let Some(s) = states.try_recv()? {
                 latest = Some(*s);
@@ -149,21 +201,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             capture_time_ns = state.stamp_ns;
             source.set_pose(Pose::from_state(&state));
         }
-        let header = FrameHeader {
-            sequence,
-            capture_time_ns,
-            width: source.width(),
-            height: source.height(),
-            stride: source.stride(),
-            pixel_format: source.pixel_format(),
-            camera_id: cam.camera_id,
-            origin: match cam.source {
-                FrameSourceKind::Pattern => FrameOrigin::TestPattern,
-                FrameSourceKind::Synthetic => FrameOrigin::Rendered,
-                FrameSourceKind::V4l => FrameOrigin::Camera,
-            },
-            ..Default::default()
-        };
+        let header = header_for(source.as_ref(), sequence, capture_time_ns);
         if let Err(e) = publisher.try_publish(header, |pixels| {
             source.render(sequence, header.capture_time_ns, pixels)
         })? {

@@ -3,11 +3,13 @@
 //! so detections never lag behind the vehicle; skipped frames are counted and logged.
 
 use clap::Parser;
+use sar_inference::detector::Detector;
 use sar_inference::preprocess::check_frame;
 use sar_interfaces::Vector;
+use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
-use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{Detection, Detections, InferenceTimings, PixelFormat};
+use sar_interfaces::ipc::{Bus, FrameSample};
+use sar_interfaces::messages::{Detection, Detections, InferenceTimings, LockstepStage, PixelFormat};
 use sar_interfaces::time::monotonic_ns;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -57,23 +59,76 @@ fn run(args: Args) -> anyhow::Result<()> {
     let bus = Bus::new("inference")?;
     let frames = bus.frame_subscriber()?;
     let out = bus.publisher::<Detections>()?;
-    let (mut processed, mut skipped, mut refused) = (0u64, 0u64, 0u64);
-    let mut last_seq: Option<u64> = None;
-    let mut forward_ms: Vec<f64> = Vec::new();
-    let mut last_report = Instant::now();
-    while bus.wait(Duration::ZERO) {
-        let Some(frame) = frames.recv_timeout(Duration::from_millis(200))? else {
-            continue;
-        };
-        // Newest first: whatever queued up while the last frame ran is stale.
-        let frame = frames.latest()?.unwrap_or(frame);
+    let mut tally = Tally::default();
+    let mut pace = Pace::from_env(&bus, LockstepStage::Inference)?;
+    if pace.is_lockstep() {
+        // Every frame, none skipped; each frame's detections are published once the
+        // modelled latency (simulated time) has passed since its capture, whatever this
+        // machine's speed.
+        let latency_ns = (cfg.simulated_latency_ms * 1e6) as u64;
+        let mut held: std::collections::VecDeque<(u64, Detections)> = Default::default();
+        while let Some(now) = pace.next(&bus, &[], Duration::ZERO)? {
+            while let Some(frame) = frames.try_recv()? {
+                let release = frame.user_header().capture_time_ns + latency_ns;
+                if let Some(d) = tally.detect(&mut detector, &frame)? {
+                    held.push_back((release, d));
+                }
+            }
+            while held.front().is_some_and(|(release, _)| *release <= now) {
+                let (_, d) = held.pop_front().expect("checked");
+                out.publish(|m| m.clone_from(&d))?;
+            }
+            pace.done()?;
+            if args.count.is_some_and(|n| tally.processed >= n) {
+                break;
+            }
+        }
+    } else {
+        while bus.wait(Duration::ZERO) {
+            let Some(frame) = frames.recv_timeout(Duration::from_millis(200))? else {
+                continue;
+            };
+            // Newest first: whatever queued up while the last frame ran is stale.
+            let frame = frames.latest()?.unwrap_or(frame);
+            if let Some(d) = tally.detect(&mut detector, &frame)? {
+                out.publish(|m| m.clone_from(&d))?;
+            }
+            if args.count.is_some_and(|n| tally.processed >= n) {
+                break;
+            }
+        }
+    }
+    let Tally {
+        processed,
+        skipped,
+        refused,
+        ..
+    } = tally;
+    tracing::info!(processed, skipped, refused, "stopped");
+    Ok(())
+}
+
+/// What the service has done with frames, and the per-frame work.
+#[derive(Default)]
+struct Tally {
+    processed: u64,
+    skipped: u64,
+    refused: u64,
+    last_seq: Option<u64>,
+    forward_ms: Vec<f64>,
+    last_report: Option<Instant>,
+}
+
+impl Tally {
+    /// Runs the detector on `frame`; `None` (counted, logged) for a frame it cannot read.
+    fn detect(&mut self, detector: &mut Detector, frame: &FrameSample) -> anyhow::Result<Option<Detections>> {
         let h = *frame.user_header();
-        if let Some(prev) = last_seq
+        if let Some(prev) = self.last_seq
             && h.sequence > prev + 1
         {
-            skipped += h.sequence - prev - 1;
+            self.skipped += h.sequence - prev - 1;
         }
-        last_seq = Some(h.sequence);
+        self.last_seq = Some(h.sequence);
         let unusable = if h.pixel_format != PixelFormat::Rgb8 {
             Err(format!(
                 "pixel format {:?}: the detector takes RGB8",
@@ -83,48 +138,45 @@ fn run(args: Args) -> anyhow::Result<()> {
             check_frame(frame.payload().len(), h.width, h.height, h.stride)
         };
         if let Err(why) = unusable {
-            refused += 1;
-            if refused == 1 || refused.is_power_of_two() {
-                tracing::warn!(refused, "frame {} refused: {why}", h.sequence);
+            self.refused += 1;
+            if self.refused == 1 || self.refused.is_power_of_two() {
+                tracing::warn!(refused = self.refused, "frame {} refused: {why}", h.sequence);
             }
-            continue;
+            return Ok(None);
         }
         let found = detector.detect(frame.payload(), h.width, h.height, h.stride)?;
-        drop(frame);
-        out.publish(|d: &mut Detections| {
-            d.frame_sequence = h.sequence;
-            d.capture_time_ns = h.capture_time_ns;
-            d.camera_id = h.camera_id;
-            d.image_width = h.width;
-            d.image_height = h.height;
-            for c in &found.detections {
-                let _ = d.items.push(Detection::from(c));
-            }
-            d.timings = InferenceTimings {
+        let mut d = Detections {
+            frame_sequence: h.sequence,
+            capture_time_ns: h.capture_time_ns,
+            camera_id: h.camera_id,
+            image_width: h.width,
+            image_height: h.height,
+            timings: InferenceTimings {
                 preprocess_us: found.preprocess_us as f32,
                 forward_us: found.forward_us as f32,
                 postprocess_us: found.postprocess_us as f32,
                 end_to_end_us: monotonic_ns().saturating_sub(h.publish_time_ns) as f32 / 1e3,
-            };
-        })?;
-        processed += 1;
-        forward_ms.push(found.forward_us / 1e3);
-        if last_report.elapsed() > Duration::from_secs(10) {
-            forward_ms.sort_by(f64::total_cmp);
+            },
+            ..Default::default()
+        };
+        for c in &found.detections {
+            let _ = d.items.push(Detection::from(c));
+        }
+        self.processed += 1;
+        self.forward_ms.push(found.forward_us / 1e3);
+        let last = *self.last_report.get_or_insert_with(Instant::now);
+        if last.elapsed() > Duration::from_secs(10) {
+            self.forward_ms.sort_by(f64::total_cmp);
             tracing::info!(
-                processed,
-                skipped,
-                refused,
-                forward_p50_ms = format!("{:.1}", forward_ms[forward_ms.len() / 2]),
+                processed = self.processed,
+                skipped = self.skipped,
+                refused = self.refused,
+                forward_p50_ms = format!("{:.1}", self.forward_ms[self.forward_ms.len() / 2]),
                 "frames"
             );
-            forward_ms.clear();
-            last_report = Instant::now();
+            self.forward_ms.clear();
+            self.last_report = Some(Instant::now());
         }
-        if args.count.is_some_and(|n| processed >= n) {
-            break;
-        }
+        Ok(Some(d))
     }
-    tracing::info!(processed, skipped, refused, "stopped");
-    Ok(())
 }

@@ -3,10 +3,11 @@
 //! as they come. Progress is saved on every change so a restart carries on.
 
 use clap::Parser;
+use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
-use sar_interfaces::ipc::Bus;
+use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
 use sar_interfaces::messages::{
-    CommandResult, PlannerStatus, RoiArray, Setpoint, VehicleCommand, VehicleState,
+    CommandResult, LockstepStage, PlannerStatus, RoiArray, Setpoint, VehicleCommand, VehicleState,
 };
 use sar_interfaces::state::{self, Restored, mission_id, state_dir};
 use sar_planner::mission::{Mission, Progress};
@@ -65,51 +66,96 @@ fn run(args: Args) -> anyhow::Result<()> {
 
     let bus = Bus::new("planner")?;
     let states = bus.subscriber::<VehicleState>()?;
-    let rois = bus.subscriber::<RoiArray>()?;
-    let results = bus.subscriber::<CommandResult>()?;
-    let setpoints = bus.publisher::<Setpoint>()?;
-    let status = bus.publisher::<PlannerStatus>()?;
-    let commands = bus.publisher::<VehicleCommand>()?;
-    let mut saved = mission.progress.clone();
-    let mut last_status_ns = 0u64;
-    while bus.wait(Duration::ZERO) {
-        let Some(state) = states.recv_timeout(Duration::from_millis(200))? else {
-            continue;
-        };
-        mission.on_vehicle(&state);
-        while let Some(r) = rois.try_recv()? {
+    let mut wiring = Wiring {
+        rois: bus.subscriber::<RoiArray>()?,
+        results: bus.subscriber::<CommandResult>()?,
+        setpoints: bus.publisher::<Setpoint>()?,
+        status: bus.publisher::<PlannerStatus>()?,
+        commands: bus.publisher::<VehicleCommand>()?,
+        saved: mission.progress.clone(),
+        last_status_ns: 0,
+        state_path,
+        mission_id,
+    };
+    let mut pace = Pace::from_env(&bus, LockstepStage::Planner)?;
+    let mut batch: Vec<VehicleState> = Vec::new();
+    loop {
+        // Woken by each vehicle state; in lock-step, every state of the step in order.
+        batch.clear();
+        if pace.is_lockstep() {
+            if pace.next(&bus, &[], Duration::ZERO)?.is_none() {
+                break;
+            }
+            while let Some(s) = states.try_recv()? {
+                batch.push(*s);
+            }
+        } else {
+            if !bus.wait(Duration::ZERO) {
+                break;
+            }
+            if let Some(s) = states.recv_timeout(Duration::from_millis(200))? {
+                batch.push(*s);
+            }
+        }
+        for state in &batch {
+            wiring.step(&mut mission, state)?;
+        }
+        pace.done()?;
+    }
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// The planner's topics and saved-progress bookkeeping.
+struct Wiring {
+    rois: Subscriber<RoiArray>,
+    results: Subscriber<CommandResult>,
+    commands: Publisher<VehicleCommand>,
+    setpoints: Publisher<Setpoint>,
+    status: Publisher<PlannerStatus>,
+    saved: Progress,
+    last_status_ns: u64,
+    state_path: PathBuf,
+    mission_id: String,
+}
+
+impl Wiring {
+    /// One vehicle state through the mission: inputs drained, a decision, progress saved,
+    /// outputs published.
+    fn step(&mut self, mission: &mut Mission, state: &VehicleState) -> anyhow::Result<()> {
+        mission.on_vehicle(state);
+        while let Some(r) = self.rois.try_recv()? {
             for note in mission.on_rois(&r) {
                 tracing::warn!("{note}");
             }
         }
-        while let Some(r) = results.try_recv()? {
+        while let Some(r) = self.results.try_recv()? {
             for note in mission.on_result(&r) {
                 tracing::info!("{note}");
             }
         }
         let out = mission.step();
         // Persist before announcing: whatever anyone has seen us report survives a kill.
-        if mission.progress != saved {
-            state::save(&state_path, &mission_id, &mission.progress).map_err(anyhow::Error::msg)?;
-            saved = mission.progress.clone();
+        if mission.progress != self.saved {
+            state::save(&self.state_path, &self.mission_id, &mission.progress).map_err(anyhow::Error::msg)?;
+            self.saved = mission.progress.clone();
         }
         for note in &out.notes {
             tracing::info!("{note}");
         }
         if let Some(c) = out.command {
             tracing::info!(kind = ?c.kind, sequence = c.sequence, "command");
-            commands.publish_copy(&c)?;
+            self.commands.publish_copy(&c)?;
         }
         if let Some(sp) = out.setpoint {
-            setpoints.publish_copy(&sp)?;
+            self.setpoints.publish_copy(&sp)?;
         }
-        if state.stamp_ns >= last_status_ns + 200_000_000 || !out.notes.is_empty() {
+        if state.stamp_ns >= self.last_status_ns + 200_000_000 || !out.notes.is_empty() {
             let s = mission.status();
             tracing::debug!(stamp_ns = s.stamp_ns, visited = s.visited_rois, mode = ?s.mode, "status");
-            status.publish(|m| m.clone_from(&s))?;
-            last_status_ns = state.stamp_ns;
+            self.status.publish(|m| m.clone_from(&s))?;
+            self.last_status_ns = state.stamp_ns;
         }
+        Ok(())
     }
-    tracing::info!("stopped");
-    Ok(())
 }

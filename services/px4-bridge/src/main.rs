@@ -4,12 +4,12 @@
 
 use anyhow::Context;
 use clap::Parser;
+use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{
-    CommandResult, FailsafeState, LinkReport, Setpoint, VehicleCommand, VehicleState,
+    CommandResult, FailsafeState, LinkReport, LockstepStage, Setpoint, VehicleCommand, VehicleState,
 };
-use sar_interfaces::time::monotonic_ns;
 use sar_mavlink::codec::{Decoder, Encoder};
 use sar_mavlink::link::{Link, LinkAddress};
 use sar_px4_bridge::bridge::{Bridge, Report};
@@ -84,20 +84,46 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut next_garbage_warning_ns = 0u64;
     let mut last_implausible = 0u64;
     let mut next_implausible_warning_ns = 0u64;
-    while bus.wait(Duration::ZERO) {
-        // The link read is the loop's sleep: it returns as soon as the autopilot speaks.
-        let n = link
-            .recv(&mut buf, Duration::from_millis(5))
-            .context("reading the autopilot link")?;
-        let now = monotonic_ns();
-        if n > 0 {
-            if let Some(g) = gcs.as_mut() {
-                let _ = g.send(&buf[..n]);
+    let mut pace = Pace::from_env(&bus, LockstepStage::Bridge)?;
+    let mut chunks: Vec<Vec<u8>> = Vec::new();
+    loop {
+        // Free-running, the link read is the loop's sleep: it returns as soon as the
+        // autopilot speaks. In lock-step, the turn takes exactly what the vehicle sent.
+        chunks.clear();
+        let now = if pace.is_lockstep() {
+            let Some(now) = pace.next(&bus, &[], Duration::ZERO)? else {
+                break;
+            };
+            loop {
+                let n = link.try_recv(&mut buf).context("reading the autopilot link")?;
+                if n == 0 {
+                    break;
+                }
+                chunks.push(buf[..n].to_vec());
             }
-            for (header, msg) in decoder.decode(&buf[..n]) {
+            now
+        } else {
+            if !bus.wait(Duration::ZERO) {
+                break;
+            }
+            let n = link
+                .recv(&mut buf, Duration::from_millis(5))
+                .context("reading the autopilot link")?;
+            if n > 0 {
+                chunks.push(buf[..n].to_vec());
+            }
+            pace.now_ns()?
+        };
+        for chunk in &chunks {
+            if let Some(g) = gcs.as_mut() {
+                let _ = g.send(chunk);
+            }
+            for (header, msg) in decoder.decode(chunk) {
                 bridge.on_mavlink(&header, &msg, now);
                 state_dirty = true;
             }
+        }
+        if !chunks.is_empty() {
             if decoder.stats.garbage_bytes > last_garbage && now >= next_garbage_warning_ns {
                 next_garbage_warning_ns = now + 5_000_000_000;
                 tracing::warn!(
@@ -195,6 +221,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             })?;
             next_link_report_ns = now + LINK_REPORT_PERIOD_NS;
         }
+        pace.done()?;
     }
     tracing::info!("stopped");
     Ok(())

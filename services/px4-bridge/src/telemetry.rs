@@ -170,6 +170,7 @@ impl TelemetryTracker {
             }
             MavMessage::GLOBAL_POSITION_INT(g) => {
                 s.stamp_ns = s.stamp_ns.max(ms_to_ns(g.time_boot_ms));
+                s.position_stamp_ns = ms_to_ns(g.time_boot_ms);
                 s.position_geo = GeoPoint {
                     lat_deg: g.lat as f64 * 1e-7,
                     lon_deg: g.lon as f64 * 1e-7,
@@ -186,11 +187,13 @@ impl TelemetryTracker {
                 // Until home is known, PX4's local frame is the best NED we have.
                 if self.frame.is_none() {
                     s.position_ned = Ned::new(l.x as f64, l.y as f64, l.z as f64);
+                    s.position_stamp_ns = ms_to_ns(l.time_boot_ms);
                 }
                 s.velocity_ned = Ned::new(l.vx as f64, l.vy as f64, l.vz as f64);
             }
             MavMessage::ATTITUDE_QUATERNION(a) => {
                 s.stamp_ns = s.stamp_ns.max(ms_to_ns(a.time_boot_ms));
+                s.attitude_stamp_ns = ms_to_ns(a.time_boot_ms);
                 // Normalised: PX4's is unit to float precision; ours must be exactly.
                 let n = quaternion_norm(a);
                 s.attitude = Quaternion {

@@ -4,6 +4,9 @@
 
 use anyhow::Context;
 use clap::Parser;
+use sar_interfaces::clock::Pace;
+use sar_interfaces::ipc::Bus;
+use sar_interfaces::messages::{LockstepStage, SimClock};
 use sar_interfaces::scenario::Scenario;
 use sar_mavlink::codec::{Decoder, Encoder};
 use sar_mavlink::link::{Link, LinkAddress};
@@ -59,64 +62,142 @@ fn run(args: Args) -> anyhow::Result<()> {
         .parse()
         .map_err(anyhow::Error::msg)
         .context("--bind/--peer")?;
-    let mut link = Link::open(&address).with_context(|| format!("opening {address}"))?;
-    let mut decoder = Decoder::datagram();
-    let mut encoder = Encoder::new(args.system_id, 1);
-    let mut ap = Autopilot::new(&scenario);
-    let mut faults = FaultClock::new(&scenario.faults);
+    let link = Link::open(&address).with_context(|| format!("opening {address}"))?;
+    let ap = Autopilot::new(&scenario);
+    let faults = FaultClock::new(&scenario.faults);
     tracing::info!(scenario = %scenario.name, link = %address, time_scale = args.time_scale, "simulating");
 
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, stop.clone()).context("installing a signal handler")?;
-    }
-    let start = Instant::now();
-    let mut buf = [0u8; 2048];
-    let mut link_was_down = false;
-    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let sim_target = start.elapsed().as_secs_f64() * args.time_scale;
-        if args.duration.is_some_and(|d| ap.t >= d) {
-            break;
+    // The simulator owns the clock: in lock-step it moves only when the conductor says,
+    // otherwise with the wall clock times `--time-scale`; either way it is published so
+    // every service can run on simulated time (`SAR_CLOCK=sim`).
+    let bus = Bus::new("sim-vehicle")?;
+    let mut pace = Pace::from_env(&bus, LockstepStage::Vehicle)?;
+    let clock = (!pace.is_lockstep())
+        .then(|| bus.publisher::<SimClock>())
+        .transpose()?;
+    let mut sim = Sim {
+        link,
+        decoder: Decoder::datagram(),
+        encoder: Encoder::new(args.system_id, 1),
+        ap,
+        faults,
+        link_was_down: false,
+        system_id: args.system_id,
+    };
+    if pace.is_lockstep() {
+        tracing::info!("in lock-step: the conductor moves the clock");
+        while let Some(now_ns) = pace.next(&bus, &[], Duration::ZERO)? {
+            // What the companion sent during the last step, then physics up to now.
+            sim.receive_all()?;
+            sim.advance_to(now_ns as f64 / 1e9)?;
+            pace.done()?;
+            if args.duration.is_some_and(|d| sim.ap.t >= d) {
+                break;
+            }
         }
-        while ap.t + 1e-9 < sim_target {
-            let dt = (sim_target - ap.t).min(MAX_STEP);
+    } else {
+        let start = Instant::now();
+        loop {
+            let sim_target = start.elapsed().as_secs_f64() * args.time_scale;
+            if args.duration.is_some_and(|d| sim.ap.t >= d) {
+                break;
+            }
+            sim.advance_to(sim_target)?;
+            if let Some(c) = &clock {
+                let now_ns = (sim.ap.t * 1e9) as u64;
+                c.publish(|m| m.now_ns = now_ns)?;
+            }
+            // Sleep by waiting on the socket: an incoming command wakes us at once.
+            if !bus.wait(Duration::ZERO) || !sim.receive(TICK)? {
+                break;
+            }
+        }
+    }
+    tracing::info!(
+        t = sim.ap.t,
+        dropped_bytes = sim.decoder.stats.garbage_bytes,
+        "stopped"
+    );
+    Ok(())
+}
+
+/// The simulated vehicle behind its MAVLink link.
+struct Sim {
+    link: Link,
+    decoder: Decoder,
+    encoder: Encoder,
+    ap: Autopilot,
+    faults: FaultClock,
+    link_was_down: bool,
+    system_id: u8,
+}
+
+impl Sim {
+    /// Steps physics (at most MAX_STEP at a time) up to sim time `target` s, applying the
+    /// scenario's faults and sending the telemetry that falls due.
+    fn advance_to(&mut self, target: f64) -> anyhow::Result<()> {
+        let ap = &mut self.ap;
+        while ap.t + 1e-9 < target {
+            let dt = (target - ap.t).min(MAX_STEP);
             ap.step(dt);
-            for pct in faults.battery_drops(ap.t) {
+            for pct in self.faults.battery_drops(ap.t) {
                 tracing::warn!("fault: battery loses {pct} %");
                 ap.battery.lose(pct);
             }
-            ap.gps_ok = !faults.gps_lost(ap.t);
-            let down = faults.link_down(ap.t);
-            if down != link_was_down {
+            ap.gps_ok = !self.faults.gps_lost(ap.t);
+            let down = self.faults.link_down(ap.t);
+            if down != self.link_was_down {
                 tracing::warn!(
                     t = ap.t,
                     "fault: MAVLink link {}",
                     if down { "down" } else { "back up" }
                 );
-                link_was_down = down;
+                self.link_was_down = down;
             }
             for msg in ap.telemetry() {
                 if !down {
-                    link.send(&encoder.encode(&msg))?;
+                    self.link.send(&self.encoder.encode(&msg))?;
                 }
             }
         }
         for e in ap.events.drain(..) {
             tracing::info!(t = format!("{:.2}", ap.t), "{e}");
         }
-        // Sleep by waiting on the socket: an incoming command wakes us at once.
-        let n = link.recv(&mut buf, TICK)?;
-        if n > 0 && !faults.link_down(ap.t) {
-            for (header, msg) in decoder.decode(&buf[..n]) {
-                if header.system_id == args.system_id as u32 && header.component_id == 1 {
-                    continue; // our own echo on a shared port
-                }
-                for reply in ap.handle(&msg) {
-                    link.send(&encoder.encode(&reply))?;
-                }
+        Ok(())
+    }
+
+    /// Handles what arrives within `timeout`; `false` never (kept for the loop's shape).
+    fn receive(&mut self, timeout: Duration) -> anyhow::Result<bool> {
+        let mut buf = [0u8; 2048];
+        let n = self.link.recv(&mut buf, timeout)?;
+        self.handle(&buf[..n])?;
+        Ok(true)
+    }
+
+    /// Handles every datagram already waiting, without blocking.
+    fn receive_all(&mut self) -> anyhow::Result<()> {
+        let mut buf = [0u8; 2048];
+        loop {
+            let n = self.link.try_recv(&mut buf)?;
+            if n == 0 {
+                return Ok(());
             }
+            self.handle(&buf[..n])?;
         }
     }
-    tracing::info!(t = ap.t, dropped_bytes = decoder.stats.garbage_bytes, "stopped");
-    Ok(())
+
+    fn handle(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        if bytes.is_empty() || self.faults.link_down(self.ap.t) {
+            return Ok(());
+        }
+        for (header, msg) in self.decoder.decode(bytes) {
+            if header.system_id == self.system_id as u32 && header.component_id == 1 {
+                continue; // our own echo on a shared port
+            }
+            for reply in self.ap.handle(&msg) {
+                self.link.send(&self.encoder.encode(&reply))?;
+            }
+        }
+        Ok(())
+    }
 }

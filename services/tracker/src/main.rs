@@ -3,9 +3,10 @@
 //! back both its journal and the last snapshot on the topic, so no victim found is lost.
 
 use clap::Parser;
+use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{Detections, MAX_ROIS, PlannerStatus, RoiArray, VehicleState};
+use sar_interfaces::messages::{Detections, LockstepStage, MAX_ROIS, PlannerStatus, RoiArray, VehicleState};
 use sar_interfaces::state::{self, mission_id, state_dir};
 use sar_tracker::pipeline::Pipeline;
 use sar_tracker::tracks::Track;
@@ -72,29 +73,42 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut journalled_key = pipeline.journal_key();
     let mut journalled_ns = 0u64;
     tracing::info!(hfov_deg = scenario.camera.hfov_deg, "tracking");
-    while bus.wait_any(&[&detections, &states, &planner], Duration::from_millis(500))? {
+    let mut pace = Pace::from_env(&bus, LockstepStage::Tracker)?;
+    while pace
+        .next(
+            &bus,
+            &[&detections, &states, &planner],
+            Duration::from_millis(500),
+        )?
+        .is_some()
+    {
         // States first, so the pose history covers the detections that follow.
+        let mut outcomes = Vec::new();
         while let Some(s) = states.try_recv()? {
-            pipeline.on_vehicle_state(&s);
+            outcomes.extend(pipeline.on_vehicle_state(&s));
             last_stamp = s.stamp_ns;
         }
         while let Some(d) = detections.try_recv()? {
-            let outcome = pipeline.on_detections(&d);
+            outcomes.extend(pipeline.on_detections(&d));
             // Per-frame progress, at debug: what a test feeding a recording waits on.
-            tracing::debug!(frame = d.frame_sequence, "detections handled");
-            if let Some(out) = outcome {
-                for id in &out.confirmed {
-                    tracing::info!(id, "ROI confirmed");
-                }
-                for id in &out.refused {
-                    tracing::warn!(
-                        id,
-                        max = MAX_ROIS,
-                        "ROI not confirmed: the snapshot holds no more ROIs"
-                    );
-                }
-                publish_needed |= out.changed();
+            tracing::debug!(
+                frame = d.frame_sequence,
+                waiting = pipeline.waiting(),
+                "detections taken"
+            );
+        }
+        for out in outcomes {
+            for id in &out.confirmed {
+                tracing::info!(id, "ROI confirmed");
             }
+            for id in &out.refused {
+                tracing::warn!(
+                    id,
+                    max = MAX_ROIS,
+                    "ROI not confirmed: the snapshot holds no more ROIs"
+                );
+            }
+            publish_needed |= out.changed();
         }
         while let Some(p) = planner.try_recv()? {
             publish_needed |= pipeline.on_planner(&p);
@@ -114,6 +128,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             rois.publish(|m| m.clone_from(&snapshot))?;
             publish_needed = false;
         }
+        pace.done()?;
     }
     tracing::info!(
         frames = pipeline.frames,

@@ -15,6 +15,7 @@ use sar_interfaces::geo::LocalFrame;
 use sar_interfaces::messages::{
     Detections, GeoPoint, MAX_ROIS, Ned, PlannerStatus, Roi, RoiArray, RoiState, VehicleState,
 };
+use std::collections::VecDeque;
 
 pub struct Pipeline {
     cfg: TrackerConfig,
@@ -25,11 +26,18 @@ pub struct Pipeline {
     pub tracker: Tracker,
     terrain: Box<dyn Terrain + Send>,
     home: Option<GeoPoint>,
+    /// Frames whose capture time the vehicle states do not reach yet: each waits for a
+    /// state at or after its stamp, then is located by interpolation (bounded: past
+    /// MAX_WAITING the oldest is given up, counted as unlocated).
+    waiting: VecDeque<Detections>,
     /// Detections that could not be located (no pose for their capture time, ray above
     /// the horizon): counted, not used.
     pub unlocated: u64,
     pub frames: u64,
 }
+
+/// Frames that may wait for their pose (about 3 s of camera frames at 10 FPS).
+const MAX_WAITING: usize = 32;
 
 impl Pipeline {
     pub fn new(cfg: TrackerConfig, hfov_deg: f64, mount_pitch_deg: f64) -> Self {
@@ -42,6 +50,7 @@ impl Pipeline {
             history: PoseHistory::default(),
             terrain: Box::new(FlatGround),
             home: None,
+            waiting: VecDeque::new(),
             unlocated: 0,
             frames: 0,
         }
@@ -57,16 +66,50 @@ impl Pipeline {
         }
     }
 
-    pub fn on_vehicle_state(&mut self, s: &VehicleState) {
+    /// Takes a vehicle state; returns the outcomes of the frames that were waiting for it.
+    pub fn on_vehicle_state(&mut self, s: &VehicleState) -> Vec<FrameOutcome> {
         if s.home_valid {
             self.home = Some(s.home);
         }
         self.history.push(s);
+        self.locate_waiting()
     }
 
-    /// Locates and tracks one frame's detections; `None` when the pose at its capture
-    /// time is not known.
-    pub fn on_detections(&mut self, d: &Detections) -> Option<FrameOutcome> {
+    /// Takes one frame's detections: located and tracked at once if the states reach its
+    /// capture time, else kept until they do. Returns the outcomes of every frame that
+    /// could be handled now, in arrival order.
+    pub fn on_detections(&mut self, d: &Detections) -> Vec<FrameOutcome> {
+        self.waiting.push_back(d.clone());
+        if self.waiting.len() > MAX_WAITING
+            && let Some(old) = self.waiting.pop_front()
+        {
+            self.unlocated += old.items.len() as u64;
+        }
+        self.locate_waiting()
+    }
+
+    /// Frames still waiting for their pose.
+    pub fn waiting(&self) -> usize {
+        self.waiting.len()
+    }
+
+    fn locate_waiting(&mut self) -> Vec<FrameOutcome> {
+        let mut out = Vec::new();
+        while let Some(d) = self.waiting.front() {
+            if !self.history.reaches(d.capture_time_ns) {
+                break;
+            }
+            let d = self.waiting.pop_front().expect("checked");
+            if let Some(o) = self.locate(&d) {
+                out.push(o);
+            }
+        }
+        out
+    }
+
+    /// Locates and tracks one frame whose capture time the states reach; `None` if the
+    /// history no longer goes back that far.
+    fn locate(&mut self, d: &Detections) -> Option<FrameOutcome> {
         let Some(pose) = self.history.at(d.capture_time_ns) else {
             self.unlocated += d.items.len() as u64;
             return None;

@@ -3,58 +3,77 @@
 //! covariance of a projected point. The camera geometry itself is shared, in
 //! `sar_interfaces::optics`.
 
-use nalgebra::{Matrix2, SMatrix, UnitQuaternion};
+use nalgebra::{Matrix2, SMatrix, UnitQuaternion, Vector3};
 use sar_interfaces::messages::VehicleState;
 pub use sar_interfaces::optics::{Camera, FlatGround, Pose, Terrain, in_image, pixel_of, project};
 use std::collections::VecDeque;
 
-/// Recent vehicle states, for the pose at any capture time.
+/// Recent vehicle positions and attitudes, each as its own time series (PX4 measures them
+/// at different instants), for the pose at any capture time.
+///
+/// Invariant: a pose is only ever interpolated between two samples around the time asked
+/// for, in each series; never extrapolated, never "the latest, close enough".
 #[derive(Debug, Default)]
 pub struct PoseHistory {
-    states: VecDeque<(u64, Pose)>,
+    positions: VecDeque<(u64, Vector3<f64>)>,
+    attitudes: VecDeque<(u64, UnitQuaternion<f64>)>,
 }
 
-/// States kept: 10 s at 50 Hz.
+/// Samples kept per series: 10 s at 50 Hz.
 const HISTORY: usize = 500;
-/// How far past the newest state a capture may be and still use it, ns.
-const EXTRAPOLATE_NS: u64 = 100_000_000;
+
+/// Appends `(t, v)` unless older than the newest sample; the same instant again replaces
+/// it (a fresher fold of the same measurement).
+fn push_sample<T>(series: &mut VecDeque<(u64, T)>, t: u64, v: T) {
+    match series.back_mut() {
+        Some((last, _)) if *last > t => return,
+        Some((last, x)) if *last == t => {
+            *x = v;
+            return;
+        }
+        _ => {}
+    }
+    series.push_back((t, v));
+    if series.len() > HISTORY {
+        series.pop_front();
+    }
+}
+
+/// The two samples around `t` and the fraction of the way from the first to the second.
+fn around<T: Copy>(series: &VecDeque<(u64, T)>, t: u64) -> Option<(T, T, f64)> {
+    let i = series.partition_point(|(s, _)| *s <= t);
+    let (t0, v0) = *series.get(i.checked_sub(1)?)?;
+    if t0 == t {
+        return Some((v0, v0, 0.0));
+    }
+    let (t1, v1) = *series.get(i)?;
+    Some((v0, v1, (t - t0) as f64 / (t1 - t0) as f64))
+}
 
 impl PoseHistory {
     pub fn push(&mut self, s: &VehicleState) {
-        match self.states.back_mut() {
-            Some((t, _)) if *t > s.stamp_ns => return, // out of order: keep what we have
-            // The same instant again with fresher fields (the bridge folds messages of one
-            // time step in turn): the newer one wins.
-            Some((t, p)) if *t == s.stamp_ns => {
-                *p = Pose::from_state(s);
-                return;
-            }
-            _ => {}
-        }
-        self.states.push_back((s.stamp_ns, Pose::from_state(s)));
-        if self.states.len() > HISTORY {
-            self.states.pop_front();
-        }
+        let p = Pose::from_state(s);
+        push_sample(&mut self.positions, s.position_time_ns(), p.position);
+        push_sample(&mut self.attitudes, s.attitude_time_ns(), p.attitude);
     }
 
-    /// The pose at `t_ns`: linear in position, spherical-linear in attitude between the
-    /// two states around it.
+    /// The pose at `t_ns`: linear in position, spherical-linear in attitude, each between
+    /// its two samples around `t_ns`; `None` if either series does not reach `t_ns` yet or
+    /// no longer goes back that far.
     pub fn at(&self, t_ns: u64) -> Option<Pose> {
-        let i = self.states.partition_point(|(t, _)| *t <= t_ns);
-        match (
-            i.checked_sub(1).and_then(|k| self.states.get(k)),
-            self.states.get(i),
-        ) {
-            (Some((t0, p0)), Some((t1, p1))) => {
-                let f = (t_ns - t0) as f64 / (t1 - t0) as f64;
-                Some(Pose {
-                    position: p0.position.lerp(&p1.position, f),
-                    attitude: p0.attitude.slerp(&p1.attitude, f),
-                })
-            }
-            (Some((t0, p0)), None) if t_ns - t0 <= EXTRAPOLATE_NS => Some(*p0),
-            _ => None,
-        }
+        let (p0, p1, fp) = around(&self.positions, t_ns)?;
+        let (a0, a1, fa) = around(&self.attitudes, t_ns)?;
+        Some(Pose {
+            position: p0.lerp(&p1, fp),
+            attitude: a0.slerp(&a1, fa),
+        })
+    }
+
+    /// Whether both series have a sample at or after `t_ns` (a pose at `t_ns` can be told
+    /// now, or never will).
+    pub fn reaches(&self, t_ns: u64) -> bool {
+        self.positions.back().is_some_and(|(t, _)| *t >= t_ns)
+            && self.attitudes.back().is_some_and(|(t, _)| *t >= t_ns)
     }
 }
 
@@ -117,7 +136,6 @@ pub fn project_with_covariance(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::Vector3;
     use sar_interfaces::messages::Ned;
 
     fn level(n: f64, e: f64, alt: f64, yaw: f64) -> Pose {
@@ -279,6 +297,41 @@ mod tests {
         let p = h.at(1_025_000_000).unwrap();
         assert!((p.position.x - 0.25).abs() < 1e-12);
         assert!(h.at(900_000_000).is_none(), "before the history");
-        assert!(h.at(1_150_000_000).is_some() && h.at(1_300_000_000).is_none());
+        // Past the newest state: never extrapolated, however close.
+        assert!(h.at(1_100_000_001).is_none() && !h.reaches(1_100_000_001));
+        assert!(h.at(1_100_000_000).is_some() && h.reaches(1_100_000_000));
+    }
+
+    #[test]
+    fn position_and_attitude_are_interpolated_on_their_own_stamps() {
+        // PX4 sends attitude at 50 Hz and position at 30 Hz: one state carries both, each
+        // measured at its own instant.
+        let mut h = PoseHistory::default();
+        let yaw = |deg: f64| {
+            let q = UnitQuaternion::from_euler_angles(0.0, 0.0, deg.to_radians());
+            sar_interfaces::messages::Quaternion {
+                w: q.w,
+                x: q.i,
+                y: q.j,
+                z: q.k,
+            }
+        };
+        let state = |stamp, pos_t, n, att_t, deg| VehicleState {
+            stamp_ns: stamp,
+            position_stamp_ns: pos_t,
+            position_ned: Ned::new(n, 0.0, -40.0),
+            attitude_stamp_ns: att_t,
+            attitude: yaw(deg),
+            ..Default::default()
+        };
+        h.push(&state(100, 100, 0.0, 80, 0.0));
+        h.push(&state(120, 100, 0.0, 120, 40.0)); // a new attitude, the same position
+        assert!(!h.reaches(110), "no position after 110 yet");
+        h.push(&state(140, 140, 4.0, 120, 40.0)); // a new position
+        let p = h.at(110).unwrap();
+        // Position: a quarter of the way from 100 to 140; attitude: 3/4 of the way 80 -> 120.
+        assert!((p.position.x - 1.0).abs() < 1e-12, "{:?}", p.position);
+        let (_, _, y) = p.attitude.euler_angles();
+        assert!((y.to_degrees() - 30.0).abs() < 1e-9, "{}", y.to_degrees());
     }
 }

@@ -52,7 +52,9 @@ fn golden_recording_gives_every_victim_once_within_3_m_rms_and_no_ghost() {
     );
     for e in &entries {
         match e {
-            Entry::VehicleState(s) => p.on_vehicle_state(s),
+            Entry::VehicleState(s) => {
+                p.on_vehicle_state(s);
+            }
             Entry::Detections(d) => {
                 p.on_detections(d);
             }
