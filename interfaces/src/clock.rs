@@ -46,6 +46,8 @@ enum Mode {
         sub: Subscriber<SimClock>,
         ack: Publisher<LockstepAck>,
         now_ns: u64,
+        /// When the conductor issued the current turn's tick (monotonic).
+        issued_ns: u64,
         /// The step being run (its ack not yet sent).
         turn: Option<u64>,
         /// The last step acknowledged.
@@ -67,6 +69,7 @@ impl Pace {
                 sub: bus.subscriber::<SimClock>()?,
                 ack: bus.publisher::<LockstepAck>()?,
                 now_ns: 0,
+                issued_ns: 0,
                 turn: None,
                 done: None,
             }
@@ -148,6 +151,7 @@ impl Pace {
             sub,
             ack,
             now_ns,
+            issued_ns,
             turn,
             done,
         } = &mut self.mode
@@ -167,6 +171,7 @@ impl Pace {
             } else {
                 *turn = Some(c.step);
                 *now_ns = c.now_ns;
+                *issued_ns = c.issued_ns;
             }
         }
         if turn.is_none()
@@ -181,6 +186,15 @@ impl Pace {
             })?;
         }
         Ok(turn.map(|_| *now_ns))
+    }
+
+    /// In lock-step, when the conductor issued the current turn (the machine's monotonic
+    /// clock): samples published before it are of earlier turns. 0 outside lock-step.
+    pub fn turn_issued_ns(&self) -> u64 {
+        match &self.mode {
+            Mode::Lockstep { issued_ns, .. } => *issued_ns,
+            _ => 0,
+        }
     }
 
     /// Ends the current turn: everything it published is out, the conductor may go on.

@@ -386,8 +386,18 @@ impl FramePublisher {
     /// error nothing is sent, the loan goes back to the pool and the error is returned.
     pub fn try_publish<E>(
         &self,
-        mut header: FrameHeader,
+        header: FrameHeader,
         fill: impl FnOnce(&mut [u8]) -> Result<(), E>,
+    ) -> Result<Result<(), E>, IpcError> {
+        self.try_publish_with_header(header, |px, _| fill(px))
+    }
+
+    /// Like [`FramePublisher::try_publish`], for a `fill` that learns something of the
+    /// header as it reads the frame (a driver's capture time) and writes it there.
+    pub fn try_publish_with_header<E>(
+        &self,
+        mut header: FrameHeader,
+        fill: impl FnOnce(&mut [u8], &mut FrameHeader) -> Result<(), E>,
     ) -> Result<Result<(), E>, IpcError> {
         let len = header.payload_len();
         if len > self.max_bytes {
@@ -402,7 +412,7 @@ impl FramePublisher {
         // An initialised loan (zeroed): `fill` gets a plain `&mut [u8]` with no unsafe
         // code, at the cost of one memset (about 50 us for 640x480 RGB here).
         let mut sample = ctx!(self.port.loan_slice(len), "loaning a {len}-byte frame")?;
-        if let Err(e) = fill(sample.payload_mut()) {
+        if let Err(e) = fill(sample.payload_mut(), &mut header) {
             return Ok(Err(e));
         }
         header.publish_time_ns = monotonic_ns();

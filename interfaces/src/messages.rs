@@ -520,6 +520,12 @@ pub struct LinkReport {
     pub implausible_messages: u64,
     /// Milliseconds since the last frame from the autopilot.
     pub silence_ms: u32,
+    /// MAVLink time sync: converged, the autopilot's boot clock minus the mission clock,
+    /// the newest sample's round trip, and the drift of the autopilot's crystal.
+    pub clock_synced: bool,
+    pub clock_offset_ns: i64,
+    pub clock_rtt_ns: u64,
+    pub clock_drift_ppm: f32,
 }
 
 placement_via_default!(LinkReport);
@@ -552,6 +558,10 @@ pub struct SimClock {
     pub now_ns: u64,
     pub step: u64,
     pub stage: LockstepStage,
+    /// When the conductor issued this tick, on the machine's monotonic clock: anything
+    /// published before it is of an earlier turn (how a stage that runs beside another
+    /// tells that one's outputs of this step from those of the last).
+    pub issued_ns: u64,
 }
 
 placement_via_default!(SimClock);
@@ -692,7 +702,7 @@ const _: () = {
     layout!(VehicleCommand, 32, 8);
     layout!(CommandOutcome, 4, 4);
     layout!(CommandResult, 32, 8);
-    layout!(LinkReport, 72, 8);
+    layout!(LinkReport, 96, 8);
     layout!(FailsafeLevel, 4, 4);
     layout!(FailsafeAction, 4, 4);
     layout!(FailsafeReason, 4, 4);
@@ -700,6 +710,6 @@ const _: () = {
     layout!(PlannerMode, 4, 4);
     layout!(PlannerStatus, 1104, 8);
     layout!(LockstepStage, 4, 4);
-    layout!(SimClock, 24, 8);
+    layout!(SimClock, 32, 8);
     layout!(LockstepAck, 16, 8);
 };

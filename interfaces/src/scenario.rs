@@ -31,6 +31,35 @@ pub struct Scenario {
     pub victims: Victims,
     #[serde(default, rename = "fault")]
     pub faults: Vec<Fault>,
+    #[serde(default)]
+    pub autopilot_clock: AutopilotClock,
+}
+
+/// The simulated autopilot's boot clock: PX4 counts from its own boot, not from the
+/// companion's; the bridge has to find the offset (and follow the drift) by TIMESYNC.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotClock {
+    /// The autopilot's boot clock at simulated time 0, s. Default 42.
+    pub boot_offset_s: f64,
+    /// How much faster the autopilot's crystal runs, parts per million. Default 0.
+    pub drift_ppm: f64,
+}
+
+impl Default for AutopilotClock {
+    fn default() -> Self {
+        Self {
+            boot_offset_s: 42.0,
+            drift_ppm: 0.0,
+        }
+    }
+}
+
+impl AutopilotClock {
+    /// The boot clock, ns, at simulated time `t` s.
+    pub fn boot_ns(&self, t: f64) -> u64 {
+        ((self.boot_offset_s + t * (1.0 + self.drift_ppm * 1e-6)) * 1e9).max(0.0) as u64
+    }
 }
 
 fn default_seed() -> u64 {

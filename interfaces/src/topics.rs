@@ -32,6 +32,12 @@ impl TopicSpec {
             max_subscribers: 16,
         }
     }
+
+    /// The same with room for `n` publishers.
+    const fn publishers(mut self, n: usize) -> Self {
+        self.max_publishers = n;
+        self
+    }
 }
 
 /// A message type that travels on its own topic.
@@ -90,7 +96,7 @@ impl Message for SimClock {
     const TOPIC: TopicSpec = TopicSpec::new(SIM_CLOCK, 64, 1);
 }
 impl Message for LockstepAck {
-    const TOPIC: TopicSpec = TopicSpec::new(LOCKSTEP_ACK, 64, 0);
+    const TOPIC: TopicSpec = TopicSpec::new(LOCKSTEP_ACK, 64, 0).publishers(16);
 }
 
 /// Every topic of the interfaces, frames first.

@@ -9,3 +9,4 @@
 pub mod codec;
 pub mod link;
 pub mod px4;
+pub mod timesync;

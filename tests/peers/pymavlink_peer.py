@@ -8,6 +8,8 @@ Modes:
   vehicle PORT SECONDS      play a scripted PX4 vehicle toward a bridge listening on PORT:
                             telemetry, a refused ARM, garbage bytes on the socket, parameter
                             answers; print what the bridge sent as JSON.
+  drifting-vehicle PORT SECONDS   a hovering vehicle whose boot clock is $OFFSET_S ahead of
+                            CLOCK_MONOTONIC and $DRIFT_PPM fast, answering TIMESYNC on it.
 """
 import json
 import math
@@ -168,6 +170,50 @@ def vehicle(port, seconds):
     return 0
 
 
+def drifting_vehicle(port, seconds):
+    """A PX4-like vehicle whose boot clock is OFFSET_S (env) ahead of CLOCK_MONOTONIC and
+    runs DRIFT_PPM (env) fast: every stamp it sends and every TIMESYNC answer is on that
+    clock. It hovers 30 m above home, heading north. Prints its clock as JSON at the end."""
+    offset_ns = int(float(os.environ["OFFSET_S"]) * 1e9)
+    ppm = float(os.environ["DRIFT_PPM"])
+
+    def boot_ns():
+        return offset_ns + int(time.monotonic_ns() * (1.0 + ppm * 1e-6))
+
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    home = (47.397742, 8.545594, 488.0)
+    custom = (PX4_LOITER << 24) | (PX4_AUTO << 16)
+    answered = 0
+    start = time.time()
+    next_fast = next_slow = 0.0
+    while time.time() - start < seconds:
+        now = time.time()
+        if now >= next_slow:
+            next_slow = now + 0.5
+            conn.mav.heartbeat_send(m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_PX4,
+                                    m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m2.MAV_MODE_FLAG_SAFETY_ARMED,
+                                    custom, m2.MAV_STATE_ACTIVE)
+            conn.mav.home_position_send(int(home[0] * 1e7), int(home[1] * 1e7), int(home[2] * 1000),
+                                        0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            conn.mav.gps_raw_int_send(boot_ns() // 1000, 3, int(home[0] * 1e7), int(home[1] * 1e7),
+                                      int((home[2] + 30) * 1000), 80, 120, 0, 65535, 14)
+            conn.mav.extended_sys_state_send(0, m2.MAV_LANDED_STATE_IN_AIR)
+        if now >= next_fast:
+            next_fast = now + 0.02
+            ms = (boot_ns() // 1_000_000) & 0xFFFFFFFF
+            conn.mav.attitude_quaternion_send(ms, 1.0, 0.0, 0.0, 0.0, 0, 0, 0)
+            conn.mav.global_position_int_send(ms, int(home[0] * 1e7), int(home[1] * 1e7),
+                                              int((home[2] + 30) * 1000), 30000, 0, 0, 0, 0)
+        msg = conn.recv_match(type="TIMESYNC", blocking=True, timeout=0.005)
+        if msg is not None and msg.tc1 == 0:
+            conn.mav.timesync_send(boot_ns(), msg.ts1)
+            answered += 1
+    print(json.dumps({"offset_ns": offset_ns, "drift_ppm": ppm, "timesync_answered": answered,
+                      "monotonic_ns": time.monotonic_ns(), "boot_ns": boot_ns()}))
+    return 0
+
+
 if __name__ == "__main__":
     mode, port, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-    sys.exit({"decode-sim": decode_sim, "vehicle": vehicle}[mode](port, seconds))
+    modes = {"decode-sim": decode_sim, "vehicle": vehicle, "drifting-vehicle": drifting_vehicle}
+    sys.exit(modes[mode](port, seconds))

@@ -391,3 +391,119 @@ fn the_raw_stream_is_forwarded_to_a_ground_station_both_ways() {
         "the ground station's arm command did not reach the vehicle"
     );
 }
+
+/// A pymavlink autopilot whose boot clock is three hours ahead of ours and runs 50 ppm
+/// fast: the bridge's TIMESYNC estimate is within a millisecond on loopback, its states
+/// carry mission-clock stamps, and the tracker locates detections with them.
+#[test]
+fn the_bridge_time_syncs_to_an_autopilot_clock_hours_away_and_drifting() {
+    use sar_interfaces::time::monotonic_ns;
+    let ns = namespace();
+    let port = free_udp_port();
+    let dir = scratch(&ns);
+    let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
+    let bus = Bus::in_namespace("timesync-test", &ns).unwrap();
+    let links = bus.subscriber::<LinkReport>().unwrap();
+    let states = bus.subscriber::<VehicleState>().unwrap();
+    let detections = bus.publisher::<Detections>().unwrap();
+    let rois = bus.subscriber::<RoiArray>().unwrap();
+    let mut bridge = command("sar-px4-bridge", &ns);
+    bridge.arg("--config").arg(&config);
+    let bridge = Proc::spawn(bridge);
+    assert!(
+        bridge
+            .wait_stderr(&["bridging"], Duration::from_secs(10))
+            .is_some()
+    );
+    let mut tracker = command("sar-tracker", &ns);
+    tracker
+        .arg("--config")
+        .arg(&config)
+        .env("SAR_STATE_DIR", dir.join("state"));
+    let tracker = Proc::spawn(tracker);
+    assert!(
+        tracker
+            .wait_stderr(&["tracking"], Duration::from_secs(10))
+            .is_some()
+    );
+    let (offset_s, ppm) = (3.0 * 3600.0 + 0.4321, 50.0);
+    let mut peer = std::process::Command::new("python3");
+    peer.arg(repo_root().join("tests/peers/pymavlink_peer.py"))
+        .args(["drifting-vehicle", &port.to_string(), "14"])
+        .env("OFFSET_S", offset_s.to_string())
+        .env("DRIFT_PPM", ppm.to_string())
+        .stdout(std::process::Stdio::piped());
+    let peer = peer.spawn().expect("python3 with pymavlink");
+
+    // The autopilot's clock minus ours, at our time t.
+    let truth = |t: u64| offset_s * 1e9 + ppm * 1e-6 * t as f64;
+    let synced = wait_for(&links, Duration::from_secs(20), |r| r.clock_synced).expect("time sync converges");
+    // A few seconds more, so the drift is measured too.
+    let r = wait_for(&links, Duration::from_secs(20), |r| {
+        r.stamp_ns > synced.stamp_ns + 4_000_000_000
+    })
+    .unwrap();
+    let error_ns = r.clock_offset_ns as f64 - truth(r.stamp_ns);
+    eprintln!(
+        "time sync: offset error {:.3} ms, round trip {} us, drift {:.1} ppm",
+        error_ns / 1e6,
+        r.clock_rtt_ns / 1000,
+        r.clock_drift_ppm
+    );
+    assert!(
+        error_ns.abs() < 1e6,
+        "offset off by {:.3} ms: {r:?}",
+        error_ns / 1e6
+    );
+
+    // States on the mission clock: stamped when measured, not hours away, not on arrival.
+    while states.try_recv().unwrap().is_some() {}
+    let s = wait_for(&states, Duration::from_secs(5), |s| {
+        s.clock_synced && s.home_valid
+    })
+    .unwrap();
+    let age = monotonic_ns() as i64 - s.position_time_ns() as i64;
+    assert!((0..200_000_000).contains(&age), "position stamped {age} ns ago");
+
+    // Detections stamped at those states' times are located: the vehicle hovers 30 m over
+    // home, so a box at the image centre is at home.
+    let mut located = None;
+    for k in 0..6u64 {
+        let s = wait_for(&states, Duration::from_secs(5), |s| s.clock_synced).unwrap();
+        let mut d = Detections {
+            frame_sequence: k,
+            capture_time_ns: s.position_time_ns().min(s.attitude_time_ns()),
+            image_width: 640,
+            image_height: 480,
+            ..Default::default()
+        };
+        sar_interfaces::Vector::push(
+            &mut d.items,
+            Detection {
+                bbox: BoundingBox {
+                    x1: 310.0,
+                    y1: 230.0,
+                    x2: 330.0,
+                    y2: 250.0,
+                },
+                class_id: 0,
+                score: 0.9,
+            },
+        )
+        .unwrap();
+        detections.publish_copy(&d).unwrap();
+        if let Some(a) = wait_for(&rois, Duration::from_secs(2), |a| !a.items.is_empty()) {
+            located = Some(a);
+            break;
+        }
+    }
+    let a = located.expect("an ROI from detections stamped on the mission clock");
+    let p = a.items[0].position_ned;
+    assert!(
+        p.north.hypot(p.east) < 2.0,
+        "ROI at {p:?}, the vehicle is over home"
+    );
+    let out = peer.wait_with_output().unwrap();
+    assert!(out.status.success());
+    drop((bridge, tracker));
+}

@@ -121,7 +121,7 @@ fn a_sigkilled_planner_carries_on_with_its_sweep_and_serviced_rois() {
 
 /// Runs `sar sim` on the small scenario with `detector` (`synthetic`, or `ncnn` with the
 /// synthetic camera and the inference service) and returns its summary.
-fn small_sim(detector: &str, time_scale: u32) -> String {
+fn small_sim(detector: &str, time_scale: u32, extra: &[&str]) -> String {
     // One whole mission at a time: two in parallel on two cores starve each other's
     // detector and renderer in wall-clock time.
     let _one_at_a_time = MISSIONS.lock().unwrap_or_else(|e| e.into_inner());
@@ -133,13 +133,13 @@ fn small_sim(detector: &str, time_scale: u32) -> String {
     let config = small_config(&dir, port);
     let (camera_args, inference) = match detector {
         "ncnn" => (
-            ", \"--source\", \"synthetic\"",
+            ", \"--source\", \"synthetic\", \"--fps\", \"2\"",
             format!(
                 "[[service]]\nname = \"inference\"\nbinary = \"sar-inference\"\nargs = [\"--config\", \"{}\"]\n",
                 config.display()
             ),
         ),
-        _ => ("", String::new()),
+        _ => (", \"--fps\", \"2\"", String::new()),
     };
     let manifest = dir.join("sim.toml");
     std::fs::write(
@@ -159,7 +159,9 @@ fn small_sim(detector: &str, time_scale: u32) -> String {
     // The repository root: the configuration names the model relative to it.
     let out = command("sar", &ns)
         .current_dir(repo_root())
-        .args(["sim", "--duration", "240", "--detector", detector, "--manifest"])
+        .args(["sim", "--duration", "240", "--detector", detector])
+        .args(extra)
+        .arg("--manifest")
         .arg(&manifest)
         .arg("--config")
         .arg(&config)
@@ -176,9 +178,56 @@ fn small_sim(detector: &str, time_scale: u32) -> String {
 
 static MISSIONS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
+fn digest(stdout: &str) -> String {
+    stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("digest: "))
+        .and_then(|l| l.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no digest line: {stdout}"))
+        .to_string()
+}
+
+#[test]
+fn a_lockstep_mission_gives_the_same_digest_on_an_idle_and_on_a_loaded_machine() {
+    let idle = small_sim("synthetic", 10, &[]);
+    // Two busy processes, one a core, for the whole second run.
+    let mut hogs: Vec<std::process::Child> = (0..2)
+        .map(|_| {
+            std::process::Command::new("sh")
+                .args(["-c", "while :; do :; done"])
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let loaded = small_sim("synthetic", 10, &[]);
+    for h in &mut hogs {
+        let _ = h.kill();
+        let _ = h.wait();
+    }
+    assert!(idle.contains("result: OK"), "{idle}");
+    assert_eq!(digest(&idle), digest(&loaded), "idle:\n{idle}\nloaded:\n{loaded}");
+    // Everything that reached the bus is the same, not only the digest's summary.
+    let victims = |s: &str| {
+        s.lines()
+            .filter(|l| l.contains("first seen"))
+            .map(str::to_string)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(victims(&idle), victims(&loaded));
+}
+
+#[test]
+fn a_realtime_mission_still_flies() {
+    let stdout = small_sim("synthetic", 10, &["--realtime"]);
+    assert!(stdout.contains("real time"), "{stdout}");
+    // Against the wall clock on a shared machine: nothing exact, only what must hold.
+    assert!(stdout.contains("ghosts 0, duplicates 0"), "{stdout}");
+    assert!(stdout.contains("disarmed"), "{stdout}");
+}
+
 #[test]
 fn sar_sim_completes_a_small_mission() {
-    let stdout = small_sim("synthetic", 10);
+    let stdout = small_sim("synthetic", 10, &[]);
     assert!(
         stdout.contains(
             "victims found 3/3 (0 hidden under trees; ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"
@@ -191,28 +240,16 @@ fn sar_sim_completes_a_small_mission() {
 
 #[test]
 fn sar_sim_finds_the_victims_with_the_real_detector_on_rendered_frames() {
-    let stdout = small_sim("ncnn", 5);
-    // In wall-clock time the detector sees fewer frames on a loaded machine, so how many
-    // victims it finds is not asserted exactly (the lock-step simulation will make it
-    // exact); what must hold at any load: something found, no ghost, no duplicate, every
-    // ROI found serviced.
-    let line = stdout
-        .lines()
-        .find(|l| l.contains("victims found"))
-        .unwrap_or_else(|| panic!("no victims line: {stdout}"));
-    let found: usize = line
-        .split("victims found ")
-        .nth(1)
-        .and_then(|s| s.split('/').next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("{line}"));
-    assert!(found >= 1, "{stdout}");
+    let stdout = small_sim("ncnn", 5, &[]);
+    // In lock-step the detector sees every frame (none skipped, whatever the load), so
+    // the outcome is exact.
     assert!(
-        line.contains(&format!(
-            "ROIs {found}, ghosts 0, duplicates 0), ROIs serviced {found}"
-        )),
+        stdout.contains(
+            "victims found 3/3 (0 hidden under trees; ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"
+        ),
         "{stdout}"
     );
+    assert!(stdout.contains(" (0 skipped)"), "{stdout}");
     assert!(stdout.contains("detector (YOLOv8 on NCNN):"), "{stdout}");
     assert!(stdout.contains("result: OK"), "{stdout}");
 }

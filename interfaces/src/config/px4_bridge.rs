@@ -26,6 +26,10 @@ section! {
         pub command_timeout_s: f64 = 0.5,
         /// Retries after the first attempt.
         pub command_retries: u32 = 3,
+        /// MAVLink TIMESYNC requests a second (the autopilot's clock against ours).
+        pub timesync_hz: f64 = 2.0,
+        /// Time-sync samples with a longer round trip are not used, ms (PX4's limit).
+        pub timesync_max_rtt_ms: f64 = 10.0,
         /// Forward the raw MAVLink stream to a ground station, e.g.
         /// `udpout:127.0.0.1:14550` for QGroundControl; unset: off.
         pub gcs_forward: Option<String> = None,
@@ -48,6 +52,10 @@ impl Section for Px4BridgeConfig {
             ));
         }
         positive("link_timeout_s", self.link_timeout_s)?;
+        if !(self.timesync_hz > 0.0 && self.timesync_hz <= 50.0) {
+            return Err(("timesync_hz".into(), "use more than 0 and at most 50 Hz".into()));
+        }
+        positive("timesync_max_rtt_ms", self.timesync_max_rtt_ms)?;
         positive("command_timeout_s", self.command_timeout_s)
     }
 }

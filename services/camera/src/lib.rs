@@ -26,6 +26,11 @@ pub trait FrameSource {
     }
     /// Writes frame number `sequence`, taken at mission time `capture_time_ns`, into `out`.
     fn render(&mut self, sequence: u64, capture_time_ns: u64, out: &mut [u8]) -> anyhow::Result<()>;
+    /// When the frame just rendered was captured, if the source knows better than the
+    /// caller (a driver's timestamp).
+    fn captured_at_ns(&self) -> Option<u64> {
+        None
+    }
     /// The vehicle pose at the coming frame's capture; only a rendering source uses it.
     fn set_pose(&mut self, _pose: Pose) {}
 }

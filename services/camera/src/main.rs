@@ -183,6 +183,7 @@ fn run(args: Args) -> anyhow::Result<()> {
 
     let period = Duration::from_secs_f64(1.0 / fps);
     let start = Instant::now();
+    let mut sim_start: Option<u64> = None;
     let mut last_report = Instant::now();
     while args.count.is_none_or(|n| sequence < n) {
         // The synthetic camera renders from the latest vehicle pose and takes its time;
@@ -202,8 +203,12 @@ fn run(args: Args) -> anyhow::Result<()> {
             source.set_pose(Pose::from_state(&state));
         }
         let header = header_for(source.as_ref(), sequence, capture_time_ns);
-        if let Err(e) = publisher.try_publish(header, |pixels| {
-            source.render(sequence, header.capture_time_ns, pixels)
+        if let Err(e) = publisher.try_publish_with_header(header, |pixels, h| {
+            source.render(sequence, h.capture_time_ns, pixels)?;
+            if let Some(t) = source.captured_at_ns() {
+                h.capture_time_ns = t;
+            }
+            Ok::<(), anyhow::Error>(())
         })? {
             if cam.source != FrameSourceKind::V4l {
                 return Err(e);
@@ -220,6 +225,18 @@ fn run(args: Args) -> anyhow::Result<()> {
         if last_report.elapsed() >= Duration::from_secs(10) {
             tracing::info!(frames = sequence, "publishing");
             last_report = Instant::now();
+        }
+        if pace.is_sim() {
+            // `fps` frames a second of simulated time, at any time scale.
+            let due = sim_start
+                .get_or_insert(capture_time_ns.max(1))
+                .saturating_add((sequence as f64 * 1e9 / fps) as u64);
+            while pace.now_ns()? < due {
+                if !bus.wait(Duration::from_millis(2)) {
+                    return Ok(());
+                }
+            }
+            continue;
         }
         let next = start + period.mul_f64(sequence as f64);
         if !bus.wait(next.saturating_duration_since(Instant::now())) {

@@ -83,6 +83,33 @@ enum Wire {
     Mjpeg,
 }
 
+/// When a buffer's frame was captured, on the companion's `CLOCK_MONOTONIC` (the mission
+/// clock on the vehicle), from the driver's timestamp: `None` when the driver does not
+/// stamp with the monotonic clock (then the dequeue time is the best there is). A stamp
+/// taken at the end of the frame (`V4L2_BUF_FLAG_TSTAMP_SRC_EOF`, what UVC drivers give)
+/// is moved back by one frame interval to the start of the exposure, so a pose looked up
+/// at it is where the camera was when the frame began.
+pub fn driver_time_ns(
+    seconds: i64,
+    micros: i64,
+    flags: v4l::buffer::Flags,
+    frame_interval_ns: u64,
+) -> Option<u64> {
+    use v4l::buffer::Flags;
+    if flags & Flags::TIMESTAMP_MASK != Flags::TIMESTAMP_MONOTONIC {
+        return None;
+    }
+    let t = (seconds as i128 * 1_000_000_000 + micros as i128 * 1_000).max(0) as u64;
+    if t == 0 {
+        return None;
+    }
+    Some(if flags & Flags::TSTAMP_SRC_MASK == Flags::TSTAMP_SRC_SOE {
+        t
+    } else {
+        t.saturating_sub(frame_interval_ns)
+    })
+}
+
 /// A V4L2 capture device streaming through memory-mapped buffers.
 pub struct V4lCamera {
     stream: v4l::io::mmap::Stream<'static>,
@@ -91,6 +118,8 @@ pub struct V4lCamera {
     height: u32,
     stride: usize,
     wire: Wire,
+    frame_interval_ns: u64,
+    last_capture_ns: Option<u64>,
 }
 
 impl V4lCamera {
@@ -130,6 +159,8 @@ impl V4lCamera {
             height,
             stride: stride.max(width as usize * 2),
             wire,
+            frame_interval_ns: (1e9 / fps.max(1.0)) as u64,
+            last_capture_ns: None,
         })
     }
 }
@@ -146,6 +177,12 @@ impl FrameSource for V4lCamera {
             .stream
             .next()
             .map_err(|e| anyhow::anyhow!("camera read failed (unplugged?): {e}"))?;
+        self.last_capture_ns = driver_time_ns(
+            meta.timestamp.sec,
+            meta.timestamp.usec,
+            meta.flags,
+            self.frame_interval_ns,
+        );
         let data = &buf[..(meta.bytesused as usize).min(buf.len())];
         let (w, h) = (self.width as usize, self.height as usize);
         match self.wire {
@@ -154,11 +191,35 @@ impl FrameSource for V4lCamera {
         }
         .map_err(anyhow::Error::msg)
     }
+
+    fn captured_at_ns(&self) -> Option<u64> {
+        self.last_capture_ns
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn driver_timestamps_become_monotonic_capture_times() {
+        use v4l::buffer::Flags;
+        let mono = Flags::TIMESTAMP_MONOTONIC;
+        // Start of exposure: as it is.
+        assert_eq!(
+            driver_time_ns(12, 345_678, mono | Flags::TSTAMP_SRC_SOE, 33_000_000),
+            Some(12_345_678_000)
+        );
+        // End of frame (UVC): one frame interval earlier.
+        assert_eq!(
+            driver_time_ns(12, 345_678, mono | Flags::TSTAMP_SRC_EOF, 33_000_000),
+            Some(12_312_678_000)
+        );
+        // Not the monotonic clock (unknown, or copied from an output): not trusted.
+        assert_eq!(driver_time_ns(12, 0, Flags::TIMESTAMP_UNKNOWN, 33_000_000), None);
+        assert_eq!(driver_time_ns(12, 0, Flags::TIMESTAMP_COPY, 33_000_000), None);
+        assert_eq!(driver_time_ns(0, 0, mono, 33_000_000), None, "an unset stamp");
+    }
 
     /// RGB to YUYV with the BT.601 video-range forward transform, as a camera does.
     fn rgb_to_yuyv(rgb: &[u8], width: usize, height: usize) -> Vec<u8> {

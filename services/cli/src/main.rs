@@ -34,8 +34,15 @@ enum Cmd {
         #[arg(long, default_value = "deploy/sar.toml")]
         config: PathBuf,
         /// Give up after this many (wall-clock) seconds.
-        #[arg(long, default_value_t = 600.0)]
+        #[arg(long, default_value_t = 1200.0)]
         duration: f64,
+        /// Run against the wall clock (at the simulator's --time-scale in the manifest)
+        /// instead of in lock-step.
+        #[arg(long)]
+        realtime: bool,
+        /// Lock-step: simulated milliseconds a step.
+        #[arg(long, default_value_t = 50)]
+        step_ms: u64,
         /// `ncnn`: the manifest's inference service; `synthetic`: detections made here
         /// from the vehicle pose (the manifest must not run sar-inference then).
         #[arg(long, value_enum, default_value = "ncnn")]
@@ -182,13 +189,20 @@ fn main() {
             manifest,
             config,
             duration,
+            realtime,
+            step_ms,
             detector,
-        } => sim::sim(
-            &manifest,
-            Some(&config),
-            Duration::from_secs_f64(duration),
+        } => sim::sim(&sim::SimOptions {
+            manifest: &manifest,
+            config: Some(&config),
+            duration: Duration::from_secs_f64(duration),
             detector,
-        ),
+            timing: if realtime {
+                sim::Timing::Realtime
+            } else {
+                sim::Timing::Lockstep { step_ms }
+            },
+        }),
         Cmd::Topics { json } => introspect::topics(json),
         Cmd::Echo {
             topic,

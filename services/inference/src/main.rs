@@ -67,8 +67,20 @@ fn run(args: Args) -> anyhow::Result<()> {
         // machine's speed.
         let latency_ns = (cfg.simulated_latency_ms * 1e6) as u64;
         let mut held: std::collections::VecDeque<(u64, Detections)> = Default::default();
+        // The camera renders during this same turn: only frames of earlier turns (published
+        // before the conductor issued this one) are certain to be here, so only those are
+        // taken; a newer one waits, already received, for the next turn.
+        let mut next_frames: std::collections::VecDeque<FrameSample> = Default::default();
         while let Some(now) = pace.next(&bus, &[], Duration::ZERO)? {
             while let Some(frame) = frames.try_recv()? {
+                next_frames.push_back(frame);
+            }
+            let issued = pace.turn_issued_ns();
+            while next_frames
+                .front()
+                .is_some_and(|f| f.user_header().publish_time_ns < issued)
+            {
+                let frame = next_frames.pop_front().expect("checked");
                 let release = frame.user_header().capture_time_ns + latency_ns;
                 if let Some(d) = tally.detect(&mut detector, &frame)? {
                     held.push_back((release, d));

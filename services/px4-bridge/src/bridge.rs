@@ -15,12 +15,14 @@ use mavlink::dialects::common::{
     HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState, MavType,
     PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
+use sar_interfaces::clock::Every;
 use sar_interfaces::config::{FailsafePolicy, Px4BridgeConfig};
 use sar_interfaces::messages::{
     CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode,
     Ned, Setpoint, VehicleCommand,
 };
 use sar_mavlink::px4;
+use sar_mavlink::timesync::TimeSync;
 
 /// Something the bridge wants the rest of the stack (or the log) to know.
 #[derive(Debug, Clone, PartialEq)]
@@ -62,12 +64,19 @@ pub struct Bridge {
     reports: Vec<Report>,
     /// Planner setpoints dropped for a non-finite value.
     pub refused_setpoints: u64,
+    timesync_every: Every,
 }
 
 impl Bridge {
     pub fn new(cfg: Px4BridgeConfig, policy: &FailsafePolicy) -> Self {
         Self {
-            telemetry: TelemetryTracker::new(cfg.target_system, cfg.target_component, cfg.link_timeout_s),
+            telemetry: TelemetryTracker::new(
+                cfg.target_system,
+                cfg.target_component,
+                cfg.link_timeout_s,
+                (cfg.timesync_max_rtt_ms * 1e6) as u64,
+            ),
+            timesync_every: Every::hz(cfg.timesync_hz),
             commands: CommandQueue::new(
                 cfg.command_timeout_s,
                 cfg.command_retries,
@@ -340,6 +349,14 @@ impl Bridge {
         if now_ns >= self.next_heartbeat_ns {
             out.push(Self::heartbeat());
             self.next_heartbeat_ns = now_ns + 1_000_000_000;
+        }
+        if let Some(reply) = self.telemetry.timesync_reply.take() {
+            out.push(MavMessage::TIMESYNC(reply));
+        }
+        if self.telemetry.state.link == sar_interfaces::messages::LinkStatus::Connected
+            && self.timesync_every.due(now_ns)
+        {
+            out.push(MavMessage::TIMESYNC(TimeSync::request(now_ns)));
         }
         if let Some(e) = self.telemetry.tick(now_ns) {
             self.reports.push(Report::Link(e));

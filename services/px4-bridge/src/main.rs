@@ -85,6 +85,11 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut last_implausible = 0u64;
     let mut next_implausible_warning_ns = 0u64;
     let mut pace = Pace::from_env(&bus, LockstepStage::Bridge)?;
+    let mut was_synced = false;
+    // In lock-step the vehicle's datagrams of a turn were sent during its turn, which began
+    // at the previous step's time: that is when they count as received (a link with no
+    // latency), so a time-sync round trip measures 0, not a whole step.
+    let mut previous_turn_ns = 0u64;
     let mut chunks: Vec<Vec<u8>> = Vec::new();
     loop {
         // Free-running, the link read is the loop's sleep: it returns as soon as the
@@ -114,12 +119,14 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             pace.now_ns()?
         };
+        let received_ns = if pace.is_lockstep() { previous_turn_ns } else { now };
+        previous_turn_ns = now;
         for chunk in &chunks {
             if let Some(g) = gcs.as_mut() {
                 let _ = g.send(chunk);
             }
             for (header, msg) in decoder.decode(chunk) {
-                bridge.on_mavlink(&header, &msg, now);
+                bridge.on_mavlink(&header, &msg, received_ns);
                 state_dirty = true;
             }
         }
@@ -207,6 +214,15 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         if now >= next_link_report_ns || link_changed {
             let s = decoder.stats;
+            let sync = bridge.telemetry.timesync.status;
+            if sync.synced && !was_synced {
+                tracing::info!(
+                    offset_ms = sync.offset_ns as f64 / 1e6,
+                    rtt_us = sync.rtt_ns / 1000,
+                    "time-synced with the autopilot"
+                );
+            }
+            was_synced = sync.synced;
             link_pub.publish_copy(&LinkReport {
                 stamp_ns: now,
                 status: bridge.telemetry.state.link,
@@ -218,6 +234,10 @@ fn run(args: Args) -> anyhow::Result<()> {
                 malformed_chunks: s.malformed_chunks,
                 implausible_messages: bridge.telemetry.implausible,
                 silence_ms: bridge.telemetry.silence_ms(now),
+                clock_synced: sync.synced,
+                clock_offset_ns: sync.offset_ns,
+                clock_rtt_ns: sync.rtt_ns,
+                clock_drift_ppm: sync.drift_ppm as f32,
             })?;
             next_link_report_ns = now + LINK_REPORT_PERIOD_NS;
         }

@@ -13,6 +13,7 @@ use sar_interfaces::messages::{
     FlightMode, GeoPoint, GpsFix, LandedState, LinkStatus, Ned, Quaternion, VehicleState,
 };
 use sar_mavlink::px4;
+use sar_mavlink::timesync::TimeSync;
 
 /// Limits beyond which a value is a corrupt or hostile message, not a flight.
 const MAX_LOCAL_M: f32 = 100_000.0;
@@ -90,6 +91,10 @@ pub struct TelemetryTracker {
     /// Our monotonic ns of the last frame from the autopilot.
     last_rx_ns: Option<u64>,
     pub losses: u32,
+    /// The autopilot's boot clock against the mission clock.
+    pub timesync: TimeSync,
+    /// The answer to the autopilot's own TIMESYNC request, to send.
+    pub timesync_reply: Option<mavlink::dialects::common::TIMESYNC_DATA>,
     /// Messages dropped because a value was not finite or not plausible.
     pub implausible: u64,
     /// Why the last one was dropped, for the log.
@@ -98,12 +103,17 @@ pub struct TelemetryTracker {
     target_component: u8,
 }
 
-fn ms_to_ns(ms: u32) -> u64 {
-    ms as u64 * 1_000_000
+fn ms_to_ns(ms: u64) -> u64 {
+    ms * 1_000_000
 }
 
 impl TelemetryTracker {
-    pub fn new(target_system: u8, target_component: u8, link_timeout_s: f64) -> Self {
+    pub fn new(
+        target_system: u8,
+        target_component: u8,
+        link_timeout_s: f64,
+        timesync_max_rtt_ns: u64,
+    ) -> Self {
         Self {
             state: VehicleState::default(),
             frame: None,
@@ -112,6 +122,8 @@ impl TelemetryTracker {
             link_timeout_ns: (link_timeout_s * 1e9) as u64,
             last_rx_ns: None,
             losses: 0,
+            timesync: TimeSync::new(timesync_max_rtt_ns),
+            timesync_reply: None,
             implausible: 0,
             last_implausible: None,
             target_system,
@@ -151,6 +163,16 @@ impl TelemetryTracker {
             self.last_implausible = Some(why);
             return event;
         }
+        if let MavMessage::TIMESYNC(ts) = msg {
+            self.timesync_reply = self.timesync.on_message(ts, now_ns);
+            self.state.clock_synced = self.timesync.status.synced;
+            return event;
+        }
+        // The autopilot's boot time on the mission clock once time sync has converged;
+        // until then the arrival time, and the state says it is not synced.
+        let sync = &self.timesync;
+        let stamp = |boot_ms: u32| sync.to_mission(ms_to_ns(boot_ms as u64)).unwrap_or(now_ns);
+        self.state.clock_synced = sync.status.synced;
         let s = &mut self.state;
         match msg {
             MavMessage::HEARTBEAT(hb) => {
@@ -169,8 +191,8 @@ impl TelemetryTracker {
                 s.last_heartbeat_ns = s.stamp_ns;
             }
             MavMessage::GLOBAL_POSITION_INT(g) => {
-                s.stamp_ns = s.stamp_ns.max(ms_to_ns(g.time_boot_ms));
-                s.position_stamp_ns = ms_to_ns(g.time_boot_ms);
+                s.position_stamp_ns = stamp(g.time_boot_ms);
+                s.stamp_ns = s.stamp_ns.max(s.position_stamp_ns);
                 s.position_geo = GeoPoint {
                     lat_deg: g.lat as f64 * 1e-7,
                     lon_deg: g.lon as f64 * 1e-7,
@@ -183,17 +205,17 @@ impl TelemetryTracker {
                 }
             }
             MavMessage::LOCAL_POSITION_NED(l) => {
-                s.stamp_ns = s.stamp_ns.max(ms_to_ns(l.time_boot_ms));
+                s.stamp_ns = s.stamp_ns.max(stamp(l.time_boot_ms));
                 // Until home is known, PX4's local frame is the best NED we have.
                 if self.frame.is_none() {
                     s.position_ned = Ned::new(l.x as f64, l.y as f64, l.z as f64);
-                    s.position_stamp_ns = ms_to_ns(l.time_boot_ms);
+                    s.position_stamp_ns = stamp(l.time_boot_ms);
                 }
                 s.velocity_ned = Ned::new(l.vx as f64, l.vy as f64, l.vz as f64);
             }
             MavMessage::ATTITUDE_QUATERNION(a) => {
-                s.stamp_ns = s.stamp_ns.max(ms_to_ns(a.time_boot_ms));
-                s.attitude_stamp_ns = ms_to_ns(a.time_boot_ms);
+                s.attitude_stamp_ns = stamp(a.time_boot_ms);
+                s.stamp_ns = s.stamp_ns.max(s.attitude_stamp_ns);
                 // Normalised: PX4's is unit to float precision; ours must be exactly.
                 let n = quaternion_norm(a);
                 s.attitude = Quaternion {
@@ -313,7 +335,7 @@ mod tests {
 
     #[test]
     fn global_position_becomes_ned_about_home_and_setpoints_shift_to_px4_local() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
         assert_eq!(t.apply(1, 1, &home_msg(), 0), Some(LinkEvent::Connected));
         let frame = t.home_frame().unwrap();
         let target = Ned::new(300.0, 500.0, -40.0);
@@ -338,7 +360,9 @@ mod tests {
             "{p:?}"
         );
         assert_eq!(t.state.velocity_ned.north, 5.0);
-        assert_eq!(t.state.stamp_ns, 12 * S);
+        // Not time-synced yet: stamped by arrival (here 1 ns) and marked so.
+        assert_eq!(t.state.stamp_ns, 1);
+        assert!(!t.state.clock_synced);
         assert_eq!(
             t.to_px4_local(&Ned::new(10.0, 10.0, -40.0)),
             Ned::new(11.0, 8.0, -39.5)
@@ -368,7 +392,7 @@ mod tests {
 
     #[test]
     fn non_finite_or_absurd_telemetry_is_counted_and_dropped_whole() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
         t.apply(1, 1, &home_msg(), 0);
         t.apply(1, 1, &quat([0.0, 0.0, 0.0, 1.05]), 0);
         t.apply(1, 1, &local(3.0, -40.0, 1.0), 0);
@@ -413,8 +437,40 @@ mod tests {
     }
 
     #[test]
+    fn once_time_synced_autopilot_stamps_are_on_the_mission_clock() {
+        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
+        // The autopilot booted 2 h before the mission clock's zero.
+        let boot = |mission_ns: u64| mission_ns + 7200 * S;
+        for k in 1..=6u64 {
+            let sent = k * S;
+            let reply = MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: boot(sent + 1_000_000) as i64,
+                ts1: sent as i64,
+            });
+            t.apply(1, 1, &reply, sent + 2_000_000);
+        }
+        assert!(t.state.clock_synced);
+        t.apply(1, 1, &quat([1.0, 0.0, 0.0, 0.0]), 0);
+        let at = 10 * S + 250_000_000;
+        let msg = MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+            time_boot_ms: (boot(at) / 1_000_000) as u32,
+            q1: 1.0,
+            ..Default::default()
+        });
+        t.apply(1, 1, &msg, at + 40_000_000);
+        assert_eq!(
+            t.state.attitude_stamp_ns, at,
+            "the measurement time, not the arrival"
+        );
+        // The autopilot's own request is answered with our time.
+        let ask = MavMessage::TIMESYNC(TIMESYNC_DATA { tc1: 0, ts1: 99 });
+        t.apply(1, 1, &ask, 123);
+        assert_eq!(t.timesync_reply.map(|r| (r.tc1, r.ts1)), Some((123, 99)));
+    }
+
+    #[test]
     fn home_before_any_global_position_leaves_the_local_position() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
         t.apply(
             1,
             1,
@@ -433,7 +489,7 @@ mod tests {
 
     #[test]
     fn heartbeat_decodes_armed_and_px4_mode() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
         t.apply(
             1,
             1,
@@ -460,7 +516,7 @@ mod tests {
 
     #[test]
     fn silence_is_reported_once_and_recovery_after_it() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6);
+        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
         assert_eq!(t.tick(10 * S), None, "no link yet, nothing to lose");
         t.apply(1, 1, &home_msg(), S);
         assert_eq!(t.tick(S + S / 2), None);

@@ -2,9 +2,11 @@
 //! the supervisor in a fresh IPC namespace, state folder and mission, watches the bus from
 //! outside (vehicle, ROIs, planner, frames, detections), plays the synthetic detector when
 //! asked, verifies frames ([`frames`]) and scores the ROIs against the scenario's victims
-//! (`sar_interfaces::score`, the scoring the tracker tests share).
+//! (`sar_interfaces::score`, the scoring the tracker tests share). In lock-step it is the
+//! conductor ([`conductor`]) that moves simulated time.
 
+pub mod conductor;
 pub mod frames;
 mod run;
 
-pub use run::{DetectorChoice, sim};
+pub use run::{DetectorChoice, SimOptions, Timing, sim};

@@ -1,32 +1,75 @@
-//! The `sar sim` runner: a complete simulated mission. It runs the simulation manifest under the
-//! supervisor in a fresh IPC namespace and state folder, and watches from outside: the
-//! vehicle (through the bridge), the tracker's ROIs, the planner, the camera frames
-//! (re-rendered here and compared byte for byte), the detections. The detector is the
-//! manifest's inference service (YOLOv8 on NCNN over the rendered frames); with
-//! `--detector synthetic` this process plays it instead, seeing the scenario's victims from
-//! the vehicle's pose (misses, pixel noise, one-frame false positives), to tell tracker and
-//! planner problems apart from detector ones.
+//! The `sar sim` runner: a complete simulated mission. It runs the simulation manifest under
+//! the supervisor in a fresh IPC namespace, state folder and mission, and watches from
+//! outside: the vehicle (through the bridge), the tracker's ROIs, the planner, the camera
+//! frames (re-rendered here and compared byte for byte), the detections.
+//!
+//! In lock-step (the default) this process is also the conductor: simulated time moves one
+//! step at a time and every service takes its turn in each step, so the outcome is the
+//! same on any machine at any load, and a digest of what the stack published says so.
+//! With `--realtime` the simulator runs against the wall clock (times `--time-scale`).
+//!
+//! The detector is the manifest's inference service (YOLOv8 on NCNN over the rendered
+//! frames); with `--detector synthetic` this process plays it instead, seeing the
+//! scenario's victims from the vehicle's pose (misses, pixel noise, one-frame false
+//! positives), to tell tracker and planner problems apart from detector ones.
 
+use crate::conductor::{Conductor, ORDER, stage_of};
 use crate::frames::FrameCheck;
 use sar_camera::TestPattern;
 use sar_interfaces::Vector;
+use sar_interfaces::clock::{CLOCK_ENV, LOCKSTEP_ENV};
 use sar_interfaces::config::SarConfig;
-use sar_interfaces::ipc::Bus;
+use sar_interfaces::ipc::{Bus, FrameSample, FrameSubscriber, Publisher, Subscriber};
 use sar_interfaces::messages::*;
+use sar_interfaces::optics::{Camera, Pose};
+use sar_interfaces::scenario::{Scenario, Victim};
 use sar_interfaces::score::{MATCH_RADIUS_M, score};
 use sar_interfaces::stats::LatencyStats;
 use sar_interfaces::time::monotonic_ns;
 use sar_supervisor::manifest::Manifest;
 use sar_supervisor::run::{FinalState, run};
 use sar_supervisor::up::{MissionStart, install_stop_flag};
+use sha2::{Digest, Sha256};
+use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
+
+/// Who turns frames into detections.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DetectorChoice {
+    /// The manifest's `sar-inference` service (the real detector).
+    Ncnn,
+    /// The synthetic detector, played here from the vehicle's pose.
+    Synthetic,
+}
+
+/// How simulated time moves.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Timing {
+    /// One step of `step_ms` simulated milliseconds at a time, every service in turn.
+    Lockstep { step_ms: u64 },
+    /// Against the wall clock, at the simulator's `--time-scale` (from the manifest).
+    Realtime,
+}
+
+/// What `sar sim` was asked to do.
+#[derive(Debug, Clone)]
+pub struct SimOptions<'a> {
+    pub manifest: &'a Path,
+    pub config: Option<&'a Path>,
+    /// Give up after this much wall-clock time.
+    pub duration: Duration,
+    pub detector: DetectorChoice,
+    pub timing: Timing,
+}
 
 /// What the inference service published, as seen here.
 #[derive(Debug, Default)]
 struct InferenceLog {
     frames: u64,
+    /// The newest frame that got detections: frames before it without any were skipped.
+    last_frame: Option<u64>,
     detections: u64,
     forward_us: Vec<f64>,
     end_to_end_us: Vec<f64>,
@@ -35,27 +78,10 @@ struct InferenceLog {
 impl InferenceLog {
     fn add(&mut self, d: &Detections) {
         self.frames += 1;
+        self.last_frame = self.last_frame.max(Some(d.frame_sequence));
         self.detections += d.items.len() as u64;
         self.forward_us.push(d.timings.forward_us as f64);
         self.end_to_end_us.push(d.timings.end_to_end_us as f64);
-    }
-
-    fn print(&self) {
-        let (Some(f), Some(e)) = (
-            LatencyStats::from_us(&self.forward_us),
-            LatencyStats::from_us(&self.end_to_end_us),
-        ) else {
-            println!("  detector (YOLOv8 on NCNN): no frame processed");
-            return;
-        };
-        println!(
-            "  detector (YOLOv8 on NCNN): {} frames, {} detections; forward p50 {:.1} ms, frame to detections p50 {:.1} ms, p99 {:.1} ms",
-            self.frames,
-            self.detections,
-            f.p50_us / 1e3,
-            e.p50_us / 1e3,
-            e.p99_us / 1e3
-        );
     }
 }
 
@@ -70,9 +96,219 @@ struct FlightLog {
     link_losses: u32,
 }
 
-/// Sets the children's namespace, state folder and (new) mission. Must run before any
-/// thread starts.
-fn isolate_run() -> anyhow::Result<String> {
+/// A digest of what the stack published (states, setpoints, ROIs, planner status and
+/// detections), with the fields that measure this machine masked (`replan_us`, inference
+/// timings, publish times): two lock-step runs of one scenario give the same digest.
+struct RunDigest {
+    hash: Sha256,
+    messages: u64,
+}
+
+impl RunDigest {
+    fn new() -> Self {
+        Self {
+            hash: Sha256::new(),
+            messages: 0,
+        }
+    }
+
+    fn add<T: serde::Serialize>(&mut self, topic: &str, m: &T) {
+        self.hash.update(topic.as_bytes());
+        // serde_json prints floats in their shortest round-trip form: the bits, in text.
+        self.hash
+            .update(serde_json::to_vec(m).expect("messages serialise"));
+        self.messages += 1;
+    }
+
+    fn hex(self) -> String {
+        self.hash
+            .finalize()
+            .iter()
+            .take(8)
+            .map(|b| format!("{b:02x}"))
+            .collect()
+    }
+}
+
+/// Everything `sar sim` sees, and the checks it makes as it goes.
+struct Watch {
+    world: sar_camera::world::World,
+    optics: Camera,
+    pattern: TestPattern,
+    expected: Vec<u8>,
+    fence: sar_interfaces::geo::Polygon,
+    victims: Vec<Victim>,
+    check: FrameCheck,
+    flight: FlightLog,
+    inference: InferenceLog,
+    status: PlannerStatus,
+    replans_us: Vec<f64>,
+    last_replan: f32,
+    rois: RoiArray,
+    /// Sim time each ROI id first appeared in a snapshot.
+    confirmed_at: BTreeMap<u32, u64>,
+    recent_states: VecDeque<VehicleState>,
+    /// Rendered frames to check once their state is here: (capture time, crc, since).
+    unresolved: Vec<(u64, u32, Instant)>,
+    digest: RunDigest,
+    done: bool,
+}
+
+impl Watch {
+    fn on_frame(&mut self, frame: &FrameSample) {
+        let h = *frame.user_header();
+        self.check
+            .latencies_us
+            .push(monotonic_ns().saturating_sub(h.publish_time_ns) as f64 / 1e3);
+        self.check.received += 1;
+        if let Some(prev) = self.check.last_seq
+            && h.sequence > prev + 1
+        {
+            self.check.gaps += h.sequence - prev - 1;
+        }
+        self.check.last_seq = Some(h.sequence);
+        // Check one frame in ten (rendering is the camera's whole job; doing all of it
+        // twice would slow the mission).
+        if h.sequence.is_multiple_of(10) {
+            match h.origin {
+                FrameOrigin::TestPattern => {
+                    self.pattern.fill(h.sequence, &mut self.expected);
+                    self.check.tally(frame.payload() == self.expected.as_slice());
+                }
+                FrameOrigin::Rendered => {
+                    let crc = pixel_checksum(frame.payload());
+                    self.digest.add("frame", &(h.sequence, h.capture_time_ns, crc));
+                    self.unresolved.push((h.capture_time_ns, crc, Instant::now()));
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Rendered frames are checked once the state they were rendered from is here too.
+    fn resolve_frames(&mut self) {
+        let mut unresolved = std::mem::take(&mut self.unresolved);
+        unresolved.retain(|&(t, crc, since)| {
+            match self.recent_states.iter().find(|s| s.stamp_ns == t).copied() {
+                Some(state) => {
+                    self.world
+                        .render(&self.optics, &Pose::from_state(&state), &mut self.expected);
+                    self.check.rendered_checked += 1;
+                    self.check.tally(pixel_checksum(&self.expected) == crc);
+                    false
+                }
+                None if since.elapsed() > Duration::from_secs(2) => {
+                    self.check.unverified += 1;
+                    false
+                }
+                None => true,
+            }
+        });
+        self.unresolved = unresolved;
+    }
+
+    fn on_state(&mut self, v: VehicleState) {
+        self.digest.add("state", &v);
+        self.recent_states.push_back(v);
+        if self.recent_states.len() > 200 {
+            self.recent_states.pop_front();
+        }
+        let f = &mut self.flight;
+        f.states += 1;
+        f.first_stamp_ns.get_or_insert(v.stamp_ns);
+        if let Some(prev) = f.last {
+            // Positions about home mean nothing until home is known (a run once counted
+            // the jump from the origin as 4,700 km flown).
+            if prev.home_valid && v.home_valid {
+                f.distance_m += prev.position_ned.horizontal_distance(&v.position_ned);
+            }
+            if prev.link == LinkStatus::Connected && v.link == LinkStatus::Lost {
+                f.link_losses += 1;
+            }
+        }
+        if v.home_valid {
+            f.max_altitude_m = f.max_altitude_m.max(-v.position_ned.down);
+        }
+        if v.landed_state == LandedState::InAir
+            && !self.fence.contains([v.position_ned.north, v.position_ned.east])
+        {
+            f.outside_fence += 1;
+        }
+        f.last = Some(v);
+    }
+
+    fn on_status(&mut self, s: &PlannerStatus) {
+        let mut masked = s.clone();
+        masked.replan_us = 0.0;
+        self.digest.add("status", &masked);
+        self.status = s.clone();
+        if s.replan_us != self.last_replan {
+            self.replans_us.push(s.replan_us as f64);
+            self.last_replan = s.replan_us;
+        }
+        self.done = s.mode == PlannerMode::Done;
+    }
+
+    fn on_rois(&mut self, r: &RoiArray) {
+        self.digest.add("rois", r);
+        let now = self.flight.last.map(|v| v.stamp_ns).unwrap_or(r.stamp_ns);
+        for roi in r.items.iter() {
+            self.confirmed_at.entry(roi.id).or_insert(now);
+        }
+        self.rois = r.clone();
+    }
+
+    fn on_detections(&mut self, d: &Detections) {
+        let mut masked = d.clone();
+        masked.timings = InferenceTimings::default();
+        self.digest.add("detections", &masked);
+        self.inference.add(d);
+    }
+
+    fn sim_s(&self) -> f64 {
+        match (self.flight.first_stamp_ns, self.flight.last) {
+            (Some(t0), Some(v)) => (v.stamp_ns - t0) as f64 / 1e9,
+            _ => 0.0,
+        }
+    }
+}
+
+/// The bus ports `sar sim` watches.
+struct Ports {
+    frames: FrameSubscriber,
+    states: Subscriber<VehicleState>,
+    statuses: Subscriber<PlannerStatus>,
+    rois: Subscriber<RoiArray>,
+    setpoints: Subscriber<Setpoint>,
+    detections: Subscriber<Detections>,
+    detections_out: Publisher<Detections>,
+}
+
+impl Ports {
+    /// Drains everything but states (which the loops take in their own order).
+    fn drain(&self, w: &mut Watch) -> anyhow::Result<()> {
+        while let Some(frame) = self.frames.try_recv()? {
+            w.on_frame(&frame);
+        }
+        while let Some(s) = self.statuses.try_recv()? {
+            w.on_status(&s);
+        }
+        while let Some(sp) = self.setpoints.try_recv()? {
+            w.digest.add("setpoint", &*sp);
+        }
+        while let Some(d) = self.detections.try_recv()? {
+            w.on_detections(&d);
+        }
+        while let Some(r) = self.rois.try_recv()? {
+            w.on_rois(&r);
+        }
+        Ok(())
+    }
+}
+
+/// Sets the children's namespace, state folder, clock and (new) mission. Must run before
+/// any thread starts.
+fn isolate_run(timing: Timing) -> anyhow::Result<String> {
     let ns = format!("sim{}", std::process::id());
     let state = std::env::temp_dir().join(format!("sar-sim-state-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&state);
@@ -81,238 +317,138 @@ fn isolate_run() -> anyhow::Result<String> {
     unsafe {
         std::env::set_var(sar_interfaces::ipc::NAMESPACE_ENV, &ns);
         std::env::set_var(sar_interfaces::state::STATE_DIR_ENV, &state);
+        std::env::set_var(CLOCK_ENV, "sim");
+        if matches!(timing, Timing::Lockstep { .. }) {
+            std::env::set_var(LOCKSTEP_ENV, "1");
+        } else {
+            std::env::remove_var(LOCKSTEP_ENV);
+        }
     }
     sar_supervisor::up::enter_mission(MissionStart::New)?;
     Ok(ns)
 }
 
-/// Who turns frames into detections.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum DetectorChoice {
-    /// The manifest's `sar-inference` service (the real detector).
-    Ncnn,
-    /// The synthetic detector, played here from the vehicle's pose.
-    Synthetic,
-}
-
-pub fn sim(
-    manifest_path: &Path,
-    config_path: Option<&Path>,
-    duration: Duration,
-    detector_choice: DetectorChoice,
-) -> anyhow::Result<()> {
-    let manifest = Manifest::load(manifest_path)?;
-    let runs_inference = manifest
+pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
+    let mut manifest = Manifest::load(opts.manifest)?;
+    if opts.detector == DetectorChoice::Synthetic {
+        // This process is the detector then: the manifest's detector stays out of it.
+        manifest
+            .services
+            .retain(|s| stage_of(&s.binary) != Some(LockstepStage::Inference));
+    }
+    let stages: Vec<LockstepStage> = manifest
         .services
         .iter()
-        .any(|s| s.binary.ends_with("sar-inference"));
-    match detector_choice {
+        .filter_map(|s| stage_of(&s.binary))
+        .collect();
+    let runs_inference = stages.contains(&LockstepStage::Inference);
+    match opts.detector {
         DetectorChoice::Ncnn if !runs_inference => anyhow::bail!(
             "{}: no sar-inference service: add one, or run with --detector synthetic",
-            manifest_path.display()
-        ),
-        DetectorChoice::Synthetic if runs_inference => anyhow::bail!(
-            "{}: runs sar-inference; with --detector synthetic two detectors would publish",
-            manifest_path.display()
+            opts.manifest.display()
         ),
         _ => {}
     }
-    let config = SarConfig::load_or_default(config_path)?;
+    let config = SarConfig::load_or_default(opts.config)?;
     let scenario = config.scenario().map_err(anyhow::Error::msg)?;
-    let ns = isolate_run()?;
+    let ns = isolate_run(opts.timing)?;
     let stop = install_stop_flag()?;
     let victims = scenario.victims();
     println!(
-        "sar sim: scenario {} ({} victims), {} service(s) from {}, namespace {ns}, at most {:.0} s",
+        "sar sim: scenario {} ({} victims), {} service(s) from {}, namespace {ns}, {}, at most {:.0} s wall",
         scenario.name,
         victims.len(),
         manifest.services.len(),
-        manifest_path.display(),
-        duration.as_secs_f64()
+        opts.manifest.display(),
+        match opts.timing {
+            Timing::Lockstep { step_ms } => format!("lock-step at {step_ms} ms a step"),
+            Timing::Realtime => "real time".into(),
+        },
+        opts.duration.as_secs_f64()
     );
     let runner_stop = stop.clone();
     let runner = std::thread::spawn(move || run(&manifest, runner_stop));
 
     let bus = Bus::new("sar-sim")?;
-    let frames = bus.frame_subscriber()?;
-    let states = bus.subscriber::<VehicleState>()?;
-    let statuses = bus.subscriber::<PlannerStatus>()?;
-    let roi_sub = bus.subscriber::<RoiArray>()?;
-    let det_pub = bus.publisher::<Detections>()?;
-    let det_sub = bus.subscriber::<Detections>()?;
-    let mut inference = InferenceLog::default();
-    let mut detector = sar_tracker::synth::SyntheticDetector::new(
-        config.camera.width,
-        config.camera.height,
-        scenario.camera.hfov_deg,
-        scenario.camera.mount_pitch_deg,
-        victims.clone(),
-        scenario.seed,
-    );
-    let mut detection_frames = 0u64;
-    let mut rois = RoiArray::default();
-    let pattern = TestPattern::new(config.camera.width, config.camera.height);
-    // A synthetic frame is the world seen from the vehicle state of its capture time:
-    // re-render some of them here and compare byte for byte.
-    let world = sar_camera::world::World::new(&scenario);
-    let optics = sar_interfaces::optics::Camera::new(
-        config.camera.width,
-        config.camera.height,
-        scenario.camera.hfov_deg,
-        scenario.camera.mount_pitch_deg,
-    );
-    let mut recent_states: std::collections::VecDeque<VehicleState> = std::collections::VecDeque::new();
-    let mut unresolved: Vec<(u64, u32, Instant)> = Vec::new();
-    let mut expected = vec![0u8; (config.camera.width * config.camera.height * 3) as usize];
-    let fence = scenario.fence();
-
-    let mut check = FrameCheck::default();
-    let mut flight = FlightLog::default();
-    let mut status = PlannerStatus::default();
-    let mut replans_us: Vec<f64> = Vec::new();
-    let mut last_replan = 0.0f32;
+    let ports = Ports {
+        frames: bus.frame_subscriber()?,
+        states: bus.subscriber::<VehicleState>()?,
+        statuses: bus.subscriber::<PlannerStatus>()?,
+        rois: bus.subscriber::<RoiArray>()?,
+        setpoints: bus.subscriber::<Setpoint>()?,
+        detections: bus.subscriber::<Detections>()?,
+        detections_out: bus.publisher::<Detections>()?,
+    };
+    let mut watch = Watch {
+        world: sar_camera::world::World::new(&scenario),
+        optics: Camera::new(
+            config.camera.width,
+            config.camera.height,
+            scenario.camera.hfov_deg,
+            scenario.camera.mount_pitch_deg,
+        ),
+        pattern: TestPattern::new(config.camera.width, config.camera.height),
+        expected: vec![0u8; (config.camera.width * config.camera.height * 3) as usize],
+        fence: scenario.fence(),
+        victims: victims.clone(),
+        check: FrameCheck::default(),
+        flight: FlightLog::default(),
+        inference: InferenceLog::default(),
+        status: PlannerStatus::default(),
+        replans_us: Vec::new(),
+        last_replan: 0.0,
+        rois: RoiArray::default(),
+        confirmed_at: BTreeMap::new(),
+        recent_states: VecDeque::new(),
+        unresolved: Vec::new(),
+        digest: RunDigest::new(),
+        done: false,
+    };
+    let mut synthetic = (opts.detector == DetectorChoice::Synthetic).then(|| {
+        sar_tracker::synth::SyntheticDetector::new(
+            config.camera.width,
+            config.camera.height,
+            scenario.camera.hfov_deg,
+            scenario.camera.mount_pitch_deg,
+            victims.clone(),
+            scenario.seed,
+        )
+    });
     let start = Instant::now();
-    let mut last_progress = Instant::now();
-    let mut done = false;
-    let mut pending_states: Vec<VehicleState> = Vec::new();
-    // Ends once the planner says Done and every state published before that has been
-    // read (the planner decides Done on a disarmed state: the summary must see it too).
-    while start.elapsed() < duration && !stop.load(Ordering::SeqCst) && !(done && pending_states.is_empty()) {
-        // Wake on whichever comes first, a frame or a vehicle state: no polling, and
-        // frames do not wait behind states (their latency is measured).
-        if pending_states.is_empty() && !bus.wait_any(&[&frames, &states], Duration::from_millis(50))? {
-            break;
-        }
-        while let Some(frame) = frames.try_recv()? {
-            let h = *frame.user_header();
-            check
-                .latencies_us
-                .push(monotonic_ns().saturating_sub(h.publish_time_ns) as f64 / 1e3);
-            check.received += 1;
-            if let Some(prev) = check.last_seq
-                && h.sequence > prev + 1
-            {
-                check.gaps += h.sequence - prev - 1;
-            }
-            check.last_seq = Some(h.sequence);
-            // Check one frame in ten (rendering is the camera's whole job; doing all of it
-            // twice would slow the mission).
-            if h.sequence % 10 == 0 {
-                match h.origin {
-                    FrameOrigin::TestPattern => {
-                        pattern.fill(h.sequence, &mut expected);
-                        check.tally(frame.payload() == expected.as_slice());
-                    }
-                    FrameOrigin::Rendered => {
-                        let crc = pixel_checksum(frame.payload());
-                        unresolved.push((h.capture_time_ns, crc, Instant::now()));
-                    }
-                    _ => {}
-                }
-            }
-        }
-        // Rendered frames are checked once the state they were rendered from is here too.
-        while let Some(s) = states.try_recv()? {
-            pending_states.push(*s.payload());
-        }
-        unresolved.retain(|&(t, crc, since)| {
-            let state = recent_states
-                .iter()
-                .chain(pending_states.iter())
-                .find(|s| s.stamp_ns == t);
-            match state {
-                Some(state) => {
-                    world.render(
-                        &optics,
-                        &sar_interfaces::optics::Pose::from_state(state),
-                        &mut expected,
-                    );
-                    check.rendered_checked += 1;
-                    check.tally(pixel_checksum(&expected) == crc);
-                    false
-                }
-                None if since.elapsed() > Duration::from_secs(2) => {
-                    check.unverified += 1;
-                    false
-                }
-                None => true,
-            }
-        });
-        while let Some(s) = statuses.try_recv()? {
-            status = s.payload().clone();
-            if status.replan_us != last_replan {
-                replans_us.push(status.replan_us as f64);
-                last_replan = status.replan_us;
-            }
-            done = status.mode == PlannerMode::Done;
-        }
-        if done {
-            while let Some(s) = states.try_recv()? {
-                pending_states.push(*s.payload());
-            }
-        }
-        if pending_states.is_empty() {
-            continue;
-        }
-        let v = pending_states.remove(0);
-        recent_states.push_back(v);
-        if recent_states.len() > 200 {
-            recent_states.pop_front();
-        }
-        flight.states += 1;
-        flight.first_stamp_ns.get_or_insert(v.stamp_ns);
-        if let Some(prev) = flight.last {
-            // Positions about home mean nothing until home is known (a run once counted
-            // the jump from the origin as 4,700 km flown).
-            if prev.home_valid && v.home_valid {
-                flight.distance_m += prev.position_ned.horizontal_distance(&v.position_ned);
-            }
-            if prev.link == LinkStatus::Connected && v.link == LinkStatus::Lost {
-                flight.link_losses += 1;
-            }
-        }
-        if v.home_valid {
-            flight.max_altitude_m = flight.max_altitude_m.max(-v.position_ned.down);
-        }
-        if v.landed_state == LandedState::InAir
-            && !fence.contains([v.position_ned.north, v.position_ned.east])
-        {
-            flight.outside_fence += 1;
-        }
-        flight.last = Some(v);
-        while let Some(d) = det_sub.try_recv()? {
-            inference.add(d.payload());
-        }
-        // The stand-in detector: one frame per vehicle state while flying.
-        if detector_choice == DetectorChoice::Synthetic && v.landed_state == LandedState::InAir {
-            let pose = sar_tracker::projection::Pose::from_state(&v);
-            let d = detector.detect(&pose, detection_frames, v.stamp_ns);
-            detection_frames += 1;
-            det_pub.publish(|m| m.clone_from(&d))?;
-        }
-        while let Some(r) = roi_sub.try_recv()? {
-            rois = r.payload().clone();
-        }
-        if last_progress.elapsed() >= Duration::from_secs(10) {
-            let t = (v.stamp_ns - flight.first_stamp_ns.unwrap_or(0)) as f64 / 1e9;
-            eprintln!(
-                "  sim {:>6.0} s: {:?}, sweep {}/{}, ROIs found {} serviced {}, battery {:.0} %",
-                t,
-                status.mode,
-                status.sweep_index,
-                status.sweep_total,
-                rois.items.len(),
-                status.visited_rois,
-                v.battery_percent
+    let mut conductor_figures = None;
+    let mut detection_frames = 0u64;
+    let result = match opts.timing {
+        Timing::Lockstep { step_ms } => {
+            let mut conductor = Conductor::new(&bus)?;
+            let r = lockstep(
+                &bus,
+                &ports,
+                &mut watch,
+                &mut conductor,
+                &stages,
+                synthetic.as_mut(),
+                &mut detection_frames,
+                step_ms * 1_000_000,
+                || start.elapsed() < opts.duration && !stop.load(Ordering::SeqCst),
             );
-            last_progress = Instant::now();
+            conductor_figures = Some((conductor.turns, conductor.repeats));
+            r
         }
-    }
+        Timing::Realtime => realtime(
+            &bus,
+            &ports,
+            &mut watch,
+            synthetic.as_mut(),
+            &mut detection_frames,
+            || start.elapsed() < opts.duration && !stop.load(Ordering::SeqCst),
+        ),
+    };
     let wall = start.elapsed();
     stop.store(true, Ordering::SeqCst);
     let reports = runner
         .join()
         .map_err(|_| anyhow::anyhow!("supervisor thread panicked"))?;
+    result?;
 
     println!("\nservices:");
     for r in &reports {
@@ -326,83 +462,14 @@ pub fn sim(
             r.name, r.starts, r.crashes
         );
     }
-    let last = flight.last.unwrap_or_default();
-    let sim_s = flight
-        .first_stamp_ns
-        .map(|t| (last.stamp_ns - t) as f64 / 1e9)
-        .unwrap_or(0.0);
-    let found_n = rois.items.len();
-    let s = score(&victims, rois.items.iter(), MATCH_RADIUS_M);
-    let (found_once, duplicated, ghosts) = (s.found(), s.duplicated(), s.ghosts.len());
-    let hidden = victims
-        .iter()
-        .filter(|v| world.visible_fraction(v) < sar_camera::world::MIN_VISIBLE)
-        .count();
-    println!("mission ({}):", scenario.name);
-    println!(
-        "  {:?} after {sim_s:.0} s of sim time ({:.0} s wall), {:.0} m flown, max altitude {:.1} m",
-        status.mode,
-        wall.as_secs_f64(),
-        flight.distance_m,
-        flight.max_altitude_m
-    );
-    println!(
-        "  sweep waypoints {}/{}, victims found {found_once}/{} ({hidden} hidden under trees; ROIs {found_n}, ghosts {ghosts}, duplicates {duplicated}), ROIs serviced {}, in the air outside the fence {} time(s)",
-        status.sweep_index.min(status.sweep_total),
-        status.sweep_total,
-        victims.len(),
-        status.visited_rois,
-        flight.outside_fence
-    );
-    match detector_choice {
-        DetectorChoice::Synthetic => println!(
-            "  detector frames {detection_frames} (synthetic: the scenario's victims seen from the vehicle's pose)"
-        ),
-        DetectorChoice::Ncnn => inference.print(),
-    }
-    println!(
-        "  final position ({:.1}, {:.1}) m from home, {}, battery {:.0} %, link losses {}",
-        last.position_ned.north,
-        last.position_ned.east,
-        if last.armed { "armed" } else { "disarmed" },
-        last.battery_percent,
-        flight.link_losses
-    );
-    if let Some(s) = LatencyStats::from_us(&replans_us) {
-        println!(
-            "  planner replans {}: p50 {:.0} us, max {:.0} us",
-            s.samples, s.p50_us, s.max_us
-        );
-    }
-    println!(
-        "camera: {} frames {}x{} through iceoryx2, one in ten checked ({} re-rendered here): intact {}, corrupt {}, unverified {}, missed {}",
-        check.received,
-        config.camera.width,
-        config.camera.height,
-        check.rendered_checked,
-        check.intact,
-        check.corrupt,
-        check.unverified,
-        check.gaps
-    );
-    if let Some(s) = LatencyStats::from_us(&check.latencies_us) {
-        println!("  hop latency p50 {:.0} us, p99 {:.0} us", s.p50_us, s.p99_us);
-    }
     let gave_up = reports
         .iter()
         .any(|r| matches!(r.final_state, FinalState::GaveUp(_)));
-    let ok = done
-        && !gave_up
-        && check.corrupt == 0
-        && flight.outside_fence == 0
-        && status.visited_rois as usize == found_n
-        && ghosts == 0
-        && duplicated == 0
-        && !last.armed;
+    let ok = summary(&watch, &scenario, opts, wall, detection_frames, conductor_figures) && !gave_up;
     println!(
         "result: {}",
         if ok {
-            "OK: searched, serviced every ROI found, landed at home"
+            "OK: searched, found every visible victim, serviced every ROI, landed at home"
         } else {
             "FAILED"
         }
@@ -411,4 +478,282 @@ pub fn sim(
         anyhow::bail!("the simulated mission did not complete (see above)");
     }
     Ok(())
+}
+
+/// The lock-step loop: one step at a time, every stage in turn.
+#[allow(clippy::too_many_arguments)]
+fn lockstep(
+    bus: &Bus,
+    ports: &Ports,
+    w: &mut Watch,
+    conductor: &mut Conductor,
+    stages: &[LockstepStage],
+    mut synthetic: Option<&mut sar_tracker::synth::SyntheticDetector>,
+    detection_frames: &mut u64,
+    step_ns: u64,
+    go_on: impl Fn() -> bool,
+) -> anyhow::Result<()> {
+    let mut last_progress = Instant::now();
+    let mut step = 0u64;
+    while go_on() {
+        let now = step * step_ns;
+        for group in ORDER {
+            let mut turns: Vec<LockstepStage> =
+                group.iter().copied().filter(|s| stages.contains(s)).collect();
+            if group.contains(&LockstepStage::Inference)
+                && let Some(det) = synthetic.as_deref_mut()
+            {
+                // This process is the detector: one frame a step while flying.
+                if let Some(v) = w.flight.last
+                    && v.landed_state == LandedState::InAir
+                {
+                    let pose = sar_tracker::projection::Pose::from_state(&v);
+                    let d = det.detect(&pose, *detection_frames, v.stamp_ns);
+                    *detection_frames += 1;
+                    ports.detections_out.publish(|m| m.clone_from(&d))?;
+                }
+                turns.retain(|s| *s != LockstepStage::Inference);
+            }
+            if turns.is_empty() {
+                continue;
+            }
+            if !conductor.turns(bus, step, now, &turns)? {
+                return Ok(());
+            }
+            if group.contains(&LockstepStage::Bridge) {
+                while let Some(s) = ports.states.try_recv()? {
+                    w.on_state(*s);
+                }
+            }
+        }
+        ports.drain(w)?;
+        w.resolve_frames();
+        if w.done {
+            return Ok(());
+        }
+        if last_progress.elapsed() >= Duration::from_secs(10) {
+            progress(w);
+            last_progress = Instant::now();
+        }
+        step += 1;
+    }
+    Ok(())
+}
+
+/// The real-time loop: the simulator runs against the wall clock; this process watches
+/// (and plays the synthetic detector on every vehicle state).
+fn realtime(
+    bus: &Bus,
+    ports: &Ports,
+    w: &mut Watch,
+    mut synthetic: Option<&mut sar_tracker::synth::SyntheticDetector>,
+    detection_frames: &mut u64,
+    go_on: impl Fn() -> bool,
+) -> anyhow::Result<()> {
+    let mut last_progress = Instant::now();
+    let mut pending: VecDeque<VehicleState> = VecDeque::new();
+    // Ends once the planner says Done and every state published before that has been
+    // read (the planner decides Done on a disarmed state: the summary must see it too).
+    while go_on() && !(w.done && pending.is_empty()) {
+        // Wake on whichever comes first, a frame or a vehicle state: no polling, and
+        // frames do not wait behind states (their latency is measured).
+        if pending.is_empty() && !bus.wait_any(&[&ports.frames, &ports.states], Duration::from_millis(50))? {
+            break;
+        }
+        while let Some(s) = ports.states.try_recv()? {
+            pending.push_back(*s);
+        }
+        ports.drain(w)?;
+        if w.done {
+            while let Some(s) = ports.states.try_recv()? {
+                pending.push_back(*s);
+            }
+        }
+        let Some(v) = pending.pop_front() else {
+            w.resolve_frames();
+            continue;
+        };
+        w.on_state(v);
+        w.resolve_frames();
+        if let Some(det) = synthetic.as_deref_mut()
+            && v.landed_state == LandedState::InAir
+        {
+            let pose = sar_tracker::projection::Pose::from_state(&v);
+            let d = det.detect(&pose, *detection_frames, v.stamp_ns);
+            *detection_frames += 1;
+            ports.detections_out.publish(|m| m.clone_from(&d))?;
+        }
+        if last_progress.elapsed() >= Duration::from_secs(10) {
+            progress(w);
+            last_progress = Instant::now();
+        }
+    }
+    Ok(())
+}
+
+fn progress(w: &Watch) {
+    eprintln!(
+        "  sim {:>6.0} s: {:?}, sweep {}/{}, ROIs found {} serviced {}, battery {:.0} %",
+        w.sim_s(),
+        w.status.mode,
+        w.status.sweep_index,
+        w.status.sweep_total,
+        w.rois.items.len(),
+        w.status.visited_rois,
+        w.flight.last.map(|v| v.battery_percent).unwrap_or(0.0)
+    );
+}
+
+/// Prints the mission summary; whether the mission passed.
+fn summary(
+    w: &Watch,
+    scenario: &Scenario,
+    opts: &SimOptions,
+    wall: Duration,
+    detection_frames: u64,
+    conductor: Option<(u64, u64)>,
+) -> bool {
+    let last = w.flight.last.unwrap_or_default();
+    let sim_s = w.sim_s();
+    let s = score(&w.victims, w.rois.items.iter(), MATCH_RADIUS_M);
+    let hidden: Vec<bool> = w
+        .victims
+        .iter()
+        .map(|v| w.world.visible_fraction(v) < sar_camera::world::MIN_VISIBLE)
+        .collect();
+    let visible_missed = s
+        .per_victim
+        .iter()
+        .zip(&hidden)
+        .filter(|(ids, hidden)| ids.is_empty() && !**hidden)
+        .count();
+    let t0 = w.flight.first_stamp_ns.unwrap_or(0);
+    let at = |ns: u64| ns.saturating_sub(t0) as f64 / 1e9;
+    println!("mission ({}):", scenario.name);
+    println!(
+        "  {:?} after {sim_s:.0} s of sim time in {:.0} s wall ({:.1}x real time), {:.0} m flown, max altitude {:.1} m",
+        w.status.mode,
+        wall.as_secs_f64(),
+        sim_s / wall.as_secs_f64().max(1e-9),
+        w.flight.distance_m,
+        w.flight.max_altitude_m
+    );
+    println!(
+        "  sweep waypoints {}/{}, victims found {}/{} ({} hidden under trees; ROIs {}, ghosts {}, duplicates {}), ROIs serviced {}, in the air outside the fence {} time(s)",
+        w.status.sweep_index.min(w.status.sweep_total),
+        w.status.sweep_total,
+        s.found(),
+        w.victims.len(),
+        hidden.iter().filter(|h| **h).count(),
+        w.rois.items.len(),
+        s.ghosts.len(),
+        s.duplicated(),
+        w.status.visited_rois,
+        w.flight.outside_fence
+    );
+    match opts.detector {
+        DetectorChoice::Synthetic => println!(
+            "  detector: synthetic (the scenario's victims seen from the vehicle's pose), {detection_frames} frames, {:.1} a sim second",
+            detection_frames as f64 / sim_s.max(1e-9)
+        ),
+        DetectorChoice::Ncnn => match (
+            LatencyStats::from_us(&w.inference.forward_us),
+            LatencyStats::from_us(&w.inference.end_to_end_us),
+        ) {
+            (Some(f), Some(e)) => println!(
+                "  detector (YOLOv8 on NCNN): {} of {} frames ({} skipped), {:.2} a sim second, {} detections; here: forward p50 {:.1} ms, frame to detections p50 {:.1} ms, p99 {:.1} ms",
+                w.inference.frames,
+                w.check.received,
+                w.inference
+                    .last_frame
+                    .map(|l| l + 1)
+                    .unwrap_or(0)
+                    .saturating_sub(w.inference.frames),
+                w.inference.frames as f64 / sim_s.max(1e-9),
+                w.inference.detections,
+                f.p50_us / 1e3,
+                e.p50_us / 1e3,
+                e.p99_us / 1e3
+            ),
+            _ => println!("  detector (YOLOv8 on NCNN): no frame processed"),
+        },
+    }
+    println!(
+        "  final position ({:.1}, {:.1}) m from home, {}, battery {:.0} %, link losses {}",
+        last.position_ned.north,
+        last.position_ned.east,
+        if last.armed { "armed" } else { "disarmed" },
+        last.battery_percent,
+        w.flight.link_losses
+    );
+    if let Some(r) = LatencyStats::from_us(&w.replans_us) {
+        println!(
+            "  planner replans {}: p50 {:.0} us, max {:.0} us (here)",
+            r.samples, r.p50_us, r.max_us
+        );
+    }
+    println!("victims (id: first seen, confirmed, error; sim time):");
+    for (i, v) in w.victims.iter().enumerate() {
+        let line = match s.per_victim[i].as_slice() {
+            [] if hidden[i] => "hidden under a tree (not expected)".to_string(),
+            [] => "MISSED".to_string(),
+            ids => {
+                let r = w.rois.items.iter().find(|r| r.id == ids[0]);
+                let first_seen = r.map(|r| at(r.first_seen_ns)).unwrap_or(0.0);
+                let confirmed = w.confirmed_at.get(&ids[0]).map(|&t| at(t)).unwrap_or(0.0);
+                format!(
+                    "ROI {} first seen {first_seen:.0} s, confirmed {confirmed:.0} s, error {:.2} m{}",
+                    ids[0],
+                    s.error_m[i].unwrap_or(f64::NAN),
+                    if ids.len() > 1 { " (DUPLICATED)" } else { "" }
+                )
+            }
+        };
+        println!(
+            "  {:>3} ({:>6.1}, {:>6.1}): {line}",
+            v.id, v.position[0], v.position[1]
+        );
+    }
+    for g in &s.ghosts {
+        if let Some(r) = w.rois.items.iter().find(|r| r.id == *g) {
+            let nearest = w
+                .victims
+                .iter()
+                .map(|v| (r.position_ned.north - v.position[0]).hypot(r.position_ned.east - v.position[1]))
+                .fold(f64::INFINITY, f64::min);
+            println!(
+                "  GHOST ROI {} at ({:.1}, {:.1}), {nearest:.1} m from the nearest victim",
+                r.id, r.position_ned.north, r.position_ned.east
+            );
+        }
+    }
+    let c = &w.check;
+    println!(
+        "camera: {} frames through iceoryx2, one in ten checked ({} re-rendered here): intact {}, corrupt {}, unverified {}, missed {}",
+        c.received, c.rendered_checked, c.intact, c.corrupt, c.unverified, c.gaps
+    );
+    if let Some(l) = LatencyStats::from_us(&c.latencies_us) {
+        println!(
+            "  hop latency p50 {:.0} us, p99 {:.0} us (here)",
+            l.p50_us, l.p99_us
+        );
+    }
+    if let Some((turns, repeats)) = conductor {
+        println!("lock-step: {turns} turns ({repeats} ticks repeated)");
+    }
+    let messages = w.digest.messages;
+    let digest = RunDigest {
+        hash: w.digest.hash.clone(),
+        messages,
+    }
+    .hex();
+    println!("digest: {digest} ({messages} messages; same scenario, same digest)");
+    w.done
+        && c.corrupt == 0
+        && w.flight.outside_fence == 0
+        && w.status.visited_rois as usize == w.rois.items.len()
+        && s.ghosts.is_empty()
+        && s.duplicated() == 0
+        && visible_missed == 0
+        && !last.armed
 }

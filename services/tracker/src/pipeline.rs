@@ -216,3 +216,93 @@ impl Pipeline {
             .collect()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::projection::Pose as OpticsPose;
+    use nalgebra::{UnitQuaternion, Vector3};
+    use sar_interfaces::messages::{BoundingBox, Detection, Quaternion};
+    use sar_interfaces::optics::victim_box;
+    use sar_interfaces::scenario::Victim;
+
+    const MS: u64 = 1_000_000;
+
+    fn state(t_ms: u64, north: f64, east: f64, yaw_deg: f64) -> VehicleState {
+        let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw_deg.to_radians());
+        VehicleState {
+            stamp_ns: t_ms * MS,
+            position_ned: Ned::new(north, east, -40.0),
+            attitude: Quaternion {
+                w: q.w,
+                x: q.i,
+                y: q.j,
+                z: q.k,
+            },
+            ..Default::default()
+        }
+    }
+
+    /// The ghost's interleaving (the review's first suspect, reproduced): at a leg turn the
+    /// vehicle yaws fast; a frame captured mid-turn arrives before the state of its capture
+    /// time. Located with the last state before it ("close enough"), a victim at the image
+    /// edge lands metres away and starts a second ROI; waiting for the next state and
+    /// interpolating puts it where it is.
+    #[test]
+    fn a_frame_that_arrives_before_its_state_waits_and_is_not_located_with_the_previous_pose() {
+        let victim = Victim {
+            id: 1,
+            position: [10.0, 20.0],
+            heading_rad: 0.0,
+            lying: true,
+        };
+        let cam = Camera::new(640, 480, 69.0, -90.0);
+        // Turning 68° a second between a state at 1.0 s and one at 1.5 s; the frame is
+        // captured at 1.25 s, heading 17° further than the state before it.
+        let (before, after) = (state(1000, 0.0, 0.0, 0.0), state(1500, 2.5, 0.0, 34.0));
+        let at_capture = OpticsPose {
+            position: Vector3::new(1.25, 0.0, -40.0),
+            attitude: UnitQuaternion::from_euler_angles(0.0, 0.0, 17f64.to_radians()),
+        };
+        let (b, class_id) = victim_box(&cam, &at_capture, &victim).expect("in view");
+        let frame = |seq: u64| {
+            let mut d = Detections {
+                frame_sequence: seq,
+                capture_time_ns: 1250 * MS,
+                image_width: 640,
+                image_height: 480,
+                ..Default::default()
+            };
+            let _ = d.items.push(Detection {
+                bbox: BoundingBox { ..b },
+                class_id,
+                score: 0.9,
+            });
+            d
+        };
+        let mut p = Pipeline::new(TrackerConfig::default(), 69.0, -90.0);
+        assert!(p.on_vehicle_state(&before).is_empty());
+        assert!(
+            p.on_detections(&frame(0)).is_empty(),
+            "no state reaches 1250 ms yet"
+        );
+        assert_eq!(p.waiting(), 1);
+        let out = p.on_vehicle_state(&after);
+        assert_eq!(out.len(), 1, "located once the next state came");
+        let t = &p.tracker.tracks[0];
+        let error = (t.position[0] - victim.position[0]).hypot(t.position[1] - victim.position[1]);
+        assert!(error < 0.3, "located {error:.2} m off");
+        // What the old lookup did: the previous pose, 17° off, puts it metres away,
+        // outside the gate of the track it should have joined.
+        let stale = crate::projection::project(
+            &cam,
+            &OpticsPose::from_state(&before),
+            ((b.x1 + b.x2) / 2.0) as f64,
+            ((b.y1 + b.y2) / 2.0) as f64,
+            &FlatGround,
+        )
+        .unwrap();
+        let stale_error = (stale[0] - victim.position[0]).hypot(stale[1] - victim.position[1]);
+        assert!(stale_error > 4.0, "the stale pose is {stale_error:.2} m off");
+    }
+}

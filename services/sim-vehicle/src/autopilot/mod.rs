@@ -18,7 +18,7 @@ use mavlink::dialects::common::*;
 use params::default_params;
 use sar_interfaces::geo::LocalFrame;
 use sar_interfaces::messages::{FlightMode, GeoPoint, Ned};
-use sar_interfaces::scenario::Scenario;
+use sar_interfaces::scenario::{AutopilotClock, Scenario};
 use sar_mavlink::px4::ParamValue;
 use std::collections::BTreeMap;
 use telemetry::Schedule;
@@ -68,6 +68,8 @@ pub struct Autopilot {
     last_peer_heartbeat: Option<f64>,
     landed_since: Option<f64>,
     schedule: Schedule,
+    /// The boot clock every stamp is on.
+    clock: AutopilotClock,
     /// Human-readable record of mode changes and refusals, drained by the caller for its log.
     pub events: Vec<String>,
 }
@@ -99,6 +101,7 @@ impl Autopilot {
             last_peer_heartbeat: None,
             landed_since: None,
             schedule: Schedule::default(),
+            clock: scenario.autopilot_clock,
             events: Vec::new(),
         }
     }
@@ -145,6 +148,11 @@ impl Autopilot {
                 vec![]
             }
             MavMessage::COMMAND_LONG(c) => vec![self.command(c)],
+            // A time-sync request: our boot clock now, their time echoed (PX4 Timesync).
+            MavMessage::TIMESYNC(ts) if ts.tc1 == 0 => vec![MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: self.clock.boot_ns(self.t) as i64,
+                ts1: ts.ts1,
+            })],
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
                 let ignore_pos = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_X_IGNORE
                     | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_Y_IGNORE

@@ -41,6 +41,7 @@ pub(super) struct Schedule {
     battery: Every,
     extended: Every,
     home: Every,
+    timesync: Every,
 }
 
 impl Default for Schedule {
@@ -55,6 +56,7 @@ impl Default for Schedule {
             battery: Every::hz(1.0),
             extended: Every::hz(2.0),
             home: Every::hz(0.5),
+            timesync: Every::hz(1.0),
         }
     }
 }
@@ -86,7 +88,9 @@ impl Autopilot {
     /// The telemetry due at the current sim time.
     pub fn telemetry(&mut self) -> Vec<MavMessage> {
         let t = self.t;
-        let ms = (t * 1000.0) as u32;
+        // Stamps on the autopilot's own boot clock, as PX4's are.
+        let boot_ns = self.clock.boot_ns(t);
+        let ms = (boot_ns / 1_000_000) as u32;
         let mut out = Vec::new();
         let b = self.body;
         if self.schedule.heartbeat.due(t) {
@@ -146,7 +150,7 @@ impl Autopilot {
         if self.schedule.gps.due(t) {
             let g = self.frame.to_geo(&b.position);
             out.push(MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
-                time_usec: (t * 1e6) as u64,
+                time_usec: boot_ns / 1_000,
                 lat: (g.lat_deg * 1e7).round() as i32,
                 lon: (g.lon_deg * 1e7).round() as i32,
                 alt: (g.alt_m * 1e3).round() as i32,
@@ -192,6 +196,13 @@ impl Autopilot {
             out.push(MavMessage::EXTENDED_SYS_STATE(EXTENDED_SYS_STATE_DATA {
                 vtol_state: MavVtolState::MAV_VTOL_STATE_UNDEFINED,
                 landed_state: self.landed_state(),
+            }));
+        }
+        if self.schedule.timesync.due(t) {
+            // PX4 asks the companion for its time too.
+            out.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
+                tc1: 0,
+                ts1: boot_ns as i64,
             }));
         }
         if self.schedule.home.due(t) {

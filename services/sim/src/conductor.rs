@@ -1,0 +1,125 @@
+//! The lock-step conductor: the simulation's clock, moved one step at a time, each step a
+//! fixed sequence of turns (vehicle, bridge, camera, detector, tracker, planner).
+//!
+//! Invariant: a stage's turn starts only after the previous stage acknowledged its own,
+//! and every participant publishes a turn's outputs before acknowledging it, so each
+//! service sees exactly the inputs the schedule gives it, however slow or loaded the
+//! machine is (how PX4 SITL's lockstep with its simulator works, with more stages).
+
+use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
+use sar_interfaces::messages::{LockstepAck, LockstepStage, SimClock};
+use sar_interfaces::time::monotonic_ns;
+use std::time::{Duration, Instant};
+
+/// The order of a step's turns; the stages of one group run at once. The camera and the
+/// detector share a group: the detector's turn takes only frames of earlier steps (and
+/// the frame just rendered in the next), so the two cores render and detect in parallel
+/// without either seeing a different input.
+pub const ORDER: [&[LockstepStage]; 5] = [
+    &[LockstepStage::Vehicle],
+    &[LockstepStage::Bridge],
+    &[LockstepStage::Camera, LockstepStage::Inference],
+    &[LockstepStage::Tracker],
+    &[LockstepStage::Planner],
+];
+
+/// The stage a manifest service takes, by its binary.
+pub fn stage_of(binary: &str) -> Option<LockstepStage> {
+    let name = binary.rsplit('/').next().unwrap_or(binary);
+    Some(match name {
+        "sar-sim-vehicle" => LockstepStage::Vehicle,
+        "sar-px4-bridge" => LockstepStage::Bridge,
+        "sar-camera" => LockstepStage::Camera,
+        "sar-inference" => LockstepStage::Inference,
+        "sar-tracker" => LockstepStage::Tracker,
+        "sar-planner" => LockstepStage::Planner,
+        _ => return None,
+    })
+}
+
+/// How long a turn may go unanswered before the conductor gives up on the run: long
+/// enough for a service the supervisor restarts (its backoff) and for the first turn,
+/// when services are still starting (the detector loads its model).
+const PATIENCE: Duration = Duration::from_secs(60);
+/// An unanswered tick is published again this often (a service that was not subscribed
+/// yet, or restarted, gets it then).
+/// (The detector's turn alone takes about 0.1 s here, so less would repeat for nothing.)
+const REPEAT: Duration = Duration::from_secs(1);
+
+pub struct Conductor {
+    clock: Publisher<SimClock>,
+    acks: Subscriber<LockstepAck>,
+    /// Turns given, and ticks that had to be repeated.
+    pub turns: u64,
+    pub repeats: u64,
+}
+
+impl Conductor {
+    pub fn new(bus: &Bus) -> anyhow::Result<Self> {
+        Ok(Self {
+            clock: bus.publisher::<SimClock>()?,
+            acks: bus.subscriber::<LockstepAck>()?,
+            turns: 0,
+            repeats: 0,
+        })
+    }
+
+    /// Gives `stages` their turns of `step` at simulated `now_ns`, all at once (they must
+    /// not depend on each other's outputs of this step), and waits until every one is done.
+    /// `Ok(false)` on a stop signal; an error naming a stage that never answers.
+    pub fn turns(
+        &mut self,
+        bus: &Bus,
+        step: u64,
+        now_ns: u64,
+        stages: &[LockstepStage],
+    ) -> anyhow::Result<bool> {
+        let start = Instant::now();
+        let mut sent = start;
+        let mut open: Vec<LockstepStage> = stages.to_vec();
+        let issued_ns = monotonic_ns();
+        for &stage in &open {
+            self.clock.publish_copy(&SimClock {
+                now_ns,
+                step,
+                stage,
+                issued_ns,
+            })?;
+            self.turns += 1;
+        }
+        while !open.is_empty() {
+            while let Some(a) = self.acks.try_recv()? {
+                if a.step == step {
+                    open.retain(|s| *s != a.stage);
+                }
+            }
+            if open.is_empty() {
+                break;
+            }
+            if start.elapsed() > PATIENCE {
+                anyhow::bail!(
+                    "lock-step: {:?} did not finish step {step} (t = {:.2} s) in {} s; is its service running?",
+                    open,
+                    now_ns as f64 / 1e9,
+                    PATIENCE.as_secs()
+                );
+            }
+            if sent.elapsed() > REPEAT {
+                for &stage in &open {
+                    self.clock.publish_copy(&SimClock {
+                        now_ns,
+                        step,
+                        stage,
+                        issued_ns,
+                    })?;
+                    self.repeats += 1;
+                }
+                sent = Instant::now();
+            }
+            if !bus.wait_any(&[&self.acks], REPEAT)? {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    }
+}
