@@ -159,7 +159,8 @@ fn small_sim(detector: &str, time_scale: u32, extra: &[&str]) -> String {
     // The repository root: the configuration names the model relative to it.
     let out = command("sar", &ns)
         .current_dir(repo_root())
-        .args(["sim", "--duration", "240", "--detector", detector])
+        // A hang guard only: in lock-step the outcome does not depend on how long it takes.
+        .args(["sim", "--duration", "1800", "--detector", detector])
         .args(extra)
         .arg("--manifest")
         .arg(&manifest)

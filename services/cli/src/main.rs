@@ -33,8 +33,9 @@ enum Cmd {
         /// Configuration the services use (the manifest passes it to them too).
         #[arg(long, default_value = "deploy/sar.toml")]
         config: PathBuf,
-        /// Give up after this many (wall-clock) seconds.
-        #[arg(long, default_value_t = 1200.0)]
+        /// Give up after this many wall-clock seconds (a hang guard: in lock-step the
+        /// outcome does not depend on how long it takes; a loaded machine takes longer).
+        #[arg(long, default_value_t = 3600.0)]
         duration: f64,
         /// Run against the wall clock (at the simulator's --time-scale in the manifest)
         /// instead of in lock-step.
