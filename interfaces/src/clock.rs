@@ -2,7 +2,7 @@
 //!
 //! One definition: on the vehicle the mission clock is the companion's `CLOCK_MONOTONIC`;
 //! under simulation (`SAR_CLOCK=sim`) it is the simulator's time, read from
-//! `sar/sim/clock/v1`. Everything that reaches a message or a decision takes its time from
+//! `sar/sim/clock/v2`. Everything that reaches a message or a decision takes its time from
 //! here (or from a message stamped with it), never from `Instant::now()`.
 //!
 //! In lock-step (`SAR_LOCKSTEP=1`, set by `sar sim`) a service does nothing until the

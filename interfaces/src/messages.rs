@@ -12,6 +12,7 @@
 //! never from the wall clock, so a lock-step replay reproduces a run.
 
 use iceoryx2::prelude::{PlacementDefault, ZeroCopySend};
+use iceoryx2_bb_container::string::StaticString;
 use iceoryx2_bb_container::vector::StaticVec;
 use serde::{Deserialize, Serialize};
 
@@ -538,7 +539,7 @@ shm_enum! {
     /// Whose turn a lock-step tick is, in the order a step runs them (each stage sees what
     /// the stages before it published in the same step). `Free` ticks only carry the time
     /// (a real-time simulation: no one waits for anyone).
-    LockstepStage: "sar::LockstepStage.v1" {
+    LockstepStage: "sar::LockstepStage.v2" {
         Free = 0,
         Vehicle = 1,
         Bridge = 2,
@@ -546,13 +547,14 @@ shm_enum! {
         Inference = 4,
         Tracker = 5,
         Planner = 6,
+        Failsafe = 7,
     } default Free
 }
 
 /// The simulation's clock: its time, and in lock-step the step and whose turn it is.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ZeroCopySend)]
-#[type_name("sar::SimClock.v1")]
+#[type_name("sar::SimClock.v2")]
 pub struct SimClock {
     /// Simulated time, ns: the mission clock under simulation.
     pub now_ns: u64,
@@ -570,7 +572,7 @@ placement_via_default!(SimClock);
 /// published (and every MAVLink datagram sent) before this is.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ZeroCopySend)]
-#[type_name("sar::LockstepAck.v1")]
+#[type_name("sar::LockstepAck.v2")]
 pub struct LockstepAck {
     pub step: u64,
     pub stage: LockstepStage,
@@ -585,65 +587,235 @@ placement_via_default!(LockstepAck);
 // ---------------------------------------------------------------------------------------
 
 shm_enum! {
-    FailsafeLevel: "sar::FailsafeLevel.v1" {
-        Nominal = 0,
-        Warning = 1,
-        Critical = 2,
-    } default Nominal
-}
-
-shm_enum! {
-    /// What the failsafe demands; anything but `None` overrides the planner.
-    FailsafeAction: "sar::FailsafeAction.v1" {
+    /// What the failsafe demands, by severity (`Ord`: the most severe active rule wins).
+    /// `Warn` only tells; `Hold` and above override the planner.
+    FailsafeAction: "sar::FailsafeAction.v2" {
         None = 0,
-        Hold = 1,
-        ReturnToLaunch = 2,
-        Land = 3,
+        Warn = 1,
+        Hold = 2,
+        ReturnToLaunch = 3,
+        Land = 4,
     } default None
 }
 
+impl PartialOrd for FailsafeAction {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for FailsafeAction {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        (*self as u32).cmp(&(*other as u32))
+    }
+}
+
+impl FailsafeAction {
+    /// Whether the action takes the vehicle away from the planner.
+    pub fn overrides_planner(self) -> bool {
+        self >= FailsafeAction::Hold
+    }
+}
+
 shm_enum! {
-    FailsafeReason: "sar::FailsafeReason.v1" {
+    /// Which rule decided; also the bit of [`FailsafeState::active_rules`] (`1 << reason`).
+    FailsafeReason: "sar::FailsafeReason.v2" {
         None = 0,
-        GeofenceBreach = 1,
+        /// Outside the fence or the ceiling, or about to be.
+        Geofence = 1,
+        /// No ground-station heartbeat.
         LinkLoss = 2,
         BatteryLow = 3,
         BatteryCritical = 4,
-        GpsLoss = 5,
-        ProcessLoss = 6,
+        /// The charge left would not bring the vehicle home with the reserve.
+        EnergyToHome = 5,
+        /// No fresh setpoint or planner status while the planner should be flying.
+        PlannerStale = 6,
+        /// The supervisor gave up on the planner.
+        ProcessLoss = 7,
+        /// Camera, detector or tracker gone, or silent, while sweeping.
+        PerceptionLoss = 8,
+        /// No 3-D GNSS fix.
+        GpsLoss = 9,
+        /// The bridge's own fail-closed rules (no failsafe heartbeat, stale setpoints).
+        BridgeWatchdog = 10,
     } default None
 }
 
-/// The failsafe's decision, published on every change and periodically.
+impl FailsafeReason {
+    pub const ALL: [FailsafeReason; 11] = [
+        FailsafeReason::None,
+        FailsafeReason::Geofence,
+        FailsafeReason::LinkLoss,
+        FailsafeReason::BatteryLow,
+        FailsafeReason::BatteryCritical,
+        FailsafeReason::EnergyToHome,
+        FailsafeReason::PlannerStale,
+        FailsafeReason::ProcessLoss,
+        FailsafeReason::PerceptionLoss,
+        FailsafeReason::GpsLoss,
+        FailsafeReason::BridgeWatchdog,
+    ];
+
+    pub fn bit(self) -> u32 {
+        1 << (self as u32)
+    }
+}
+
+/// The failsafe's decision, published on every change and at `[failsafe] publish_hz`:
+/// the bridge treats its absence for `failsafe_heartbeat_s` as a dead failsafe and holds.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
-#[type_name("sar::FailsafeState.v1")]
+#[type_name("sar::FailsafeState.v2")]
 pub struct FailsafeState {
     pub stamp_ns: u64,
-    pub level: FailsafeLevel,
     pub action: FailsafeAction,
+    /// The rule that chose `action` (the most severe active one).
     pub reason: FailsafeReason,
-    /// Mission-clock time the current level and action were entered.
+    /// Mission-clock time the current action was entered.
     pub since_ns: u64,
+    /// Every rule active now, `FailsafeReason::bit`s (a Warn beside a Hold is still told).
+    pub active_rules: u32,
+    /// Counts changes of `action`, so a late joiner can tell it missed one.
+    pub transitions: u32,
 }
 
 placement_via_default!(FailsafeState);
 
 shm_enum! {
+    /// Who heard a ground station.
+    GroundLinkVia: "sar::GroundLinkVia.v1" {
+        /// MAVLink heartbeats of a GCS (QGroundControl), through PX4 or the forward.
+        Mavlink = 0,
+        /// A Zenoh ground peer's heartbeat (the telemetry service).
+        Zenoh = 1,
+    } default Mavlink
+}
+
+/// One ground station and when it was last heard.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::GroundPeer.v1")]
+pub struct GroundPeer {
+    /// MAVLink system id, or a hash of the Zenoh station name.
+    pub id: u32,
+    /// Mission-clock time of its newest heartbeat.
+    pub last_heard_ns: u64,
+}
+
+placement_via_default!(GroundPeer);
+
+/// Most ground stations one [`GroundLink`] lists.
+pub const MAX_GROUND_PEERS: usize = 8;
+
+/// The ground link as one publisher (bridge or telemetry) hears it: the failsafe's
+/// link-loss rule watches the newest heartbeat over every publisher and peer.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[type_name("sar::GroundLink.v1")]
+pub struct GroundLink {
+    pub stamp_ns: u64,
+    pub via: GroundLinkVia,
+    pub peers: StaticVec<GroundPeer, MAX_GROUND_PEERS>,
+}
+
+impl GroundLink {
+    /// The newest heartbeat of any peer, if one was ever heard.
+    pub fn last_heard_ns(&self) -> Option<u64> {
+        self.peers.iter().map(|p| p.last_heard_ns).max()
+    }
+}
+
+shm_enum! {
+    /// A supervised service's state.
+    ServiceRunState: "sar::ServiceRunState.v1" {
+        Running = 0,
+        /// Died; the supervisor starts it again after a backoff.
+        Restarting = 1,
+        /// Crashed too often: the supervisor will not start it again.
+        GaveUp = 2,
+        /// Exited and is not restarted by its policy.
+        Finished = 3,
+    } default Running
+}
+
+/// One supervised service.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::ServiceHealth.v1")]
+pub struct ServiceHealth {
+    /// The manifest's name for it.
+    pub name: StaticString<32>,
+    pub state: ServiceRunState,
+    pub restarts: u32,
+}
+
+placement_via_default!(ServiceHealth);
+
+/// Most services one [`SupervisorHealth`] lists.
+pub const MAX_SERVICES: usize = 24;
+
+/// What the supervisor runs, published every second and on every change.
+#[repr(C)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[type_name("sar::SupervisorHealth.v1")]
+pub struct SupervisorHealth {
+    /// The supervisor's monotonic clock (it does not follow a simulated one).
+    pub stamp_ns: u64,
+    pub services: StaticVec<ServiceHealth, MAX_SERVICES>,
+}
+
+impl SupervisorHealth {
+    pub fn service(&self, name: &str) -> Option<&ServiceHealth> {
+        self.services.iter().find(|s| s.name == name)
+    }
+}
+
+shm_enum! {
+    /// An operator's word to the mission (`sar mission start|resume|pause`, or a ground
+    /// command): only an explicit one starts or resumes it.
+    MissionCommandKind: "sar::MissionCommandKind.v1" {
+        /// Run the pre-flight checks and, if they pass, arm, take off and sweep.
+        Start = 0,
+        /// Take control back after PX4 or the pilot took it (or after a pause).
+        Resume = 1,
+        /// Stop sending setpoints and hold where it is.
+        Pause = 2,
+    } default Start
+}
+
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[type_name("sar::MissionCommand.v1")]
+pub struct MissionCommand {
+    pub stamp_ns: u64,
+    pub sequence: u64,
+    pub kind: MissionCommandKind,
+    pub source: CommandSource,
+}
+
+placement_via_default!(MissionCommand);
+
+shm_enum! {
     /// The planner's mode (the paper's SWEEP/SERVICE plus the way home).
-    PlannerMode: "sar::PlannerMode.v1" {
+    PlannerMode: "sar::PlannerMode.v2" {
         Idle = 0,
         Sweep = 1,
         Service = 2,
         Return = 3,
         Done = 4,
+        /// PX4 or the pilot took control (a mode change the planner did not ask for), or
+        /// an operator paused: no setpoint, no command, until a `Resume`.
+        Paused = 5,
+        /// The failsafe holds, returns or lands the vehicle; the planner waits.
+        Overridden = 6,
     } default Idle
 }
 
 /// What the planner is doing and intends to do next.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
-#[type_name("sar::PlannerStatus.v1")]
+#[type_name("sar::PlannerStatus.v2")]
 pub struct PlannerStatus {
     pub stamp_ns: u64,
     pub mode: PlannerMode,
@@ -703,10 +875,17 @@ const _: () = {
     layout!(CommandOutcome, 4, 4);
     layout!(CommandResult, 32, 8);
     layout!(LinkReport, 96, 8);
-    layout!(FailsafeLevel, 4, 4);
     layout!(FailsafeAction, 4, 4);
     layout!(FailsafeReason, 4, 4);
     layout!(FailsafeState, 32, 8);
+    layout!(GroundLinkVia, 4, 4);
+    layout!(GroundPeer, 16, 8);
+    layout!(GroundLink, 152, 8);
+    layout!(ServiceRunState, 4, 4);
+    layout!(ServiceHealth, 56, 8);
+    layout!(SupervisorHealth, 1360, 8);
+    layout!(MissionCommandKind, 4, 4);
+    layout!(MissionCommand, 24, 8);
     layout!(PlannerMode, 4, 4);
     layout!(PlannerStatus, 1104, 8);
     layout!(LockstepStage, 4, 4);

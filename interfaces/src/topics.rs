@@ -55,10 +55,13 @@ pub const VEHICLE_COMMAND: &str = "sar/vehicle/command/v1";
 pub const COMMAND_RESULT: &str = "sar/vehicle/command_result/v1";
 pub const LINK_REPORT: &str = "sar/vehicle/link/v1";
 pub const SETPOINT: &str = "sar/planner/setpoint/v1";
-pub const PLANNER_STATUS: &str = "sar/planner/status/v1";
-pub const FAILSAFE_STATE: &str = "sar/failsafe/state/v1";
-pub const SIM_CLOCK: &str = "sar/sim/clock/v1";
-pub const LOCKSTEP_ACK: &str = "sar/sim/lockstep_ack/v1";
+pub const PLANNER_STATUS: &str = "sar/planner/status/v2";
+pub const FAILSAFE_STATE: &str = "sar/failsafe/state/v2";
+pub const GROUND_LINK: &str = "sar/ground/link/v1";
+pub const SUPERVISOR_HEALTH: &str = "sar/supervisor/health/v1";
+pub const MISSION_COMMAND: &str = "sar/mission/command/v1";
+pub const SIM_CLOCK: &str = "sar/sim/clock/v2";
+pub const LOCKSTEP_ACK: &str = "sar/sim/lockstep_ack/v2";
 
 /// Frames are few and large: two in a subscriber's queue is plenty, an old frame is
 /// worth less than a new one, and a restarted consumer wants the next, not a backlog.
@@ -92,6 +95,15 @@ impl Message for FailsafeState {
     const TOPIC: TopicSpec = TopicSpec::new(FAILSAFE_STATE, 16, 1);
 }
 /// Every stage sees every tick of a step (and reacts to its own): room for several steps.
+impl Message for GroundLink {
+    const TOPIC: TopicSpec = TopicSpec::new(GROUND_LINK, 8, 1);
+}
+impl Message for SupervisorHealth {
+    const TOPIC: TopicSpec = TopicSpec::new(SUPERVISOR_HEALTH, 8, 1);
+}
+impl Message for MissionCommand {
+    const TOPIC: TopicSpec = TopicSpec::new(MISSION_COMMAND, 8, 0);
+}
 impl Message for SimClock {
     const TOPIC: TopicSpec = TopicSpec::new(SIM_CLOCK, 64, 1);
 }
@@ -111,6 +123,9 @@ pub const ALL: &[&str] = &[
     SETPOINT,
     PLANNER_STATUS,
     FAILSAFE_STATE,
+    GROUND_LINK,
+    SUPERVISOR_HEALTH,
+    MISSION_COMMAND,
     SIM_CLOCK,
     LOCKSTEP_ACK,
 ];
@@ -156,6 +171,18 @@ macro_rules! with_message_type {
             }
             $crate::topics::FAILSAFE_STATE => {
                 type $t = FailsafeState;
+                Some($body)
+            }
+            $crate::topics::GROUND_LINK => {
+                type $t = GroundLink;
+                Some($body)
+            }
+            $crate::topics::SUPERVISOR_HEALTH => {
+                type $t = SupervisorHealth;
+                Some($body)
+            }
+            $crate::topics::MISSION_COMMAND => {
+                type $t = MissionCommand;
                 Some($body)
             }
             $crate::topics::SIM_CLOCK => {

@@ -1,26 +1,109 @@
-//! `[failsafe]`: the mission's safety policy (the paper's section 3.2). The bridge also
-//! checks PX4's own failsafe parameters against it.
+//! `[failsafe]`: the mission's safety policy (the paper's section 3.2, and the rules a real
+//! flight adds). The failsafe service applies it; the bridge checks PX4's own failsafe
+//! parameters against it and keeps its fail-closed watchdogs by it.
 
 use super::section::{Section, positive, section};
 
 section! {
     /// `[failsafe]`: the mission's safety policy.
     pub struct FailsafePolicy {
-        /// After losing the link, hold this long, then return home, s.
-        pub link_loss_rth_after_s: f64 = 10.0,
+        /// A predicted breach (position plus stopping distance along the velocity) that
+        /// ends farther than this past the fence returns home, m: the tolerance for GNSS
+        /// noise and the braking estimate (the planner keeps its own legs inside the fence).
+        pub geofence_margin_m: f64 = 2.0,
+        /// Altitude ceiling above home, m (the margin applies below it too).
+        pub ceiling_m: f64 = 120.0,
+        /// Braking the stopping distance assumes, m/s² (below PX4's MPC_ACC_HOR of 3).
+        pub stopping_decel_m_s2: f64 = 2.0,
+        /// Reaction time the stopping distance adds (flown at the current speed), s.
+        pub stopping_reaction_s: f64 = 0.3,
+        /// No ground-station heartbeat for this long: Hold, s. Ground heartbeats come at
+        /// 4 Hz from the telemetry link; with a MAVLink GCS alone (QGroundControl, 1 Hz)
+        /// use 2.5 or more.
+        pub link_loss_s: f64 = 0.8,
+        /// Still lost this long after the Hold began: return home, s (the paper's 10 s).
+        pub link_rth_s: f64 = 10.0,
+        /// The link counts as back after heartbeats this long without a gap (hysteresis:
+        /// a flapping link does not make the commands oscillate), s.
+        pub link_regain_s: f64 = 2.0,
+        /// When the link comes back during the return home: `false` keeps flying home (as
+        /// PX4 does), `true` gives the vehicle back to the mission.
+        pub link_back_resumes: bool = false,
         /// Battery warning, %.
         pub battery_warn_percent: f64 = 20.0,
-        /// Battery auto-land, %.
+        /// Battery auto-land, % (latched: never cancelled by a reading that bounces back).
         pub battery_land_percent: f64 = 15.0,
+        /// A battery reading must cross a threshold by this much to count back, %.
+        pub battery_hysteresis_percent: f64 = 1.0,
+        /// Charge to arrive home with, %: return home as soon as the charge left would not
+        /// bring the vehicle home with this reserve (energy to home).
+        pub home_reserve_percent: f64 = 10.0,
+        /// Speed of the way home the energy estimate assumes, m/s.
+        pub return_speed_m_s: f64 = 5.0,
+        /// Descent rate of the landing the energy estimate assumes, m/s.
+        pub descent_speed_m_s: f64 = 1.0,
+        /// The consumption rate is measured over this window before the energy rule acts, s.
+        pub energy_window_s: f64 = 30.0,
+        /// No setpoint or planner status for this long while the planner should be flying:
+        /// Hold, s.
+        pub planner_stale_s: f64 = 1.0,
+        /// The supervisor gave up on the planner (or it is stale) this long: return home, s.
+        pub process_loss_rth_s: f64 = 10.0,
+        /// No detections for this long while sweeping (or the camera, detector or tracker
+        /// given up): Warn, s.
+        pub perception_loss_s: f64 = 5.0,
+        /// Perception lost this long: return home (the mission cannot find anyone), s.
+        pub perception_rth_s: f64 = 30.0,
+        /// No 3-D GNSS fix: Hold at once (PX4 keeps altitude); still none after this long:
+        /// Land, s.
+        pub gps_land_s: f64 = 10.0,
+        /// The failsafe publishes its state at least this often (the bridge's heartbeat), Hz.
+        pub publish_hz: f64 = 10.0,
+        /// Armed with no failsafe state for this long, the bridge holds by itself, s.
+        pub failsafe_heartbeat_s: f64 = 0.5,
+        /// Streaming offboard with a newest setpoint older than this, the bridge holds, s.
+        pub setpoint_stale_s: f64 = 1.5,
         /// Offboard setpoints may stop this long before PX4 leaves offboard, s.
         pub offboard_loss_s: f64 = 1.0,
+        /// The manifest names of the services the rules watch.
+        pub planner_service: String = "planner".to_string(),
+        pub perception_services: Vec<String> = vec!["camera".into(), "inference".into(), "tracker".into()],
     }
 }
 
 impl Section for FailsafePolicy {
     fn validate(&self) -> Result<(), (String, String)> {
-        positive("link_loss_rth_after_s", self.link_loss_rth_after_s)?;
-        positive("offboard_loss_s", self.offboard_loss_s)?;
+        for (name, v) in [
+            ("ceiling_m", self.ceiling_m),
+            ("stopping_decel_m_s2", self.stopping_decel_m_s2),
+            ("link_loss_s", self.link_loss_s),
+            ("link_rth_s", self.link_rth_s),
+            ("link_regain_s", self.link_regain_s),
+            ("return_speed_m_s", self.return_speed_m_s),
+            ("descent_speed_m_s", self.descent_speed_m_s),
+            ("energy_window_s", self.energy_window_s),
+            ("planner_stale_s", self.planner_stale_s),
+            ("process_loss_rth_s", self.process_loss_rth_s),
+            ("perception_loss_s", self.perception_loss_s),
+            ("perception_rth_s", self.perception_rth_s),
+            ("gps_land_s", self.gps_land_s),
+            ("publish_hz", self.publish_hz),
+            ("failsafe_heartbeat_s", self.failsafe_heartbeat_s),
+            ("setpoint_stale_s", self.setpoint_stale_s),
+            ("offboard_loss_s", self.offboard_loss_s),
+        ] {
+            positive(name, v)?;
+        }
+        for (name, v) in [
+            ("geofence_margin_m", self.geofence_margin_m),
+            ("stopping_reaction_s", self.stopping_reaction_s),
+            ("battery_hysteresis_percent", self.battery_hysteresis_percent),
+            ("home_reserve_percent", self.home_reserve_percent),
+        ] {
+            if !(v >= 0.0 && v.is_finite()) {
+                return Err((name.into(), format!("{v} must be 0 or more")));
+            }
+        }
         if !(0.0 < self.battery_land_percent
             && self.battery_land_percent < self.battery_warn_percent
             && self.battery_warn_percent < 100.0)
@@ -28,6 +111,22 @@ impl Section for FailsafePolicy {
             return Err((
                 "battery_land_percent".into(),
                 "needs 0 < battery_land_percent < battery_warn_percent < 100".into(),
+            ));
+        }
+        if self.perception_rth_s < self.perception_loss_s {
+            return Err((
+                "perception_rth_s".into(),
+                "must not be shorter than perception_loss_s".into(),
+            ));
+        }
+        if 1.0 / self.publish_hz >= self.failsafe_heartbeat_s {
+            return Err((
+                "publish_hz".into(),
+                format!(
+                    "publishing every {:.2} s would let the bridge's {} s failsafe heartbeat lapse",
+                    1.0 / self.publish_hz,
+                    self.failsafe_heartbeat_s
+                ),
             ));
         }
         Ok(())

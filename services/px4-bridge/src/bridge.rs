@@ -5,7 +5,10 @@
 //! Invariants: while a failsafe action is in force, no planner or operator command that
 //! would take control back (arm, take off, offboard) is forwarded, and the offboard stream
 //! stops driving the vehicle; offboard is only requested after setpoints have streamed
-//! for `offboard_priming_s` (PX4 refuses otherwise).
+//! for `offboard_priming_s` (PX4 refuses otherwise). The bridge fails closed: armed with
+//! no failsafe state for `failsafe_heartbeat_s`, or streaming a setpoint older than
+//! `setpoint_stale_s`, it holds by itself; a setpoint outside the fence is never sent; a
+//! failsafe command the autopilot refuses is escalated to Land.
 
 use crate::commands::{CommandQueue, Finished, Outgoing};
 use crate::params::{ParamCheck, ParamReport, policy_params};
@@ -17,10 +20,13 @@ use mavlink::dialects::common::{
 };
 use sar_interfaces::clock::Every;
 use sar_interfaces::config::{FailsafePolicy, Px4BridgeConfig};
+use sar_interfaces::Vector;
+use sar_interfaces::geo::Polygon;
 use sar_interfaces::messages::{
     CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode,
-    Ned, Setpoint, VehicleCommand,
+    GroundLink, GroundLinkVia, GroundPeer, MAX_GROUND_PEERS, Ned, Setpoint, VehicleCommand,
 };
+use std::collections::BTreeMap;
 use sar_mavlink::px4;
 use sar_mavlink::timesync::TimeSync;
 
@@ -32,7 +38,16 @@ pub enum Report {
     Param(ParamReport),
     /// A failsafe action was handed to the autopilot.
     Failsafe(FailsafeAction),
+    /// The bridge held the vehicle by itself, or let go again (`None`), and why.
+    Watchdog(Option<String>),
+    /// A failsafe command was refused or unanswered: the next severer one was sent.
+    Escalated { from: CommandKind, to: CommandKind },
+    /// A ground station was heard: the ground-link report to publish.
+    Ground(GroundLink),
 }
+
+const FAILSAFE_SILENT: &str = "no failsafe state heard (is sar-failsafe running?)";
+const SETPOINTS_STALE: &str = "the planner's setpoints stopped";
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Offboard {
@@ -57,18 +72,28 @@ pub struct Bridge {
     hold_point: Option<Ned>,
     offboard: Offboard,
     failsafe_applied: FailsafeAction,
+    policy: FailsafePolicy,
+    fence: Option<Polygon>,
+    /// When the failsafe was last heard (its heartbeat).
+    failsafe_heard_ns: Option<u64>,
+    /// The bridge's own hold, and why: the failsafe is silent or the setpoints are stale.
+    watchdog: Option<String>,
+    /// When the newest setpoint (or the offboard start) was taken.
+    setpoint_ns: u64,
+    /// Ground stations heard (MAVLink system id → newest heartbeat).
+    ground: BTreeMap<u32, u64>,
     setpoint_period_ns: u64,
     next_setpoint_ns: u64,
     next_heartbeat_ns: u64,
     boot_ns: Option<u64>,
     reports: Vec<Report>,
-    /// Planner setpoints dropped for a non-finite value.
+    /// Planner setpoints dropped for a non-finite value or a position outside the fence.
     pub refused_setpoints: u64,
     timesync_every: Every,
 }
 
 impl Bridge {
-    pub fn new(cfg: Px4BridgeConfig, policy: &FailsafePolicy) -> Self {
+    pub fn new(cfg: Px4BridgeConfig, policy: &FailsafePolicy, fence: Option<Polygon>) -> Self {
         Self {
             telemetry: TelemetryTracker::new(
                 cfg.target_system,
@@ -95,6 +120,12 @@ impl Bridge {
             hold_point: None,
             offboard: Offboard::Off,
             failsafe_applied: FailsafeAction::None,
+            policy: policy.clone(),
+            fence,
+            failsafe_heard_ns: None,
+            watchdog: None,
+            setpoint_ns: 0,
+            ground: BTreeMap::new(),
             next_setpoint_ns: 0,
             next_heartbeat_ns: 0,
             boot_ns: None,
@@ -113,6 +144,11 @@ impl Bridge {
     }
 
     pub fn on_mavlink(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) {
+        if let MavMessage::HEARTBEAT(hb) = msg
+            && hb.mavtype == MavType::MAV_TYPE_GCS
+        {
+            self.on_ground_heartbeat(header.system_id, now_ns);
+        }
         if let Some(e) = self
             .telemetry
             .apply(header.system_id, header.component_id, msg, now_ns)
@@ -145,8 +181,37 @@ impl Bridge {
         }
     }
 
+    /// A ground station's heartbeat (through PX4's forwarding, or on the GCS forward).
+    pub fn on_ground_heartbeat(&mut self, system_id: u32, now_ns: u64) {
+        if self.ground.len() >= MAX_GROUND_PEERS && !self.ground.contains_key(&system_id) {
+            return;
+        }
+        self.ground.insert(system_id, now_ns);
+        let mut report = GroundLink {
+            stamp_ns: now_ns,
+            via: GroundLinkVia::Mavlink,
+            ..Default::default()
+        };
+        for (&id, &last_heard_ns) in &self.ground {
+            let _ = report.peers.push(GroundPeer { id, last_heard_ns });
+        }
+        self.reports.push(Report::Ground(report));
+    }
+
     fn finish(&mut self, done: Finished) {
         let r = done.result;
+        if r.source == CommandSource::Failsafe
+            && matches!(r.kind, CommandKind::ReturnToLaunch | CommandKind::Hold)
+            && matches!(r.outcome, CommandOutcome::Refused | CommandOutcome::TimedOut)
+        {
+            // The autopilot cannot return (no home, no position) or hold: land where it is.
+            tracing::error!("{:?} {:?} by the autopilot: landing instead", r.kind, r.outcome);
+            self.reports.push(Report::Escalated {
+                from: r.kind,
+                to: CommandKind::Land,
+            });
+            self.submit_failsafe(CommandKind::Land, r.stamp_ns);
+        }
         if r.kind == CommandKind::StartOffboard && matches!(self.offboard, Offboard::Requested) {
             self.offboard = if r.outcome == CommandOutcome::Accepted {
                 Offboard::Active
@@ -159,13 +224,28 @@ impl Bridge {
 
     /// Takes the planner's newest setpoint; one with a non-finite value is dropped (and
     /// counted): the stream keeps the previous one.
-    pub fn on_setpoint(&mut self, sp: Setpoint) {
+    pub fn on_setpoint(&mut self, sp: Setpoint, now_ns: u64) {
         let p = sp.position;
-        if [p.north, p.east, p.down].iter().all(|v| v.is_finite()) && !sp.yaw_rad.is_infinite() {
-            self.setpoint = Some(sp);
-        } else {
+        if ![p.north, p.east, p.down].iter().all(|v| v.is_finite()) || sp.yaw_rad.is_infinite() {
             self.refused_setpoints += 1;
             tracing::warn!(?p, "setpoint with a non-finite value dropped");
+        } else if let Some(f) = &self.fence
+            && !f.contains([p.north, p.east])
+        {
+            self.refused_setpoints += 1;
+            tracing::warn!(
+                ?p,
+                "setpoint {:.1} m outside the geofence dropped",
+                f.distance_to_boundary([p.north, p.east])
+            );
+        } else {
+            self.setpoint = Some(sp);
+            self.setpoint_ns = now_ns;
+            if self.watchdog.as_deref() == Some(SETPOINTS_STALE) {
+                // The planner speaks again; it asks for offboard itself when resumed.
+                self.watchdog = None;
+                self.reports.push(Report::Watchdog(None));
+            }
         }
     }
 
@@ -203,18 +283,21 @@ impl Bridge {
             cmd.kind,
             CommandKind::Arm | CommandKind::Takeoff | CommandKind::StartOffboard
         );
-        if self.failsafe_applied != FailsafeAction::None
-            && cmd.source != CommandSource::Failsafe
-            && takes_control
-        {
-            tracing::warn!(
-                "refusing {:?} from {:?}: failsafe {:?} is in force",
-                cmd.kind,
-                cmd.source,
-                self.failsafe_applied
-            );
-            self.refuse(&cmd, now_ns);
-            return;
+        if cmd.source != CommandSource::Failsafe && takes_control {
+            let why = if self.failsafe_applied.overrides_planner() {
+                Some(format!("failsafe {:?} is in force", self.failsafe_applied))
+            } else if let Some(w) = &self.watchdog {
+                Some(format!("the bridge holds: {w}"))
+            } else if !self.failsafe_alive(now_ns) {
+                Some("no failsafe is running (no failsafe state heard)".to_string())
+            } else {
+                None
+            };
+            if let Some(why) = why {
+                tracing::warn!("refusing {:?} from {:?}: {why}", cmd.kind, cmd.source);
+                self.refuse(&cmd, now_ns);
+                return;
+            }
         }
         let nan = f32::NAN;
         let (command, params) = match cmd.kind {
@@ -236,6 +319,7 @@ impl Bridge {
             }
             CommandKind::StartOffboard => {
                 self.stop_offboard(now_ns);
+                self.setpoint_ns = now_ns;
                 self.hold_point = Some(self.telemetry.state.position_ned);
                 self.offboard = Offboard::Priming {
                     since_ns: now_ns,
@@ -267,26 +351,48 @@ impl Bridge {
         });
     }
 
+    fn failsafe_alive(&self, now_ns: u64) -> bool {
+        self.failsafe_heard_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) as f64 <= self.policy.failsafe_heartbeat_s * 1e9)
+    }
+
     /// Obeys the failsafe: a new action cancels whatever was queued and is sent at once.
+    /// Every state is also its heartbeat.
     pub fn on_failsafe(&mut self, fs: &FailsafeState, now_ns: u64) {
-        if fs.action == self.failsafe_applied {
+        self.failsafe_heard_ns = Some(now_ns);
+        if self.watchdog.as_deref() == Some(FAILSAFE_SILENT) {
+            self.watchdog = None;
+            self.reports.push(Report::Watchdog(None));
+        }
+        // A warning is the failsafe's to tell; it does not touch the vehicle.
+        let action = if fs.action.overrides_planner() {
+            fs.action
+        } else {
+            FailsafeAction::None
+        };
+        if action == self.failsafe_applied {
             return;
         }
-        self.failsafe_applied = fs.action;
-        let kind = match fs.action {
-            FailsafeAction::None => return,
+        self.failsafe_applied = action;
+        let kind = match action {
+            FailsafeAction::None | FailsafeAction::Warn => return,
             FailsafeAction::Hold => CommandKind::Hold,
             FailsafeAction::ReturnToLaunch => CommandKind::ReturnToLaunch,
             FailsafeAction::Land => CommandKind::Land,
         };
+        self.reports.push(Report::Failsafe(action));
+        self.submit_failsafe(kind, now_ns);
+    }
+
+    /// A failsafe command: whatever was queued is cancelled, the stream stops, it goes now.
+    fn submit_failsafe(&mut self, kind: CommandKind, now_ns: u64) {
         for done in self.commands.clear(now_ns) {
             self.finish(done);
         }
         self.stop_offboard(now_ns);
-        self.reports.push(Report::Failsafe(fs.action));
         self.on_command(
             VehicleCommand {
-                stamp_ns: fs.stamp_ns,
+                stamp_ns: now_ns,
                 sequence: 0,
                 kind,
                 source: CommandSource::Failsafe,
@@ -294,6 +400,31 @@ impl Bridge {
             },
             now_ns,
         );
+    }
+
+    /// The bridge's own fail-closed rules, a second line behind the failsafe.
+    fn watchdogs(&mut self, now_ns: u64) {
+        let s = &self.telemetry.state;
+        if !s.armed || self.failsafe_applied.overrides_planner() || self.watchdog.is_some() {
+            return;
+        }
+        let why = if !self.failsafe_alive(now_ns) {
+            // Before the first state, count from the bridge's start.
+            let since = self.failsafe_heard_ns.or(self.boot_ns).unwrap_or(now_ns);
+            (now_ns.saturating_sub(since) as f64 > self.policy.failsafe_heartbeat_s * 1e9)
+                .then_some(FAILSAFE_SILENT)
+        } else {
+            None
+        };
+        let stale = matches!(self.offboard, Offboard::Active | Offboard::Requested)
+            && now_ns.saturating_sub(self.setpoint_ns) as f64 > self.policy.setpoint_stale_s * 1e9;
+        let why = why.or(stale.then_some(SETPOINTS_STALE));
+        if let Some(why) = why {
+            tracing::error!("holding: {why}");
+            self.watchdog = Some(why.to_string());
+            self.reports.push(Report::Watchdog(Some(why.to_string())));
+            self.submit_failsafe(CommandKind::Hold, now_ns);
+        }
     }
 
     fn heartbeat() -> MavMessage {
@@ -308,8 +439,8 @@ impl Bridge {
     }
 
     fn setpoint_message(&self, now_ns: u64) -> MavMessage {
-        let (target, yaw) = match (&self.setpoint, self.failsafe_applied) {
-            (Some(sp), FailsafeAction::None) => (sp.position, sp.yaw_rad),
+        let (target, yaw) = match (&self.setpoint, self.failsafe_applied.overrides_planner()) {
+            (Some(sp), false) => (sp.position, sp.yaw_rad),
             _ => (
                 self.hold_point.unwrap_or(self.telemetry.state.position_ned),
                 f32::NAN,
@@ -376,6 +507,7 @@ impl Bridge {
             });
             self.offboard = Offboard::Requested;
         }
+        self.watchdogs(now_ns);
         let (send, done) = self.commands.poll(now_ns);
         if let Some(done) = done {
             self.finish(done);
@@ -427,7 +559,12 @@ mod tests {
     }
 
     fn bridge() -> Bridge {
-        let mut b = Bridge::new(Px4BridgeConfig::default(), &FailsafePolicy::default());
+        let mut b = Bridge::new(
+            Px4BridgeConfig::default(),
+            &FailsafePolicy::default(),
+            Some(Polygon::new(vec![[-50.0, -50.0], [500.0, -50.0], [500.0, 500.0], [-50.0, 500.0]])),
+        );
+        b.on_failsafe(&FailsafeState::default(), 0);
         let home = MavMessage::HOME_POSITION(HOME_POSITION_DATA {
             latitude: 473_977_420,
             longitude: 85_455_940,
@@ -525,12 +662,15 @@ mod tests {
             position: Ned::new(10.0, 20.0, -40.0),
             ..Default::default()
         };
-        b.on_setpoint(good);
+        b.on_setpoint(good, 0);
         for bad in [f64::NAN, f64::INFINITY] {
-            b.on_setpoint(Setpoint {
-                position: Ned::new(bad, 0.0, -40.0),
-                ..Default::default()
-            });
+            b.on_setpoint(
+                Setpoint {
+                    position: Ned::new(bad, 0.0, -40.0),
+                    ..Default::default()
+                },
+                0,
+            );
         }
         assert_eq!(b.refused_setpoints, 2);
         assert_eq!(b.setpoint, Some(good));
@@ -549,10 +689,13 @@ mod tests {
     fn failsafe_overrides_the_planner() {
         let mut b = bridge();
         b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
-        b.on_setpoint(Setpoint {
-            position: Ned::new(100.0, 0.0, -40.0),
-            ..Default::default()
-        });
+        b.on_setpoint(
+            Setpoint {
+                position: Ned::new(100.0, 0.0, -40.0),
+                ..Default::default()
+            },
+            0,
+        );
         b.tick(0);
         let fs = FailsafeState {
             action: FailsafeAction::ReturnToLaunch,
@@ -573,5 +716,163 @@ mod tests {
             matches!(&reports[..], [Report::Command(c)] if c.outcome == CommandOutcome::Refused && c.sequence == 2)
         );
         assert!(!b.offboard_streaming());
+    }
+
+    fn armed_heartbeat(mode: FlightMode) -> MavMessage {
+        let (main, sub) = px4::encode_mode(mode);
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: ((main as u32) << 16) | ((sub as u32) << 24),
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        })
+    }
+
+    fn is_hold(c: &COMMAND_LONG_DATA) -> bool {
+        let (main, sub) = px4::encode_mode(FlightMode::Hold);
+        c.command == MavCmd::MAV_CMD_DO_SET_MODE && (c.param2, c.param3) == (main as f32, sub as f32)
+    }
+
+    /// Ticks every 10 ms from `from_ms` to `to_ms`; the first command sent, with its time.
+    fn first_command(b: &mut Bridge, from_ms: u64, to_ms: u64) -> Option<(u64, COMMAND_LONG_DATA)> {
+        (from_ms..to_ms)
+            .step_by(10)
+            .find_map(|t| longs(&b.tick(t * MS)).pop().map(|c| (t, c)))
+    }
+
+    #[test]
+    fn armed_without_a_failsafe_heartbeat_the_bridge_holds_within_half_a_second() {
+        let mut b = bridge();
+        b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 0);
+        let (at, c) = first_command(&mut b, 0, 2000).expect("a hold");
+        assert!(is_hold(&c), "{c:?}");
+        assert!((500..=520).contains(&at), "held at {at} ms");
+        assert!(b.take_reports().iter().any(|r| matches!(r, Report::Watchdog(Some(w)) if w.contains("failsafe"))));
+        // Nobody takes control back while the failsafe is silent.
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 4), 2000 * MS);
+        assert!(command_results(&mut b).iter().any(|r| r.sequence == 4 && r.outcome == CommandOutcome::Refused));
+        // A failsafe heard again lets go.
+        b.on_failsafe(&FailsafeState::default(), 2100 * MS);
+        assert!(b.take_reports().iter().any(|r| matches!(r, Report::Watchdog(None))));
+    }
+
+    #[test]
+    fn no_arming_without_a_failsafe() {
+        let mut b = Bridge::new(Px4BridgeConfig::default(), &FailsafePolicy::default(), None);
+        b.on_command(cmd(CommandKind::Arm, CommandSource::Operator, 1), 0);
+        let r = command_results(&mut b);
+        assert!(matches!(&r[..], [r] if r.outcome == CommandOutcome::Refused), "{r:?}");
+        assert!(longs(&b.tick(0)).is_empty());
+    }
+
+    #[test]
+    fn stale_setpoints_make_the_bridge_hold() {
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
+        b.on_setpoint(
+            Setpoint {
+                position: Ned::new(10.0, 0.0, -40.0),
+                ..Default::default()
+            },
+            0,
+        );
+        let (_, c) = first_command(&mut b, 0, 1000).unwrap();
+        b.on_mavlink(
+            &px4(),
+            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: c.command,
+                result: MavResult::MAV_RESULT_ACCEPTED,
+            }),
+            600 * MS,
+        );
+        b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 600 * MS);
+        // The failsafe keeps beating; the planner has gone quiet since t = 0.
+        let mut held = None;
+        for t in (600..3000).step_by(10) {
+            b.on_failsafe(&FailsafeState::default(), t * MS);
+            if let Some(c) = longs(&b.tick(t * MS)).pop() {
+                assert!(is_hold(&c));
+                held = Some(t);
+                break;
+            }
+        }
+        assert_eq!(held, Some(1510), "1.5 s after the last setpoint");
+        assert!(!b.offboard_streaming());
+    }
+
+    #[test]
+    fn a_refused_return_home_is_escalated_to_land() {
+        let mut b = bridge();
+        b.on_failsafe(
+            &FailsafeState {
+                action: FailsafeAction::ReturnToLaunch,
+                ..Default::default()
+            },
+            10 * MS,
+        );
+        let rtl = longs(&b.tick(10 * MS)).pop().unwrap();
+        assert_eq!(rtl.command, MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH);
+        b.on_mavlink(
+            &px4(),
+            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH,
+                result: MavResult::MAV_RESULT_DENIED,
+            }),
+            20 * MS,
+        );
+        let land = longs(&b.tick(20 * MS)).pop().expect("land sent");
+        assert_eq!(land.command, MavCmd::MAV_CMD_NAV_LAND);
+        assert!(b.take_reports().iter().any(|r| matches!(
+            r,
+            Report::Escalated { from: CommandKind::ReturnToLaunch, to: CommandKind::Land }
+        )));
+    }
+
+    #[test]
+    fn a_setpoint_outside_the_fence_is_never_sent() {
+        let mut b = bridge();
+        let inside = Setpoint {
+            position: Ned::new(100.0, 100.0, -40.0),
+            ..Default::default()
+        };
+        b.on_setpoint(inside, 0);
+        b.on_setpoint(
+            Setpoint {
+                position: Ned::new(600.0, 100.0, -40.0),
+                ..Default::default()
+            },
+            0,
+        );
+        assert_eq!(b.refused_setpoints, 1);
+        assert_eq!(b.setpoint, Some(inside));
+    }
+
+    #[test]
+    fn ground_station_heartbeats_become_the_ground_link() {
+        let mut b = bridge();
+        let gcs = MavHeader {
+            system_id: 255,
+            component_id: 190,
+            sequence: 0,
+        };
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            ..Default::default()
+        });
+        b.take_reports();
+        b.on_mavlink(&gcs, &hb, 123 * MS);
+        let reports = b.take_reports();
+        let link = reports.iter().find_map(|r| match r {
+            Report::Ground(g) => Some(g.clone()),
+            _ => None,
+        });
+        let link = link.expect("a ground-link report");
+        assert_eq!(link.last_heard_ns(), Some(123 * MS));
+        assert_eq!(link.peers[0].id, 255);
+        // And it is no autopilot heartbeat: the vehicle's state is untouched.
+        assert!(!b.telemetry.state.armed);
     }
 }

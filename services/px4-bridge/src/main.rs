@@ -8,7 +8,8 @@ use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{
-    CommandResult, FailsafeState, LinkReport, LockstepStage, Setpoint, VehicleCommand, VehicleState,
+    CommandResult, FailsafeState, GroundLink, LinkReport, LockstepStage, Setpoint, VehicleCommand,
+    VehicleState,
 };
 use sar_mavlink::codec::{Decoder, Encoder};
 use sar_mavlink::link::{Link, LinkAddress};
@@ -64,17 +65,20 @@ fn run(args: Args) -> anyhow::Result<()> {
         Decoder::datagram()
     };
     let mut encoder = Encoder::new(cfg.system_id, cfg.component_id);
+    let mut gcs_decoder = Decoder::datagram();
 
     let bus = Bus::new("px4-bridge")?;
     let state_pub = bus.publisher::<VehicleState>()?;
     let result_pub = bus.publisher::<CommandResult>()?;
     let link_pub = bus.publisher::<LinkReport>()?;
+    let ground_pub = bus.publisher::<GroundLink>()?;
     let commands = bus.subscriber::<VehicleCommand>()?;
     let setpoints = bus.subscriber::<Setpoint>()?;
     let failsafe = bus.subscriber::<FailsafeState>()?;
     tracing::info!(link = %address, "bridging");
 
-    let mut bridge = Bridge::new(cfg.clone(), &config.failsafe);
+    let fence = config.scenario().map_err(anyhow::Error::msg)?.fence();
+    let mut bridge = Bridge::new(cfg.clone(), &config.failsafe, Some(fence));
     let mut buf = vec![0u8; 4096];
     let mut frames_out = 0u64;
     let mut next_state_ns = 0u64;
@@ -151,11 +155,19 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         if let Some(g) = gcs.as_mut() {
-            // The ground station's commands reach the autopilot unchanged.
+            // The ground station's commands reach the autopilot unchanged; its heartbeats
+            // also tell the failsafe the ground link is up.
             let mut gbuf = [0u8; 2048];
             let gn = g.recv(&mut gbuf, Duration::from_micros(1)).unwrap_or(0);
             if gn > 0 {
                 link.send(&gbuf[..gn])?;
+                for (header, msg) in gcs_decoder.decode(&gbuf[..gn]) {
+                    if let mavlink::dialects::common::MavMessage::HEARTBEAT(hb) = &msg
+                        && hb.mavtype == mavlink::dialects::common::MavType::MAV_TYPE_GCS
+                    {
+                        bridge.on_ground_heartbeat(header.system_id, now);
+                    }
+                }
             }
         }
         while let Some(c) = commands.try_recv()? {
@@ -163,7 +175,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             bridge.on_command(*c, now);
         }
         while let Some(sp) = setpoints.try_recv()? {
-            bridge.on_setpoint(*sp);
+            bridge.on_setpoint(*sp, now);
         }
         while let Some(fs) = failsafe.try_recv()? {
             bridge.on_failsafe(&fs, now);
@@ -205,6 +217,12 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
                 Report::Param(p) => tracing::info!("{p}"),
                 Report::Failsafe(a) => tracing::warn!("failsafe {a:?}: handed to the autopilot"),
+                Report::Watchdog(Some(why)) => tracing::error!("the bridge holds the vehicle: {why}"),
+                Report::Watchdog(None) => tracing::info!("the bridge's watchdog hold is over"),
+                Report::Escalated { from, to } => {
+                    tracing::error!("failsafe {from:?} failed at the autopilot: escalated to {to:?}")
+                }
+                Report::Ground(g) => ground_pub.publish(|m| m.clone_from(&g))?,
             }
         }
         if (state_dirty && now >= next_state_ns) || link_changed {

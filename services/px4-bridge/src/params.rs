@@ -32,8 +32,8 @@ pub fn policy_params(p: &FailsafePolicy) -> Vec<ParamSpec> {
         },
         ParamSpec {
             name: "COM_DL_LOSS_T",
-            want: ParamValue::Int(p.link_loss_rth_after_s.round() as i32),
-            meaning: format!("data-link loss declared after {} s", p.link_loss_rth_after_s),
+            want: ParamValue::Int(p.link_rth_s.round() as i32),
+            meaning: format!("data-link loss declared after {} s", p.link_rth_s),
         },
         ParamSpec {
             name: "BAT_LOW_THR",

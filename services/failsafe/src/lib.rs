@@ -1,0 +1,563 @@
+//! The failsafe as a pure state machine: fed messages with the mission-clock time they were
+//! taken at, it decides one [`FailsafeAction`] with the rule that chose it. Detection (is
+//! the link lost? the battery low?) is each rule's own; selection is the same for all: the
+//! most severe active rule wins (`None < Warn < Hold < ReturnToLaunch < Land`), as in
+//! PX4's failsafe framework.
+//!
+//! Invariants: freshness is judged by when a message was taken here, never by the stamp a
+//! possibly stale sender wrote; a ReturnToLaunch or Land a rule chose stays until the
+//! vehicle is disarmed on the ground (only the link rule may give a return back, when
+//! `link_back_resumes`); every rule has hysteresis, so a flapping input does not make the
+//! action oscillate.
+
+use sar_interfaces::config::FailsafePolicy;
+use sar_interfaces::geo::Polygon;
+use sar_interfaces::messages::{
+    FailsafeAction, FailsafeReason, FailsafeState, GpsFix, LandedState, PlannerMode, PlannerStatus,
+    ServiceRunState, SupervisorHealth, VehicleState,
+};
+use std::collections::VecDeque;
+
+const S: f64 = 1e9;
+
+fn secs(ns: u64) -> f64 {
+    ns as f64 / S
+}
+
+fn elapsed_s(now: u64, since: u64) -> f64 {
+    secs(now.saturating_sub(since))
+}
+
+/// One change of the decided action, for the log and the simulation's summary.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    pub at_ns: u64,
+    pub from: FailsafeAction,
+    pub to: FailsafeAction,
+    pub reason: FailsafeReason,
+    /// What the rule saw, in words ("no ground heartbeat for 0.85 s").
+    pub detail: String,
+}
+
+/// What a rule asks for now.
+type Demand = Option<(FailsafeAction, String)>;
+
+/// The inputs as last taken.
+#[derive(Debug, Default)]
+struct Inputs {
+    vehicle: Option<VehicleState>,
+    /// The newest ground heartbeat any publisher reported (mission clock).
+    ground_heard_ns: Option<u64>,
+    planner_status_ns: Option<u64>,
+    planner_mode: PlannerMode,
+    setpoint_ns: Option<u64>,
+    detections_ns: Option<u64>,
+    health: Option<SupervisorHealth>,
+    /// The first update: a planner not heard yet counts as heard then (a failsafe that
+    /// restarts in flight does not hold before the planner had a chance to speak).
+    started_ns: Option<u64>,
+}
+
+impl Inputs {
+    fn airborne(&self) -> bool {
+        self.vehicle
+            .is_some_and(|v| v.armed && v.landed_state != LandedState::OnGround)
+    }
+
+    fn sweeping(&self) -> bool {
+        self.airborne() && matches!(self.planner_mode, PlannerMode::Sweep | PlannerMode::Service)
+    }
+
+    fn service_state(&self, name: &str) -> Option<ServiceRunState> {
+        self.health.as_ref()?.service(name).map(|s| s.state)
+    }
+}
+
+#[derive(Debug, Default)]
+struct Geofence {
+    breached: Option<String>,
+}
+
+impl Geofence {
+    fn check(&mut self, fence: &Polygon, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
+        if let Some(why) = &self.breached {
+            return Some((FailsafeAction::ReturnToLaunch, why.clone()));
+        }
+        let v = inputs.vehicle.filter(|v| v.home_valid && inputs.airborne())?;
+        let (pos, vel) = (v.position_ned, v.velocity_ned);
+        let speed = vel.north.hypot(vel.east);
+        let stop = speed * p.stopping_reaction_s + speed * speed / (2.0 * p.stopping_decel_m_s2);
+        let ahead = if speed > 1e-3 {
+            [pos.north + vel.north / speed * stop, pos.east + vel.east / speed * stop]
+        } else {
+            [pos.north, pos.east]
+        };
+        let outside_by = |q: [f64; 2]| {
+            if fence.contains(q) {
+                0.0
+            } else {
+                fence.distance_to_boundary(q)
+            }
+        };
+        let climb = (-vel.down).max(0.0);
+        let top = -pos.down + climb * p.stopping_reaction_s + climb * climb / (2.0 * p.stopping_decel_m_s2);
+        let why = if outside_by(ahead) > p.geofence_margin_m {
+            format!(
+                "predicted stop ({:.1}, {:.1}) {:.1} m outside the fence at {speed:.1} m/s (now {:.1} m outside)",
+                ahead[0],
+                ahead[1],
+                outside_by(ahead),
+                outside_by([pos.north, pos.east])
+            )
+        } else if top > p.ceiling_m + p.geofence_margin_m {
+            format!("predicted top {top:.1} m above the {:.0} m ceiling", p.ceiling_m)
+        } else {
+            return None;
+        };
+        self.breached = Some(why.clone());
+        Some((FailsafeAction::ReturnToLaunch, why))
+    }
+}
+
+/// Ground link: lost → Hold; still lost `link_rth_s` after the Hold began → return.
+#[derive(Debug, Default)]
+struct GroundLinkRule {
+    lost_since: Option<u64>,
+    /// Since when heartbeats have come without a gap during a loss.
+    good_since: Option<u64>,
+    returning: bool,
+}
+
+impl GroundLinkRule {
+    fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
+        // Before any ground station was heard there is no link to lose (as in PX4).
+        let heard = inputs.ground_heard_ns?;
+        let silence = elapsed_s(now, heard);
+        let silent = silence > p.link_loss_s;
+        if !inputs.airborne() {
+            *self = Self::default();
+            return None;
+        }
+        match (self.lost_since, silent) {
+            (None, false) => return None,
+            (None, true) => {
+                self.lost_since = Some(now);
+                self.good_since = None;
+            }
+            (Some(_), true) => self.good_since = None,
+            (Some(_), false) => {
+                let since = *self.good_since.get_or_insert(heard);
+                if elapsed_s(now, since) >= p.link_regain_s && (!self.returning || p.link_back_resumes) {
+                    *self = Self::default();
+                    return None;
+                }
+            }
+        }
+        let lost_for = elapsed_s(now, self.lost_since.unwrap_or(now));
+        if lost_for >= p.link_rth_s {
+            self.returning = true;
+        }
+        if self.returning {
+            Some((
+                FailsafeAction::ReturnToLaunch,
+                format!("ground link lost for {lost_for:.1} s (return after {} s)", p.link_rth_s),
+            ))
+        } else {
+            Some((
+                FailsafeAction::Hold,
+                format!("no ground heartbeat for {silence:.2} s"),
+            ))
+        }
+    }
+}
+
+#[derive(Debug, Default)]
+struct Battery {
+    warn: bool,
+    land: bool,
+}
+
+impl Battery {
+    fn check(&mut self, p: &FailsafePolicy, inputs: &Inputs) -> [Demand; 2] {
+        let Some(pct) = inputs
+            .vehicle
+            .map(|v| v.battery_percent as f64)
+            .filter(|b| b.is_finite() && *b >= 0.0)
+        else {
+            return [None, None];
+        };
+        if pct <= p.battery_land_percent && inputs.airborne() {
+            self.land = true;
+        }
+        if pct <= p.battery_warn_percent {
+            self.warn = true;
+        } else if pct > p.battery_warn_percent + p.battery_hysteresis_percent {
+            self.warn = false;
+        }
+        [
+            self.land.then(|| {
+                (
+                    FailsafeAction::Land,
+                    format!("battery {pct:.1} % (land at {} %)", p.battery_land_percent),
+                )
+            }),
+            self.warn.then(|| {
+                (
+                    FailsafeAction::Warn,
+                    format!("battery {pct:.1} % (warning at {} %)", p.battery_warn_percent),
+                )
+            }),
+        ]
+    }
+}
+
+/// Energy to get home: the consumption rate, measured as the median of one-second drops
+/// (a sudden drop of one reading does not make the rate), against the way home.
+#[derive(Debug, Default)]
+struct EnergyToHome {
+    samples: VecDeque<(u64, f64)>,
+    returning: Option<String>,
+}
+
+impl EnergyToHome {
+    fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
+        if let Some(why) = &self.returning {
+            return Some((FailsafeAction::ReturnToLaunch, why.clone()));
+        }
+        let v = inputs.vehicle.filter(|v| v.home_valid && inputs.airborne())?;
+        let pct = v.battery_percent as f64;
+        if !pct.is_finite() || pct < 0.0 {
+            return None;
+        }
+        if self.samples.back().is_none_or(|&(t, _)| now >= t + 1_000_000_000) {
+            self.samples.push_back((now, pct));
+            let keep = p.energy_window_s.ceil() as usize + 1;
+            while self.samples.len() > keep {
+                self.samples.pop_front();
+            }
+        }
+        let (t0, _) = *self.samples.front()?;
+        if elapsed_s(now, t0) < p.energy_window_s {
+            return None;
+        }
+        let mut rates: Vec<f64> = self
+            .samples
+            .iter()
+            .zip(self.samples.iter().skip(1))
+            .map(|(a, b)| (a.1 - b.1) / elapsed_s(b.0, a.0))
+            .collect();
+        rates.sort_by(f64::total_cmp);
+        let rate = rates[rates.len() / 2].max(0.0);
+        let home = v.position_ned.north.hypot(v.position_ned.east);
+        let time_home = home / p.return_speed_m_s + (-v.position_ned.down).max(0.0) / p.descent_speed_m_s;
+        let needed = rate * time_home + p.home_reserve_percent;
+        if pct >= needed {
+            return None;
+        }
+        let why = format!(
+            "battery {pct:.1} %, {needed:.1} % needed to get home ({home:.0} m, {time_home:.0} s at {:.2} %/s) with {} % reserve",
+            rate, p.home_reserve_percent
+        );
+        self.returning = Some(why.clone());
+        Some((FailsafeAction::ReturnToLaunch, why))
+    }
+}
+
+/// The planner: silent while it should fly, or given up by the supervisor.
+#[derive(Debug, Default)]
+struct PlannerAlive {
+    since: Option<u64>,
+    returning: bool,
+}
+
+impl PlannerAlive {
+    fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> [Demand; 2] {
+        if !inputs.airborne() {
+            *self = Self::default();
+            return [None, None];
+        }
+        let gave_up = matches!(
+            inputs.service_state(&p.planner_service),
+            Some(ServiceRunState::GaveUp | ServiceRunState::Finished)
+        );
+        let heard = |t: Option<u64>| t.or(inputs.started_ns).map(|t| elapsed_s(now, t));
+        let (status_age, setpoint_age) = (heard(inputs.planner_status_ns), heard(inputs.setpoint_ns));
+        let stale = match status_age {
+            None => true,
+            Some(a) if a > p.planner_stale_s => true,
+            _ => {
+                matches!(inputs.planner_mode, PlannerMode::Sweep | PlannerMode::Service)
+                    && setpoint_age.is_none_or(|a| a > p.planner_stale_s)
+            }
+        };
+        if !gave_up && !stale {
+            // Fresh again (a restarted planner): the hold is over, a return is not.
+            if !self.returning {
+                self.since = None;
+            }
+        } else {
+            self.since.get_or_insert(now);
+        }
+        let Some(since) = self.since else {
+            return [None, None];
+        };
+        if elapsed_s(now, since) >= p.process_loss_rth_s {
+            self.returning = true;
+        }
+        let action = if self.returning {
+            FailsafeAction::ReturnToLaunch
+        } else {
+            FailsafeAction::Hold
+        };
+        let age = |a: Option<f64>| a.map(|a| format!("{a:.2} s")).unwrap_or("never".into());
+        if gave_up {
+            [
+                None,
+                Some((
+                    action,
+                    format!("the supervisor gave up on the {}", p.planner_service),
+                )),
+            ]
+        } else {
+            [
+                Some((
+                    action,
+                    format!(
+                        "planner silent: status {}, setpoint {} ago",
+                        age(status_age),
+                        age(setpoint_age)
+                    ),
+                )),
+                None,
+            ]
+        }
+    }
+}
+
+/// Perception: the mission cannot find anyone without camera, detector and tracker.
+#[derive(Debug, Default)]
+struct Perception {
+    since: Option<u64>,
+    returning: bool,
+}
+
+impl Perception {
+    fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
+        if !inputs.airborne() {
+            *self = Self::default();
+            return None;
+        }
+        let gone: Vec<&str> = p
+            .perception_services
+            .iter()
+            .filter(|s| {
+                matches!(
+                    inputs.service_state(s),
+                    Some(ServiceRunState::GaveUp | ServiceRunState::Finished)
+                )
+            })
+            .map(|s| s.as_str())
+            .collect();
+        // Silence counts only once detections have flowed (a stack without a detector
+        // is not a lost one) and only while sweeping.
+        let silent = inputs
+            .detections_ns
+            .is_some_and(|t| inputs.sweeping() && elapsed_s(now, t) > p.perception_loss_s);
+        if gone.is_empty() && !silent {
+            if !self.returning {
+                self.since = None;
+            }
+        } else {
+            self.since.get_or_insert(now);
+        }
+        let since = self.since?;
+        let lost_for = elapsed_s(now, since);
+        if lost_for + p.perception_loss_s >= p.perception_rth_s && (silent || !gone.is_empty()) {
+            self.returning = true;
+        }
+        let what = if gone.is_empty() {
+            format!(
+                "no detections for {:.1} s while sweeping",
+                inputs.detections_ns.map(|t| elapsed_s(now, t)).unwrap_or(0.0)
+            )
+        } else {
+            format!("the supervisor gave up on {}", gone.join(", "))
+        };
+        Some(if self.returning {
+            (FailsafeAction::ReturnToLaunch, format!("{what}: the search is blind"))
+        } else {
+            (FailsafeAction::Warn, what)
+        })
+    }
+}
+
+#[derive(Debug, Default)]
+struct Gnss {
+    lost_since: Option<u64>,
+    good_since: Option<u64>,
+    land: bool,
+}
+
+impl Gnss {
+    fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
+        let v = inputs.vehicle?;
+        if !inputs.airborne() {
+            *self = Self::default();
+            return None;
+        }
+        let fix = !matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d);
+        match (self.lost_since, fix) {
+            (None, true) => return None,
+            (None, false) => self.lost_since = Some(now),
+            (Some(_), false) => self.good_since = None,
+            (Some(_), true) => {
+                let since = *self.good_since.get_or_insert(now);
+                if elapsed_s(now, since) >= 1.0 && !self.land {
+                    *self = Self::default();
+                    return None;
+                }
+            }
+        }
+        let lost_for = elapsed_s(now, self.lost_since.unwrap_or(now));
+        if lost_for >= p.gps_land_s {
+            self.land = true;
+        }
+        Some(if self.land {
+            (FailsafeAction::Land, format!("no 3-D GNSS fix for {lost_for:.1} s"))
+        } else {
+            (FailsafeAction::Hold, format!("no 3-D GNSS fix ({:?})", v.gps_fix))
+        })
+    }
+}
+
+/// The failsafe: every rule, and the decision they make together.
+pub struct Failsafe {
+    policy: FailsafePolicy,
+    fence: Polygon,
+    inputs: Inputs,
+    geofence: Geofence,
+    link: GroundLinkRule,
+    battery: Battery,
+    energy: EnergyToHome,
+    planner: PlannerAlive,
+    perception: Perception,
+    gnss: Gnss,
+    state: FailsafeState,
+    detail: String,
+    transitions: Vec<Transition>,
+}
+
+impl Failsafe {
+    pub fn new(policy: FailsafePolicy, fence: Polygon) -> Self {
+        Self {
+            policy,
+            fence,
+            inputs: Inputs::default(),
+            geofence: Geofence::default(),
+            link: GroundLinkRule::default(),
+            battery: Battery::default(),
+            energy: EnergyToHome::default(),
+            planner: PlannerAlive::default(),
+            perception: Perception::default(),
+            gnss: Gnss::default(),
+            state: FailsafeState::default(),
+            detail: String::new(),
+            transitions: Vec::new(),
+        }
+    }
+
+    pub fn on_vehicle(&mut self, v: &VehicleState) {
+        self.inputs.vehicle = Some(*v);
+    }
+
+    /// A ground-link report (bridge or telemetry): the newest heartbeat over all counts.
+    pub fn on_ground_heartbeat(&mut self, last_heard_ns: u64) {
+        self.inputs.ground_heard_ns = self.inputs.ground_heard_ns.max(Some(last_heard_ns));
+    }
+
+    pub fn on_planner_status(&mut self, s: &PlannerStatus, now_ns: u64) {
+        self.inputs.planner_status_ns = Some(now_ns);
+        self.inputs.planner_mode = s.mode;
+    }
+
+    pub fn on_setpoint(&mut self, now_ns: u64) {
+        self.inputs.setpoint_ns = Some(now_ns);
+    }
+
+    pub fn on_detections(&mut self, now_ns: u64) {
+        self.inputs.detections_ns = Some(now_ns);
+    }
+
+    pub fn on_health(&mut self, h: &SupervisorHealth) {
+        self.inputs.health = Some(h.clone());
+    }
+
+    /// The decision at `now_ns`; a change is also kept as a [`Transition`].
+    pub fn update(&mut self, now_ns: u64) -> FailsafeState {
+        self.inputs.started_ns.get_or_insert(now_ns);
+        let p = &self.policy;
+        let inputs = &self.inputs;
+        if inputs.vehicle.is_some_and(|v| !v.armed && v.landed_state == LandedState::OnGround) {
+            // A new flight starts from a clean slate (the battery rule keeps its own view).
+            self.geofence = Geofence::default();
+            self.energy = EnergyToHome::default();
+        }
+        let [planner_stale, process_loss] = self.planner.check(now_ns, p, inputs);
+        let [land, warn] = self.battery.check(p, inputs);
+        let demands = [
+            (FailsafeReason::Geofence, self.geofence.check(&self.fence, p, inputs)),
+            (FailsafeReason::LinkLoss, self.link.check(now_ns, p, inputs)),
+            (FailsafeReason::BatteryCritical, land),
+            (FailsafeReason::BatteryLow, warn),
+            (FailsafeReason::EnergyToHome, self.energy.check(now_ns, p, inputs)),
+            (FailsafeReason::PlannerStale, planner_stale),
+            (FailsafeReason::ProcessLoss, process_loss),
+            (FailsafeReason::PerceptionLoss, self.perception.check(now_ns, p, inputs)),
+            (FailsafeReason::GpsLoss, self.gnss.check(now_ns, p, inputs)),
+        ];
+        let mut active = 0u32;
+        let mut chosen = (FailsafeAction::None, FailsafeReason::None, String::new());
+        for (reason, demand) in demands {
+            if let Some((action, detail)) = demand {
+                active |= reason.bit();
+                // Ties go to the rule listed first.
+                if action > chosen.0 {
+                    chosen = (action, reason, detail);
+                }
+            }
+        }
+        let (action, reason, detail) = chosen;
+        if action != self.state.action || reason != self.state.reason {
+            self.transitions.push(Transition {
+                at_ns: now_ns,
+                from: self.state.action,
+                to: action,
+                reason,
+                detail: detail.clone(),
+            });
+            if action != self.state.action {
+                self.state.transitions += 1;
+                self.state.since_ns = now_ns;
+            }
+        }
+        self.detail = detail;
+        self.state.stamp_ns = now_ns;
+        self.state.action = action;
+        self.state.reason = reason;
+        self.state.active_rules = active;
+        self.state
+    }
+
+    /// What the deciding rule saw, in words.
+    pub fn detail(&self) -> &str {
+        &self.detail
+    }
+
+    /// Changes since the last call.
+    pub fn take_transitions(&mut self) -> Vec<Transition> {
+        std::mem::take(&mut self.transitions)
+    }
+}
+
+#[cfg(test)]
+mod tests;
