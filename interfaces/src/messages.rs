@@ -748,9 +748,27 @@ pub struct ServiceHealth {
     pub name: StaticString<32>,
     pub state: ServiceRunState,
     pub restarts: u32,
+    /// Its process while running, else 0.
+    pub pid: u32,
 }
 
 placement_via_default!(ServiceHealth);
+
+impl ServiceHealth {
+    /// `name` is cut to 32 bytes (manifest names are short).
+    pub fn new(name: &str, state: ServiceRunState, restarts: u32, pid: u32) -> Self {
+        let mut end = name.len().min(32);
+        while !name.is_char_boundary(end) {
+            end -= 1;
+        }
+        Self {
+            name: StaticString::from_bytes(&name.as_bytes()[..end]).unwrap_or_default(),
+            state,
+            restarts,
+            pid,
+        }
+    }
+}
 
 /// Most services one [`SupervisorHealth`] lists.
 pub const MAX_SERVICES: usize = 24;
@@ -882,8 +900,8 @@ const _: () = {
     layout!(GroundPeer, 16, 8);
     layout!(GroundLink, 152, 8);
     layout!(ServiceRunState, 4, 4);
-    layout!(ServiceHealth, 56, 8);
-    layout!(SupervisorHealth, 1360, 8);
+    layout!(ServiceHealth, 64, 8);
+    layout!(SupervisorHealth, 1552, 8);
     layout!(MissionCommandKind, 4, 4);
     layout!(MissionCommand, 24, 8);
     layout!(PlannerMode, 4, 4);

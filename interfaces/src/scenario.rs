@@ -33,6 +33,23 @@ pub struct Scenario {
     pub faults: Vec<Fault>,
     #[serde(default)]
     pub autopilot_clock: AutopilotClock,
+    #[serde(default)]
+    pub ground_station: GroundStation,
+}
+
+/// The simulated ground station, heard by PX4 over its radio and forwarded to the
+/// companion as PX4 forwards a GCS's MAVLink.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GroundStation {
+    /// Heartbeats a second; 0: no ground station. Default 4 (the telemetry link's rate).
+    pub heartbeat_hz: f64,
+}
+
+impl Default for GroundStation {
+    fn default() -> Self {
+        Self { heartbeat_hz: 4.0 }
+    }
 }
 
 /// The simulated autopilot's boot clock: PX4 counts from its own boot, not from the
@@ -158,12 +175,37 @@ pub struct Victims {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, tag = "kind", rename_all = "snake_case")]
 pub enum Fault {
-    /// No MAVLink traffic either way between `start_s` and `end_s`.
+    /// No MAVLink traffic either way between `start_s` and `end_s` (companion ↔ PX4).
     LinkLoss { start_s: f64, end_s: f64 },
+    /// The ground station is not heard (radio out of range) between `start_s` and `end_s`;
+    /// with `period_s`, it flaps: lost for the first half of every period.
+    GroundLinkLoss {
+        start_s: f64,
+        end_s: f64,
+        #[serde(default)]
+        period_s: f64,
+    },
+    /// Wind the position controller does not see pushes the vehicle, m/s.
+    Wind {
+        start_s: f64,
+        end_s: f64,
+        north_m_s: f64,
+        east_m_s: f64,
+    },
     /// The battery loses `percent` at once at `at_s`.
     BatteryDrain { at_s: f64, percent: f64 },
     /// No GNSS fix between `start_s` and `end_s`.
     GpsLoss { start_s: f64, end_s: f64 },
+    /// The vehicle flies to every offboard setpoint offset by this much, m (a position
+    /// estimate that drifted, a controller bias).
+    SetpointBias {
+        start_s: f64,
+        end_s: f64,
+        north_m: f64,
+        east_m: f64,
+    },
+    /// The pilot (RC switch) or QGroundControl changes PX4's mode at `at_s`.
+    ModeSwitch { at_s: f64, mode: PilotMode },
     /// The supervisor's test harness SIGKILLs `service` at `at_s`.
     ProcessKill { at_s: f64, service: String },
 }
@@ -172,12 +214,27 @@ impl Fault {
     /// Whether an interval fault of this kind is active at scenario time `t`.
     pub fn active(&self, t: f64) -> bool {
         match *self {
-            Fault::LinkLoss { start_s, end_s } | Fault::GpsLoss { start_s, end_s } => {
-                t >= start_s && t < end_s
-            }
+            Fault::LinkLoss { start_s, end_s }
+            | Fault::GpsLoss { start_s, end_s }
+            | Fault::Wind { start_s, end_s, .. }
+            | Fault::SetpointBias { start_s, end_s, .. } => t >= start_s && t < end_s,
+            Fault::GroundLinkLoss {
+                start_s,
+                end_s,
+                period_s,
+            } => t >= start_s && t < end_s && (period_s <= 0.0 || (t - start_s) % period_s < period_s / 2.0),
             _ => false,
         }
     }
+}
+
+/// A mode a pilot can switch PX4 to.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PilotMode {
+    Hold,
+    ReturnToLaunch,
+    Land,
 }
 
 /// A victim in the world.
@@ -285,7 +342,11 @@ impl Scenario {
             }
         }
         for (i, fault) in self.faults.iter().enumerate() {
-            if let Fault::LinkLoss { start_s, end_s } | Fault::GpsLoss { start_s, end_s } = fault
+            if let Fault::LinkLoss { start_s, end_s }
+            | Fault::GpsLoss { start_s, end_s }
+            | Fault::GroundLinkLoss { start_s, end_s, .. }
+            | Fault::Wind { start_s, end_s, .. }
+            | Fault::SetpointBias { start_s, end_s, .. } = fault
                 && !(start_s >= &0.0 && end_s > start_s)
             {
                 return Err(format!("fault[{i}]: needs 0 <= start_s < end_s"));

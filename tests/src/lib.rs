@@ -183,13 +183,26 @@ pub fn scratch(ns: &str) -> PathBuf {
 /// add sections the shipped file does not have) and the bridge's link replaced by `link`.
 pub fn config_with_link(dir: &std::path::Path, link: &str) -> PathBuf {
     let path = dir.join("sar.toml");
-    std::fs::copy(repo_root().join("deploy/sar.toml"), &path).unwrap();
+    std::fs::copy(repo_root().join("deploy/sim-sar.toml"), &path).unwrap();
     edit_config(
         &path,
         "link = \"udpin:0.0.0.0:14540\"",
         &format!("link = \"{link}\""),
     );
     path
+}
+
+/// Starts `sar-failsafe` with `config`: the bridge refuses to arm and holds an armed
+/// vehicle without one, so every test that flies runs it.
+pub fn failsafe(ns: &str, config: &std::path::Path) -> Proc {
+    let mut f = command("sar-failsafe", ns);
+    f.arg("--config").arg(config);
+    let f = Proc::spawn(f);
+    assert!(
+        f.wait_stderr(&["watching"], Duration::from_secs(10)).is_some(),
+        "sar-failsafe did not start"
+    );
+    f
 }
 
 /// Replaces `from` with `to` in the file at `path`, failing the test if `from` is not
@@ -228,4 +241,169 @@ pub fn wait_for<T: sar_interfaces::topics::Message + Clone>(
         }
     }
     None
+}
+
+/// One whole `sar sim` mission at a time: two in parallel on two cores starve each
+/// other's detector and renderer in wall-clock time.
+static MISSIONS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// A `sar sim` run of the small scenario (`tests/fixtures/small.toml`), in lock-step unless
+/// `args` say otherwise, on a manifest of its own (the real default ports stay free).
+pub struct SmallSim {
+    /// `synthetic`, or `ncnn` (the synthetic camera and the inference service).
+    pub detector: String,
+    pub time_scale: u32,
+    /// More `sar sim` arguments.
+    pub args: Vec<String>,
+    /// Appended to the scenario (faults, a battery model).
+    pub scenario_extra: String,
+    /// Replaces the small scenario's text.
+    pub scenario: Option<String>,
+    /// Restart policies by service name (`{ mode = "never" }`).
+    pub restart: Vec<(String, String)>,
+    /// Lines replaced in the configuration, (from, to).
+    pub config_edits: Vec<(String, String)>,
+}
+
+/// What a `sar sim` run printed and how it ended.
+pub struct SimRun {
+    pub success: bool,
+    pub stdout: String,
+    pub stderr: String,
+}
+
+impl SimRun {
+    /// The failsafe's changes from the summary: (simulated s, action, reason).
+    pub fn failsafe_events(&self) -> Vec<(f64, String, String)> {
+        let mut lines = self.stdout.lines().skip_while(|l| !l.starts_with("failsafe ("));
+        lines.next();
+        lines
+            .take_while(|l| l.starts_with("   ") && l.contains(" s  "))
+            .filter_map(|l| {
+                let (t, rest) = l.trim().split_once(" s  ")?;
+                let (action, reason) = rest.split_once(' ')?;
+                Some((
+                    t.trim().parse().ok()?,
+                    action.to_string(),
+                    reason.trim_matches(|c| c == '(' || c == ')').to_string(),
+                ))
+            })
+            .collect()
+    }
+
+    /// The first event with `action`, if any.
+    pub fn first(&self, action: &str) -> Option<(f64, String)> {
+        self.failsafe_events()
+            .into_iter()
+            .find(|(_, a, _)| a == action)
+            .map(|(t, _, r)| (t, r))
+    }
+
+    /// The summary's final position: distance from home, m, and whether disarmed.
+    pub fn final_position(&self) -> (f64, bool) {
+        let line = self
+            .stdout
+            .lines()
+            .find(|l| l.trim_start().starts_with("final position ("))
+            .unwrap_or_else(|| panic!("no final position: {}", self.stdout));
+        let inner = &line[line.find('(').unwrap() + 1..line.find(')').unwrap()];
+        let (n, e) = inner.split_once(", ").unwrap();
+        let (n, e): (f64, f64) = (n.parse().unwrap(), e.parse().unwrap());
+        (n.hypot(e), line.contains("disarmed"))
+    }
+}
+
+impl SmallSim {
+    pub fn new(detector: &str) -> Self {
+        Self {
+            detector: detector.into(),
+            time_scale: 10,
+            args: Vec::new(),
+            scenario_extra: String::new(),
+            scenario: None,
+            restart: Vec::new(),
+            config_edits: Vec::new(),
+        }
+    }
+
+    pub fn run(&self) -> SimRun {
+        let _one_at_a_time = MISSIONS.lock().unwrap_or_else(|e| e.into_inner());
+        let ns = namespace();
+        let dir = scratch(&ns);
+        let port = free_udp_port();
+        let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
+        let scenario = dir.join("scenario.toml");
+        let base = self.scenario.clone().unwrap_or_else(|| {
+            std::fs::read_to_string(repo_root().join("tests/fixtures/small.toml")).unwrap()
+        });
+        std::fs::write(&scenario, format!("{base}\n{}\n", self.scenario_extra)).unwrap();
+        edit_config(
+            &config,
+            "scenario = \"deploy/scenarios/paper.toml\"",
+            &format!("scenario = \"{}\"", scenario.display()),
+        );
+        for (from, to) in &self.config_edits {
+            edit_config(&config, from, to);
+        }
+        let restart = |name: &str| {
+            self.restart
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, r)| format!("restart = {r}\n"))
+                .unwrap_or_default()
+        };
+        let service = |name: &str, binary: &str, args: &str| {
+            format!(
+                "[[service]]\nname = \"{name}\"\nbinary = \"{binary}\"\nargs = [{args}]\n{}",
+                restart(name)
+            )
+        };
+        let cfg = format!("\"--config\", \"{}\"", config.display());
+        let mut manifest = [
+            service(
+                "sim-vehicle",
+                "sar-sim-vehicle",
+                &format!(
+                    "\"--scenario\", \"{}\", \"--time-scale\", \"{}\", \"--bind\", \"127.0.0.1:0\", \"--peer\", \"127.0.0.1:{port}\"",
+                    scenario.display(),
+                    self.time_scale
+                ),
+            ),
+            service("px4-bridge", "sar-px4-bridge", &cfg),
+            service("failsafe", "sar-failsafe", &cfg),
+            service("planner", "sar-planner", &cfg),
+            service("tracker", "sar-tracker", &cfg),
+        ]
+        .concat();
+        match self.detector.as_str() {
+            "ncnn" => {
+                manifest += &service(
+                    "camera",
+                    "sar-camera",
+                    &format!("{cfg}, \"--source\", \"synthetic\", \"--fps\", \"2\""),
+                );
+                manifest += &service("inference", "sar-inference", &cfg);
+            }
+            _ => manifest += &service("camera", "sar-camera", &format!("{cfg}, \"--fps\", \"2\"")),
+        }
+        let manifest_path = dir.join("sim.toml");
+        std::fs::write(&manifest_path, manifest).unwrap();
+        let out = command("sar", &ns)
+            // The repository root: the configuration names the model relative to it.
+            .current_dir(repo_root())
+            // A hang guard only: in lock-step the outcome does not depend on how long it takes.
+            .args(["sim", "--duration", "1800", "--detector", &self.detector])
+            .args(&self.args)
+            .arg("--manifest")
+            .arg(&manifest_path)
+            .arg("--config")
+            .arg(&config)
+            .output()
+            .unwrap();
+        SimRun {
+            success: out.status.success(),
+            stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
+            stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        }
+    }
 }

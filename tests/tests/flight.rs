@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 struct Flight {
     sim: Proc,
     bridge: Proc,
+    _failsafe: Proc,
     bus: Bus,
     commands: Publisher<VehicleCommand>,
     setpoints: Publisher<Setpoint>,
@@ -28,6 +29,7 @@ impl Flight {
         let mut bridge = command("sar-px4-bridge", ns);
         bridge.arg("--config").arg(&config);
         let bridge = Proc::spawn(bridge);
+        let failsafe = failsafe(ns, &config);
         let mut sim = command("sar-sim-vehicle", ns);
         sim.args(["--bind", "127.0.0.1:0", "--peer", &format!("127.0.0.1:{port}")])
             .args(["--time-scale", &time_scale.to_string()]);
@@ -42,6 +44,7 @@ impl Flight {
             state,
             results,
             bridge,
+            _failsafe: failsafe,
             sim,
             seq: 0,
         }
@@ -266,6 +269,7 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
     let mut bridge = command("sar-px4-bridge", &ns);
     bridge.arg("--config").arg(&config);
     let bridge = Proc::spawn(bridge);
+    let _failsafe = failsafe(&ns, &config);
     // The bridge says "bridging" once its socket is bound and its topics are open.
     assert!(
         bridge

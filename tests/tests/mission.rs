@@ -33,6 +33,7 @@ fn a_sigkilled_planner_carries_on_with_its_sweep_and_serviced_rois() {
     let mut bridge = command("sar-px4-bridge", &ns);
     bridge.arg("--config").arg(&config);
     let _bridge = Proc::spawn(bridge);
+    let _failsafe = failsafe(&ns, &config);
     let mut sim = command("sar-sim-vehicle", &ns);
     sim.args([
         "--bind",
@@ -120,64 +121,15 @@ fn a_sigkilled_planner_carries_on_with_its_sweep_and_serviced_rois() {
 }
 
 /// Runs `sar sim` on the small scenario with `detector` (`synthetic`, or `ncnn` with the
-/// synthetic camera and the inference service) and returns its summary.
+/// synthetic camera and the inference service); its summary, the run having succeeded.
 fn small_sim(detector: &str, time_scale: u32, extra: &[&str]) -> String {
-    // One whole mission at a time: two in parallel on two cores starve each other's
-    // detector and renderer in wall-clock time.
-    let _one_at_a_time = MISSIONS.lock().unwrap_or_else(|e| e.into_inner());
-    let ns = namespace();
-    let dir = scratch(&ns);
-    // `sar sim` chooses its own namespace; it runs the real default ports, so give it a
-    // manifest on a free port instead.
-    let port = free_udp_port();
-    let config = small_config(&dir, port);
-    let (camera_args, inference) = match detector {
-        "ncnn" => (
-            ", \"--source\", \"synthetic\", \"--fps\", \"2\"",
-            format!(
-                "[[service]]\nname = \"inference\"\nbinary = \"sar-inference\"\nargs = [\"--config\", \"{}\"]\n",
-                config.display()
-            ),
-        ),
-        _ => (", \"--fps\", \"2\"", String::new()),
-    };
-    let manifest = dir.join("sim.toml");
-    std::fs::write(
-        &manifest,
-        format!(
-            "[[service]]\nname = \"sim-vehicle\"\nbinary = \"sar-sim-vehicle\"\n\
-             args = [\"--scenario\", \"{small}\", \"--time-scale\", \"{time_scale}\", \"--bind\", \"127.0.0.1:0\", \"--peer\", \"127.0.0.1:{port}\"]\n\
-             [[service]]\nname = \"px4-bridge\"\nbinary = \"sar-px4-bridge\"\nargs = [\"--config\", \"{config}\"]\n\
-             [[service]]\nname = \"planner\"\nbinary = \"sar-planner\"\nargs = [\"--config\", \"{config}\"]\ndepends_on = [\"px4-bridge\"]\n\
-             [[service]]\nname = \"tracker\"\nbinary = \"sar-tracker\"\nargs = [\"--config\", \"{config}\"]\n\
-             [[service]]\nname = \"camera\"\nbinary = \"sar-camera\"\nargs = [\"--config\", \"{config}\"{camera_args}]\n{inference}",
-            small = repo_root().join("tests/fixtures/small.toml").display(),
-            config = config.display(),
-        ),
-    )
-    .unwrap();
-    // The repository root: the configuration names the model relative to it.
-    let out = command("sar", &ns)
-        .current_dir(repo_root())
-        // A hang guard only: in lock-step the outcome does not depend on how long it takes.
-        .args(["sim", "--duration", "1800", "--detector", detector])
-        .args(extra)
-        .arg("--manifest")
-        .arg(&manifest)
-        .arg("--config")
-        .arg(&config)
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
+    let mut sim = SmallSim::new(detector);
+    sim.time_scale = time_scale;
+    sim.args = extra.iter().map(|s| s.to_string()).collect();
+    let run = sim.run();
+    assert!(run.success, "{}\n{}", run.stdout, run.stderr);
+    run.stdout
 }
-
-static MISSIONS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 fn digest(stdout: &str) -> String {
     stdout

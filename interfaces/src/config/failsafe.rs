@@ -35,9 +35,12 @@ section! {
         pub battery_land_percent: f64 = 15.0,
         /// A battery reading must cross a threshold by this much to count back, %.
         pub battery_hysteresis_percent: f64 = 1.0,
-        /// Charge to arrive home with, %: return home as soon as the charge left would not
-        /// bring the vehicle home with this reserve (energy to home).
-        pub home_reserve_percent: f64 = 10.0,
+        /// The energy-to-home rule (off: only the paper's two battery thresholds).
+        pub energy_to_home: bool = true,
+        /// Charge to arrive home with above `battery_land_percent`, %: return home as soon
+        /// as the charge left would not bring the vehicle home (climbing, flying and
+        /// landing) before the auto-land threshold plus this reserve (energy to home).
+        pub home_reserve_percent: f64 = 5.0,
         /// Speed of the way home the energy estimate assumes, m/s.
         pub return_speed_m_s: f64 = 5.0,
         /// Descent rate of the landing the energy estimate assumes, m/s.

@@ -26,8 +26,14 @@ section! {
         pub acceptance_radius_m: f64 = 2.0,
         /// Sweep legs stop this far short of the fence, m.
         pub fence_margin_m: f64 = 2.0,
-        /// Arm, take off and start the sweep by itself once the vehicle is ready.
-        pub auto_start: bool = true,
+        /// Arm, take off and start the sweep by itself once the vehicle is ready: for the
+        /// simulation only. On the vehicle the mission starts on an operator's
+        /// `sar mission start`, after the pre-flight checks pass.
+        pub auto_start: bool = false,
+        /// Charge the pre-flight check wants before a start, %.
+        pub preflight_min_battery_percent: f64 = 50.0,
+        /// The pre-flight check wants detections flowing (camera and detector up).
+        pub preflight_requires_detector: bool = true,
         /// A command to the vehicle with no result after this long is given up (and the
         /// mission logic decides again), s.
         pub command_timeout_s: f64 = 10.0,

@@ -5,7 +5,10 @@ use anyhow::{Context, bail};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use sar_interfaces::ipc::{Bus, config};
-use sar_interfaces::messages::{FrameHeader, pixel_checksum};
+use sar_interfaces::messages::{
+    CommandSource, FrameHeader, MissionCommand, MissionCommandKind, PlannerMode, PlannerStatus,
+    pixel_checksum,
+};
 use sar_interfaces::time::monotonic_ns;
 use sar_interfaces::topics::{self, FRAMES, Message};
 use sar_interfaces::with_message_type;
@@ -247,4 +250,46 @@ fn publish_as<T: Message + Clone>(
     eprintln!("published {} message(s) on {}", messages.len(), T::TOPIC.name);
     bus.wait(Duration::from_secs_f64(linger));
     Ok(())
+}
+
+/// `sar mission start|resume|pause`: an operator's word to the planner, sent once the
+/// planner is heard (the topic keeps no history: a restarted planner must never act on
+/// an old `Start`), then the planner's mode is watched for the outcome.
+pub fn mission(kind: MissionCommandKind, wait_s: f64) -> anyhow::Result<()> {
+    let bus = Bus::new("sar-mission")?;
+    let statuses = bus.subscriber::<PlannerStatus>()?;
+    let commands = bus.publisher::<MissionCommand>()?;
+    let deadline = Instant::now() + Duration::from_secs_f64(wait_s);
+    let before = loop {
+        if let Some(s) = statuses.recv_timeout(Duration::from_millis(200))? {
+            break s.clone();
+        }
+        if Instant::now() > deadline || !bus.wait(Duration::ZERO) {
+            bail!("no planner status in {wait_s} s: is sar-planner running?");
+        }
+    };
+    commands.publish_copy(&MissionCommand {
+        stamp_ns: before.stamp_ns,
+        sequence: 1,
+        kind,
+        source: CommandSource::Operator,
+    })?;
+    eprintln!("{kind:?} sent; the planner was {:?}", before.mode);
+    let wanted = |m: PlannerMode| match kind {
+        MissionCommandKind::Start => m != PlannerMode::Idle,
+        MissionCommandKind::Resume => m != PlannerMode::Paused,
+        MissionCommandKind::Pause => m == PlannerMode::Paused,
+    };
+    let deadline = Instant::now() + Duration::from_secs_f64(wait_s);
+    while Instant::now() < deadline && bus.wait(Duration::ZERO) {
+        if let Some(s) = statuses.recv_timeout(Duration::from_millis(200))?
+            && wanted(s.mode)
+        {
+            println!("planner: {:?}", s.mode);
+            return Ok(());
+        }
+    }
+    bail!(
+        "the planner did not take the {kind:?} within {wait_s} s (its log says why, e.g. the pre-flight checks that failed)"
+    )
 }

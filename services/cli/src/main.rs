@@ -4,6 +4,7 @@
 use clap::{Parser, Subcommand};
 use sar_cli::{bench_inference, bench_ipc, bench_planner, detect, introspect};
 use sar_interfaces::config::SarConfig;
+use sar_interfaces::messages::MissionCommandKind;
 use sar_sim as sim;
 use sar_supervisor::up::{self, MissionStart};
 use std::path::PathBuf;
@@ -31,7 +32,7 @@ enum Cmd {
         #[arg(long, default_value = "deploy/sim.toml")]
         manifest: PathBuf,
         /// Configuration the services use (the manifest passes it to them too).
-        #[arg(long, default_value = "deploy/sar.toml")]
+        #[arg(long, default_value = "deploy/sim-sar.toml")]
         config: PathBuf,
         /// Give up after this many wall-clock seconds (a hang guard: in lock-step the
         /// outcome does not depend on how long it takes; a loaded machine takes longer).
@@ -48,6 +49,14 @@ enum Cmd {
         /// from the vehicle pose (the manifest must not run sar-inference then).
         #[arg(long, value_enum, default_value = "ncnn")]
         detector: sim::DetectorChoice,
+        /// SIGKILL a service at a simulated time, SERVICE@SECONDS (e.g. planner@600), or
+        /// `random` (a random service at a random time); repeatable.
+        #[arg(long)]
+        kill: Vec<sim::Kill>,
+        /// End the run at this simulated time, s (e.g. when a fault leaves the vehicle
+        /// hovering with nobody to bring it down).
+        #[arg(long)]
+        max_sim_time: Option<f64>,
     },
     /// List the live topics with their publishers, subscribers and nodes.
     Topics {
@@ -94,6 +103,15 @@ enum Cmd {
         #[arg(required = true)]
         images: Vec<PathBuf>,
     },
+    /// An operator's word to the mission: `start` (after the pre-flight checks), `resume`
+    /// (take control back after PX4 or the pilot took it), `pause` (hold where it is).
+    Mission {
+        #[arg(value_enum)]
+        action: MissionAction,
+        /// Seconds to wait for the planner, and then for its answer.
+        #[arg(long, default_value_t = 10.0)]
+        wait: f64,
+    },
     /// Check a configuration file or print the defaults.
     Config {
         #[command(subcommand)]
@@ -104,6 +122,13 @@ enum Cmd {
         #[command(subcommand)]
         which: BenchCmd,
     },
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum MissionAction {
+    Start,
+    Resume,
+    Pause,
 }
 
 #[derive(Subcommand)]
@@ -193,6 +218,8 @@ fn main() {
             realtime,
             step_ms,
             detector,
+            kill,
+            max_sim_time,
         } => sim::sim(&sim::SimOptions {
             manifest: &manifest,
             config: Some(&config),
@@ -203,7 +230,17 @@ fn main() {
             } else {
                 sim::Timing::Lockstep { step_ms }
             },
+            kills: kill,
+            max_sim_s: max_sim_time,
         }),
+        Cmd::Mission { action, wait } => introspect::mission(
+            match action {
+                MissionAction::Start => MissionCommandKind::Start,
+                MissionAction::Resume => MissionCommandKind::Resume,
+                MissionAction::Pause => MissionCommandKind::Pause,
+            },
+            wait,
+        ),
         Cmd::Topics { json } => introspect::topics(json),
         Cmd::Echo {
             topic,

@@ -13,12 +13,16 @@
 use sar_interfaces::config::FailsafePolicy;
 use sar_interfaces::geo::Polygon;
 use sar_interfaces::messages::{
-    FailsafeAction, FailsafeReason, FailsafeState, GpsFix, LandedState, PlannerMode, PlannerStatus,
-    ServiceRunState, SupervisorHealth, VehicleState,
+    FailsafeAction, FailsafeReason, FailsafeState, FlightMode, GpsFix, LandedState, PlannerMode,
+    PlannerStatus, ServiceRunState, SupervisorHealth, VehicleState,
 };
 use std::collections::VecDeque;
 
 const S: f64 = 1e9;
+
+/// A drain faster than this, % a second (100 % in under two minutes), is a fault, not
+/// a consumption rate.
+const MAX_DRAIN_PCT_S: f64 = 1.0;
 
 fn secs(ns: u64) -> f64 {
     ns as f64 / S
@@ -53,12 +57,16 @@ struct Inputs {
     setpoint_ns: Option<u64>,
     detections_ns: Option<u64>,
     health: Option<SupervisorHealth>,
-    /// The first update: a planner not heard yet counts as heard then (a failsafe that
-    /// restarts in flight does not hold before the planner had a chance to speak).
-    started_ns: Option<u64>,
 }
 
 impl Inputs {
+    /// Armed: a rule that acted holds until the vehicle is disarmed (a vehicle landed by
+    /// a failsafe is not given back before that).
+    fn armed(&self) -> bool {
+        self.vehicle.is_some_and(|v| v.armed)
+    }
+
+    /// Armed and off the ground: when a rule may start to act.
     fn airborne(&self) -> bool {
         self.vehicle
             .is_some_and(|v| v.armed && v.landed_state != LandedState::OnGround)
@@ -81,14 +89,25 @@ struct Geofence {
 impl Geofence {
     fn check(&mut self, fence: &Polygon, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
         if let Some(why) = &self.breached {
-            return Some((FailsafeAction::ReturnToLaunch, why.clone()));
+            return inputs
+                .armed()
+                .then(|| (FailsafeAction::ReturnToLaunch, why.clone()));
         }
-        let v = inputs.vehicle.filter(|v| v.home_valid && inputs.airborne())?;
+        // Returning or landing, the vehicle is on its way out of harm (home may lie on the
+        // fence itself): nothing to predict.
+        let v = inputs.vehicle.filter(|v| {
+            v.home_valid
+                && inputs.airborne()
+                && !matches!(v.flight_mode, FlightMode::ReturnToLaunch | FlightMode::Land)
+        })?;
         let (pos, vel) = (v.position_ned, v.velocity_ned);
         let speed = vel.north.hypot(vel.east);
         let stop = speed * p.stopping_reaction_s + speed * speed / (2.0 * p.stopping_decel_m_s2);
         let ahead = if speed > 1e-3 {
-            [pos.north + vel.north / speed * stop, pos.east + vel.east / speed * stop]
+            [
+                pos.north + vel.north / speed * stop,
+                pos.east + vel.east / speed * stop,
+            ]
         } else {
             [pos.north, pos.east]
         };
@@ -134,8 +153,11 @@ impl GroundLinkRule {
         let heard = inputs.ground_heard_ns?;
         let silence = elapsed_s(now, heard);
         let silent = silence > p.link_loss_s;
-        if !inputs.airborne() {
+        if !inputs.armed() {
             *self = Self::default();
+            return None;
+        }
+        if !inputs.airborne() && self.lost_since.is_none() {
             return None;
         }
         match (self.lost_since, silent) {
@@ -160,7 +182,10 @@ impl GroundLinkRule {
         if self.returning {
             Some((
                 FailsafeAction::ReturnToLaunch,
-                format!("ground link lost for {lost_for:.1} s (return after {} s)", p.link_rth_s),
+                format!(
+                    "ground link lost for {lost_for:.1} s (return after {} s)",
+                    p.link_rth_s
+                ),
             ))
         } else {
             Some((
@@ -211,8 +236,10 @@ impl Battery {
     }
 }
 
-/// Energy to get home: the consumption rate, measured as the median of one-second drops
-/// (a sudden drop of one reading does not make the rate), against the way home.
+/// Energy to get home: the consumption rate over the last `energy_window_s`, from the
+/// one-second drops (readings are whole percent) leaving out any faster than
+/// `MAX_DRAIN_PCT_S` (a cell fault's sudden loss is the low-battery rules' to handle, not
+/// a rate to extrapolate), against the way home.
 #[derive(Debug, Default)]
 struct EnergyToHome {
     samples: VecDeque<(u64, f64)>,
@@ -222,7 +249,12 @@ struct EnergyToHome {
 impl EnergyToHome {
     fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
         if let Some(why) = &self.returning {
-            return Some((FailsafeAction::ReturnToLaunch, why.clone()));
+            return inputs
+                .armed()
+                .then(|| (FailsafeAction::ReturnToLaunch, why.clone()));
+        }
+        if !p.energy_to_home {
+            return None;
         }
         let v = inputs.vehicle.filter(|v| v.home_valid && inputs.airborne())?;
         let pct = v.battery_percent as f64;
@@ -240,23 +272,24 @@ impl EnergyToHome {
         if elapsed_s(now, t0) < p.energy_window_s {
             return None;
         }
-        let mut rates: Vec<f64> = self
+        let (t_last, _) = *self.samples.back()?;
+        let drained: f64 = self
             .samples
             .iter()
             .zip(self.samples.iter().skip(1))
-            .map(|(a, b)| (a.1 - b.1) / elapsed_s(b.0, a.0))
-            .collect();
-        rates.sort_by(f64::total_cmp);
-        let rate = rates[rates.len() / 2].max(0.0);
+            .map(|(a, b)| a.1 - b.1)
+            .filter(|d| *d <= MAX_DRAIN_PCT_S * 1.5)
+            .sum();
+        let rate = (drained / elapsed_s(t_last, t0)).max(0.0);
         let home = v.position_ned.north.hypot(v.position_ned.east);
         let time_home = home / p.return_speed_m_s + (-v.position_ned.down).max(0.0) / p.descent_speed_m_s;
-        let needed = rate * time_home + p.home_reserve_percent;
+        let needed = rate * time_home + p.battery_land_percent + p.home_reserve_percent;
         if pct >= needed {
             return None;
         }
         let why = format!(
-            "battery {pct:.1} %, {needed:.1} % needed to get home ({home:.0} m, {time_home:.0} s at {:.2} %/s) with {} % reserve",
-            rate, p.home_reserve_percent
+            "battery {pct:.1} %, {needed:.1} % needed to get home ({home:.0} m, {time_home:.0} s at {:.3} %/s) above the {} % auto-land with {} % reserve",
+            rate, p.battery_land_percent, p.home_reserve_percent
         );
         self.returning = Some(why.clone());
         Some((FailsafeAction::ReturnToLaunch, why))
@@ -272,18 +305,23 @@ struct PlannerAlive {
 
 impl PlannerAlive {
     fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> [Demand; 2] {
-        if !inputs.airborne() {
+        if !inputs.armed() {
             *self = Self::default();
+            return [None, None];
+        }
+        if !inputs.airborne() && self.since.is_none() {
             return [None, None];
         }
         let gave_up = matches!(
             inputs.service_state(&p.planner_service),
             Some(ServiceRunState::GaveUp | ServiceRunState::Finished)
         );
-        let heard = |t: Option<u64>| t.or(inputs.started_ns).map(|t| elapsed_s(now, t));
+        let heard = |t: Option<u64>| t.map(|t| elapsed_s(now, t));
         let (status_age, setpoint_age) = (heard(inputs.planner_status_ns), heard(inputs.setpoint_ns));
+        // A planner never heard is not flying the vehicle (an operator is): only one that
+        // spoke and went quiet, or that the supervisor gave up on, counts.
         let stale = match status_age {
-            None => true,
+            None => false,
             Some(a) if a > p.planner_stale_s => true,
             _ => {
                 matches!(inputs.planner_mode, PlannerMode::Sweep | PlannerMode::Service)
@@ -343,8 +381,11 @@ struct Perception {
 
 impl Perception {
     fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
-        if !inputs.airborne() {
+        if !inputs.armed() {
             *self = Self::default();
+            return None;
+        }
+        if !inputs.airborne() && self.since.is_none() {
             return None;
         }
         let gone: Vec<&str> = p
@@ -384,7 +425,10 @@ impl Perception {
             format!("the supervisor gave up on {}", gone.join(", "))
         };
         Some(if self.returning {
-            (FailsafeAction::ReturnToLaunch, format!("{what}: the search is blind"))
+            (
+                FailsafeAction::ReturnToLaunch,
+                format!("{what}: the search is blind"),
+            )
         } else {
             (FailsafeAction::Warn, what)
         })
@@ -401,8 +445,11 @@ struct Gnss {
 impl Gnss {
     fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
         let v = inputs.vehicle?;
-        if !inputs.airborne() {
+        if !inputs.armed() {
             *self = Self::default();
+            return None;
+        }
+        if !inputs.airborne() && self.lost_since.is_none() {
             return None;
         }
         let fix = !matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d);
@@ -423,7 +470,10 @@ impl Gnss {
             self.land = true;
         }
         Some(if self.land {
-            (FailsafeAction::Land, format!("no 3-D GNSS fix for {lost_for:.1} s"))
+            (
+                FailsafeAction::Land,
+                format!("no 3-D GNSS fix for {lost_for:.1} s"),
+            )
         } else {
             (FailsafeAction::Hold, format!("no 3-D GNSS fix ({:?})", v.gps_fix))
         })
@@ -494,10 +544,9 @@ impl Failsafe {
 
     /// The decision at `now_ns`; a change is also kept as a [`Transition`].
     pub fn update(&mut self, now_ns: u64) -> FailsafeState {
-        self.inputs.started_ns.get_or_insert(now_ns);
         let p = &self.policy;
         let inputs = &self.inputs;
-        if inputs.vehicle.is_some_and(|v| !v.armed && v.landed_state == LandedState::OnGround) {
+        if !self.inputs.armed() {
             // A new flight starts from a clean slate (the battery rule keeps its own view).
             self.geofence = Geofence::default();
             self.energy = EnergyToHome::default();
@@ -505,14 +554,20 @@ impl Failsafe {
         let [planner_stale, process_loss] = self.planner.check(now_ns, p, inputs);
         let [land, warn] = self.battery.check(p, inputs);
         let demands = [
-            (FailsafeReason::Geofence, self.geofence.check(&self.fence, p, inputs)),
+            (
+                FailsafeReason::Geofence,
+                self.geofence.check(&self.fence, p, inputs),
+            ),
             (FailsafeReason::LinkLoss, self.link.check(now_ns, p, inputs)),
             (FailsafeReason::BatteryCritical, land),
             (FailsafeReason::BatteryLow, warn),
             (FailsafeReason::EnergyToHome, self.energy.check(now_ns, p, inputs)),
             (FailsafeReason::PlannerStale, planner_stale),
             (FailsafeReason::ProcessLoss, process_loss),
-            (FailsafeReason::PerceptionLoss, self.perception.check(now_ns, p, inputs)),
+            (
+                FailsafeReason::PerceptionLoss,
+                self.perception.check(now_ns, p, inputs),
+            ),
             (FailsafeReason::GpsLoss, self.gnss.check(now_ns, p, inputs)),
         ];
         let mut active = 0u32;

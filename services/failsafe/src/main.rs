@@ -66,10 +66,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         let state = failsafe.update(now);
         for t in failsafe.take_transitions() {
-            let line = format!(
-                "{:?} -> {:?} ({:?}): {}",
-                t.from, t.to, t.reason, t.detail
-            );
+            let line = format!("{:?} -> {:?} ({:?}): {}", t.from, t.to, t.reason, t.detail);
             if t.to > FailsafeAction::Warn {
                 tracing::error!(t_s = t.at_ns as f64 / 1e9, "failsafe {line}");
             } else {

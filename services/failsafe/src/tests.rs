@@ -3,7 +3,7 @@
 
 use super::*;
 use sar_interfaces::Vector;
-use sar_interfaces::messages::{FlightMode, Ned, ServiceHealth};
+use sar_interfaces::messages::{Ned, ServiceHealth};
 
 const MS: u64 = 1_000_000;
 
@@ -100,8 +100,16 @@ fn link_loss_holds_then_returns_at_ten_seconds() {
         .find(|(_, a)| *a == FailsafeAction::ReturnToLaunch)
         .unwrap()
         .0;
-    assert!(hold - lost_at <= 1.0, "hold {:.2} s after the loss", hold - lost_at);
-    assert!((rth - hold - 10.0).abs() <= 0.06, "return {:.2} s after the hold", rth - hold);
+    assert!(
+        hold - lost_at <= 1.0,
+        "hold {:.2} s after the loss",
+        hold - lost_at
+    );
+    assert!(
+        (rth - hold - 10.0).abs() <= 0.06,
+        "return {:.2} s after the hold",
+        rth - hold
+    );
     // The link comes back during the return: PX4's way, keep going home.
     f.ground = true;
     f.run(60.0);
@@ -187,13 +195,19 @@ fn energy_to_home_returns_before_twenty_percent_when_far() {
         // A big area: 4 km from home.
         ..Default::default()
     });
-    f.fs.fence = Polygon::new(vec![[-5000.0, -5000.0], [5000.0, -5000.0], [5000.0, 5000.0], [-5000.0, 5000.0]]);
+    f.fs.fence = Polygon::new(vec![
+        [-5000.0, -5000.0],
+        [5000.0, -5000.0],
+        [5000.0, 5000.0],
+        [-5000.0, 5000.0],
+    ]);
     f.v = flying(4000.0, 0.0, 0.0);
-    // 0.1 % a second: 800 s home at 5 m/s plus 40 s down takes 84 % + 10 % reserve.
+    // 0.1 % a second, read in whole percent as PX4 sends it: 800 s home at 5 m/s plus
+    // 40 s down takes 84 %, + 15 % auto-land + 5 % reserve.
     let mut pct = 99.0f32;
     let mut returned_at = None;
     for step in 0..4000 {
-        f.v.battery_percent = pct;
+        f.v.battery_percent = pct.round();
         f.run(step as f64 * 0.1 + 0.1);
         pct -= 0.01;
         if f.action() == FailsafeAction::ReturnToLaunch {
@@ -203,7 +217,8 @@ fn energy_to_home_returns_before_twenty_percent_when_far() {
     }
     let at = returned_at.expect("returned home");
     assert_eq!(f.fs.state.reason, FailsafeReason::EnergyToHome);
-    assert!(at > 90.0 && at < 96.0, "returned at {at} %");
+    // As soon as the rate is measured (30 s in): it was never enough to come back.
+    assert!(at > 95.0, "returned at {at} %");
 }
 
 #[test]
@@ -255,6 +270,15 @@ fn braking_to_a_waypoint_near_the_fence_is_no_breach() {
 }
 
 #[test]
+fn the_way_home_is_no_breach_when_home_is_on_the_fence() {
+    let mut f = Flight::new();
+    f.v = flying(3.0, 1.0, -5.0);
+    f.v.flight_mode = FlightMode::ReturnToLaunch;
+    f.run(2.0);
+    assert_eq!(f.action(), FailsafeAction::None);
+}
+
+#[test]
 fn a_concave_fence_is_respected() {
     // An L: the notch (100..200, 100..200) is outside.
     let mut f = Flight::new();
@@ -280,7 +304,11 @@ fn a_stale_planner_holds_and_a_restarted_one_clears_it() {
     f.planner = false;
     let seen = f.run(8.0);
     let hold = seen.iter().find(|(_, a)| *a == FailsafeAction::Hold).unwrap().0;
-    assert!(hold - 5.0 <= 1.25, "hold {:.2} s after the planner went quiet", hold - 5.0);
+    assert!(
+        hold - 5.0 <= 1.25,
+        "hold {:.2} s after the planner went quiet",
+        hold - 5.0
+    );
     assert_eq!(f.fs.state.reason, FailsafeReason::PlannerStale);
     f.planner = true;
     f.run(9.0);
@@ -290,11 +318,7 @@ fn a_stale_planner_holds_and_a_restarted_one_clears_it() {
 fn health(planner: ServiceRunState) -> SupervisorHealth {
     let mut h = SupervisorHealth::default();
     for (name, state) in [("planner", planner), ("camera", ServiceRunState::Running)] {
-        let _ = h.services.push(ServiceHealth {
-            name: name.parse().unwrap(),
-            state,
-            restarts: 0,
-        });
+        let _ = h.services.push(ServiceHealth::new(name, state, 0, 0));
     }
     h
 }
@@ -363,7 +387,11 @@ fn the_most_severe_rule_wins_and_every_active_one_is_told() {
     assert_ne!(bits & FailsafeReason::BatteryLow.bit(), 0);
     assert_ne!(bits & FailsafeReason::GpsLoss.bit(), 0);
     let t = f.fs.take_transitions();
-    assert!(t.iter().any(|t| t.to == FailsafeAction::Hold && t.detail.contains("GNSS")), "{t:?}");
+    assert!(
+        t.iter()
+            .any(|t| t.to == FailsafeAction::Hold && t.detail.contains("GNSS")),
+        "{t:?}"
+    );
 }
 
 #[test]
@@ -376,4 +404,24 @@ fn nothing_acts_on_the_ground() {
     f.planner = false;
     f.v.gps_fix = GpsFix::NoFix;
     assert_eq!(f.run(30.0), vec![(0.05, FailsafeAction::None)]);
+}
+
+#[test]
+fn a_failsafe_that_landed_the_vehicle_holds_until_it_is_disarmed() {
+    let mut f = Flight::new();
+    f.run(1.0);
+    f.ground = false;
+    f.run(15.0);
+    assert_eq!(f.action(), FailsafeAction::ReturnToLaunch);
+    // Touched down at home, still armed (PX4 disarms a moment later).
+    f.v.landed_state = LandedState::OnGround;
+    f.run(17.0);
+    assert_eq!(
+        f.action(),
+        FailsafeAction::ReturnToLaunch,
+        "given back before the disarm"
+    );
+    f.v.armed = false;
+    f.run(18.0);
+    assert_eq!(f.action(), FailsafeAction::None);
 }

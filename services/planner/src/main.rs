@@ -7,7 +7,8 @@ use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
 use sar_interfaces::messages::{
-    CommandResult, LockstepStage, PlannerStatus, RoiArray, Setpoint, VehicleCommand, VehicleState,
+    CommandResult, Detections, FailsafeState, LockstepStage, MissionCommand, PlannerStatus, RoiArray,
+    Setpoint, VehicleCommand, VehicleState,
 };
 use sar_interfaces::state::{self, Restored, mission_id, state_dir};
 use sar_planner::mission::{Mission, Progress};
@@ -69,6 +70,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut wiring = Wiring {
         rois: bus.subscriber::<RoiArray>()?,
         results: bus.subscriber::<CommandResult>()?,
+        failsafe: bus.subscriber::<FailsafeState>()?,
+        mission_commands: bus.subscriber::<MissionCommand>()?,
+        detections: bus.subscriber::<Detections>()?,
         setpoints: bus.publisher::<Setpoint>()?,
         status: bus.publisher::<PlannerStatus>()?,
         commands: bus.publisher::<VehicleCommand>()?,
@@ -110,6 +114,9 @@ fn run(args: Args) -> anyhow::Result<()> {
 struct Wiring {
     rois: Subscriber<RoiArray>,
     results: Subscriber<CommandResult>,
+    failsafe: Subscriber<FailsafeState>,
+    mission_commands: Subscriber<MissionCommand>,
+    detections: Subscriber<Detections>,
     commands: Publisher<VehicleCommand>,
     setpoints: Publisher<Setpoint>,
     status: Publisher<PlannerStatus>,
@@ -132,6 +139,18 @@ impl Wiring {
         while let Some(r) = self.results.try_recv()? {
             for note in mission.on_result(&r) {
                 tracing::info!("{note}");
+            }
+        }
+        while let Some(f) = self.failsafe.try_recv()? {
+            mission.on_failsafe(&f, state.stamp_ns);
+        }
+        while self.detections.try_recv()?.is_some() {
+            mission.on_detections(state.stamp_ns);
+        }
+        while let Some(c) = self.mission_commands.try_recv()? {
+            tracing::info!(kind = ?c.kind, source = ?c.source, "mission command");
+            for note in mission.on_mission_command(&c) {
+                tracing::warn!("{note}");
             }
         }
         let out = mission.step();

@@ -5,7 +5,10 @@
 //!
 //! Invariants: every setpoint is inside the fence (ROIs outside are refused with a
 //! reason); an ROI is serviced once; progress (sweep index, serviced ROIs) is all a
-//! restarted planner needs to carry on where it stopped.
+//! restarted planner needs to carry on where it stopped. The pilot and PX4 come first:
+//! when the vehicle leaves offboard by a change the planner did not ask for, it pauses
+//! and never asks for offboard again until an operator's `Resume`; while the failsafe
+//! overrides it, it only waits (and carries on if the failsafe lets go of a Hold).
 
 use crate::coverage::{CoverageParams, lawn_mower};
 use crate::fence::Fence;
@@ -70,10 +73,29 @@ pub struct Mission {
     /// The command in flight: its sequence, kind and when it was sent (mission time).
     awaiting: Option<(u64, CommandKind, u64)>,
     retry_at_ns: u64,
-    offboard_lost_since: Option<u64>,
+    /// Why the planner paused (PX4 or the pilot took control, or an operator said so).
+    paused: Option<String>,
+    /// The failsafe overrides the planner now.
+    overridden: bool,
+    /// The vehicle has been seen in offboard since offboard was last requested.
+    offboard_seen: bool,
+    /// A Hold to send for an operator's pause.
+    pause_hold: bool,
+    /// Offboard is to be asked for again (a failsafe override ended, or a resume), and
+    /// when it was last asked for.
+    resume_wanted: bool,
+    offboard_asked_ns: Option<u64>,
+    preflight_noted_ns: u64,
+    /// An operator's `Start` (the mission starts only so unless `auto_start`).
+    start_requested: bool,
+    /// Mission time of the newest failsafe state and detections, for the pre-flight checks.
+    failsafe_heard_ns: Option<u64>,
+    detections_heard_ns: Option<u64>,
 }
 
 const RETRY_NS: u64 = 2_000_000_000;
+/// How long PX4 may take to report offboard after accepting it.
+const OFFBOARD_GRACE_NS: u64 = 5_000_000_000;
 
 impl Mission {
     pub fn new(scenario: &Scenario, cfg: PlannerConfig, progress: Progress) -> Self {
@@ -108,7 +130,16 @@ impl Mission {
             command_seq: 0,
             awaiting: None,
             retry_at_ns: 0,
-            offboard_lost_since: None,
+            paused: None,
+            overridden: false,
+            offboard_seen: false,
+            pause_hold: false,
+            resume_wanted: false,
+            offboard_asked_ns: None,
+            preflight_noted_ns: 0,
+            start_requested: false,
+            failsafe_heard_ns: None,
+            detections_heard_ns: None,
             cfg,
         }
     }
@@ -119,6 +150,106 @@ impl Mission {
 
     pub fn on_vehicle(&mut self, v: &VehicleState) {
         self.vehicle = Some(*v);
+    }
+
+    /// Takes the failsafe's decision: while it overrides, the planner waits.
+    pub fn on_failsafe(&mut self, fs: &FailsafeState, now_ns: u64) {
+        self.failsafe_heard_ns = Some(now_ns);
+        let overrides = fs.action.overrides_planner();
+        if self.overridden && !overrides && self.step == Step::Flying {
+            // Its action was no pilot's choice: take the mission back.
+            self.resume_wanted = true;
+        }
+        self.overridden = overrides;
+    }
+
+    pub fn on_detections(&mut self, now_ns: u64) {
+        self.detections_heard_ns = Some(now_ns);
+    }
+
+    /// What the vehicle lacks to start a mission now: every failing pre-flight check, named.
+    pub fn preflight(&self, now_ns: u64) -> Vec<String> {
+        let mut failed = Vec::new();
+        let Some(v) = self.vehicle else {
+            return vec!["no vehicle state from the bridge".into()];
+        };
+        let fresh = |t: Option<u64>, limit_s: f64| {
+            t.is_some_and(|t| now_ns.saturating_sub(t) as f64 <= limit_s * 1e9)
+        };
+        if v.link != LinkStatus::Connected {
+            failed.push(format!("autopilot link {:?}", v.link));
+        }
+        if !v.clock_synced {
+            failed.push("autopilot clock not time-synced".into());
+        }
+        if matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d) {
+            failed.push(format!("GNSS {:?}, a 3-D fix is needed", v.gps_fix));
+        }
+        // A NaN reading fails too.
+        let charged = (v.battery_percent as f64).total_cmp(&self.cfg.preflight_min_battery_percent);
+        if v.battery_percent.is_nan() || charged == std::cmp::Ordering::Less {
+            failed.push(format!(
+                "battery {:.0} %, {} % needed to start",
+                v.battery_percent, self.cfg.preflight_min_battery_percent
+            ));
+        }
+        if !v.home_valid {
+            failed.push("home not set".into());
+        } else if !self.fence.contains([v.position_ned.north, v.position_ned.east]) {
+            failed.push("the vehicle is outside the geofence".into());
+        }
+        if self.sweep.is_empty() {
+            failed.push("the fence holds no sweep".into());
+        }
+        if !fresh(self.failsafe_heard_ns, 1.0) {
+            failed.push("no failsafe state in the last second (is sar-failsafe running?)".into());
+        } else if self.overridden {
+            failed.push("a failsafe action is in force".into());
+        }
+        if self.cfg.preflight_requires_detector && !fresh(self.detections_heard_ns, 2.0) {
+            failed.push("no detections in the last 2 s (camera and detector running?)".into());
+        }
+        failed
+    }
+
+    /// An operator's word. Returns what to log.
+    pub fn on_mission_command(&mut self, c: &MissionCommand) -> Vec<String> {
+        let now = self.vehicle.map(|v| v.stamp_ns).unwrap_or(0);
+        match c.kind {
+            MissionCommandKind::Start if self.step == Step::WaitReady => {
+                let failed = self.preflight(now);
+                if failed.is_empty() {
+                    self.start_requested = true;
+                    vec!["mission start: pre-flight checks passed".into()]
+                } else {
+                    vec![format!(
+                        "mission start refused, pre-flight checks failed: {}",
+                        failed.join("; ")
+                    )]
+                }
+            }
+            MissionCommandKind::Start => {
+                vec![format!("mission start ignored: already {:?}", self.status().mode)]
+            }
+            MissionCommandKind::Resume => match self.paused.take() {
+                Some(why) => {
+                    self.retry_at_ns = 0;
+                    self.resume_wanted = true;
+                    self.offboard_asked_ns = None;
+                    vec![format!("resuming (paused: {why})")]
+                }
+                None => vec!["resume ignored: not paused".into()],
+            },
+            MissionCommandKind::Pause => {
+                if self.step == Step::Flying && self.paused.is_none() {
+                    self.paused = Some("an operator paused".into());
+                    self.pause_hold = true;
+                    vec!["paused by an operator: holding".into()]
+                } else {
+                    vec!["pause ignored: not flying the mission".into()]
+                }
+            }
+        }
     }
 
     /// Takes a tracker snapshot: confirmed ROIs inside the fence become pending.
@@ -161,7 +292,10 @@ impl Mission {
             self.step = match kind {
                 CommandKind::Arm => Step::Takeoff,
                 CommandKind::Takeoff => Step::StartOffboard,
-                CommandKind::StartOffboard => Step::Flying,
+                CommandKind::StartOffboard => {
+                    self.offboard_seen = false;
+                    Step::Flying
+                }
                 CommandKind::ReturnToLaunch => Step::Return,
                 _ => self.step,
             };
@@ -261,13 +395,39 @@ impl Mission {
             ));
         }
         let can_send = self.awaiting.is_none() && now >= self.retry_at_ns;
-        // A restarted planner finds the vehicle already flying offboard: carry on.
-        if matches!(self.step, Step::WaitReady) && v.armed && v.flight_mode == FlightMode::Offboard {
+        // A restarted planner finds the vehicle already flying offboard: carry on. Flying
+        // in another mode, it was not ours to take: pause until an operator resumes.
+        if matches!(self.step, Step::WaitReady) && v.armed && v.landed_state == LandedState::InAir {
+            if v.flight_mode == FlightMode::Offboard {
+                out.notes.push(format!(
+                    "vehicle already flying offboard: resuming at sweep waypoint {}",
+                    self.progress.sweep_index
+                ));
+            } else if !self.progress.returning {
+                self.paused = Some(format!("found the vehicle flying in {:?}", v.flight_mode));
+                out.notes.push(format!(
+                    "vehicle already flying in {:?}: paused, waiting for a resume",
+                    v.flight_mode
+                ));
+            }
+            if !self.progress.returning {
+                self.step = Step::Flying;
+                self.offboard_seen = v.flight_mode == FlightMode::Offboard;
+            }
+        }
+        // Landed and disarmed mid-mission (the failsafe or the pilot brought it down):
+        // the flight is over, and nothing here takes off again.
+        if matches!(self.step, Step::Flying) && !v.armed && v.landed_state == LandedState::OnGround {
+            self.step = Step::Done;
             out.notes.push(format!(
-                "vehicle already flying offboard: resuming at sweep waypoint {}",
-                self.progress.sweep_index
+                "landed and disarmed while {}: mission ended",
+                if self.overridden {
+                    "the failsafe had the vehicle".to_string()
+                } else {
+                    format!("paused ({})", self.paused.as_deref().unwrap_or(""))
+                }
             ));
-            self.step = Step::Flying;
+            return out;
         }
         match self.step {
             Step::WaitReady => {
@@ -276,7 +436,18 @@ impl Mission {
                     && v.home_valid
                     && v.flight_mode != FlightMode::Unknown
                     && !matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d);
-                if ready && self.cfg.auto_start && !self.progress.sweep_done {
+                // Auto-start (simulation) goes through the same pre-flight checks.
+                let checks_pass = self.start_requested
+                    || (self.cfg.auto_start && {
+                        let failed = self.preflight(now);
+                        if !failed.is_empty() && now >= self.preflight_noted_ns {
+                            self.preflight_noted_ns = now + 10_000_000_000;
+                            out.notes
+                                .push(format!("auto-start waits for: {}", failed.join("; ")));
+                        }
+                        failed.is_empty()
+                    });
+                if ready && checks_pass && !self.progress.sweep_done {
                     self.step = if v.armed { Step::Takeoff } else { Step::Arm };
                 }
             }
@@ -302,21 +473,56 @@ impl Mission {
         out
     }
 
+    /// Whether the planner may drive the vehicle now; if not, what it does instead.
+    fn in_control(&mut self, v: &VehicleState, now: u64, out: &mut Output) -> bool {
+        let can_send = self.awaiting.is_none() && now >= self.retry_at_ns;
+        if self.pause_hold && can_send {
+            self.pause_hold = false;
+            out.command = Some(self.command(CommandKind::Hold, now));
+            return false;
+        }
+        if self.overridden {
+            // The failsafe has it; if it lets go of a Hold, offboard is asked for again
+            // below (its Hold is no pilot's choice).
+            self.offboard_seen = false;
+            return false;
+        }
+        if self.paused.is_some() {
+            return false;
+        }
+        if v.flight_mode == FlightMode::Offboard {
+            self.offboard_seen = true;
+            self.resume_wanted = false;
+            return true;
+        }
+        if self.offboard_seen {
+            // Left offboard by a change nobody here asked for: PX4's own failsafe, the
+            // pilot's RC switch, QGroundControl. It is theirs now.
+            let why = format!("PX4 switched to {:?}", v.flight_mode);
+            out.notes.push(format!("paused: {why}; waiting for a resume"));
+            self.paused = Some(why);
+            self.offboard_seen = false;
+            return false;
+        }
+        // Not in offboard yet: after a failsafe override that ended, or a resume, ask for
+        // it (again only if PX4 has not switched within OFFBOARD_GRACE_NS).
+        let asked_long_ago = self
+            .offboard_asked_ns
+            .is_none_or(|t| now.saturating_sub(t) > OFFBOARD_GRACE_NS);
+        let flying = v.armed && v.landed_state == LandedState::InAir;
+        if self.resume_wanted && can_send && asked_long_ago && flying {
+            out.notes
+                .push(format!("asking for offboard (vehicle in {:?})", v.flight_mode));
+            out.command = Some(self.command(CommandKind::StartOffboard, now));
+            self.offboard_asked_ns = Some(now);
+        }
+        // Setpoints stream meanwhile (the bridge primes offboard with them).
+        true
+    }
+
     fn fly(&mut self, v: &VehicleState, pos: Point2, now: u64, out: &mut Output) {
-        // The autopilot left offboard (offboard loss, RC, its own failsafe): ask again,
-        // unless our failsafe or the operator holds it on purpose for long.
-        if v.flight_mode != FlightMode::Offboard {
-            let since = *self.offboard_lost_since.get_or_insert(now);
-            if now - since > 3 * RETRY_NS && self.awaiting.is_none() && now >= self.retry_at_ns {
-                out.notes.push(format!(
-                    "vehicle is in {:?}, not offboard: asking for offboard again",
-                    v.flight_mode
-                ));
-                out.command = Some(self.command(CommandKind::StartOffboard, now));
-                self.offboard_lost_since = None;
-            }
-        } else {
-            self.offboard_lost_since = None;
+        if !self.in_control(v, now, out) {
+            return;
         }
         let accept = self.cfg.acceptance_radius_m;
         let pending = self.pending();
@@ -386,6 +592,8 @@ impl Mission {
     pub fn status(&self) -> PlannerStatus {
         let v = self.vehicle.unwrap_or_default();
         let mode = match self.step {
+            Step::Flying if self.overridden => PlannerMode::Overridden,
+            Step::Flying if self.paused.is_some() => PlannerMode::Paused,
             Step::WaitReady | Step::Arm | Step::Takeoff | Step::StartOffboard => PlannerMode::Idle,
             Step::Flying if !self.route.is_empty() => PlannerMode::Service,
             Step::Flying => PlannerMode::Sweep,
@@ -442,12 +650,27 @@ mod tests {
     use super::*;
     use sar_interfaces::Vector;
 
+    /// The simulation's settings: starts by itself once the checks pass.
+    fn auto() -> PlannerConfig {
+        PlannerConfig {
+            auto_start: true,
+            preflight_requires_detector: false,
+            ..Default::default()
+        }
+    }
+
+    fn nominal() -> FailsafeState {
+        FailsafeState::default()
+    }
+
     fn vehicle(north: f64, east: f64, mode: FlightMode, t: u64) -> VehicleState {
         VehicleState {
             stamp_ns: t,
             position_ned: Ned::new(north, east, -40.0),
             armed: true,
             home_valid: true,
+            clock_synced: true,
+            battery_percent: 80.0,
             flight_mode: mode,
             link: LinkStatus::Connected,
             gps_fix: GpsFix::Fix3d,
@@ -494,7 +717,7 @@ mod tests {
     #[test]
     fn sweeps_services_rois_and_resumes_the_sweep_then_returns() {
         let s = Scenario::paper_default();
-        let mut m = Mission::new(&s, PlannerConfig::default(), Progress::default());
+        let mut m = Mission::new(&s, auto(), Progress::default());
         assert!(
             m.on_rois(&rois(&[(1, 100.0, 300.0), (2, 110.0, 320.0)]))
                 .is_empty()
@@ -543,7 +766,7 @@ mod tests {
         let s = Scenario::paper_default();
         let cfg = PlannerConfig {
             command_timeout_s: 3.0,
-            ..Default::default()
+            ..auto()
         };
         let mut m = Mission::new(&s, cfg, Progress::default());
         let on_ground = |t: u64| VehicleState {
@@ -554,6 +777,7 @@ mod tests {
         };
         const S: u64 = 1_000_000_000;
         m.on_vehicle(&on_ground(0));
+        m.on_failsafe(&nominal(), 0);
         m.step();
         m.on_vehicle(&on_ground(S / 10));
         let first = m.step().command.expect("arm is sent");
@@ -584,7 +808,7 @@ mod tests {
             serviced: BTreeSet::from([1]),
             ..Default::default()
         };
-        let mut m = Mission::new(&s, PlannerConfig::default(), progress);
+        let mut m = Mission::new(&s, auto(), progress);
         m.on_rois(&rois(&[(1, 100.0, 300.0), (2, 50.0, 50.0)]));
         m.on_vehicle(&vehicle(0.0, 0.0, FlightMode::Offboard, 0));
         let out = m.step();
@@ -602,11 +826,14 @@ mod tests {
     #[test]
     fn arms_takes_off_and_starts_offboard_in_order() {
         let s = Scenario::paper_default();
-        let mut m = Mission::new(&s, PlannerConfig::default(), Progress::default());
+        let mut m = Mission::new(&s, auto(), Progress::default());
         let mut v = vehicle(0.0, 0.0, FlightMode::Hold, 0);
         v.armed = false;
         v.position_ned.down = 0.0;
+        v.landed_state = LandedState::OnGround;
         m.on_vehicle(&v);
+        assert!(m.step().command.is_none(), "no failsafe heard yet: no start");
+        m.on_failsafe(&nominal(), 0);
         assert!(m.step().command.is_none(), "first step only notices readiness");
         let arm = m.step().command.unwrap();
         assert_eq!(arm.kind, CommandKind::Arm);
@@ -627,5 +854,142 @@ mod tests {
         let out = m.step();
         assert_eq!(out.command.unwrap().kind, CommandKind::StartOffboard);
         assert!(out.setpoint.is_some(), "a setpoint streams before offboard");
+    }
+
+    /// A mission flying its sweep in offboard, at t = 1 s.
+    fn flying_mission() -> Mission {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, auto(), Progress::default());
+        m.on_failsafe(&nominal(), 0);
+        m.on_vehicle(&vehicle(10.0, 10.0, FlightMode::Offboard, 1_000_000_000));
+        assert!(m.step().setpoint.is_some());
+        assert_eq!(m.status().mode, PlannerMode::Sweep);
+        m
+    }
+
+    /// Steps once a second from `from_s` for `n` seconds in `mode`; every command sent.
+    fn commands_over(m: &mut Mission, from_s: u64, n: u64, mode: FlightMode) -> Vec<CommandKind> {
+        (from_s..from_s + n)
+            .filter_map(|t| {
+                m.on_vehicle(&vehicle(10.0, 10.0, mode, t * 1_000_000_000));
+                m.step().command.map(|c| c.kind)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_pilot_switching_mode_pauses_the_planner_until_a_resume() {
+        let mut m = flying_mission();
+        m.on_vehicle(&vehicle(10.0, 10.0, FlightMode::Position, 2_000_000_000));
+        let out = m.step();
+        assert!(
+            out.notes
+                .iter()
+                .any(|n| n.contains("paused: PX4 switched to Position")),
+            "{:?}",
+            out.notes
+        );
+        assert!(out.setpoint.is_none() && out.command.is_none());
+        assert_eq!(m.status().mode, PlannerMode::Paused);
+        // A minute later it still has not asked for offboard (it used to after 6 s).
+        assert_eq!(commands_over(&mut m, 3, 60, FlightMode::Position), vec![]);
+        let notes = m.on_mission_command(&MissionCommand {
+            kind: MissionCommandKind::Resume,
+            ..Default::default()
+        });
+        assert!(notes[0].contains("resuming"), "{notes:?}");
+        assert_eq!(
+            commands_over(&mut m, 63, 1, FlightMode::Position),
+            vec![CommandKind::StartOffboard]
+        );
+    }
+
+    #[test]
+    fn px4s_own_return_home_is_not_undone() {
+        let mut m = flying_mission();
+        assert_eq!(commands_over(&mut m, 2, 120, FlightMode::ReturnToLaunch), vec![]);
+        assert_eq!(m.status().mode, PlannerMode::Paused);
+    }
+
+    #[test]
+    fn under_a_failsafe_hold_the_planner_waits_and_takes_over_when_it_ends() {
+        let mut m = flying_mission();
+        m.on_failsafe(
+            &FailsafeState {
+                action: FailsafeAction::Hold,
+                ..Default::default()
+            },
+            2_000_000_000,
+        );
+        m.on_vehicle(&vehicle(10.0, 10.0, FlightMode::Hold, 2_000_000_000));
+        let out = m.step();
+        assert!(out.setpoint.is_none() && out.command.is_none());
+        assert_eq!(m.status().mode, PlannerMode::Overridden);
+        assert_eq!(commands_over(&mut m, 3, 20, FlightMode::Hold), vec![]);
+        m.on_failsafe(&nominal(), 23_000_000_000);
+        assert_eq!(
+            commands_over(&mut m, 23, 1, FlightMode::Hold),
+            vec![CommandKind::StartOffboard]
+        );
+        // Asked once; PX4 gets time to switch.
+        assert_eq!(commands_over(&mut m, 24, 3, FlightMode::Hold), vec![]);
+        assert_eq!(m.status().mode, PlannerMode::Sweep);
+    }
+
+    #[test]
+    fn landed_by_the_failsafe_the_mission_ends() {
+        let mut m = flying_mission();
+        m.on_failsafe(
+            &FailsafeState {
+                action: FailsafeAction::Land,
+                ..Default::default()
+            },
+            2_000_000_000,
+        );
+        let mut v = vehicle(10.0, 10.0, FlightMode::Land, 3_000_000_000);
+        v.armed = false;
+        v.landed_state = LandedState::OnGround;
+        m.on_vehicle(&v);
+        let out = m.step();
+        assert!(
+            out.notes.iter().any(|n| n.contains("mission ended")),
+            "{:?}",
+            out.notes
+        );
+        assert_eq!(m.status().mode, PlannerMode::Done);
+    }
+
+    #[test]
+    fn without_auto_start_only_an_operator_starts_and_failing_checks_are_named() {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, PlannerConfig::default(), Progress::default());
+        let mut v = vehicle(0.0, 0.0, FlightMode::Hold, 0);
+        v.armed = false;
+        v.landed_state = LandedState::OnGround;
+        v.position_ned.down = 0.0;
+        v.gps_fix = GpsFix::Fix2d;
+        v.battery_percent = 30.0;
+        m.on_vehicle(&v);
+        for _ in 0..10 {
+            assert!(m.step().command.is_none(), "armed by itself");
+        }
+        let start = MissionCommand {
+            kind: MissionCommandKind::Start,
+            ..Default::default()
+        };
+        let notes = m.on_mission_command(&start).join(" ");
+        for failing in ["GNSS Fix2d", "battery 30 %", "no failsafe state", "no detections"] {
+            assert!(notes.contains(failing), "{failing} not named in: {notes}");
+        }
+        assert!(m.step().command.is_none(), "a refused start arms nothing");
+        v.gps_fix = GpsFix::Fix3d;
+        v.battery_percent = 90.0;
+        m.on_vehicle(&v);
+        m.on_failsafe(&nominal(), 0);
+        m.on_detections(0);
+        let notes = m.on_mission_command(&start);
+        assert!(notes[0].contains("passed"), "{notes:?}");
+        m.step();
+        assert_eq!(m.step().command.map(|c| c.kind), Some(CommandKind::Arm));
     }
 }

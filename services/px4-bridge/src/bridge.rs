@@ -18,17 +18,17 @@ use mavlink::dialects::common::{
     HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState, MavType,
     PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
+use sar_interfaces::Vector;
 use sar_interfaces::clock::Every;
 use sar_interfaces::config::{FailsafePolicy, Px4BridgeConfig};
-use sar_interfaces::Vector;
 use sar_interfaces::geo::Polygon;
 use sar_interfaces::messages::{
     CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode,
     GroundLink, GroundLinkVia, GroundPeer, MAX_GROUND_PEERS, Ned, Setpoint, VehicleCommand,
 };
-use std::collections::BTreeMap;
 use sar_mavlink::px4;
 use sar_mavlink::timesync::TimeSync;
+use std::collections::BTreeMap;
 
 /// Something the bridge wants the rest of the stack (or the log) to know.
 #[derive(Debug, Clone, PartialEq)]
@@ -41,7 +41,10 @@ pub enum Report {
     /// The bridge held the vehicle by itself, or let go again (`None`), and why.
     Watchdog(Option<String>),
     /// A failsafe command was refused or unanswered: the next severer one was sent.
-    Escalated { from: CommandKind, to: CommandKind },
+    Escalated {
+        from: CommandKind,
+        to: CommandKind,
+    },
     /// A ground station was heard: the ground-link report to publish.
     Ground(GroundLink),
 }
@@ -420,7 +423,7 @@ impl Bridge {
             && now_ns.saturating_sub(self.setpoint_ns) as f64 > self.policy.setpoint_stale_s * 1e9;
         let why = why.or(stale.then_some(SETPOINTS_STALE));
         if let Some(why) = why {
-            tracing::error!("holding: {why}");
+            tracing::error!(t_s = now_ns as f64 / 1e9, "holding: {why}");
             self.watchdog = Some(why.to_string());
             self.reports.push(Report::Watchdog(Some(why.to_string())));
             self.submit_failsafe(CommandKind::Hold, now_ns);
@@ -562,7 +565,12 @@ mod tests {
         let mut b = Bridge::new(
             Px4BridgeConfig::default(),
             &FailsafePolicy::default(),
-            Some(Polygon::new(vec![[-50.0, -50.0], [500.0, -50.0], [500.0, 500.0], [-50.0, 500.0]])),
+            Some(Polygon::new(vec![
+                [-50.0, -50.0],
+                [500.0, -50.0],
+                [500.0, 500.0],
+                [-50.0, 500.0],
+            ])),
         );
         b.on_failsafe(&FailsafeState::default(), 0);
         let home = MavMessage::HOME_POSITION(HOME_POSITION_DATA {
@@ -724,7 +732,8 @@ mod tests {
             custom_mode: ((main as u32) << 16) | ((sub as u32) << 24),
             mavtype: MavType::MAV_TYPE_QUADROTOR,
             autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
-            base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+            base_mode: MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED
+                | MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
             system_status: MavState::MAV_STATE_ACTIVE,
             mavlink_version: 3,
         })
@@ -749,13 +758,28 @@ mod tests {
         let (at, c) = first_command(&mut b, 0, 2000).expect("a hold");
         assert!(is_hold(&c), "{c:?}");
         assert!((500..=520).contains(&at), "held at {at} ms");
-        assert!(b.take_reports().iter().any(|r| matches!(r, Report::Watchdog(Some(w)) if w.contains("failsafe"))));
+        assert!(
+            b.take_reports()
+                .iter()
+                .any(|r| matches!(r, Report::Watchdog(Some(w)) if w.contains("failsafe")))
+        );
         // Nobody takes control back while the failsafe is silent.
-        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 4), 2000 * MS);
-        assert!(command_results(&mut b).iter().any(|r| r.sequence == 4 && r.outcome == CommandOutcome::Refused));
+        b.on_command(
+            cmd(CommandKind::StartOffboard, CommandSource::Planner, 4),
+            2000 * MS,
+        );
+        assert!(
+            command_results(&mut b)
+                .iter()
+                .any(|r| r.sequence == 4 && r.outcome == CommandOutcome::Refused)
+        );
         // A failsafe heard again lets go.
         b.on_failsafe(&FailsafeState::default(), 2100 * MS);
-        assert!(b.take_reports().iter().any(|r| matches!(r, Report::Watchdog(None))));
+        assert!(
+            b.take_reports()
+                .iter()
+                .any(|r| matches!(r, Report::Watchdog(None)))
+        );
     }
 
     #[test]
@@ -763,7 +787,10 @@ mod tests {
         let mut b = Bridge::new(Px4BridgeConfig::default(), &FailsafePolicy::default(), None);
         b.on_command(cmd(CommandKind::Arm, CommandSource::Operator, 1), 0);
         let r = command_results(&mut b);
-        assert!(matches!(&r[..], [r] if r.outcome == CommandOutcome::Refused), "{r:?}");
+        assert!(
+            matches!(&r[..], [r] if r.outcome == CommandOutcome::Refused),
+            "{r:?}"
+        );
         assert!(longs(&b.tick(0)).is_empty());
     }
 
@@ -826,7 +853,10 @@ mod tests {
         assert_eq!(land.command, MavCmd::MAV_CMD_NAV_LAND);
         assert!(b.take_reports().iter().any(|r| matches!(
             r,
-            Report::Escalated { from: CommandKind::ReturnToLaunch, to: CommandKind::Land }
+            Report::Escalated {
+                from: CommandKind::ReturnToLaunch,
+                to: CommandKind::Land
+            }
         )));
     }
 

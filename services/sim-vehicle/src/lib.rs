@@ -7,7 +7,7 @@ pub mod dynamics;
 
 /// Scenario faults at a sim time.
 pub mod faults {
-    use sar_interfaces::scenario::Fault;
+    use sar_interfaces::scenario::{Fault, PilotMode};
 
     /// Tracks which one-shot faults have fired.
     #[derive(Debug, Clone)]
@@ -30,10 +30,55 @@ pub mod faults {
                 .any(|f| matches!(f, Fault::LinkLoss { .. }) && f.active(t))
         }
 
+        pub fn ground_link_down(&self, t: f64) -> bool {
+            self.faults
+                .iter()
+                .any(|f| matches!(f, Fault::GroundLinkLoss { .. }) && f.active(t))
+        }
+
+        /// The wind blowing at `t`, (north, east) m/s.
+        pub fn wind(&self, t: f64) -> [f64; 2] {
+            self.faults
+                .iter()
+                .filter(|f| f.active(t))
+                .fold([0.0, 0.0], |w, f| match f {
+                    Fault::Wind {
+                        north_m_s, east_m_s, ..
+                    } => [w[0] + north_m_s, w[1] + east_m_s],
+                    _ => w,
+                })
+        }
+
+        /// The offset every offboard setpoint is flown with at `t`, (north, east) m.
+        pub fn setpoint_bias(&self, t: f64) -> [f64; 2] {
+            self.faults
+                .iter()
+                .filter(|f| f.active(t))
+                .fold([0.0, 0.0], |b, f| match f {
+                    Fault::SetpointBias { north_m, east_m, .. } => [b[0] + north_m, b[1] + east_m],
+                    _ => b,
+                })
+        }
+
         pub fn gps_lost(&self, t: f64) -> bool {
             self.faults
                 .iter()
                 .any(|f| matches!(f, Fault::GpsLoss { .. }) && f.active(t))
+        }
+
+        /// Pilot mode switches that became due by `t`, each returned once.
+        pub fn mode_switches(&mut self, t: f64) -> Vec<PilotMode> {
+            let mut out = Vec::new();
+            for (f, fired) in self.faults.iter().zip(self.fired.iter_mut()) {
+                if let Fault::ModeSwitch { at_s, mode } = f
+                    && !*fired
+                    && t >= *at_s
+                {
+                    *fired = true;
+                    out.push(*mode);
+                }
+            }
+            out
         }
 
         /// Battery drops that became due by `t`, each returned once.
@@ -73,6 +118,27 @@ pub mod faults {
             assert_eq!(c.battery_drops(3.5), vec![30.0]);
             assert!(c.battery_drops(10.0).is_empty());
             assert!(!c.gps_lost(3.0));
+        }
+
+        #[test]
+        fn a_flapping_ground_link_and_wind() {
+            let c = FaultClock::new(&[
+                Fault::GroundLinkLoss {
+                    start_s: 10.0,
+                    end_s: 20.0,
+                    period_s: 1.0,
+                },
+                Fault::Wind {
+                    start_s: 5.0,
+                    end_s: 6.0,
+                    north_m_s: 2.0,
+                    east_m_s: -1.0,
+                },
+            ]);
+            assert!(!c.ground_link_down(9.9) && c.ground_link_down(10.2) && !c.ground_link_down(10.7));
+            assert!(c.ground_link_down(19.4) && !c.ground_link_down(20.1));
+            assert_eq!(c.wind(5.5), [2.0, -1.0]);
+            assert_eq!(c.wind(6.5), [0.0, 0.0]);
         }
     }
 }

@@ -4,6 +4,7 @@
 
 use anyhow::Context;
 use clap::Parser;
+use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType};
 use sar_interfaces::clock::Pace;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{LockstepStage, SimClock};
@@ -79,6 +80,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         link,
         decoder: Decoder::datagram(),
         encoder: Encoder::new(args.system_id, 1),
+        ground_encoder: Encoder::new(GROUND_SYSTEM_ID, 190),
+        ground_period: (scenario.ground_station.heartbeat_hz > 0.0)
+            .then(|| 1.0 / scenario.ground_station.heartbeat_hz),
+        next_ground_s: 0.0,
+        ground_was_down: false,
         ap,
         faults,
         link_was_down: false,
@@ -130,7 +136,15 @@ struct Sim {
     faults: FaultClock,
     link_was_down: bool,
     system_id: u8,
+    /// The simulated ground station: its encoder, heartbeat period and next beat.
+    ground_encoder: Encoder,
+    ground_period: Option<f64>,
+    next_ground_s: f64,
+    ground_was_down: bool,
 }
+
+/// QGroundControl's usual system id.
+const GROUND_SYSTEM_ID: u8 = 255;
 
 impl Sim {
     /// Steps physics (at most MAX_STEP at a time) up to sim time `target` s, applying the
@@ -140,11 +154,39 @@ impl Sim {
         while ap.t + 1e-9 < target {
             let dt = (target - ap.t).min(MAX_STEP);
             ap.step(dt);
+            for mode in self.faults.mode_switches(ap.t) {
+                tracing::warn!(t = ap.t, "fault: the pilot switches to {mode:?}");
+                ap.pilot_switch(mode);
+            }
             for pct in self.faults.battery_drops(ap.t) {
                 tracing::warn!("fault: battery loses {pct} %");
                 ap.battery.lose(pct);
             }
             ap.gps_ok = !self.faults.gps_lost(ap.t);
+            let wind = self.faults.wind(ap.t);
+            if wind != ap.wind {
+                tracing::warn!(
+                    t = ap.t,
+                    "fault: wind now {:.1} m/s north, {:.1} m/s east",
+                    wind[0],
+                    wind[1]
+                );
+                ap.wind = wind;
+            }
+            ap.bias = self.faults.setpoint_bias(ap.t);
+            let ground_down = self.faults.ground_link_down(ap.t);
+            if ground_down != self.ground_was_down {
+                tracing::warn!(
+                    t = ap.t,
+                    "fault: ground station {}",
+                    if ground_down {
+                        "out of range"
+                    } else {
+                        "heard again"
+                    }
+                );
+                self.ground_was_down = ground_down;
+            }
             let down = self.faults.link_down(ap.t);
             if down != self.link_was_down {
                 tracing::warn!(
@@ -157,6 +199,27 @@ impl Sim {
             for msg in ap.telemetry() {
                 if !down {
                     self.link.send(&self.encoder.encode(&msg))?;
+                }
+            }
+            if let Some(period) = self.ground_period
+                && ap.t + 1e-9 >= self.next_ground_s
+            {
+                self.next_ground_s += period;
+                if !ground_down {
+                    // PX4 hears the ground station over its radio and forwards its
+                    // heartbeat to the companion (MAV_x_FORWARD).
+                    ap.on_ground_heartbeat();
+                    if !down {
+                        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+                            custom_mode: 0,
+                            mavtype: MavType::MAV_TYPE_GCS,
+                            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+                            base_mode: MavModeFlag::empty(),
+                            system_status: MavState::MAV_STATE_ACTIVE,
+                            mavlink_version: 3,
+                        });
+                        self.link.send(&self.ground_encoder.encode(&hb))?;
+                    }
                 }
             }
         }

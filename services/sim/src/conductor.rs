@@ -1,26 +1,30 @@
 //! The lock-step conductor: the simulation's clock, moved one step at a time, each step a
-//! fixed sequence of turns (vehicle, bridge, camera, detector, tracker, planner).
+//! fixed sequence of turns (vehicle, bridge, camera, detector, tracker, planner, failsafe).
 //!
 //! Invariant: a stage's turn starts only after the previous stage acknowledged its own,
 //! and every participant publishes a turn's outputs before acknowledging it, so each
 //! service sees exactly the inputs the schedule gives it, however slow or loaded the
-//! machine is (how PX4 SITL's lockstep with its simulator works, with more stages).
+//! machine is (how PX4 SITL's lockstep with its simulator works, with more stages). A
+//! stage whose service the supervisor gave up on (or that ended) takes no more turns: the
+//! simulation goes on without it, as the vehicle would.
 
 use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
-use sar_interfaces::messages::{LockstepAck, LockstepStage, SimClock};
+use sar_interfaces::messages::{LockstepAck, LockstepStage, ServiceRunState, SimClock, SupervisorHealth};
 use sar_interfaces::time::monotonic_ns;
+use std::collections::{BTreeMap, HashSet};
 use std::time::{Duration, Instant};
 
 /// The order of a step's turns; the stages of one group run at once. The camera and the
 /// detector share a group: the detector's turn takes only frames of earlier steps (and
 /// the frame just rendered in the next), so the two cores render and detect in parallel
 /// without either seeing a different input.
-pub const ORDER: [&[LockstepStage]; 5] = [
+pub const ORDER: [&[LockstepStage]; 6] = [
     &[LockstepStage::Vehicle],
     &[LockstepStage::Bridge],
     &[LockstepStage::Camera, LockstepStage::Inference],
     &[LockstepStage::Tracker],
     &[LockstepStage::Planner],
+    &[LockstepStage::Failsafe],
 ];
 
 /// The stage a manifest service takes, by its binary.
@@ -33,6 +37,7 @@ pub fn stage_of(binary: &str) -> Option<LockstepStage> {
         "sar-inference" => LockstepStage::Inference,
         "sar-tracker" => LockstepStage::Tracker,
         "sar-planner" => LockstepStage::Planner,
+        "sar-failsafe" => LockstepStage::Failsafe,
         _ => return None,
     })
 }
@@ -49,16 +54,28 @@ const REPEAT: Duration = Duration::from_secs(1);
 pub struct Conductor {
     clock: Publisher<SimClock>,
     acks: Subscriber<LockstepAck>,
+    health: Subscriber<SupervisorHealth>,
+    /// Manifest service name → its stage.
+    stages: BTreeMap<String, LockstepStage>,
+    /// Stages whose service is gone for good.
+    pub gone: HashSet<LockstepStage>,
+    /// The running services' processes, by manifest name (for `--kill`).
+    pub pids: BTreeMap<String, u32>,
     /// Turns given, and ticks that had to be repeated.
     pub turns: u64,
     pub repeats: u64,
 }
 
 impl Conductor {
-    pub fn new(bus: &Bus) -> anyhow::Result<Self> {
+    /// `stages`: each manifest service's name and stage.
+    pub fn new(bus: &Bus, stages: BTreeMap<String, LockstepStage>) -> anyhow::Result<Self> {
         Ok(Self {
             clock: bus.publisher::<SimClock>()?,
             acks: bus.subscriber::<LockstepAck>()?,
+            health: bus.subscriber::<SupervisorHealth>()?,
+            stages,
+            gone: HashSet::new(),
+            pids: BTreeMap::new(),
             turns: 0,
             repeats: 0,
         })
@@ -76,7 +93,12 @@ impl Conductor {
     ) -> anyhow::Result<bool> {
         let start = Instant::now();
         let mut sent = start;
-        let mut open: Vec<LockstepStage> = stages.to_vec();
+        self.take_health()?;
+        let mut open: Vec<LockstepStage> = stages
+            .iter()
+            .copied()
+            .filter(|s| !self.gone.contains(s))
+            .collect();
         let issued_ns = monotonic_ns();
         for &stage in &open {
             self.clock.publish_copy(&SimClock {
@@ -88,6 +110,8 @@ impl Conductor {
             self.turns += 1;
         }
         while !open.is_empty() {
+            self.take_health()?;
+            open.retain(|s| !self.gone.contains(s));
             while let Some(a) = self.acks.try_recv()? {
                 if a.step == step {
                     open.retain(|s| *s != a.stage);
@@ -116,10 +140,34 @@ impl Conductor {
                 }
                 sent = Instant::now();
             }
-            if !bus.wait_any(&[&self.acks], REPEAT)? {
+            if !bus.wait_any(&[&self.acks, &self.health], REPEAT)? {
                 return Ok(false);
             }
         }
         Ok(true)
+    }
+
+    /// Takes the supervisor's reports: who is gone, and the running processes.
+    pub fn take_health(&mut self) -> anyhow::Result<()> {
+        while let Some(h) = self.health.try_recv()? {
+            for svc in h.services.iter() {
+                let name = svc.name.to_string();
+                if svc.pid > 0 {
+                    self.pids.insert(name.clone(), svc.pid);
+                } else {
+                    self.pids.remove(&name);
+                }
+                if let Some(&stage) = self.stages.get(&name)
+                    && matches!(svc.state, ServiceRunState::GaveUp | ServiceRunState::Finished)
+                    && self.gone.insert(stage)
+                {
+                    eprintln!(
+                        "  lock-step: {name} is gone ({:?}); the simulation goes on without it",
+                        svc.state
+                    );
+                }
+            }
+        }
+        Ok(())
     }
 }

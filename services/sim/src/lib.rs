@@ -9,4 +9,4 @@ pub mod conductor;
 pub mod frames;
 mod run;
 
-pub use run::{DetectorChoice, SimOptions, Timing, sim};
+pub use run::{DetectorChoice, Kill, SimOptions, Timing, sim};

@@ -62,6 +62,81 @@ pub struct SimOptions<'a> {
     pub duration: Duration,
     pub detector: DetectorChoice,
     pub timing: Timing,
+    /// Services to SIGKILL at simulated times.
+    pub kills: Vec<Kill>,
+    /// End the run at this simulated time, s (a mission that cannot end by itself).
+    pub max_sim_s: Option<f64>,
+}
+
+/// `--kill SERVICE@SECONDS` (simulated time), or `--kill random`.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Kill {
+    At { service: String, at_s: f64 },
+    Random,
+}
+
+impl std::str::FromStr for Kill {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "random" {
+            return Ok(Kill::Random);
+        }
+        let (service, at) = s
+            .split_once('@')
+            .ok_or_else(|| format!("`{s}`: use SERVICE@SECONDS (e.g. planner@600) or random"))?;
+        let at_s: f64 = at
+            .parse()
+            .ok()
+            .filter(|t: &f64| t.is_finite() && *t >= 0.0)
+            .ok_or_else(|| format!("`{s}`: `{at}` is no time in seconds"))?;
+        Ok(Kill::At {
+            service: service.to_string(),
+            at_s,
+        })
+    }
+}
+
+/// Makes the kills concrete: a random one picks a service of the manifest (not the
+/// simulated vehicle, which is the world) and a time in the first ten simulated minutes,
+/// and says which, so the run can be repeated.
+fn plan_kills(kills: &[Kill], manifest: &Manifest) -> anyhow::Result<Vec<(String, f64)>> {
+    let names: Vec<&str> = manifest
+        .services
+        .iter()
+        .map(|s| s.name.as_str())
+        .filter(|n| *n != "sim-vehicle")
+        .collect();
+    let mut seed = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(1)
+        | 1;
+    let mut next = || {
+        // xorshift64: a random pick needs no more than this.
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    };
+    kills
+        .iter()
+        .map(|k| match k {
+            Kill::At { service, at_s } if names.contains(&service.as_str()) => Ok((service.clone(), *at_s)),
+            Kill::At { service, .. } => {
+                anyhow::bail!(
+                    "--kill {service}: no such service in the manifest ({})",
+                    names.join(", ")
+                )
+            }
+            Kill::Random => {
+                let service = names[(next() % names.len() as u64) as usize].to_string();
+                let at_s = 30.0 + (next() % 5700) as f64 / 10.0;
+                println!("sar sim: --kill random chose {service}@{at_s:.1} (give that to repeat it)");
+                Ok((service, at_s))
+            }
+        })
+        .collect()
 }
 
 /// What the inference service published, as seen here.
@@ -85,6 +160,14 @@ impl InferenceLog {
     }
 }
 
+/// A change of the failsafe's action, as published.
+#[derive(Debug, Clone, Copy)]
+struct FailsafeEvent {
+    at_ns: u64,
+    action: FailsafeAction,
+    reason: FailsafeReason,
+}
+
 #[derive(Debug, Default)]
 struct FlightLog {
     states: u64,
@@ -92,7 +175,11 @@ struct FlightLog {
     last: Option<VehicleState>,
     first_stamp_ns: Option<u64>,
     outside_fence: u64,
+    /// Farthest outside the fence while in the air, m.
+    max_outside_m: f64,
     max_altitude_m: f64,
+    /// Flight-mode changes: (mission time, mode).
+    modes: Vec<(u64, FlightMode)>,
     link_losses: u32,
 }
 
@@ -152,6 +239,9 @@ struct Watch {
     unresolved: Vec<(u64, u32, Instant)>,
     digest: RunDigest,
     done: bool,
+    failsafe: Vec<FailsafeEvent>,
+    /// Services killed on purpose: (name, simulated time).
+    killed: Vec<(String, f64)>,
 }
 
 impl Watch {
@@ -229,10 +319,13 @@ impl Watch {
         if v.home_valid {
             f.max_altitude_m = f.max_altitude_m.max(-v.position_ned.down);
         }
-        if v.landed_state == LandedState::InAir
-            && !self.fence.contains([v.position_ned.north, v.position_ned.east])
-        {
+        let p = [v.position_ned.north, v.position_ned.east];
+        if v.landed_state == LandedState::InAir && !self.fence.contains(p) {
             f.outside_fence += 1;
+            f.max_outside_m = f.max_outside_m.max(self.fence.distance_to_boundary(p));
+        }
+        if f.modes.last().is_none_or(|(_, m)| *m != v.flight_mode) {
+            f.modes.push((v.stamp_ns, v.flight_mode));
         }
         f.last = Some(v);
     }
@@ -256,6 +349,30 @@ impl Watch {
             self.confirmed_at.entry(roi.id).or_insert(now);
         }
         self.rois = r.clone();
+    }
+
+    fn on_failsafe(&mut self, f: &FailsafeState) {
+        self.digest.add("failsafe", f);
+        if self
+            .failsafe
+            .last()
+            .is_none_or(|e| e.action != f.action || e.reason != f.reason)
+        {
+            self.failsafe.push(FailsafeEvent {
+                at_ns: f.stamp_ns,
+                action: f.action,
+                reason: f.reason,
+            });
+        }
+    }
+
+    /// The failsafe took the vehicle and it is down, disarmed: a safe end.
+    fn ended_safely(&self) -> bool {
+        self.failsafe.iter().any(|e| e.action.overrides_planner())
+            && self
+                .flight
+                .last
+                .is_some_and(|v| !v.armed && v.landed_state == LandedState::OnGround)
     }
 
     fn on_detections(&mut self, d: &Detections) {
@@ -282,6 +399,7 @@ struct Ports {
     setpoints: Subscriber<Setpoint>,
     detections: Subscriber<Detections>,
     detections_out: Publisher<Detections>,
+    failsafe: Subscriber<FailsafeState>,
 }
 
 impl Ports {
@@ -301,6 +419,9 @@ impl Ports {
         }
         while let Some(r) = self.rois.try_recv()? {
             w.on_rois(&r);
+        }
+        while let Some(f) = self.failsafe.try_recv()? {
+            w.on_failsafe(&f);
         }
         Ok(())
     }
@@ -349,6 +470,12 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         ),
         _ => {}
     }
+    let kills = plan_kills(&opts.kills, &manifest)?;
+    let stage_names: BTreeMap<String, LockstepStage> = manifest
+        .services
+        .iter()
+        .filter_map(|s| Some((s.name.clone(), stage_of(&s.binary)?)))
+        .collect();
     let config = SarConfig::load_or_default(opts.config)?;
     let scenario = config.scenario().map_err(anyhow::Error::msg)?;
     let ns = isolate_run(opts.timing)?;
@@ -378,6 +505,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         setpoints: bus.subscriber::<Setpoint>()?,
         detections: bus.subscriber::<Detections>()?,
         detections_out: bus.publisher::<Detections>()?,
+        failsafe: bus.subscriber::<FailsafeState>()?,
     };
     let mut watch = Watch {
         world: sar_camera::world::World::new(&scenario),
@@ -403,6 +531,8 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         unresolved: Vec::new(),
         digest: RunDigest::new(),
         done: false,
+        failsafe: Vec::new(),
+        killed: Vec::new(),
     };
     let mut synthetic = (opts.detector == DetectorChoice::Synthetic).then(|| {
         sar_tracker::synth::SyntheticDetector::new(
@@ -419,7 +549,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
     let mut detection_frames = 0u64;
     let result = match opts.timing {
         Timing::Lockstep { step_ms } => {
-            let mut conductor = Conductor::new(&bus)?;
+            let mut conductor = Conductor::new(&bus, stage_names)?;
             let r = lockstep(
                 &bus,
                 &ports,
@@ -428,7 +558,9 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
                 &stages,
                 synthetic.as_mut(),
                 &mut detection_frames,
+                &kills,
                 step_ms * 1_000_000,
+                opts.max_sim_s.map(|s| (s * 1e9) as u64),
                 || start.elapsed() < opts.duration && !stop.load(Ordering::SeqCst),
             );
             conductor_figures = Some((conductor.turns, conductor.repeats));
@@ -440,6 +572,8 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
             &mut watch,
             synthetic.as_mut(),
             &mut detection_frames,
+            &kills,
+            opts.max_sim_s.map(|s| (s * 1e9) as u64),
             || start.elapsed() < opts.duration && !stop.load(Ordering::SeqCst),
         ),
     };
@@ -466,15 +600,28 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         .iter()
         .any(|r| matches!(r.final_state, FinalState::GaveUp(_)));
     let ok = summary(&watch, &scenario, opts, wall, detection_frames, conductor_figures) && !gave_up;
-    println!(
-        "result: {}",
-        if ok {
-            "OK: searched, found every visible victim, serviced every ROI, landed at home"
-        } else {
-            "FAILED"
-        }
-    );
-    if !ok {
+    let safe = !ok && watch.ended_safely();
+    let last = watch.flight.last.unwrap_or_default();
+    let result = if ok {
+        "OK: searched, found every visible victim, serviced every ROI, landed at home".to_string()
+    } else if safe {
+        let e = watch
+            .failsafe
+            .iter()
+            .rev()
+            .find(|e| e.action.overrides_planner())
+            .copied();
+        format!(
+            "ENDED SAFELY: the failsafe's {:?} ({:?}) brought the vehicle down and disarmed it {:.1} m from home",
+            e.map(|e| e.action).unwrap_or_default(),
+            e.map(|e| e.reason).unwrap_or_default(),
+            last.position_ned.north.hypot(last.position_ned.east)
+        )
+    } else {
+        "FAILED".to_string()
+    };
+    println!("result: {result}");
+    if !ok && !safe {
         anyhow::bail!("the simulated mission did not complete (see above)");
     }
     Ok(())
@@ -490,13 +637,17 @@ fn lockstep(
     stages: &[LockstepStage],
     mut synthetic: Option<&mut sar_tracker::synth::SyntheticDetector>,
     detection_frames: &mut u64,
+    kills: &[(String, f64)],
     step_ns: u64,
+    max_ns: Option<u64>,
     go_on: impl Fn() -> bool,
 ) -> anyhow::Result<()> {
     let mut last_progress = Instant::now();
     let mut step = 0u64;
-    while go_on() {
+    while go_on() && max_ns.is_none_or(|m| step * step_ns <= m) {
         let now = step * step_ns;
+        conductor.take_health()?;
+        kill_due(w, kills, now, &conductor.pids);
         for group in ORDER {
             let mut turns: Vec<LockstepStage> =
                 group.iter().copied().filter(|s| stages.contains(s)).collect();
@@ -528,7 +679,7 @@ fn lockstep(
         }
         ports.drain(w)?;
         w.resolve_frames();
-        if w.done {
+        if w.done || w.ended_safely() {
             return Ok(());
         }
         if last_progress.elapsed() >= Duration::from_secs(10) {
@@ -542,16 +693,21 @@ fn lockstep(
 
 /// The real-time loop: the simulator runs against the wall clock; this process watches
 /// (and plays the synthetic detector on every vehicle state).
+#[allow(clippy::too_many_arguments)]
 fn realtime(
     bus: &Bus,
     ports: &Ports,
     w: &mut Watch,
     mut synthetic: Option<&mut sar_tracker::synth::SyntheticDetector>,
     detection_frames: &mut u64,
+    kills: &[(String, f64)],
+    max_ns: Option<u64>,
     go_on: impl Fn() -> bool,
 ) -> anyhow::Result<()> {
     let mut last_progress = Instant::now();
     let mut pending: VecDeque<VehicleState> = VecDeque::new();
+    let health = bus.subscriber::<SupervisorHealth>()?;
+    let mut pids: BTreeMap<String, u32> = BTreeMap::new();
     // Ends once the planner says Done and every state published before that has been
     // read (the planner decides Done on a disarmed state: the summary must see it too).
     while go_on() && !(w.done && pending.is_empty()) {
@@ -569,11 +725,20 @@ fn realtime(
                 pending.push_back(*s);
             }
         }
+        while let Some(h) = health.try_recv()? {
+            for s in h.services.iter() {
+                pids.insert(s.name.to_string(), s.pid);
+            }
+        }
         let Some(v) = pending.pop_front() else {
             w.resolve_frames();
             continue;
         };
         w.on_state(v);
+        kill_due(w, kills, v.stamp_ns, &pids);
+        if w.ended_safely() || max_ns.is_some_and(|m| v.stamp_ns > m) {
+            break;
+        }
         w.resolve_frames();
         if let Some(det) = synthetic.as_deref_mut()
             && v.landed_state == LandedState::InAir
@@ -589,6 +754,23 @@ fn realtime(
         }
     }
     Ok(())
+}
+
+/// SIGKILLs the services whose kill time has come (each once).
+fn kill_due(w: &mut Watch, kills: &[(String, f64)], now_ns: u64, pids: &BTreeMap<String, u32>) {
+    let t = now_ns as f64 / 1e9;
+    for (service, at_s) in kills {
+        if t < *at_s || w.killed.iter().any(|(s, at)| s == service && at == at_s) {
+            continue;
+        }
+        // Not running now (restarting): tried again next step.
+        if let Some(&pid) = pids.get(service).filter(|p| **p > 0) {
+            // SAFETY: kill has no memory effects; a stale pid fails with ESRCH.
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+            eprintln!("  sim {t:>6.1} s: killed {service} (pid {pid}) with SIGKILL");
+            w.killed.push((service.clone(), *at_s));
+        }
+    }
 }
 
 fn progress(w: &Watch) {
@@ -737,6 +919,25 @@ fn summary(
             "  hop latency p50 {:.0} us, p99 {:.0} us (here)",
             l.p50_us, l.p99_us
         );
+    }
+    if w.flight.outside_fence > 0 {
+        println!("  outside the fence by at most {:.1} m", w.flight.max_outside_m);
+    }
+    println!(
+        "flight modes: {}",
+        w.flight
+            .modes
+            .iter()
+            .map(|(t, m)| format!("{m:?} at {:.1} s", at(*t)))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    println!("failsafe ({} change(s)):", w.failsafe.len().saturating_sub(1));
+    for e in &w.failsafe {
+        println!("  {:>7.2} s  {:?} ({:?})", at(e.at_ns), e.action, e.reason);
+    }
+    for (service, at_s) in &w.killed {
+        println!("  killed {service} at {at_s:.1} s");
     }
     if let Some((turns, repeats)) = conductor {
         println!("lock-step: {turns} turns ({repeats} ticks repeated)");

@@ -7,6 +7,9 @@
 
 use crate::manifest::{Manifest, ServiceSpec};
 use crate::restart::{Decision, ExitKind, RestartTracker};
+use sar_interfaces::Vector;
+use sar_interfaces::ipc::{Bus, Publisher};
+use sar_interfaces::messages::{ServiceHealth, ServiceRunState, SupervisorHealth};
 use std::io::{BufRead, BufReader, Read};
 use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
@@ -216,6 +219,16 @@ impl Slot {
         }
     }
 
+    fn health(&self) -> ServiceHealth {
+        let (state, pid) = match &self.state {
+            SlotState::Running { child, .. } => (ServiceRunState::Running, child.id()),
+            SlotState::Restarting { .. } => (ServiceRunState::Restarting, 0),
+            SlotState::Done(FinalState::GaveUp(_)) => (ServiceRunState::GaveUp, 0),
+            SlotState::Done(_) => (ServiceRunState::Finished, 0),
+        };
+        ServiceHealth::new(&self.spec.name, state, self.starts.saturating_sub(1), pid)
+    }
+
     fn report(&self) -> ServiceReport {
         let final_state = match &self.state {
             SlotState::Done(s) => s.clone(),
@@ -227,6 +240,54 @@ impl Slot {
             crashes: self.crashes,
             final_state,
         }
+    }
+}
+
+/// `sar/supervisor/health/v1`: every service's state, each second and on every change.
+/// The supervisor runs without it if the bus cannot be opened (it says so): restarting
+/// services matters more than reporting on them.
+struct HealthReport {
+    publisher: Option<(Bus, Publisher<SupervisorHealth>)>,
+    last: Vec<ServiceHealth>,
+    next: Instant,
+}
+
+impl HealthReport {
+    fn open() -> Self {
+        let publisher = Bus::new("supervisor")
+            .and_then(|bus| {
+                let p = bus.publisher::<SupervisorHealth>()?;
+                Ok((bus, p))
+            })
+            .map_err(|e| tracing::warn!("no health reports on the bus: {e}"))
+            .ok();
+        Self {
+            publisher,
+            last: Vec::new(),
+            next: Instant::now(),
+        }
+    }
+
+    fn publish(&mut self, slots: &[Slot], now: Instant) {
+        let Some((_, publisher)) = &self.publisher else {
+            return;
+        };
+        let services: Vec<ServiceHealth> = slots.iter().map(Slot::health).collect();
+        if services == self.last && now < self.next {
+            return;
+        }
+        let mut report = SupervisorHealth {
+            stamp_ns: sar_interfaces::time::monotonic_ns(),
+            ..Default::default()
+        };
+        for s in &services {
+            let _ = report.services.push(*s);
+        }
+        if let Err(e) = publisher.publish(|m| m.clone_from(&report)) {
+            tracing::warn!("publishing health: {e}");
+        }
+        self.last = services;
+        self.next = now + Duration::from_secs(1);
     }
 }
 
@@ -253,11 +314,13 @@ pub fn run(manifest: &Manifest, stop: Arc<AtomicBool>) -> Vec<ServiceReport> {
         }
         slot.start(Instant::now());
     }
+    let mut health = HealthReport::open();
     while !stop.load(Ordering::SeqCst) {
         let now = Instant::now();
         for slot in &mut slots {
             slot.poll(now);
         }
+        health.publish(&slots, now);
         if slots.iter().all(|s| matches!(s.state, SlotState::Done(_))) {
             tracing::info!("every service has ended");
             break;

@@ -62,6 +62,12 @@ pub struct Autopilot {
     phase: Phase,
     pub battery: Battery,
     pub gps_ok: bool,
+    /// Wind the position controller does not see, (north, east) m/s.
+    pub wind: [f64; 2],
+    /// Offset of every offboard setpoint flown, (north, east) m.
+    pub bias: [f64; 2],
+    /// Where the landing under way touches down, (north, east) m.
+    land_at: [f64; 2],
     params: BTreeMap<&'static str, ParamValue>,
     setpoint: Option<(f64, Ned, Option<f64>)>,
     /// Sim time of the last heartbeat from a ground station or companion.
@@ -96,6 +102,9 @@ impl Autopilot {
             phase: Phase::Idle,
             battery: Battery::new(&scenario.battery),
             gps_ok: true,
+            wind: [0.0, 0.0],
+            bias: [0.0, 0.0],
+            land_at: [0.0, 0.0],
             params,
             setpoint: None,
             last_peer_heartbeat: None,
@@ -119,6 +128,10 @@ impl Autopilot {
             self.events
                 .push(format!("mode {:?} -> {:?} ({why})", self.mode(), mode_of(phase)));
         }
+        if phase == Phase::Land && self.phase != Phase::Land {
+            // PX4 lands on the spot where the landing began, holding it against the wind.
+            self.land_at = [self.body.position.north, self.body.position.east];
+        }
         self.phase = phase;
     }
 
@@ -139,10 +152,8 @@ impl Autopilot {
     pub fn handle(&mut self, msg: &MavMessage) -> Vec<MavMessage> {
         match msg {
             MavMessage::HEARTBEAT(hb) => {
-                if matches!(
-                    hb.mavtype,
-                    MavType::MAV_TYPE_GCS | MavType::MAV_TYPE_ONBOARD_CONTROLLER
-                ) {
+                // PX4's data link is the ground station's; a companion is no GCS.
+                if hb.mavtype == MavType::MAV_TYPE_GCS {
                     self.last_peer_heartbeat = Some(self.t);
                 }
                 vec![]
@@ -170,6 +181,24 @@ impl Autopilot {
             }
             other => self.handle_param(other).unwrap_or_default(),
         }
+    }
+
+    /// A pilot's mode switch (RC or QGroundControl): PX4 obeys it in the air.
+    pub fn pilot_switch(&mut self, mode: sar_interfaces::scenario::PilotMode) {
+        use sar_interfaces::scenario::PilotMode;
+        if !self.in_air() {
+            return;
+        }
+        match mode {
+            PilotMode::Hold => self.hold_here("pilot switched to Hold"),
+            PilotMode::ReturnToLaunch => self.set_phase(Phase::RtlClimb, "pilot switched to Return"),
+            PilotMode::Land => self.set_phase(Phase::Land, "pilot switched to Land"),
+        }
+    }
+
+    /// The ground station was heard over PX4's radio.
+    pub fn on_ground_heartbeat(&mut self) {
+        self.last_peer_heartbeat = Some(self.t);
     }
 
     fn disarm(&mut self, why: &str) {
@@ -209,6 +238,10 @@ impl Autopilot {
         let (target, yaw) = self.target();
         if self.armed {
             self.body.step(dt, target, yaw, &self.limits);
+            if !self.body.on_ground() {
+                self.body.position.north += self.wind[0] * dt;
+                self.body.position.east += self.wind[1] * dt;
+            }
         }
         self.advance_phase();
     }
@@ -220,12 +253,15 @@ impl Autopilot {
             Phase::Takeoff { down } => (Some(Ned::new(p.north, p.east, down)), None),
             Phase::Hold { at } => (Some(at), None),
             Phase::Offboard => match self.setpoint {
-                Some((_, sp, yaw)) => (Some(sp), yaw),
+                Some((_, sp, yaw)) => (
+                    Some(Ned::new(sp.north + self.bias[0], sp.east + self.bias[1], sp.down)),
+                    yaw,
+                ),
                 None => (None, None),
             },
             Phase::RtlClimb => (Some(Ned::new(p.north, p.east, p.down.min(self.rtl_down))), None),
             Phase::RtlReturn => (Some(Ned::new(0.0, 0.0, p.down)), None),
-            Phase::Land => (Some(Ned::new(p.north, p.east, 1.0)), None),
+            Phase::Land => (Some(Ned::new(self.land_at[0], self.land_at[1], 1.0)), None),
         }
     }
 
@@ -239,7 +275,11 @@ impl Autopilot {
                 "takeoff complete",
             ),
             Phase::RtlClimb if p.down <= self.rtl_down + 0.5 => self.phase = Phase::RtlReturn,
-            Phase::RtlReturn if p.north.hypot(p.east) < 0.5 => self.phase = Phase::Land,
+            // PX4 lands once within its acceptance radius of home (NAV_ACC_RAD, 2 m).
+            Phase::RtlReturn if p.north.hypot(p.east) < 2.0 => {
+                self.land_at = [0.0, 0.0];
+                self.phase = Phase::Land;
+            }
             _ => {}
         }
         if self.armed && self.body.on_ground() && !matches!(self.phase, Phase::Takeoff { .. }) {

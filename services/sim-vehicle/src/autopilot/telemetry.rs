@@ -92,7 +92,12 @@ impl Autopilot {
         let boot_ns = self.clock.boot_ns(t);
         let ms = (boot_ns / 1_000_000) as u32;
         let mut out = Vec::new();
-        let b = self.body;
+        // What GNSS and the estimator report: the velocity over the ground, wind included.
+        let mut b = self.body;
+        if !b.on_ground() {
+            b.velocity.north += self.wind[0];
+            b.velocity.east += self.wind[1];
+        }
         if self.schedule.heartbeat.due(t) {
             let (main, sub) = px4::encode_mode(self.mode());
             let status = if self.battery.percent < self.param_f("BAT_CRIT_THR") * 100.0 {

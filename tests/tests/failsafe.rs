@@ -1,0 +1,322 @@
+//! Every failsafe rule proven in a whole simulated mission with an injected fault: the
+//! supervisor, simulated vehicle, bridge, failsafe, planner, tracker and camera as real
+//! processes, in lock-step, so every time asserted is simulated time and exact on any
+//! machine at any load.
+
+use sar_system_tests::*;
+
+fn fault(text: &str) -> SmallSim {
+    let mut sim = SmallSim::new("synthetic");
+    sim.scenario_extra = text.to_string();
+    sim
+}
+
+fn show(run: &SimRun) -> String {
+    format!("{}\n--- stderr (tail) ---\n{}", run.stdout, tail(&run.stderr, 60))
+}
+
+fn tail(text: &str, lines: usize) -> String {
+    let all: Vec<&str> = text.lines().collect();
+    all[all.len().saturating_sub(lines)..].join("\n")
+}
+
+#[test]
+fn ground_link_lost_holds_within_a_second_then_returns_home_after_ten() {
+    let run = fault("[[fault]]\nkind = \"ground_link_loss\"\nstart_s = 60.0\nend_s = 400.0\n").run();
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    let (hold, why) = run.first("Hold").unwrap_or_else(|| panic!("no hold: {log}"));
+    assert_eq!(why, "LinkLoss", "{log}");
+    assert!(
+        hold > 60.0 && hold - 60.0 <= 1.0,
+        "hold {:.2} s after the loss: {log}",
+        hold - 60.0
+    );
+    let (rth, why) = run
+        .first("ReturnToLaunch")
+        .unwrap_or_else(|| panic!("no return: {log}"));
+    assert_eq!(why, "LinkLoss", "{log}");
+    assert!(
+        (rth - hold - 10.0).abs() <= 0.5,
+        "return {:.2} s after the hold: {log}",
+        rth - hold
+    );
+    let (from_home, disarmed) = run.final_position();
+    assert!(from_home < 3.0 && disarmed, "not landed at home: {log}");
+    assert!(run.stdout.contains("result: ENDED SAFELY"), "{log}");
+}
+
+#[test]
+fn battery_warns_at_twenty_and_lands_where_it_is_at_fifteen() {
+    // About 97 % at 60 s: 77 % lost leaves under 20 %; 5 % more at 90 s, under 15 %.
+    // The paper's two thresholds alone: energy to home (on by default) would send the
+    // vehicle home at 20 % already (15 % auto-land + 5 % reserve), its own test is below.
+    let mut sim = fault(
+        "[[fault]]\nkind = \"battery_drain\"\nat_s = 60.0\npercent = 77.0\n\
+         [[fault]]\nkind = \"battery_drain\"\nat_s = 90.0\npercent = 5.0\n",
+    );
+    sim.config_edits.push((
+        "battery_land_percent = 15.0".into(),
+        "battery_land_percent = 15.0\nenergy_to_home = false".into(),
+    ));
+    let run = sim.run();
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    let (warn, why) = run.first("Warn").unwrap_or_else(|| panic!("no warning: {log}"));
+    assert_eq!(why, "BatteryLow", "{log}");
+    assert!((60.0..=61.0).contains(&warn), "warned at {warn}: {log}");
+    let (land, why) = run.first("Land").unwrap_or_else(|| panic!("no landing: {log}"));
+    assert_eq!(why, "BatteryCritical", "{log}");
+    assert!((90.0..=91.0).contains(&land), "landed at {land}: {log}");
+    assert!(
+        run.first("ReturnToLaunch").is_none(),
+        "no return home first: {log}"
+    );
+    let (from_home, disarmed) = run.final_position();
+    assert!(
+        disarmed && from_home > 10.0,
+        "landed where it was, not at home: {log}"
+    );
+}
+
+#[test]
+fn a_predicted_fence_breach_returns_home_before_the_fence_is_passed_by_the_margin() {
+    // A 2.5 m/s wind toward the east edge that the position controller does not know
+    // about: at 7.5 m/s over the ground on the eastbound legs it brakes too late.
+    let run =
+        fault("[[fault]]\nkind = \"wind\"\nstart_s = 20.0\nend_s = 900.0\nnorth_m_s = 0.0\neast_m_s = 2.5\n")
+            .run();
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    let (_, why) = run
+        .first("ReturnToLaunch")
+        .unwrap_or_else(|| panic!("no return: {log}"));
+    assert_eq!(why, "Geofence", "{log}");
+    let outside = run
+        .stdout
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("outside the fence by at most "))
+        .map(|m| m.trim_end_matches(" m").parse::<f64>().unwrap())
+        .unwrap_or(0.0);
+    assert!(
+        outside <= 2.0,
+        "{outside} m outside the fence (margin 2 m): {log}"
+    );
+    let (from_home, disarmed) = run.final_position();
+    assert!(from_home < 10.0 && disarmed, "{log}");
+}
+
+fn killed(service: &str, at_s: f64, max_sim_s: Option<f64>) -> SimRun {
+    let mut sim = SmallSim::new("synthetic");
+    sim.restart.push((service.into(), "{ mode = \"never\" }".into()));
+    sim.args = vec!["--kill".into(), format!("{service}@{at_s}")];
+    if let Some(m) = max_sim_s {
+        sim.args.extend(["--max-sim-time".into(), m.to_string()]);
+    }
+    sim.run()
+}
+
+#[test]
+fn a_planner_killed_and_not_restarted_holds_within_a_second_then_returns() {
+    let run = killed("planner", 60.0, None);
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    assert!(run.stdout.contains("killed planner at 60.0 s"), "{log}");
+    let (hold, why) = run.first("Hold").unwrap_or_else(|| panic!("no hold: {log}"));
+    assert!(why == "ProcessLoss" || why == "PlannerStale", "{why}: {log}");
+    assert!((60.0..=61.0).contains(&hold), "held at {hold}: {log}");
+    let (rth, _) = run
+        .first("ReturnToLaunch")
+        .unwrap_or_else(|| panic!("no return: {log}"));
+    assert!(
+        (rth - hold - 10.0).abs() <= 0.5,
+        "returned {:.2} s after the hold: {log}",
+        rth - hold
+    );
+    let (from_home, disarmed) = run.final_position();
+    assert!(from_home < 3.0 && disarmed, "{log}");
+}
+
+/// The first `t_s=` (or `t=`) value on a stderr line holding `needle`.
+fn logged_time(stderr: &str, needle: &str) -> Option<f64> {
+    let line = stderr.lines().find(|l| l.contains(needle))?;
+    let at = line
+        .find(" t_s=")
+        .map(|i| i + 5)
+        .or_else(|| line.find(" t=").map(|i| i + 3))?;
+    line[at..]
+        .trim_start_matches('"')
+        .split(|c: char| !(c.is_ascii_digit() || c == '.'))
+        .next()?
+        .parse()
+        .ok()
+}
+
+#[test]
+fn with_the_failsafe_killed_the_bridge_holds_within_half_a_second() {
+    let run = killed("failsafe", 60.0, Some(80.0));
+    let log = show(&run);
+    assert!(run.stdout.contains("killed failsafe at 60.0 s"), "{log}");
+    let t = logged_time(&run.stderr, "holding: no failsafe state heard")
+        .unwrap_or_else(|| panic!("the bridge did not hold: {log}"));
+    assert!(t > 60.0 && t <= 60.55, "held at {t}: {log}");
+    // And nobody takes control back: the planner pauses, the vehicle stays in Hold.
+    assert!(run.stderr.contains("paused: PX4 switched to Hold"), "{log}");
+    let modes = run
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("flight modes:"))
+        .unwrap();
+    assert!(
+        modes
+            .trim_end()
+            .ends_with(&format!("Hold at {:.1} s", modes_last_time(modes))),
+        "{modes}"
+    );
+}
+
+fn modes_last_time(modes: &str) -> f64 {
+    modes
+        .rsplit(" at ")
+        .next()
+        .and_then(|t| t.trim_end_matches(" s").parse().ok())
+        .unwrap()
+}
+
+#[test]
+fn with_the_bridge_killed_the_vehicle_applies_com_of_loss_t_as_px4_does() {
+    let run = killed("px4-bridge", 60.0, Some(75.0));
+    let log = show(&run);
+    assert!(run.stdout.contains("killed px4-bridge at 60.0 s"), "{log}");
+    let t = logged_time(&run.stderr, "offboard setpoints stopped (COM_OF_LOSS_T)")
+        .unwrap_or_else(|| panic!("the vehicle did not hold: {log}"));
+    assert!(t > 60.5 && t <= 61.1, "held at {t} (COM_OF_LOSS_T = 1 s): {log}");
+}
+
+#[test]
+fn the_pilot_switching_mode_pauses_the_planner_for_good() {
+    let mut sim = fault("[[fault]]\nkind = \"mode_switch\"\nat_s = 60.0\nmode = \"hold\"\n");
+    sim.args = vec!["--max-sim-time".into(), "120".into()];
+    let run = sim.run();
+    let log = show(&run);
+    assert!(run.stderr.contains("paused: PX4 switched to Hold"), "{log}");
+    assert!(
+        !run.stderr.contains("asking for offboard"),
+        "took control back: {log}"
+    );
+    assert!(run.stdout.contains("  Paused after "), "{log}");
+    let modes = run
+        .stdout
+        .lines()
+        .find(|l| l.starts_with("flight modes:"))
+        .unwrap();
+    let after: Vec<&str> = modes.split(", ").filter(|m| modes_time(m) >= 60.0).collect();
+    assert_eq!(after.len(), 1, "{modes}");
+    assert!(after[0].starts_with("Hold"), "{modes}");
+    assert!(run.failsafe_events().iter().all(|(_, a, _)| a == "None"), "{log}");
+}
+
+fn modes_time(m: &str) -> f64 {
+    m.rsplit(" at ")
+        .next()
+        .and_then(|t| t.trim_end_matches(" s").parse().ok())
+        .unwrap_or(0.0)
+}
+
+#[test]
+fn a_link_flapping_every_half_second_for_a_minute_holds_at_most_once() {
+    let run =
+        fault("[[fault]]\nkind = \"ground_link_loss\"\nstart_s = 60.0\nend_s = 120.0\nperiod_s = 1.0\n")
+            .run();
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    let holds = run
+        .failsafe_events()
+        .iter()
+        .filter(|(_, a, _)| a == "Hold")
+        .count();
+    assert!(holds <= 1, "{holds} holds: {log}");
+}
+
+#[test]
+fn energy_to_home_returns_before_twenty_percent_on_a_long_range_mission() {
+    let mut sim = SmallSim::new("synthetic");
+    sim.scenario = Some(
+        "name = \"long-range-2500x100\"\nseed = 5\n\
+         home = { lat_deg = 47.397742, lon_deg = 8.545594, alt_m = 488.0 }\n\
+         [geofence]\npolygon = [[0.0, 0.0], [0.0, 100.0], [2500.0, 100.0], [2500.0, 0.0]]\n\
+         [flight]\naltitude_m = 40.0\nspeed_m_s = 5.0\nrtl_altitude_m = 45.0\n\
+         [battery]\ninitial_percent = 60.0\n\
+         [victims]\ncount = 0\n"
+            .into(),
+    );
+    let run = sim.run();
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    let (_, why) = run
+        .first("ReturnToLaunch")
+        .unwrap_or_else(|| panic!("no return: {log}"));
+    assert_eq!(why, "EnergyToHome", "{log}");
+    let line = run
+        .stderr
+        .lines()
+        .find(|l| l.contains("(EnergyToHome): battery "))
+        .unwrap_or_else(|| panic!("{log}"));
+    let pct: f64 = line
+        .split("battery ")
+        .nth(1)
+        .unwrap()
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(pct > 20.0, "returned at {pct} %: {log}");
+    assert!(
+        run.first("Warn")
+            .is_none_or(|(t, _)| t > run.first("ReturnToLaunch").unwrap().0),
+        "{log}"
+    );
+    let (from_home, disarmed) = run.final_position();
+    assert!(from_home < 3.0 && disarmed, "home with the reserve: {log}");
+}
+
+#[test]
+fn gnss_lost_holds_at_once_then_lands_if_it_persists() {
+    let run = fault("[[fault]]\nkind = \"gps_loss\"\nstart_s = 60.0\nend_s = 900.0\n").run();
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    let (hold, why) = run.first("Hold").unwrap_or_else(|| panic!("no hold: {log}"));
+    assert_eq!(why, "GpsLoss", "{log}");
+    // GPS_RAW_INT comes at 5 Hz: the fix is known lost within 0.2 s.
+    assert!((60.0..=60.5).contains(&hold), "held at {hold}: {log}");
+    let (land, _) = run.first("Land").unwrap_or_else(|| panic!("no landing: {log}"));
+    assert!(
+        (land - hold - 10.0).abs() <= 0.1,
+        "landed {:.2} s after the hold: {log}",
+        land - hold
+    );
+    assert!(run.final_position().1, "{log}");
+}
+
+#[test]
+fn perception_gone_warns_then_returns_home() {
+    let run = killed("camera", 60.0, None);
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    let (warn, why) = run.first("Warn").unwrap_or_else(|| panic!("no warning: {log}"));
+    assert_eq!(why, "PerceptionLoss", "{log}");
+    assert!((60.0..=61.0).contains(&warn), "warned at {warn}: {log}");
+    let (rth, why) = run
+        .first("ReturnToLaunch")
+        .unwrap_or_else(|| panic!("no return: {log}"));
+    assert_eq!(why, "PerceptionLoss", "{log}");
+    // 30 s without perception (perception_rth_s), the first 5 of them to notice silence.
+    assert!(
+        (rth - warn - 25.0).abs() <= 0.5,
+        "returned {:.2} s after the warning: {log}",
+        rth - warn
+    );
+    let (from_home, disarmed) = run.final_position();
+    assert!(from_home < 3.0 && disarmed, "{log}");
+}
