@@ -827,6 +827,8 @@ shm_enum! {
         Paused = 5,
         /// The failsafe holds, returns or lands the vehicle; the planner waits.
         Overridden = 6,
+        /// Started: arming, taking off, entering offboard.
+        Launch = 7,
     } default Idle
 }
 

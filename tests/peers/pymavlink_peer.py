@@ -35,7 +35,14 @@ def decode_sim(port, seconds):
     # Readiness: the socket is bound, nothing the simulator sends from now on is lost.
     print("ready", file=sys.stderr, flush=True)
     summary = {"failures": []}
-    hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=10)
+    # The vehicle's own heartbeat: the simulator also forwards its ground station's (system
+    # 255, MAV_TYPE_GCS), as PX4 forwards a GCS's MAVLink to the companion.
+    hb = None
+    deadline = time.time() + 10
+    while hb is None and time.time() < deadline:
+        m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
+        if m is not None and m.get_srcSystem() == 1:
+            hb = m
     if hb is None:
         fail(summary, "no HEARTBEAT within 10 s")
         print(json.dumps(summary))
@@ -68,12 +75,19 @@ def decode_sim(port, seconds):
         msg = conn.recv_match(blocking=True, timeout=1)
         if msg is None:
             continue
-        counts[msg.get_type()] = counts.get(msg.get_type(), 0) + 1
+        name = msg.get_type()
+        if msg.get_srcSystem() != 1:
+            if name == "HEARTBEAT" and msg.type == m2.MAV_TYPE_GCS:
+                name = "GCS_HEARTBEAT"
+            else:
+                continue
+        counts[name] = counts.get(name, 0) + 1
     elapsed = time.time() - start
     rates = {k: v / elapsed for k, v in counts.items()}
     summary["rates_hz"] = rates
     for name, lo, hi in [
         ("HEARTBEAT", 0.5, 2.0),
+        ("GCS_HEARTBEAT", 3, 5),
         ("ATTITUDE_QUATERNION", 30, 70),
         ("GLOBAL_POSITION_INT", 20, 40),
         ("LOCAL_POSITION_NED", 20, 40),

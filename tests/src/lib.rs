@@ -195,8 +195,13 @@ pub fn config_with_link(dir: &std::path::Path, link: &str) -> PathBuf {
 /// Starts `sar-failsafe` with `config`: the bridge refuses to arm and holds an armed
 /// vehicle without one, so every test that flies runs it.
 pub fn failsafe(ns: &str, config: &std::path::Path) -> Proc {
+    failsafe_with(ns, config, &[])
+}
+
+/// `sar-failsafe` with more environment (e.g. `SAR_CLOCK=sim`).
+pub fn failsafe_with(ns: &str, config: &std::path::Path, env: &[(&str, &str)]) -> Proc {
     let mut f = command("sar-failsafe", ns);
-    f.arg("--config").arg(config);
+    f.arg("--config").arg(config).envs(env.iter().copied());
     let f = Proc::spawn(f);
     assert!(
         f.wait_stderr(&["watching"], Duration::from_secs(10)).is_some(),
@@ -400,10 +405,15 @@ impl SmallSim {
             .arg(&config)
             .output()
             .unwrap();
-        SimRun {
+        let run = SimRun {
             success: out.status.success(),
             stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
             stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
+        };
+        // For the README's figures: `SAR_TEST_SHOW=1 cargo test ... -- --nocapture`.
+        if std::env::var_os("SAR_TEST_SHOW").is_some() {
+            eprintln!("{}", run.stdout);
         }
+        run
     }
 }

@@ -37,14 +37,37 @@ fn wrong_type_is_refused_with_the_field_named() {
 }
 
 #[test]
-fn the_shipped_config_runs_and_the_checker_agrees() {
-    let (ok, err) = run_camera_with(&std::fs::read_to_string(repo_root().join("deploy/sar.toml")).unwrap());
+fn the_shipped_configs_run_and_the_checker_agrees() {
+    // The vehicle's uses the V4L2 camera (not here); the simulation's the test pattern.
+    let (ok, err) =
+        run_camera_with(&std::fs::read_to_string(repo_root().join("deploy/sim-sar.toml")).unwrap());
     assert!(ok, "{err}");
-    let out = command("sar", &namespace())
-        .args(["config", "check", "deploy/sar.toml"])
-        .output()
-        .unwrap();
-    assert!(out.status.success());
+    for file in ["deploy/sar.toml", "deploy/sim-sar.toml"] {
+        let out = command("sar", &namespace())
+            .current_dir(repo_root())
+            .args(["config", "check", file])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{file}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+}
+
+#[test]
+fn the_simulation_config_differs_from_the_vehicles_only_where_it_says() {
+    use sar_interfaces::config::SarConfig;
+    let vehicle = SarConfig::load(&repo_root().join("deploy/sar.toml")).unwrap();
+    let mut sim = SarConfig::load(&repo_root().join("deploy/sim-sar.toml")).unwrap();
+    // The vehicle never starts by itself and looks through a real camera.
+    assert!(!vehicle.planner.auto_start && sim.planner.auto_start);
+    assert!(vehicle.planner.preflight_requires_detector);
+    sim.planner.auto_start = vehicle.planner.auto_start;
+    sim.planner.preflight_requires_detector = vehicle.planner.preflight_requires_detector;
+    sim.camera.source = vehicle.camera.source;
+    assert_eq!(sim, vehicle);
 }
 
 #[test]

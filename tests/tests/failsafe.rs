@@ -320,3 +320,105 @@ fn perception_gone_warns_then_returns_home() {
     let (from_home, disarmed) = run.final_position();
     assert!(from_home < 3.0 && disarmed, "{log}");
 }
+
+/// `sar up` with the vehicle's configuration (`deploy/sar.toml`: no auto-start) and a
+/// simulated vehicle attached: nothing arms by itself; `sar mission start` is refused with
+/// the failing pre-flight check named; once the check passes it starts.
+#[test]
+fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
+    use sar_interfaces::ipc::Bus;
+    use sar_interfaces::messages::*;
+    use std::time::Duration;
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let port = free_udp_port();
+    let config = dir.join("sar.toml");
+    std::fs::copy(repo_root().join("deploy/sar.toml"), &config).unwrap();
+    edit_config(
+        &config,
+        "link = \"udpin:0.0.0.0:14540\"",
+        &format!("link = \"udpin:127.0.0.1:{port}\""),
+    );
+    set_scenario(&config, "tests/fixtures/small.toml");
+    let cfg = format!("\"--config\", \"{}\"", config.display());
+    let manifest = dir.join("launch.toml");
+    std::fs::write(
+        &manifest,
+        format!(
+            "[[service]]\nname = \"sim-vehicle\"\nbinary = \"sar-sim-vehicle\"\n\
+             args = [\"--scenario\", \"{small}\", \"--time-scale\", \"1\", \"--bind\", \"127.0.0.1:0\", \"--peer\", \"127.0.0.1:{port}\"]\n\
+             [[service]]\nname = \"px4-bridge\"\nbinary = \"sar-px4-bridge\"\nargs = [{cfg}]\n\
+             [[service]]\nname = \"failsafe\"\nbinary = \"sar-failsafe\"\nargs = [{cfg}]\n\
+             [[service]]\nname = \"planner\"\nbinary = \"sar-planner\"\nargs = [{cfg}]\ndepends_on = [\"px4-bridge\", \"failsafe\"]\n",
+            small = repo_root().join("tests/fixtures/small.toml").display(),
+        ),
+    )
+    .unwrap();
+    let bus = Bus::in_namespace("preflight-test", &ns).unwrap();
+    let states = bus.subscriber::<VehicleState>().unwrap();
+    let detections = bus.publisher::<Detections>().unwrap();
+    let mut up = command("sar", &ns);
+    up.current_dir(repo_root())
+        .env("SAR_STATE_DIR", dir.join("state"))
+        .args(["up", "--manifest"])
+        .arg(&manifest);
+    let up = Proc::spawn(up);
+    // Real time (`sar up` runs on the companion's clock, so the simulator must too).
+    // Ready in every way the autopilot can be (time-synced, fix, home): 40 states later
+    // it is still disarmed, and the planner sent nothing.
+    let ready = wait_for(&states, Duration::from_secs(30), |s| {
+        s.clock_synced && s.home_valid && s.gps_fix == GpsFix::Fix3d && s.link == LinkStatus::Connected
+    })
+    .expect("the vehicle is ready");
+    assert!(!ready.armed);
+    let mut later = 0;
+    while later < 40 {
+        let s = wait_for(&states, Duration::from_secs(10), |_| true).expect("states flow");
+        assert!(!s.armed, "armed by itself: {s:?}");
+        later += 1;
+    }
+    // No detector running: the start is refused and the planner names the check.
+    let start = || {
+        command("sar", &ns)
+            .args(["mission", "start", "--wait", "5"])
+            .output()
+            .unwrap()
+    };
+    let refused = start();
+    assert!(!refused.status.success());
+    assert!(
+        up.wait_stderr(
+            &["mission start refused", "no detections"],
+            Duration::from_secs(10)
+        )
+        .is_some(),
+        "the failing check is not named"
+    );
+    // A detector speaks (here the test, at 5 Hz): the start goes through and it arms.
+    let beat = std::thread::spawn({
+        let ns = ns.clone();
+        move || {
+            let bus = Bus::in_namespace("detector-stand-in", &ns).unwrap();
+            let p = bus.publisher::<Detections>().unwrap();
+            for i in 0..100u64 {
+                p.publish(|d| d.frame_sequence = i).unwrap();
+                if !bus.wait(Duration::from_millis(200)) {
+                    break;
+                }
+            }
+        }
+    });
+    drop(detections);
+    let started = start();
+    assert!(
+        started.status.success(),
+        "{}",
+        String::from_utf8_lossy(&started.stderr)
+    );
+    assert!(
+        wait_for(&states, Duration::from_secs(30), |s| s.armed).is_some(),
+        "did not arm after the start"
+    );
+    up.signal(libc::SIGTERM);
+    let _ = beat.join();
+}

@@ -111,7 +111,9 @@ fn arm_takeoff_offboard_to_three_setpoints_hold_rtl_and_land() {
     let targets = [
         Ned::new(40.0, 0.0, -20.0),
         Ned::new(40.0, 40.0, -25.0),
-        Ned::new(0.0, 40.0, -20.0),
+        // 5 m inside the paper fence's edge: flown at 5 m/s, a setpoint on the edge itself
+        // would be a predicted breach (and the failsafe would bring it home).
+        Ned::new(5.0, 40.0, -20.0),
     ];
     f.setpoints
         .publish_copy(&Setpoint {
@@ -123,16 +125,23 @@ fn arm_takeoff_offboard_to_three_setpoints_hold_rtl_and_land() {
     let r = f.command(CommandKind::StartOffboard, 0.0);
     assert_eq!(r.outcome, CommandOutcome::Accepted, "{r:?}");
     for (i, t) in targets.iter().enumerate() {
-        f.setpoints
-            .publish_copy(&Setpoint {
-                position: *t,
-                purpose: SetpointPurpose::Sweep,
-                ..Default::default()
-            })
-            .unwrap();
-        let s = f.wait_state(&format!("at setpoint {i}"), Duration::from_secs(30), |s| {
-            s.position_ned.horizontal_distance(t) < 1.0 && (s.position_ned.down - t.down).abs() < 1.0
-        });
+        // Streamed as the planner does (the bridge holds when setpoints stop for 1.5 s).
+        let deadline = Instant::now() + Duration::from_secs(30);
+        let s = loop {
+            f.setpoints
+                .publish_copy(&Setpoint {
+                    position: *t,
+                    purpose: SetpointPurpose::Sweep,
+                    ..Default::default()
+                })
+                .unwrap();
+            if let Some(s) = wait_for(&f.state, Duration::from_millis(200), |s| {
+                s.position_ned.horizontal_distance(t) < 1.0 && (s.position_ned.down - t.down).abs() < 1.0
+            }) {
+                break s;
+            }
+            assert!(Instant::now() < deadline, "vehicle never at setpoint {i}");
+        };
         assert_eq!(s.flight_mode, FlightMode::Offboard);
         // The geodetic position agrees with NED about home (through ECEF, both ways).
         let back = sar_interfaces::geo::LocalFrame::new(s.home).to_ned(&s.position_geo);

@@ -13,9 +13,16 @@ fn small_config(dir: &std::path::Path, port: u16) -> std::path::PathBuf {
     config
 }
 
+/// The simulator runs 10x faster than the wall clock here: the services take its clock
+/// (as under `sar sim --realtime`), or time sync with it could never converge.
+const SIM_CLOCK: (&str, &str) = ("SAR_CLOCK", "sim");
+
 fn planner(ns: &str, config: &std::path::Path, state: &std::path::Path) -> Proc {
     let mut p = command("sar-planner", ns);
-    p.arg("--config").arg(config).env("SAR_STATE_DIR", state);
+    p.arg("--config")
+        .arg(config)
+        .env("SAR_STATE_DIR", state)
+        .env(SIM_CLOCK.0, SIM_CLOCK.1);
     Proc::spawn(p)
 }
 
@@ -31,9 +38,9 @@ fn a_sigkilled_planner_carries_on_with_its_sweep_and_serviced_rois() {
     let roi_pub = bus.publisher::<RoiArray>().unwrap();
 
     let mut bridge = command("sar-px4-bridge", &ns);
-    bridge.arg("--config").arg(&config);
+    bridge.arg("--config").arg(&config).env(SIM_CLOCK.0, SIM_CLOCK.1);
     let _bridge = Proc::spawn(bridge);
-    let _failsafe = failsafe(&ns, &config);
+    let _failsafe = failsafe_with(&ns, &config, &[SIM_CLOCK]);
     let mut sim = command("sar-sim-vehicle", &ns);
     sim.args([
         "--bind",

@@ -204,8 +204,10 @@ struct Battery {
 
 impl Battery {
     fn check(&mut self, p: &FailsafePolicy, inputs: &Inputs) -> [Demand; 2] {
+        // No voltage: no battery report yet (the state's 0 % is a default, not a reading).
         let Some(pct) = inputs
             .vehicle
+            .filter(|v| v.battery_voltage > 0.0)
             .map(|v| v.battery_percent as f64)
             .filter(|b| b.is_finite() && *b >= 0.0)
         else {

@@ -16,6 +16,7 @@ fn flying(north: f64, east: f64, v_north: f64) -> VehicleState {
         position_ned: Ned::new(north, east, -40.0),
         velocity_ned: Ned::new(v_north, 0.0, 0.0),
         battery_percent: 80.0,
+        battery_voltage: 15.8,
         armed: true,
         home_valid: true,
         flight_mode: FlightMode::Offboard,
@@ -424,4 +425,12 @@ fn a_failsafe_that_landed_the_vehicle_holds_until_it_is_disarmed() {
     f.v.armed = false;
     f.run(18.0);
     assert_eq!(f.action(), FailsafeAction::None);
+}
+
+#[test]
+fn no_battery_report_yet_is_no_empty_battery() {
+    let mut f = Flight::new();
+    f.v.battery_percent = 0.0;
+    f.v.battery_voltage = 0.0;
+    assert_eq!(f.run(5.0), vec![(0.05, FailsafeAction::None)]);
 }

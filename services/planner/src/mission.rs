@@ -594,7 +594,8 @@ impl Mission {
         let mode = match self.step {
             Step::Flying if self.overridden => PlannerMode::Overridden,
             Step::Flying if self.paused.is_some() => PlannerMode::Paused,
-            Step::WaitReady | Step::Arm | Step::Takeoff | Step::StartOffboard => PlannerMode::Idle,
+            Step::WaitReady => PlannerMode::Idle,
+            Step::Arm | Step::Takeoff | Step::StartOffboard => PlannerMode::Launch,
             Step::Flying if !self.route.is_empty() => PlannerMode::Service,
             Step::Flying => PlannerMode::Sweep,
             Step::Return => PlannerMode::Return,
