@@ -413,6 +413,13 @@ impl SmallSim {
         // For the README's figures: `SAR_TEST_SHOW=1 cargo test ... -- --nocapture`.
         if std::env::var_os("SAR_TEST_SHOW").is_some() {
             eprintln!("{}", run.stdout);
+            for l in run
+                .stderr
+                .lines()
+                .filter(|l| l.contains(" WARN ") || l.contains(" ERROR "))
+            {
+                eprintln!("{l}");
+            }
         }
         run
     }

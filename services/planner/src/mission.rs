@@ -495,6 +495,10 @@ impl Mission {
             self.resume_wanted = false;
             return true;
         }
+        if v.flight_mode == FlightMode::Unknown {
+            // No mode heard (a bridge that restarted): no one changed anything.
+            return true;
+        }
         if self.offboard_seen {
             // Left offboard by a change nobody here asked for: PX4's own failsafe, the
             // pilot's RC switch, QGroundControl. It is theirs now.

@@ -63,6 +63,11 @@ enum Offboard {
     /// The mode change was sent; streaming continues.
     Requested,
     Active,
+    /// Just started, the autopilot's mode not heard yet: the planner's fresh setpoint, or
+    /// else the vehicle's own position, streams meanwhile, so a bridge restarted in flight
+    /// keeps PX4 in offboard, holding until the planner speaks (PX4 ignores setpoints in
+    /// any other mode). The first heartbeat decides.
+    Adopting,
 }
 
 pub struct Bridge {
@@ -121,7 +126,7 @@ impl Bridge {
             cfg,
             setpoint: None,
             hold_point: None,
-            offboard: Offboard::Off,
+            offboard: Offboard::Adopting,
             failsafe_applied: FailsafeAction::None,
             policy: policy.clone(),
             fence,
@@ -143,7 +148,7 @@ impl Bridge {
     }
 
     pub fn offboard_streaming(&self) -> bool {
-        self.offboard != Offboard::Off
+        !matches!(self.offboard, Offboard::Off | Offboard::Adopting)
     }
 
     pub fn on_mavlink(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) {
@@ -174,10 +179,24 @@ impl Bridge {
             }
             MavMessage::HEARTBEAT(_) => {
                 // PX4 leaves offboard by itself (offboard loss, RC override): follow it.
-                let mode = self.telemetry.state.flight_mode;
+                let s = &self.telemetry.state;
+                let mode = s.flight_mode;
                 if self.offboard == Offboard::Active && mode != FlightMode::Offboard {
                     tracing::warn!("autopilot left offboard for {mode:?}");
                     self.offboard = Offboard::Off;
+                }
+                if self.offboard == Offboard::Adopting {
+                    self.offboard = if mode == FlightMode::Offboard && s.armed {
+                        tracing::warn!(
+                            "the autopilot is flying offboard: carrying on (holding until the planner speaks)"
+                        );
+                        self.hold_point.get_or_insert(s.position_ned);
+                        // The planner has the stale-setpoint limit from now to speak.
+                        self.setpoint_ns = self.setpoint_ns.max(now_ns);
+                        Offboard::Active
+                    } else {
+                        Offboard::Off
+                    };
                 }
             }
             _ => {}
@@ -495,7 +514,13 @@ impl Bridge {
         if let Some(e) = self.telemetry.tick(now_ns) {
             self.reports.push(Report::Link(e));
         }
-        if self.offboard != Offboard::Off && now_ns >= self.next_setpoint_ns {
+        if self.offboard == Offboard::Adopting && self.setpoint.is_none() && self.telemetry.state.home_valid {
+            self.hold_point.get_or_insert(self.telemetry.state.position_ned);
+        }
+        let adopting =
+            self.offboard == Offboard::Adopting && (self.setpoint.is_some() || self.hold_point.is_some());
+        let streaming = !matches!(self.offboard, Offboard::Off | Offboard::Adopting) || adopting;
+        if streaming && now_ns >= self.next_setpoint_ns {
             out.push(self.setpoint_message(now_ns));
             self.next_setpoint_ns = now_ns + self.setpoint_period_ns;
         }
@@ -904,5 +929,45 @@ mod tests {
         assert_eq!(link.peers[0].id, 255);
         // And it is no autopilot heartbeat: the vehicle's state is untouched.
         assert!(!b.telemetry.state.armed);
+    }
+
+    #[test]
+    fn a_bridge_restarted_in_flight_keeps_pxs_offboard_with_the_planners_setpoints() {
+        let mut b = bridge();
+        b.on_setpoint(
+            Setpoint {
+                position: Ned::new(100.0, 100.0, -40.0),
+                ..Default::default()
+            },
+            0,
+        );
+        // Before the first heartbeat: the fresh setpoint streams.
+        let out = b.tick(0);
+        assert!(
+            out.iter()
+                .any(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
+        );
+        b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 10 * MS);
+        assert!(b.offboard_streaming(), "offboard carried on");
+        assert!(
+            longs(&b.tick(20 * MS)).is_empty(),
+            "no mode request: it is already offboard"
+        );
+        // Restarted on the ground (or in another mode): nothing streams.
+        let mut b = bridge();
+        b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Hold), 0);
+        b.on_setpoint(
+            Setpoint {
+                position: Ned::new(100.0, 100.0, -40.0),
+                ..Default::default()
+            },
+            0,
+        );
+        assert!(!b.offboard_streaming());
+        let out = b.tick(100 * MS);
+        assert!(
+            !out.iter()
+                .any(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
+        );
     }
 }

@@ -225,7 +225,10 @@ fn run(args: Args) -> anyhow::Result<()> {
                 Report::Ground(g) => ground_pub.publish(|m| m.clone_from(&g))?,
             }
         }
-        if (state_dirty && now >= next_state_ns) || link_changed {
+        // Nothing is said of the vehicle before its first heartbeat (armed? which mode?):
+        // a restarted bridge must not tell the stack "disarmed, mode unknown" mid-flight.
+        let heard = bridge.telemetry.state.flight_mode != sar_interfaces::messages::FlightMode::Unknown;
+        if heard && ((state_dirty && now >= next_state_ns) || link_changed) {
             state_pub.publish_copy(&bridge.telemetry.state)?;
             next_state_ns = now + STATE_PERIOD_NS;
             state_dirty = false;

@@ -98,9 +98,20 @@ impl std::str::FromStr for Kill {
 }
 
 /// Makes the kills concrete: a random one picks a service of the manifest (not the
-/// simulated vehicle, which is the world) and a time in the first ten simulated minutes,
-/// and says which, so the run can be repeated.
-fn plan_kills(kills: &[Kill], manifest: &Manifest) -> anyhow::Result<Vec<(String, f64)>> {
+/// simulated vehicle, which is the world) and a time between 30 s and the sweep's end
+/// (estimated from the fence's area, the camera's swath and the speed), and says which,
+/// so the run can be repeated.
+fn plan_kills(
+    kills: &[Kill],
+    manifest: &Manifest,
+    scenario: &Scenario,
+) -> anyhow::Result<Vec<(String, f64)>> {
+    let swath = 2.0
+        * scenario.flight.altitude_m
+        * (scenario.camera.hfov_deg.to_radians() / 2.0).tan()
+        * (1.0 - scenario.camera.side_overlap);
+    let sweep_s = scenario.fence().area().abs() / swath.max(1.0) / scenario.flight.speed_m_s.max(0.1);
+    let window_ds = ((sweep_s.max(60.0)) * 10.0) as u64;
     let names: Vec<&str> = manifest
         .services
         .iter()
@@ -131,7 +142,7 @@ fn plan_kills(kills: &[Kill], manifest: &Manifest) -> anyhow::Result<Vec<(String
             }
             Kill::Random => {
                 let service = names[(next() % names.len() as u64) as usize].to_string();
-                let at_s = 30.0 + (next() % 5700) as f64 / 10.0;
+                let at_s = 30.0 + (next() % window_ds) as f64 / 10.0;
                 println!("sar sim: --kill random chose {service}@{at_s:.1} (give that to repeat it)");
                 Ok((service, at_s))
             }
@@ -470,7 +481,14 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         ),
         _ => {}
     }
-    let kills = plan_kills(&opts.kills, &manifest)?;
+    let kills = {
+        let config = SarConfig::load_or_default(opts.config)?;
+        plan_kills(
+            &opts.kills,
+            &manifest,
+            &config.scenario().map_err(anyhow::Error::msg)?,
+        )?
+    };
     let stage_names: BTreeMap<String, LockstepStage> = manifest
         .services
         .iter()
