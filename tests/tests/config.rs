@@ -67,6 +67,9 @@ fn the_simulation_config_differs_from_the_vehicles_only_where_it_says() {
     sim.planner.auto_start = vehicle.planner.auto_start;
     sim.planner.preflight_requires_detector = vehicle.planner.preflight_requires_detector;
     sim.camera.source = vehicle.camera.source;
+    // QGroundControl's 1 Hz heartbeat on the vehicle, the simulated station's 4 Hz here.
+    assert!(vehicle.failsafe.link_loss_s > 2.0 && sim.failsafe.link_loss_s < 1.0);
+    sim.failsafe.link_loss_s = vehicle.failsafe.link_loss_s;
     assert_eq!(sim, vehicle);
 }
 
