@@ -149,26 +149,7 @@ impl Link {
                 reply_to_sender,
             } => {
                 socket.set_read_timeout(Some(timeout))?;
-                match socket.recv_from(buf) {
-                    Ok((n, from)) => {
-                        if *reply_to_sender {
-                            *peer = Some(from);
-                        }
-                        Ok(n)
-                    }
-                    // A signal (SIGTERM on shutdown) interrupts the wait; the caller's loop decides.
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
-                        ) =>
-                    {
-                        Ok(0)
-                    }
-                    // A previous send to a closed port reports here on Linux; not a failure of ours.
-                    Err(e) if e.kind() == io::ErrorKind::ConnectionRefused => Ok(0),
-                    Err(e) => Err(e),
-                }
+                udp_received(socket.recv_from(buf), peer, *reply_to_sender)
             }
             Transport::Serial(port) => {
                 port.set_timeout(timeout).map_err(io::Error::other)?;
@@ -195,25 +176,7 @@ impl Link {
                 socket.set_nonblocking(true)?;
                 let got = socket.recv_from(buf);
                 socket.set_nonblocking(false)?;
-                match got {
-                    Ok((n, from)) => {
-                        if *reply_to_sender {
-                            *peer = Some(from);
-                        }
-                        Ok(n)
-                    }
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            io::ErrorKind::WouldBlock
-                                | io::ErrorKind::Interrupted
-                                | io::ErrorKind::ConnectionRefused
-                        ) =>
-                    {
-                        Ok(0)
-                    }
-                    Err(e) => Err(e),
-                }
+                udp_received(got, peer, *reply_to_sender)
             }
             Transport::Serial(port) => {
                 if port.bytes_to_read().map_err(io::Error::other)? == 0 {
@@ -241,6 +204,37 @@ impl Link {
                 Ok(true)
             }
         }
+    }
+}
+
+/// What a UDP receive gave: the bytes' length (and, on a `udpin` link, the peer to answer),
+/// or 0 for nothing this time: no datagram yet, a signal (SIGTERM on shutdown) interrupting
+/// the wait (the caller's loop decides), or the ICMP refusal a previous send to a closed
+/// port reports here on Linux (not a failure of ours).
+fn udp_received(
+    got: io::Result<(usize, SocketAddr)>,
+    peer: &mut Option<SocketAddr>,
+    reply_to_sender: bool,
+) -> io::Result<usize> {
+    match got {
+        Ok((n, from)) => {
+            if reply_to_sender {
+                *peer = Some(from);
+            }
+            Ok(n)
+        }
+        Err(e)
+            if matches!(
+                e.kind(),
+                io::ErrorKind::WouldBlock
+                    | io::ErrorKind::TimedOut
+                    | io::ErrorKind::Interrupted
+                    | io::ErrorKind::ConnectionRefused
+            ) =>
+        {
+            Ok(0)
+        }
+        Err(e) => Err(e),
     }
 }
 
