@@ -100,13 +100,14 @@ impl Conductor {
             .filter(|s| !self.gone.contains(s))
             .collect();
         let issued_ns = monotonic_ns();
+        let tick = |stage| SimClock {
+            now_ns,
+            step,
+            stage,
+            issued_ns,
+        };
         for &stage in &open {
-            self.clock.publish_copy(&SimClock {
-                now_ns,
-                step,
-                stage,
-                issued_ns,
-            })?;
+            self.clock.publish_copy(&tick(stage))?;
             self.turns += 1;
         }
         while !open.is_empty() {
@@ -130,12 +131,7 @@ impl Conductor {
             }
             if sent.elapsed() > REPEAT {
                 for &stage in &open {
-                    self.clock.publish_copy(&SimClock {
-                        now_ns,
-                        step,
-                        stage,
-                        issued_ns,
-                    })?;
+                    self.clock.publish_copy(&tick(stage))?;
                     self.repeats += 1;
                 }
                 sent = Instant::now();
