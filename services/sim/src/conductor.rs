@@ -51,6 +51,28 @@ const PATIENCE: Duration = Duration::from_secs(60);
 /// (The detector's turn alone takes about 0.1 s here, so less would repeat for nothing.)
 const REPEAT: Duration = Duration::from_secs(1);
 
+/// The supervised services' processes, by manifest name, from the supervisor's health
+/// reports (what `sar sim --kill` signals).
+#[derive(Debug, Default)]
+pub struct RunningServices(BTreeMap<String, u32>);
+
+impl RunningServices {
+    pub fn take(&mut self, h: &SupervisorHealth) {
+        for svc in h.services.iter() {
+            if svc.pid > 0 {
+                self.0.insert(svc.name.to_string(), svc.pid);
+            } else {
+                self.0.remove(&svc.name.to_string());
+            }
+        }
+    }
+
+    /// Its process, while it runs.
+    pub fn pid(&self, service: &str) -> Option<u32> {
+        self.0.get(service).copied()
+    }
+}
+
 pub struct Conductor {
     clock: Publisher<SimClock>,
     acks: Subscriber<LockstepAck>,
@@ -59,8 +81,7 @@ pub struct Conductor {
     stages: BTreeMap<String, LockstepStage>,
     /// Stages whose service is gone for good.
     pub gone: HashSet<LockstepStage>,
-    /// The running services' processes, by manifest name (for `--kill`).
-    pub pids: BTreeMap<String, u32>,
+    pub running: RunningServices,
     /// Turns given, and ticks that had to be repeated.
     pub turns: u64,
     pub repeats: u64,
@@ -75,7 +96,7 @@ impl Conductor {
             health: bus.subscriber::<SupervisorHealth>()?,
             stages,
             gone: HashSet::new(),
-            pids: BTreeMap::new(),
+            running: RunningServices::default(),
             turns: 0,
             repeats: 0,
         })
@@ -146,13 +167,9 @@ impl Conductor {
     /// Takes the supervisor's reports: who is gone, and the running processes.
     pub fn take_health(&mut self) -> anyhow::Result<()> {
         while let Some(h) = self.health.try_recv()? {
+            self.running.take(&h);
             for svc in h.services.iter() {
                 let name = svc.name.to_string();
-                if svc.pid > 0 {
-                    self.pids.insert(name.clone(), svc.pid);
-                } else {
-                    self.pids.remove(&name);
-                }
                 if let Some(&stage) = self.stages.get(&name)
                     && matches!(svc.state, ServiceRunState::GaveUp | ServiceRunState::Finished)
                     && self.gone.insert(stage)

@@ -13,7 +13,7 @@
 //! scenario's victims from the vehicle's pose (misses, pixel noise, one-frame false
 //! positives), to tell tracker and planner problems apart from detector ones.
 
-use crate::conductor::{Conductor, ORDER, stage_of};
+use crate::conductor::{Conductor, ORDER, RunningServices, stage_of};
 use crate::frames::FrameCheck;
 use sar_camera::TestPattern;
 use sar_interfaces::Vector;
@@ -218,8 +218,10 @@ impl RunDigest {
         self.messages += 1;
     }
 
-    fn hex(self) -> String {
+    /// The first 8 bytes of the digest so far, in hex.
+    fn hex(&self) -> String {
         self.hash
+            .clone()
             .finalize()
             .iter()
             .take(8)
@@ -414,6 +416,23 @@ struct Ports {
 }
 
 impl Ports {
+    /// Plays the detector for state `v`: one frame's detections while flying.
+    fn detect_synthetic(
+        &self,
+        det: &mut sar_tracker::synth::SyntheticDetector,
+        v: &VehicleState,
+        frames: &mut u64,
+    ) -> anyhow::Result<()> {
+        if v.landed_state != LandedState::InAir {
+            return Ok(());
+        }
+        let pose = sar_tracker::projection::Pose::from_state(v);
+        let d = det.detect(&pose, *frames, v.stamp_ns);
+        *frames += 1;
+        self.detections_out.publish(|m| m.clone_from(&d))?;
+        Ok(())
+    }
+
     /// Drains everything but states (which the loops take in their own order).
     fn drain(&self, w: &mut Watch) -> anyhow::Result<()> {
         while let Some(frame) = self.frames.try_recv()? {
@@ -665,7 +684,7 @@ fn lockstep(
     while go_on() && max_ns.is_none_or(|m| step * step_ns <= m) {
         let now = step * step_ns;
         conductor.take_health()?;
-        kill_due(w, kills, now, &conductor.pids);
+        kill_due(w, kills, now, &conductor.running);
         for group in ORDER {
             let mut turns: Vec<LockstepStage> =
                 group.iter().copied().filter(|s| stages.contains(s)).collect();
@@ -673,13 +692,8 @@ fn lockstep(
                 && let Some(det) = synthetic.as_deref_mut()
             {
                 // This process is the detector: one frame a step while flying.
-                if let Some(v) = w.flight.last
-                    && v.landed_state == LandedState::InAir
-                {
-                    let pose = sar_tracker::projection::Pose::from_state(&v);
-                    let d = det.detect(&pose, *detection_frames, v.stamp_ns);
-                    *detection_frames += 1;
-                    ports.detections_out.publish(|m| m.clone_from(&d))?;
+                if let Some(v) = w.flight.last {
+                    ports.detect_synthetic(det, &v, detection_frames)?;
                 }
                 turns.retain(|s| *s != LockstepStage::Inference);
             }
@@ -725,7 +739,7 @@ fn realtime(
     let mut last_progress = Instant::now();
     let mut pending: VecDeque<VehicleState> = VecDeque::new();
     let health = bus.subscriber::<SupervisorHealth>()?;
-    let mut pids: BTreeMap<String, u32> = BTreeMap::new();
+    let mut running = RunningServices::default();
     // Ends once the planner says Done and every state published before that has been
     // read (the planner decides Done on a disarmed state: the summary must see it too).
     while go_on() && !(w.done && pending.is_empty()) {
@@ -744,27 +758,20 @@ fn realtime(
             }
         }
         while let Some(h) = health.try_recv()? {
-            for s in h.services.iter() {
-                pids.insert(s.name.to_string(), s.pid);
-            }
+            running.take(&h);
         }
         let Some(v) = pending.pop_front() else {
             w.resolve_frames();
             continue;
         };
         w.on_state(v);
-        kill_due(w, kills, v.stamp_ns, &pids);
+        kill_due(w, kills, v.stamp_ns, &running);
         if w.ended_safely() || max_ns.is_some_and(|m| v.stamp_ns > m) {
             break;
         }
         w.resolve_frames();
-        if let Some(det) = synthetic.as_deref_mut()
-            && v.landed_state == LandedState::InAir
-        {
-            let pose = sar_tracker::projection::Pose::from_state(&v);
-            let d = det.detect(&pose, *detection_frames, v.stamp_ns);
-            *detection_frames += 1;
-            ports.detections_out.publish(|m| m.clone_from(&d))?;
+        if let Some(det) = synthetic.as_deref_mut() {
+            ports.detect_synthetic(det, &v, detection_frames)?;
         }
         if last_progress.elapsed() >= Duration::from_secs(10) {
             progress(w);
@@ -775,14 +782,14 @@ fn realtime(
 }
 
 /// SIGKILLs the services whose kill time has come (each once).
-fn kill_due(w: &mut Watch, kills: &[(String, f64)], now_ns: u64, pids: &BTreeMap<String, u32>) {
+fn kill_due(w: &mut Watch, kills: &[(String, f64)], now_ns: u64, running: &RunningServices) {
     let t = now_ns as f64 / 1e9;
     for (service, at_s) in kills {
         if t < *at_s || w.killed.iter().any(|(s, at)| s == service && at == at_s) {
             continue;
         }
         // Not running now (restarting): tried again next step.
-        if let Some(&pid) = pids.get(service).filter(|p| **p > 0) {
+        if let Some(pid) = running.pid(service) {
             // SAFETY: kill has no memory effects; a stale pid fails with ESRCH.
             unsafe { libc::kill(pid as i32, libc::SIGKILL) };
             eprintln!("  sim {t:>6.1} s: killed {service} (pid {pid}) with SIGKILL");
@@ -961,11 +968,7 @@ fn summary(
         println!("lock-step: {turns} turns ({repeats} ticks repeated)");
     }
     let messages = w.digest.messages;
-    let digest = RunDigest {
-        hash: w.digest.hash.clone(),
-        messages,
-    }
-    .hex();
+    let digest = w.digest.hex();
     println!("digest: {digest} ({messages} messages; same scenario, same digest)");
     w.done
         && c.corrupt == 0
