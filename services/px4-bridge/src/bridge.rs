@@ -152,11 +152,7 @@ impl Bridge {
     }
 
     pub fn on_mavlink(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) {
-        if let MavMessage::HEARTBEAT(hb) = msg
-            && hb.mavtype == MavType::MAV_TYPE_GCS
-        {
-            self.on_ground_heartbeat(header.system_id, now_ns);
-        }
+        self.on_ground_message(header, msg, now_ns);
         if let Some(e) = self
             .telemetry
             .apply(header.system_id, header.component_id, msg, now_ns)
@@ -203,8 +199,17 @@ impl Bridge {
         }
     }
 
-    /// A ground station's heartbeat (through PX4's forwarding, or on the GCS forward).
-    pub fn on_ground_heartbeat(&mut self, system_id: u32, now_ns: u64) {
+    /// A message from the ground station's side (on the GCS forward, or through PX4's
+    /// forwarding): its heartbeats are the ground link.
+    pub fn on_ground_message(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) {
+        if let MavMessage::HEARTBEAT(hb) = msg
+            && hb.mavtype == MavType::MAV_TYPE_GCS
+        {
+            self.on_ground_heartbeat(header.system_id, now_ns);
+        }
+    }
+
+    fn on_ground_heartbeat(&mut self, system_id: u32, now_ns: u64) {
         if self.ground.len() >= MAX_GROUND_PEERS && !self.ground.contains_key(&system_id) {
             return;
         }

@@ -162,11 +162,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             if gn > 0 {
                 link.send(&gbuf[..gn])?;
                 for (header, msg) in gcs_decoder.decode(&gbuf[..gn]) {
-                    if let mavlink::dialects::common::MavMessage::HEARTBEAT(hb) = &msg
-                        && hb.mavtype == mavlink::dialects::common::MavType::MAV_TYPE_GCS
-                    {
-                        bridge.on_ground_heartbeat(header.system_id, now);
-                    }
+                    bridge.on_ground_message(&header, &msg, now);
                 }
             }
         }
