@@ -213,17 +213,27 @@ pub enum Fault {
 impl Fault {
     /// Whether an interval fault of this kind is active at scenario time `t`.
     pub fn active(&self, t: f64) -> bool {
+        let Some((start_s, end_s)) = self.window() else {
+            return false;
+        };
+        let flapping = match *self {
+            Fault::GroundLinkLoss { period_s, .. } if period_s > 0.0 => {
+                (t - start_s) % period_s >= period_s / 2.0
+            }
+            _ => false,
+        };
+        t >= start_s && t < end_s && !flapping
+    }
+
+    /// An interval fault's `(start_s, end_s)`; `None` for one-shots.
+    pub fn window(&self) -> Option<(f64, f64)> {
         match *self {
             Fault::LinkLoss { start_s, end_s }
             | Fault::GpsLoss { start_s, end_s }
+            | Fault::GroundLinkLoss { start_s, end_s, .. }
             | Fault::Wind { start_s, end_s, .. }
-            | Fault::SetpointBias { start_s, end_s, .. } => t >= start_s && t < end_s,
-            Fault::GroundLinkLoss {
-                start_s,
-                end_s,
-                period_s,
-            } => t >= start_s && t < end_s && (period_s <= 0.0 || (t - start_s) % period_s < period_s / 2.0),
-            _ => false,
+            | Fault::SetpointBias { start_s, end_s, .. } => Some((start_s, end_s)),
+            Fault::BatteryDrain { .. } | Fault::ModeSwitch { .. } | Fault::ProcessKill { .. } => None,
         }
     }
 }
@@ -342,12 +352,8 @@ impl Scenario {
             }
         }
         for (i, fault) in self.faults.iter().enumerate() {
-            if let Fault::LinkLoss { start_s, end_s }
-            | Fault::GpsLoss { start_s, end_s }
-            | Fault::GroundLinkLoss { start_s, end_s, .. }
-            | Fault::Wind { start_s, end_s, .. }
-            | Fault::SetpointBias { start_s, end_s, .. } = fault
-                && !(start_s >= &0.0 && end_s > start_s)
+            if let Some((start_s, end_s)) = fault.window()
+                && !(start_s >= 0.0 && end_s > start_s)
             {
                 return Err(format!("fault[{i}]: needs 0 <= start_s < end_s"));
             }

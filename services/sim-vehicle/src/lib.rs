@@ -24,76 +24,79 @@ pub mod faults {
             }
         }
 
-        pub fn link_down(&self, t: f64) -> bool {
+        fn any_active(&self, t: f64, kind: impl Fn(&Fault) -> bool) -> bool {
+            self.faults.iter().any(|f| kind(f) && f.active(t))
+        }
+
+        /// The sum of the (north, east) vectors `pick` reads off the faults active at `t`.
+        fn sum_active(&self, t: f64, pick: impl Fn(&Fault) -> Option<[f64; 2]>) -> [f64; 2] {
             self.faults
                 .iter()
-                .any(|f| matches!(f, Fault::LinkLoss { .. }) && f.active(t))
+                .filter(|f| f.active(t))
+                .filter_map(pick)
+                .fold([0.0, 0.0], |a, v| [a[0] + v[0], a[1] + v[1]])
+        }
+
+        /// The one-shot faults `pick` takes (its time and what it does) that became due by
+        /// `t`, each returned once.
+        fn fire_due<T>(&mut self, t: f64, pick: impl Fn(&Fault) -> Option<(f64, T)>) -> Vec<T> {
+            let mut out = Vec::new();
+            for (f, fired) in self.faults.iter().zip(self.fired.iter_mut()) {
+                if let Some((at_s, what)) = pick(f)
+                    && !*fired
+                    && t >= at_s
+                {
+                    *fired = true;
+                    out.push(what);
+                }
+            }
+            out
+        }
+
+        pub fn link_down(&self, t: f64) -> bool {
+            self.any_active(t, |f| matches!(f, Fault::LinkLoss { .. }))
         }
 
         pub fn ground_link_down(&self, t: f64) -> bool {
-            self.faults
-                .iter()
-                .any(|f| matches!(f, Fault::GroundLinkLoss { .. }) && f.active(t))
+            self.any_active(t, |f| matches!(f, Fault::GroundLinkLoss { .. }))
+        }
+
+        pub fn gps_lost(&self, t: f64) -> bool {
+            self.any_active(t, |f| matches!(f, Fault::GpsLoss { .. }))
         }
 
         /// The wind blowing at `t`, (north, east) m/s.
         pub fn wind(&self, t: f64) -> [f64; 2] {
-            self.faults
-                .iter()
-                .filter(|f| f.active(t))
-                .fold([0.0, 0.0], |w, f| match f {
-                    Fault::Wind {
-                        north_m_s, east_m_s, ..
-                    } => [w[0] + north_m_s, w[1] + east_m_s],
-                    _ => w,
-                })
+            self.sum_active(t, |f| match *f {
+                Fault::Wind {
+                    north_m_s, east_m_s, ..
+                } => Some([north_m_s, east_m_s]),
+                _ => None,
+            })
         }
 
         /// The offset every offboard setpoint is flown with at `t`, (north, east) m.
         pub fn setpoint_bias(&self, t: f64) -> [f64; 2] {
-            self.faults
-                .iter()
-                .filter(|f| f.active(t))
-                .fold([0.0, 0.0], |b, f| match f {
-                    Fault::SetpointBias { north_m, east_m, .. } => [b[0] + north_m, b[1] + east_m],
-                    _ => b,
-                })
-        }
-
-        pub fn gps_lost(&self, t: f64) -> bool {
-            self.faults
-                .iter()
-                .any(|f| matches!(f, Fault::GpsLoss { .. }) && f.active(t))
+            self.sum_active(t, |f| match *f {
+                Fault::SetpointBias { north_m, east_m, .. } => Some([north_m, east_m]),
+                _ => None,
+            })
         }
 
         /// Pilot mode switches that became due by `t`, each returned once.
         pub fn mode_switches(&mut self, t: f64) -> Vec<PilotMode> {
-            let mut out = Vec::new();
-            for (f, fired) in self.faults.iter().zip(self.fired.iter_mut()) {
-                if let Fault::ModeSwitch { at_s, mode } = f
-                    && !*fired
-                    && t >= *at_s
-                {
-                    *fired = true;
-                    out.push(*mode);
-                }
-            }
-            out
+            self.fire_due(t, |f| match *f {
+                Fault::ModeSwitch { at_s, mode } => Some((at_s, mode)),
+                _ => None,
+            })
         }
 
         /// Battery drops that became due by `t`, each returned once.
         pub fn battery_drops(&mut self, t: f64) -> Vec<f64> {
-            let mut out = Vec::new();
-            for (f, fired) in self.faults.iter().zip(self.fired.iter_mut()) {
-                if let Fault::BatteryDrain { at_s, percent } = f
-                    && !*fired
-                    && t >= *at_s
-                {
-                    *fired = true;
-                    out.push(*percent);
-                }
-            }
-            out
+            self.fire_due(t, |f| match *f {
+                Fault::BatteryDrain { at_s, percent } => Some((at_s, percent)),
+                _ => None,
+            })
         }
     }
 
