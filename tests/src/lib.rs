@@ -296,6 +296,21 @@ impl SimRun {
             .collect()
     }
 
+    /// The flight-mode changes from the summary: (mode, simulated s).
+    pub fn flight_modes(&self) -> Vec<(String, f64)> {
+        let line = self
+            .stdout
+            .lines()
+            .find_map(|l| l.strip_prefix("flight modes: "))
+            .unwrap_or_else(|| panic!("no flight modes: {}", self.stdout));
+        line.split(", ")
+            .filter_map(|m| {
+                let (mode, t) = m.split_once(" at ")?;
+                Some((mode.to_string(), t.trim_end_matches(" s").parse().ok()?))
+            })
+            .collect()
+    }
+
     /// The first event with `action`, if any.
     pub fn first(&self, action: &str) -> Option<(f64, String)> {
         self.failsafe_events()

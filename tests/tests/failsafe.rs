@@ -162,25 +162,8 @@ fn with_the_failsafe_killed_the_bridge_holds_within_half_a_second() {
     assert!(t > 60.0 && t <= 60.55, "held at {t}: {log}");
     // And nobody takes control back: the planner pauses, the vehicle stays in Hold.
     assert!(run.stderr.contains("paused: PX4 switched to Hold"), "{log}");
-    let modes = run
-        .stdout
-        .lines()
-        .find(|l| l.starts_with("flight modes:"))
-        .unwrap();
-    assert!(
-        modes
-            .trim_end()
-            .ends_with(&format!("Hold at {:.1} s", modes_last_time(modes))),
-        "{modes}"
-    );
-}
-
-fn modes_last_time(modes: &str) -> f64 {
-    modes
-        .rsplit(" at ")
-        .next()
-        .and_then(|t| t.trim_end_matches(" s").parse().ok())
-        .unwrap()
+    let modes = run.flight_modes();
+    assert_eq!(modes.last().map(|(m, _)| m.as_str()), Some("Hold"), "{modes:?}");
 }
 
 #[test]
@@ -205,22 +188,14 @@ fn the_pilot_switching_mode_pauses_the_planner_for_good() {
         "took control back: {log}"
     );
     assert!(run.stdout.contains("  Paused after "), "{log}");
-    let modes = run
-        .stdout
-        .lines()
-        .find(|l| l.starts_with("flight modes:"))
-        .unwrap();
-    let after: Vec<&str> = modes.split(", ").filter(|m| modes_time(m) >= 60.0).collect();
-    assert_eq!(after.len(), 1, "{modes}");
-    assert!(after[0].starts_with("Hold"), "{modes}");
+    let modes = run.flight_modes();
+    let after: Vec<&str> = modes
+        .iter()
+        .filter(|(_, t)| *t >= 60.0)
+        .map(|(m, _)| m.as_str())
+        .collect();
+    assert_eq!(after, ["Hold"], "{modes:?}");
     assert!(run.failsafe_events().iter().all(|(_, a, _)| a == "None"), "{log}");
-}
-
-fn modes_time(m: &str) -> f64 {
-    m.rsplit(" at ")
-        .next()
-        .and_then(|t| t.trim_end_matches(" s").parse().ok())
-        .unwrap_or(0.0)
 }
 
 #[test]
