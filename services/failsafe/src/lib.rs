@@ -81,6 +81,17 @@ impl Inputs {
     }
 }
 
+/// Whether a rule is judged now: only while armed (disarmed, it starts over), and only in
+/// the air unless it is already `acting` (a vehicle its action landed is not given back
+/// before the disarm).
+fn judged<R: Default>(rule: &mut R, acting: impl Fn(&R) -> bool, inputs: &Inputs) -> bool {
+    if !inputs.armed() {
+        *rule = R::default();
+        return false;
+    }
+    inputs.airborne() || acting(rule)
+}
+
 #[derive(Debug, Default)]
 struct Geofence {
     breached: Option<String>,
@@ -153,11 +164,7 @@ impl GroundLinkRule {
         let heard = inputs.ground_heard_ns?;
         let silence = elapsed_s(now, heard);
         let silent = silence > p.link_loss_s;
-        if !inputs.armed() {
-            *self = Self::default();
-            return None;
-        }
-        if !inputs.airborne() && self.lost_since.is_none() {
+        if !judged(self, |r| r.lost_since.is_some(), inputs) {
             return None;
         }
         match (self.lost_since, silent) {
@@ -307,11 +314,7 @@ struct PlannerAlive {
 
 impl PlannerAlive {
     fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> [Demand; 2] {
-        if !inputs.armed() {
-            *self = Self::default();
-            return [None, None];
-        }
-        if !inputs.airborne() && self.since.is_none() {
+        if !judged(self, |r| r.since.is_some(), inputs) {
             return [None, None];
         }
         let gave_up = matches!(
@@ -383,11 +386,7 @@ struct Perception {
 
 impl Perception {
     fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
-        if !inputs.armed() {
-            *self = Self::default();
-            return None;
-        }
-        if !inputs.airborne() && self.since.is_none() {
+        if !judged(self, |r| r.since.is_some(), inputs) {
             return None;
         }
         let gone: Vec<&str> = p
@@ -447,11 +446,7 @@ struct Gnss {
 impl Gnss {
     fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
         let v = inputs.vehicle?;
-        if !inputs.armed() {
-            *self = Self::default();
-            return None;
-        }
-        if !inputs.airborne() && self.lost_since.is_none() {
+        if !judged(self, |r| r.lost_since.is_some(), inputs) {
             return None;
         }
         let fix = !matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d);
