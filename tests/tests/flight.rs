@@ -228,9 +228,15 @@ fn a_link_drop_is_reported_within_a_second_and_a_half_and_so_is_recovery() {
 }
 
 fn python(args: &[&str]) -> std::process::Child {
+    python_with(args, &[])
+}
+
+/// The pymavlink peer with `env` set (the drifting vehicle's clock).
+fn python_with(args: &[&str], env: &[(&str, String)]) -> std::process::Child {
     std::process::Command::new("python3")
         .arg(repo_root().join("tests/peers/pymavlink_peer.py"))
         .args(args)
+        .envs(env.iter().map(|(k, v)| (k, v)))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -440,13 +446,10 @@ fn the_bridge_time_syncs_to_an_autopilot_clock_hours_away_and_drifting() {
             .is_some()
     );
     let (offset_s, ppm) = (3.0 * 3600.0 + 0.4321, 50.0);
-    let mut peer = std::process::Command::new("python3");
-    peer.arg(repo_root().join("tests/peers/pymavlink_peer.py"))
-        .args(["drifting-vehicle", &port.to_string(), "14"])
-        .env("OFFSET_S", offset_s.to_string())
-        .env("DRIFT_PPM", ppm.to_string())
-        .stdout(std::process::Stdio::piped());
-    let peer = peer.spawn().expect("python3 with pymavlink");
+    let peer = python_with(
+        &["drifting-vehicle", &port.to_string(), "14"],
+        &[("OFFSET_S", offset_s.to_string()), ("DRIFT_PPM", ppm.to_string())],
+    );
 
     // The autopilot's clock minus ours, at our time t.
     let truth = |t: u64| offset_s * 1e9 + ppm * 1e-6 * t as f64;
@@ -517,6 +520,6 @@ fn the_bridge_time_syncs_to_an_autopilot_clock_hours_away_and_drifting() {
         "ROI at {p:?}, the vehicle is over home"
     );
     let out = peer.wait_with_output().unwrap();
-    assert!(out.status.success());
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     drop((bridge, tracker));
 }
