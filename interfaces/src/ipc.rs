@@ -143,6 +143,17 @@ impl Bus {
     /// their wake-ups (drain them with `try_recv` next: a sample published after the
     /// wake-up was consumed wakes the next wait). `false` once SIGINT or SIGTERM arrived.
     pub fn wait_any(&self, topics: &[&dyn Wakeable], timeout: Duration) -> Result<bool, IpcError> {
+        if let [topic] = topics {
+            // One topic (every lock-step turn): its listener waits by itself, without a
+            // wait set built and torn down per call.
+            let woke = topic.listener().timed_wait(|_| {}, timeout);
+            topic.clear_wakeups();
+            return match woke {
+                Ok(_) => Ok(self.wait(Duration::ZERO)),
+                Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => Ok(false),
+                Err(e) => Err(err("waiting on a topic")(&e)),
+            };
+        }
         let waitset = ctx!(WaitSetBuilder::new().create::<Svc>(), "creating a wait set")?;
         let mut guards = Vec::with_capacity(topics.len());
         for t in topics {
