@@ -233,7 +233,7 @@ placement_via_default!(BoundingBox, Detection, InferenceTimings);
 /// All detections of one frame.
 #[repr(C)]
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
-#[type_name("sar::Detections.v1")]
+#[type_name("sar::Detections.v2")]
 pub struct Detections {
     pub frame_sequence: u64,
     pub capture_time_ns: u64,
@@ -242,6 +242,10 @@ pub struct Detections {
     pub image_height: u32,
     pub timings: InferenceTimings,
     pub items: StaticVec<Detection, MAX_DETECTIONS>,
+    /// The frame's origin, so a pre-flight check can tell a detector looking at the test
+    /// pattern from one looking at the world (older recordings lack it: `Unknown`).
+    #[serde(default)]
+    pub frame_origin: FrameOrigin,
 }
 
 // ---------------------------------------------------------------------------------------
@@ -500,11 +504,47 @@ pub struct CommandResult {
 
 placement_via_default!(CommandResult);
 
+/// PX4's own failsafe parameters the bridge checks against `[failsafe]` (PX4 is the
+/// backstop when the companion dies), in the order of the bits of
+/// [`LinkReport::px4_params_bad`].
+pub const PX4_FAILSAFE_PARAMS: [&str; 6] = [
+    "GF_ACTION",
+    "NAV_DLL_ACT",
+    "COM_DL_LOSS_T",
+    "BAT_LOW_THR",
+    "BAT_CRIT_THR",
+    "COM_OF_LOSS_T",
+];
+
+/// The names of the parameters set in a [`LinkReport::px4_params_bad`] mask.
+pub fn px4_param_names(mask: u32) -> Vec<&'static str> {
+    PX4_FAILSAFE_PARAMS
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| mask & (1 << i) != 0)
+        .map(|(_, n)| *n)
+        .collect()
+}
+
+shm_enum! {
+    /// Where the check of PX4's failsafe parameters stands.
+    Px4ParamCheck: "sar::Px4ParamCheck.v1" {
+        /// Not every parameter answered yet (or the autopilot is not linked).
+        Checking = 0,
+        /// Every parameter matches the policy (or was written to match it).
+        Consistent = 1,
+        /// At least one differs from the policy (and the bridge may not write it).
+        Differs = 2,
+        /// None differs, but PX4 never answered for at least one.
+        NoAnswer = 3,
+    } default Checking
+}
+
 /// Health of the link to the autopilot, published by the bridge about once a second and
 /// on every change of status.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
-#[type_name("sar::LinkReport.v1")]
+#[type_name("sar::LinkReport.v2")]
 pub struct LinkReport {
     pub stamp_ns: u64,
     pub status: LinkStatus,
@@ -527,6 +567,10 @@ pub struct LinkReport {
     pub clock_offset_ns: i64,
     pub clock_rtt_ns: u64,
     pub clock_drift_ppm: f32,
+    /// PX4's failsafe parameters against the policy; the bits of `px4_params_bad` (over
+    /// [`PX4_FAILSAFE_PARAMS`]) name those that differ or never answered.
+    pub px4_params: Px4ParamCheck,
+    pub px4_params_bad: u32,
 }
 
 placement_via_default!(LinkReport);
@@ -878,7 +922,7 @@ const _: () = {
     layout!(BoundingBox, 16, 4);
     layout!(Detection, 24, 4);
     layout!(InferenceTimings, 16, 4);
-    layout!(Detections, 1592, 8);
+    layout!(Detections, 1600, 8);
     layout!(RoiState, 4, 4);
     layout!(Roi, 104, 8);
     layout!(RoiArray, 13336, 8);
@@ -894,7 +938,8 @@ const _: () = {
     layout!(VehicleCommand, 32, 8);
     layout!(CommandOutcome, 4, 4);
     layout!(CommandResult, 32, 8);
-    layout!(LinkReport, 96, 8);
+    layout!(LinkReport, 104, 8);
+    layout!(Px4ParamCheck, 4, 4);
     layout!(FailsafeAction, 4, 4);
     layout!(FailsafeReason, 4, 4);
     layout!(FailsafeState, 32, 8);

@@ -208,6 +208,10 @@ pub enum Fault {
     ModeSwitch { at_s: f64, mode: PilotMode },
     /// The supervisor's test harness SIGKILLs `service` at `at_s`.
     ProcessKill { at_s: f64, service: String },
+    /// The pilot moves an RC switch: `channel` (1 to 18) reads `pwm` µs from `at_s`. A
+    /// scenario with one has a bound radio (PX4 reports `RC_CHANNELS` from the start,
+    /// sticks centred, switches low).
+    RcSwitch { at_s: f64, channel: u8, pwm: u16 },
 }
 
 impl Fault {
@@ -233,7 +237,10 @@ impl Fault {
             | Fault::GroundLinkLoss { start_s, end_s, .. }
             | Fault::Wind { start_s, end_s, .. }
             | Fault::SetpointBias { start_s, end_s, .. } => Some((start_s, end_s)),
-            Fault::BatteryDrain { .. } | Fault::ModeSwitch { .. } | Fault::ProcessKill { .. } => None,
+            Fault::BatteryDrain { .. }
+            | Fault::ModeSwitch { .. }
+            | Fault::ProcessKill { .. }
+            | Fault::RcSwitch { .. } => None,
         }
     }
 }
@@ -356,6 +363,13 @@ impl Scenario {
                 && !(start_s >= 0.0 && end_s > start_s)
             {
                 return Err(format!("fault[{i}]: needs 0 <= start_s < end_s"));
+            }
+            if let Fault::RcSwitch { channel, pwm, .. } = *fault
+                && !((1..=18).contains(&channel) && (800..=2200).contains(&pwm))
+            {
+                return Err(format!(
+                    "fault[{i}]: an RC switch needs channel 1 to 18 and pwm 800 to 2200 µs"
+                ));
             }
         }
         Ok(())

@@ -48,12 +48,12 @@ pub trait Message:
 }
 
 pub const FRAMES: &str = "sar/camera/frames/v1";
-pub const DETECTIONS: &str = "sar/inference/detections/v1";
+pub const DETECTIONS: &str = "sar/inference/detections/v2";
 pub const ROIS: &str = "sar/tracker/rois/v1";
 pub const VEHICLE_STATE: &str = "sar/vehicle/state/v1";
 pub const VEHICLE_COMMAND: &str = "sar/vehicle/command/v1";
 pub const COMMAND_RESULT: &str = "sar/vehicle/command_result/v1";
-pub const LINK_REPORT: &str = "sar/vehicle/link/v1";
+pub const LINK_REPORT: &str = "sar/vehicle/link/v2";
 pub const SETPOINT: &str = "sar/planner/setpoint/v1";
 pub const PLANNER_STATUS: &str = "sar/planner/status/v2";
 pub const FAILSAFE_STATE: &str = "sar/failsafe/state/v2";

@@ -70,6 +70,11 @@ fn the_simulation_config_differs_from_the_vehicles_only_where_it_says() {
     // QGroundControl's 1 Hz heartbeat on the vehicle, the simulated station's 4 Hz here.
     assert!(vehicle.failsafe.link_loss_s > 2.0 && sim.failsafe.link_loss_s < 1.0);
     sim.failsafe.link_loss_s = vehicle.failsafe.link_loss_s;
+    // Both refuse to start while PX4's failsafe parameters disagree; only the simulation
+    // writes them (the simulated PX4 boots with PX4's defaults), the vehicle's operator does.
+    assert!(vehicle.planner.require_px4_failsafes && sim.planner.require_px4_failsafes);
+    assert!(!vehicle.px4_bridge.set_failsafe_params && sim.px4_bridge.set_failsafe_params);
+    sim.px4_bridge.set_failsafe_params = vehicle.px4_bridge.set_failsafe_params;
     assert_eq!(sim, vehicle);
 }
 

@@ -198,6 +198,39 @@ fn the_pilot_switching_mode_pauses_the_planner_for_good() {
     assert!(run.failsafe_events().iter().all(|(_, a, _)| a == "None"), "{log}");
 }
 
+/// Without auto-start, the pilot's RC mission switch is what starts the mission: nothing
+/// flies before it is moved up (at 20 s), the whole mission after.
+#[test]
+fn the_pilots_rc_mission_switch_starts_the_mission() {
+    let mut sim = fault("[[fault]]\nkind = \"rc_switch\"\nat_s = 20.0\nchannel = 7\npwm = 1900\n");
+    sim.config_edits = vec![
+        ("auto_start = true".into(), "auto_start = false".into()),
+        (
+            "mission_switch_channel = 0".into(),
+            "mission_switch_channel = 7".into(),
+        ),
+    ];
+    let run = sim.run();
+    let log = show(&run);
+    assert!(run.success, "{log}");
+    assert!(run.stderr.contains("mission switch is up"), "{log}");
+    assert!(
+        run.stderr.contains("mission start: pre-flight checks passed"),
+        "{log}"
+    );
+    let modes = run.flight_modes();
+    let takeoff = modes
+        .iter()
+        .find(|(m, _)| m == "Takeoff")
+        .unwrap_or_else(|| panic!("never took off: {modes:?}"));
+    // The timeline is in whole seconds; RC comes at 5 Hz, arming takes a round trip.
+    assert!(
+        takeoff.1 >= 20.0 && takeoff.1 <= 22.0,
+        "took off at {}: {modes:?}",
+        takeoff.1
+    );
+}
+
 #[test]
 fn a_link_flapping_every_half_second_for_a_minute_holds_at_most_once() {
     let run =
@@ -298,7 +331,9 @@ fn perception_gone_warns_then_returns_home() {
 
 /// `sar up` with the vehicle's configuration (`deploy/sar.toml`: no auto-start) and a
 /// simulated vehicle attached: nothing arms by itself; `sar mission start` is refused with
-/// the failing pre-flight check named; once the check passes it starts.
+/// each failing pre-flight check named (no detector, a detector on the test pattern, PX4's
+/// failsafe parameters at PX4's defaults); once the operator has fixed them (parameters set
+/// from a ground station, as in QGroundControl) it starts.
 #[test]
 fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
     use sar_interfaces::ipc::Bus;
@@ -315,6 +350,13 @@ fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
         &format!("link = \"udpin:127.0.0.1:{port}\""),
     );
     set_scenario(&config, "tests/fixtures/small.toml");
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    gcs.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    edit_config(
+        &config,
+        "# gcs_forward = \"udpout:127.0.0.1:14550\"",
+        &format!("gcs_forward = \"udpout:{}\"", gcs.local_addr().unwrap()),
+    );
     let cfg = format!("\"--config\", \"{}\"", config.display());
     let manifest = dir.join("launch.toml");
     std::fs::write(
@@ -361,22 +403,38 @@ fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
     };
     let refused = start();
     assert!(!refused.status.success());
-    assert!(
-        up.wait_stderr(
-            &["mission start refused", "no detections"],
-            Duration::from_secs(10)
-        )
-        .is_some(),
-        "the failing check is not named"
+    let named = up.wait_stderr(
+        &[
+            "mission start refused",
+            "no detections",
+            "PX4 failsafe parameters differ",
+        ],
+        Duration::from_secs(10),
     );
-    // A detector speaks (here the test, at 5 Hz): the start goes through and it arms.
+    let named = named.expect("the failing checks are not named");
+    // The simulated PX4 boots with PX4's defaults: these four differ from [failsafe].
+    assert!(
+        named.contains("GF_ACTION, NAV_DLL_ACT, BAT_LOW_THR, BAT_CRIT_THR ("),
+        "{named}"
+    );
+    // A detector speaks (here the test, at 5 Hz), first on the camera's test pattern.
+    let origin = std::sync::Arc::new(std::sync::atomic::AtomicU32::new(FrameOrigin::TestPattern as u32));
     let beat = std::thread::spawn({
-        let ns = ns.clone();
+        let (ns, origin) = (ns.clone(), origin.clone());
         move || {
             let bus = Bus::in_namespace("detector-stand-in", &ns).unwrap();
             let p = bus.publisher::<Detections>().unwrap();
-            for i in 0..100u64 {
-                p.publish(|d| d.frame_sequence = i).unwrap();
+            for i in 0..150u64 {
+                let camera = origin.load(std::sync::atomic::Ordering::Relaxed) == FrameOrigin::Camera as u32;
+                p.publish(|d| {
+                    d.frame_sequence = i;
+                    d.frame_origin = if camera {
+                        FrameOrigin::Camera
+                    } else {
+                        FrameOrigin::TestPattern
+                    };
+                })
+                .unwrap();
                 if !bus.wait(Duration::from_millis(200)) {
                     break;
                 }
@@ -384,6 +442,33 @@ fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
         }
     });
     drop(detections);
+    assert!(!start().status.success());
+    assert!(
+        up.wait_stderr(
+            &["mission start refused", "streams TestPattern frames"],
+            Duration::from_secs(10)
+        )
+        .is_some(),
+        "a detector on the test pattern passed"
+    );
+    // The operator sets PX4's parameters from the ground station; PX4 announces them.
+    set_px4_params_from_a_ground_station(&gcs);
+    let links = bus.subscriber::<LinkReport>().unwrap();
+    let consistent = wait_for(&links, Duration::from_secs(10), |l| {
+        l.px4_params == Px4ParamCheck::Consistent
+    });
+    assert!(
+        consistent.is_some(),
+        "the bridge did not hear the new parameter values"
+    );
+    // The planner takes inputs before commands: once these are on the bus, a start sees them.
+    let seen = bus.subscriber::<Detections>().unwrap();
+    origin.store(FrameOrigin::Camera as u32, std::sync::atomic::Ordering::Relaxed);
+    assert!(
+        wait_for(&seen, Duration::from_secs(10), |d| d.frame_origin
+            == FrameOrigin::Camera)
+        .is_some()
+    );
     let started = start();
     assert!(
         started.status.success(),
@@ -396,4 +481,33 @@ fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
     );
     up.signal(libc::SIGTERM);
     let _ = beat.join();
+}
+
+/// What an operator does in QGroundControl: set the four failsafe parameters PX4 boots
+/// without, through the bridge's ground-station forward.
+fn set_px4_params_from_a_ground_station(gcs: &std::net::UdpSocket) {
+    use mavlink::dialects::common::{MavMessage, PARAM_SET_DATA};
+    use sar_mavlink::codec::Encoder;
+    use sar_mavlink::px4::{ParamValue, param_id};
+    let mut buf = [0u8; 2048];
+    let (_, bridge) = gcs
+        .recv_from(&mut buf)
+        .expect("the bridge forwards the vehicle's stream to the ground station");
+    let mut enc = Encoder::new(255, 190);
+    for (name, value) in [
+        ("GF_ACTION", ParamValue::Int(3)),
+        ("NAV_DLL_ACT", ParamValue::Int(2)),
+        ("BAT_LOW_THR", ParamValue::Float(0.20)),
+        ("BAT_CRIT_THR", ParamValue::Float(0.15)),
+    ] {
+        let (param_value, param_type) = value.to_wire();
+        let set = MavMessage::PARAM_SET(PARAM_SET_DATA {
+            param_value,
+            target_system: 1,
+            target_component: 1,
+            param_id: param_id(name),
+            param_type,
+        });
+        gcs.send_to(&enc.encode(&set), bridge).unwrap();
+    }
 }

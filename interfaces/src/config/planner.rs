@@ -32,8 +32,13 @@ section! {
         pub auto_start: bool = false,
         /// Charge the pre-flight check wants before a start, %.
         pub preflight_min_battery_percent: f64 = 50.0,
-        /// The pre-flight check wants detections flowing (camera and detector up).
+        /// The pre-flight check wants detections flowing (camera and detector up) on real
+        /// frames: a camera still on its test pattern fails it.
         pub preflight_requires_detector: bool = true,
+        /// The pre-flight check wants PX4's own failsafe parameters (`GF_ACTION`,
+        /// `NAV_DLL_ACT`, …) consistent with `[failsafe]`, as the bridge read them: PX4
+        /// is the backstop when the companion dies.
+        pub require_px4_failsafes: bool = true,
         /// A command to the vehicle with no result after this long is given up (and the
         /// mission logic decides again), s.
         pub command_timeout_s: f64 = 10.0,

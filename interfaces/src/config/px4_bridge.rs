@@ -36,6 +36,12 @@ section! {
         /// Write the failsafe parameters of `[failsafe]` to PX4 at start (else only read
         /// them and report differences).
         pub set_failsafe_params: bool = false,
+        /// The RC channel (1 to 18) of a switch that starts the mission: moved from low
+        /// to high, it asks the planner for a start (the pre-flight checks still decide).
+        /// 0: no switch.
+        pub mission_switch_channel: u8 = 0,
+        /// The switch counts as high at or above this pulse width, µs.
+        pub mission_switch_pwm: u16 = 1700,
     }
 }
 
@@ -56,6 +62,15 @@ impl Section for Px4BridgeConfig {
             return Err(("timesync_hz".into(), "use more than 0 and at most 50 Hz".into()));
         }
         positive("timesync_max_rtt_ms", self.timesync_max_rtt_ms)?;
+        if self.mission_switch_channel > 18 {
+            return Err((
+                "mission_switch_channel".into(),
+                "use 1 to 18, or 0 for none".into(),
+            ));
+        }
+        if !(1100..=1900).contains(&self.mission_switch_pwm) {
+            return Err(("mission_switch_pwm".into(), "use 1100 to 1900 µs".into()));
+        }
         positive("command_timeout_s", self.command_timeout_s)
     }
 }

@@ -163,6 +163,7 @@ impl Tally {
             camera_id: h.camera_id,
             image_width: h.width,
             image_height: h.height,
+            frame_origin: h.origin,
             timings: InferenceTimings {
                 preprocess_us: found.preprocess_us as f32,
                 forward_us: found.forward_us as f32,

@@ -7,8 +7,8 @@ use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
 use sar_interfaces::messages::{
-    CommandResult, Detections, FailsafeState, LockstepStage, MissionCommand, PlannerStatus, RoiArray,
-    Setpoint, VehicleCommand, VehicleState,
+    CommandResult, Detections, FailsafeState, LinkReport, LockstepStage, MissionCommand, PlannerStatus,
+    RoiArray, Setpoint, VehicleCommand, VehicleState,
 };
 use sar_interfaces::state::{self, Restored, mission_id, state_dir};
 use sar_planner::mission::{Mission, Progress};
@@ -73,6 +73,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         failsafe: bus.subscriber::<FailsafeState>()?,
         mission_commands: bus.subscriber::<MissionCommand>()?,
         detections: bus.subscriber::<Detections>()?,
+        links: bus.subscriber::<LinkReport>()?,
         setpoints: bus.publisher::<Setpoint>()?,
         status: bus.publisher::<PlannerStatus>()?,
         commands: bus.publisher::<VehicleCommand>()?,
@@ -117,6 +118,7 @@ struct Wiring {
     failsafe: Subscriber<FailsafeState>,
     mission_commands: Subscriber<MissionCommand>,
     detections: Subscriber<Detections>,
+    links: Subscriber<LinkReport>,
     commands: Publisher<VehicleCommand>,
     setpoints: Publisher<Setpoint>,
     status: Publisher<PlannerStatus>,
@@ -144,8 +146,11 @@ impl Wiring {
         while let Some(f) = self.failsafe.try_recv()? {
             mission.on_failsafe(&f, state.stamp_ns);
         }
-        while self.detections.try_recv()?.is_some() {
-            mission.on_detections(state.stamp_ns);
+        while let Some(d) = self.detections.try_recv()? {
+            mission.on_detections(d.frame_origin, state.stamp_ns);
+        }
+        while let Some(l) = self.links.try_recv()? {
+            mission.on_link(&l);
         }
         while let Some(c) = self.mission_commands.try_recv()? {
             tracing::info!(kind = ?c.kind, source = ?c.source, "mission command");

@@ -91,6 +91,10 @@ pub struct Mission {
     /// Mission time of the newest failsafe state and detections, for the pre-flight checks.
     failsafe_heard_ns: Option<u64>,
     detections_heard_ns: Option<u64>,
+    /// Where the newest detections' frames came from.
+    detections_origin: FrameOrigin,
+    /// The bridge's newest link report (its check of PX4's failsafe parameters).
+    link: Option<LinkReport>,
 }
 
 const RETRY_NS: u64 = 2_000_000_000;
@@ -140,6 +144,8 @@ impl Mission {
             start_requested: false,
             failsafe_heard_ns: None,
             detections_heard_ns: None,
+            detections_origin: FrameOrigin::Unknown,
+            link: None,
             cfg,
         }
     }
@@ -163,8 +169,13 @@ impl Mission {
         self.overridden = overrides;
     }
 
-    pub fn on_detections(&mut self, now_ns: u64) {
+    pub fn on_detections(&mut self, origin: FrameOrigin, now_ns: u64) {
         self.detections_heard_ns = Some(now_ns);
+        self.detections_origin = origin;
+    }
+
+    pub fn on_link(&mut self, report: &LinkReport) {
+        self.link = Some(*report);
     }
 
     /// What the vehicle lacks to start a mission now: every failing pre-flight check, named.
@@ -206,8 +217,38 @@ impl Mission {
         } else if self.overridden {
             failed.push("a failsafe action is in force".into());
         }
-        if self.cfg.preflight_requires_detector && !fresh(self.detections_heard_ns, 2.0) {
-            failed.push("no detections in the last 2 s (camera and detector running?)".into());
+        if self.cfg.preflight_requires_detector {
+            if !fresh(self.detections_heard_ns, 2.0) {
+                failed.push("no detections in the last 2 s (camera and detector running?)".into());
+            } else if !matches!(
+                self.detections_origin,
+                FrameOrigin::Camera | FrameOrigin::Rendered
+            ) {
+                failed.push(format!(
+                    "the camera streams {:?} frames, not real ones (camera.source?)",
+                    self.detections_origin
+                ));
+            }
+        }
+        if self.cfg.require_px4_failsafes {
+            let params = self
+                .link
+                .map(|l| (l.px4_params, px4_param_names(l.px4_params_bad)));
+            match params {
+                None | Some((Px4ParamCheck::Checking, _)) => {
+                    failed.push("PX4's failsafe parameters not checked yet".into())
+                }
+                Some((Px4ParamCheck::Consistent, _)) => {}
+                Some((Px4ParamCheck::Differs, names)) => failed.push(format!(
+                    "PX4 failsafe parameters differ from [failsafe]: {} (set them in QGroundControl, \
+                     or px4_bridge.set_failsafe_params = true)",
+                    names.join(", ")
+                )),
+                Some((Px4ParamCheck::NoAnswer, names)) => failed.push(format!(
+                    "PX4 never answered for its failsafe parameters {}",
+                    names.join(", ")
+                )),
+            }
         }
         failed
     }
@@ -660,6 +701,7 @@ mod tests {
         PlannerConfig {
             auto_start: true,
             preflight_requires_detector: false,
+            require_px4_failsafes: false,
             ..Default::default()
         }
     }
@@ -983,7 +1025,13 @@ mod tests {
             ..Default::default()
         };
         let notes = m.on_mission_command(&start).join(" ");
-        for failing in ["GNSS Fix2d", "battery 30 %", "no failsafe state", "no detections"] {
+        for failing in [
+            "GNSS Fix2d",
+            "battery 30 %",
+            "no failsafe state",
+            "no detections",
+            "PX4's failsafe parameters not checked",
+        ] {
             assert!(notes.contains(failing), "{failing} not named in: {notes}");
         }
         assert!(m.step().command.is_none(), "a refused start arms nothing");
@@ -991,7 +1039,21 @@ mod tests {
         v.battery_percent = 90.0;
         m.on_vehicle(&v);
         m.on_failsafe(&nominal(), 0);
-        m.on_detections(0);
+        m.on_detections(FrameOrigin::TestPattern, 0);
+        m.on_link(&LinkReport {
+            px4_params: Px4ParamCheck::Differs,
+            px4_params_bad: 0b10,
+            ..Default::default()
+        });
+        let notes = m.on_mission_command(&start).join(" ");
+        assert!(notes.contains("streams TestPattern frames"), "{notes}");
+        assert!(notes.contains("differ from [failsafe]: NAV_DLL_ACT ("), "{notes}");
+        assert!(!notes.contains("GNSS") && !notes.contains("battery"), "{notes}");
+        m.on_detections(FrameOrigin::Camera, 0);
+        m.on_link(&LinkReport {
+            px4_params: Px4ParamCheck::Consistent,
+            ..Default::default()
+        });
         let notes = m.on_mission_command(&start);
         assert!(notes[0].contains("passed"), "{notes:?}");
         m.step();

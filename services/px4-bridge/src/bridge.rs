@@ -12,6 +12,7 @@
 
 use crate::commands::{CommandQueue, Finished, Outgoing};
 use crate::params::{ParamCheck, ParamReport, policy_params};
+use crate::rc::MissionSwitch;
 use crate::telemetry::{LinkEvent, TelemetryTracker};
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
@@ -24,7 +25,7 @@ use sar_interfaces::config::{FailsafePolicy, Px4BridgeConfig};
 use sar_interfaces::geo::Polygon;
 use sar_interfaces::messages::{
     CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode,
-    GroundLink, GroundLinkVia, GroundPeer, MAX_GROUND_PEERS, Ned, Setpoint, VehicleCommand,
+    GroundLink, GroundLinkVia, GroundPeer, MAX_GROUND_PEERS, Ned, Px4ParamCheck, Setpoint, VehicleCommand,
 };
 use sar_mavlink::px4;
 use sar_mavlink::timesync::TimeSync;
@@ -47,6 +48,8 @@ pub enum Report {
     },
     /// A ground station was heard: the ground-link report to publish.
     Ground(GroundLink),
+    /// The pilot moved the mission switch up: ask the planner for a start.
+    MissionSwitch,
 }
 
 const FAILSAFE_SILENT: &str = "no failsafe state heard (is sar-failsafe running?)";
@@ -98,6 +101,7 @@ pub struct Bridge {
     /// Planner setpoints dropped for a non-finite value or a position outside the fence.
     pub refused_setpoints: u64,
     timesync_every: Every,
+    mission_switch: MissionSwitch,
 }
 
 impl Bridge {
@@ -123,6 +127,7 @@ impl Bridge {
                 cfg.target_component,
             ),
             setpoint_period_ns: (1e9 / cfg.setpoint_rate_hz) as u64,
+            mission_switch: MissionSwitch::new(cfg.mission_switch_channel, cfg.mission_switch_pwm),
             cfg,
             setpoint: None,
             hold_point: None,
@@ -145,6 +150,11 @@ impl Bridge {
     /// Reports gathered since the last call.
     pub fn take_reports(&mut self) -> Vec<Report> {
         std::mem::take(&mut self.reports)
+    }
+
+    /// Where the check of PX4's failsafe parameters stands (for the link report).
+    pub fn param_summary(&self) -> (Px4ParamCheck, u32) {
+        self.params.summary()
     }
 
     pub fn offboard_streaming(&self) -> bool {
@@ -172,6 +182,9 @@ impl Bridge {
                 if let Some(r) = self.params.on_value(v, now_ns) {
                     self.reports.push(Report::Param(r));
                 }
+            }
+            MavMessage::RC_CHANNELS(rc) if self.mission_switch.on_rc(rc) => {
+                self.reports.push(Report::MissionSwitch);
             }
             MavMessage::HEARTBEAT(_) => {
                 // PX4 leaves offboard by itself (offboard loss, RC override): follow it.

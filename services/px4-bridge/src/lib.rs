@@ -7,4 +7,5 @@
 pub mod bridge;
 pub mod commands;
 pub mod params;
+pub mod rc;
 pub mod telemetry;

@@ -8,8 +8,8 @@ use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{
-    CommandResult, FailsafeState, GroundLink, LinkReport, LockstepStage, Setpoint, VehicleCommand,
-    VehicleState,
+    CommandResult, CommandSource, FailsafeState, GroundLink, LinkReport, LockstepStage, MissionCommand,
+    MissionCommandKind, Setpoint, VehicleCommand, VehicleState,
 };
 use sar_mavlink::codec::{Decoder, Encoder};
 use sar_mavlink::link::{Link, LinkAddress};
@@ -72,6 +72,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     let result_pub = bus.publisher::<CommandResult>()?;
     let link_pub = bus.publisher::<LinkReport>()?;
     let ground_pub = bus.publisher::<GroundLink>()?;
+    let mission_pub = bus.publisher::<MissionCommand>()?;
+    let mut mission_switches = 0u64;
     let commands = bus.subscriber::<VehicleCommand>()?;
     let setpoints = bus.subscriber::<Setpoint>()?;
     let failsafe = bus.subscriber::<FailsafeState>()?;
@@ -83,6 +85,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut frames_out = 0u64;
     let mut next_state_ns = 0u64;
     let mut next_link_report_ns = 0u64;
+    let mut reported_params = bridge.param_summary();
     let mut state_dirty = false;
     let mut last_garbage = 0u64;
     let mut next_garbage_warning_ns = 0u64;
@@ -156,10 +159,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         if let Some(g) = gcs.as_mut() {
             // The ground station's commands reach the autopilot unchanged; its heartbeats
-            // also tell the failsafe the ground link is up.
+            // also tell the failsafe the ground link is up. Never waited on: a blocking
+            // read here (even "1 µs", a whole scheduler tick) would starve the autopilot's.
             let mut gbuf = [0u8; 2048];
-            let gn = g.recv(&mut gbuf, Duration::from_micros(1)).unwrap_or(0);
-            if gn > 0 {
+            while let Ok(gn @ 1..) = g.try_recv(&mut gbuf) {
                 link.send(&gbuf[..gn])?;
                 for (header, msg) in gcs_decoder.decode(&gbuf[..gn]) {
                     bridge.on_ground_message(&header, &msg, now);
@@ -219,6 +222,16 @@ fn run(args: Args) -> anyhow::Result<()> {
                     tracing::error!("failsafe {from:?} failed at the autopilot: escalated to {to:?}")
                 }
                 Report::Ground(g) => ground_pub.publish(|m| m.clone_from(&g))?,
+                Report::MissionSwitch => {
+                    mission_switches += 1;
+                    tracing::warn!("the pilot's mission switch is up: asking the planner to start");
+                    mission_pub.publish_copy(&MissionCommand {
+                        stamp_ns: now,
+                        sequence: mission_switches,
+                        kind: MissionCommandKind::Start,
+                        source: CommandSource::Operator,
+                    })?;
+                }
             }
         }
         // Nothing is said of the vehicle before its first heartbeat (armed? which mode?):
@@ -229,7 +242,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             next_state_ns = now + STATE_PERIOD_NS;
             state_dirty = false;
         }
-        if now >= next_link_report_ns || link_changed {
+        // The pre-flight check waits on the parameter check: tell it as soon as it moves.
+        let params_changed = bridge.param_summary() != reported_params;
+        if now >= next_link_report_ns || link_changed || params_changed {
             let s = decoder.stats;
             let sync = bridge.telemetry.timesync.status;
             if sync.synced && !was_synced {
@@ -240,6 +255,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 );
             }
             was_synced = sync.synced;
+            reported_params = bridge.param_summary();
+            let (px4_params, px4_params_bad) = reported_params;
             link_pub.publish_copy(&LinkReport {
                 stamp_ns: now,
                 status: bridge.telemetry.state.link,
@@ -255,6 +272,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                 clock_offset_ns: sync.offset_ns,
                 clock_rtt_ns: sync.rtt_ns,
                 clock_drift_ppm: sync.drift_ppm as f32,
+                px4_params,
+                px4_params_bad,
             })?;
             next_link_report_ns = now + LINK_REPORT_PERIOD_NS;
         }

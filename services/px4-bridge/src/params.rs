@@ -7,6 +7,7 @@
 
 use mavlink::dialects::common::{MavMessage, PARAM_REQUEST_READ_DATA, PARAM_SET_DATA, PARAM_VALUE_DATA};
 use sar_interfaces::config::FailsafePolicy;
+use sar_interfaces::messages::{PX4_FAILSAFE_PARAMS, Px4ParamCheck};
 use sar_mavlink::px4::{ParamValue, param_id, param_name};
 
 /// One parameter the policy fixes.
@@ -107,6 +108,8 @@ enum Status {
 pub struct ParamCheck {
     specs: Vec<ParamSpec>,
     status: Vec<Status>,
+    /// The last report of each parameter (what the bus is told).
+    outcome: Vec<Option<ParamReport>>,
     set: bool,
     next_ns: u64,
     target_system: u8,
@@ -127,6 +130,7 @@ impl ParamCheck {
     pub fn new(specs: Vec<ParamSpec>, set: bool, target_system: u8, target_component: u8) -> Self {
         let status = specs.iter().map(|_| Status::Unread { attempts: 0 }).collect();
         Self {
+            outcome: vec![None; specs.len()],
             specs,
             status,
             set,
@@ -140,6 +144,33 @@ impl ParamCheck {
         self.status.iter().all(|s| *s == Status::Done)
     }
 
+    /// Where the check stands, and the parameters (bits over [`PX4_FAILSAFE_PARAMS`]) that
+    /// differ from the policy or never answered: what the planner's pre-flight check reads.
+    pub fn summary(&self) -> (Px4ParamCheck, u32) {
+        let (mut differs, mut silent) = (0u32, 0u32);
+        for (spec, outcome) in self.specs.iter().zip(&self.outcome) {
+            let bit = PX4_FAILSAFE_PARAMS
+                .iter()
+                .position(|n| *n == spec.name)
+                .map_or(0, |i| 1 << i);
+            match outcome {
+                Some(ParamReport::Differs { .. }) => differs |= bit,
+                Some(ParamReport::NoAnswer { .. }) => silent |= bit,
+                _ => {}
+            }
+        }
+        let state = if differs != 0 {
+            Px4ParamCheck::Differs
+        } else if silent != 0 {
+            Px4ParamCheck::NoAnswer
+        } else if self.finished() {
+            Px4ParamCheck::Consistent
+        } else {
+            Px4ParamCheck::Checking
+        };
+        (state, differs | silent)
+    }
+
     /// Requests (or writes) what is still open, at most once a second per parameter.
     pub fn poll(&mut self, now_ns: u64) -> (Vec<MavMessage>, Vec<ParamReport>) {
         let (mut out, mut reports) = (Vec::new(), Vec::new());
@@ -147,12 +178,19 @@ impl ParamCheck {
             return (out, reports);
         }
         self.next_ns = now_ns + RETRY_NS;
-        for (spec, status) in self.specs.iter().zip(self.status.iter_mut()) {
+        for ((spec, status), outcome) in self
+            .specs
+            .iter()
+            .zip(self.status.iter_mut())
+            .zip(&mut self.outcome)
+        {
             match status {
                 Status::Unread { attempts } | Status::Setting { attempts } if *attempts >= MAX_ATTEMPTS => {
-                    reports.push(ParamReport::NoAnswer {
+                    let report = ParamReport::NoAnswer {
                         name: spec.name.into(),
-                    });
+                    };
+                    reports.push(report.clone());
+                    *outcome = Some(report);
                     *status = Status::Done;
                 }
                 Status::Unread { attempts } => {
@@ -181,14 +219,34 @@ impl ParamCheck {
         (out, reports)
     }
 
-    /// Handles a PARAM_VALUE; returns a report when it settles one of ours.
+    /// Handles a PARAM_VALUE; returns a report when it settles one of ours, or when one
+    /// settled changes its verdict (PX4 announces a parameter an operator set from
+    /// QGroundControl: fixing it there clears the difference without a restart).
     pub fn on_value(&mut self, v: &PARAM_VALUE_DATA, now_ns: u64) -> Option<ParamReport> {
         let name = param_name(&v.param_id);
         let i = self.specs.iter().position(|s| s.name == name)?;
         let spec = &self.specs[i];
         let have = ParamValue::from_wire(v.param_value, v.param_type);
         let report = match (&self.status[i], same(have, spec.want)) {
-            (Status::Done, _) => return None,
+            (Status::Done, matches) => {
+                let was = matches!(
+                    self.outcome[i],
+                    Some(ParamReport::Matches { .. } | ParamReport::Set { .. })
+                );
+                if was == matches {
+                    return None;
+                }
+                if matches {
+                    ParamReport::Matches { name, value: have }
+                } else {
+                    ParamReport::Differs {
+                        name,
+                        have,
+                        want: spec.want,
+                        meaning: spec.meaning.clone(),
+                    }
+                }
+            }
             (Status::Setting { .. }, true) => ParamReport::Set { name, value: have },
             (_, true) => ParamReport::Matches { name, value: have },
             (Status::Unread { .. }, false) if self.set => {
@@ -210,6 +268,7 @@ impl ParamCheck {
             },
         };
         self.status[i] = Status::Done;
+        self.outcome[i] = Some(report.clone());
         Some(report)
     }
 }
@@ -259,6 +318,16 @@ mod tests {
             c.on_value(&value("NAV_DLL_ACT", ParamValue::Int(0)), 3).is_none(),
             "reported once"
         );
+        // An operator fixes it in QGroundControl; PX4 announces the new value.
+        assert!(matches!(
+            c.on_value(&value("NAV_DLL_ACT", ParamValue::Int(2)), 3),
+            Some(ParamReport::Matches { .. })
+        ));
+        assert!(c.on_value(&value("NAV_DLL_ACT", ParamValue::Int(2)), 3).is_none());
+        assert!(matches!(
+            c.on_value(&value("NAV_DLL_ACT", ParamValue::Int(1)), 3),
+            Some(ParamReport::Differs { .. })
+        ));
         let mut no_answer = 0;
         for k in 1..=6 {
             let (_, reports) = c.poll(k * RETRY_NS);
@@ -269,6 +338,26 @@ mod tests {
         }
         assert_eq!(no_answer, 4);
         assert!(c.finished());
+        let (state, bad) = c.summary();
+        assert_eq!(state, Px4ParamCheck::Differs, "a difference outranks silence");
+        let names = sar_interfaces::messages::px4_param_names(bad);
+        assert_eq!(
+            names,
+            [
+                "NAV_DLL_ACT",
+                "COM_DL_LOSS_T",
+                "BAT_LOW_THR",
+                "BAT_CRIT_THR",
+                "COM_OF_LOSS_T"
+            ]
+        );
+    }
+
+    #[test]
+    fn the_policy_names_the_parameters_the_bus_knows_in_their_order() {
+        let specs = policy_params(&FailsafePolicy::default());
+        let names: Vec<&str> = specs.iter().map(|s| s.name).collect();
+        assert_eq!(names, PX4_FAILSAFE_PARAMS);
     }
 
     #[test]
@@ -285,6 +374,11 @@ mod tests {
             _ => None,
         });
         let set = set.expect("a PARAM_SET for BAT_LOW_THR");
+        assert_eq!(
+            c.summary(),
+            (Px4ParamCheck::Checking, 0),
+            "being written is no difference"
+        );
         assert_eq!(set.param_type, MavParamType::MAV_PARAM_TYPE_REAL32);
         assert_eq!(set.param_value, 0.20);
         let r = c
@@ -297,5 +391,10 @@ mod tests {
                 value: ParamValue::Float(0.20)
             }
         );
+        let policy = policy_params(&FailsafePolicy::default());
+        for spec in policy.iter().filter(|s| s.name != "BAT_LOW_THR") {
+            c.on_value(&value(spec.name, spec.want), 7);
+        }
+        assert_eq!(c.summary(), (Px4ParamCheck::Consistent, 0));
     }
 }

@@ -91,6 +91,19 @@ pub mod faults {
             })
         }
 
+        /// Whether the pilot has a radio bound (the scenario moves an RC switch).
+        pub fn has_radio(&self) -> bool {
+            self.faults.iter().any(|f| matches!(f, Fault::RcSwitch { .. }))
+        }
+
+        /// RC switch movements (channel, pulse width) that became due by `t`, each once.
+        pub fn rc_switches(&mut self, t: f64) -> Vec<(u8, u16)> {
+            self.fire_due(t, |f| match *f {
+                Fault::RcSwitch { at_s, channel, pwm } => Some((at_s, (channel, pwm))),
+                _ => None,
+            })
+        }
+
         /// Battery drops that became due by `t`, each returned once.
         pub fn battery_drops(&mut self, t: f64) -> Vec<f64> {
             self.fire_due(t, |f| match *f {

@@ -64,8 +64,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         .map_err(anyhow::Error::msg)
         .context("--bind/--peer")?;
     let link = Link::open(&address).with_context(|| format!("opening {address}"))?;
-    let ap = Autopilot::new(&scenario);
+    let mut ap = Autopilot::new(&scenario);
     let faults = FaultClock::new(&scenario.faults);
+    if faults.has_radio() {
+        // Sticks centred, every switch low.
+        ap.rc = Some(std::array::from_fn(|i| if i < 4 { 1500 } else { 1000 }));
+    }
     tracing::info!(scenario = %scenario.name, link = %address, time_scale = args.time_scale, "simulating");
 
     // The simulator owns the clock: in lock-step it moves only when the conductor says,
@@ -157,6 +161,16 @@ impl Sim {
             for mode in self.faults.mode_switches(ap.t) {
                 tracing::warn!(t = ap.t, "fault: the pilot switches to {mode:?}");
                 ap.pilot_switch(mode);
+            }
+            for (channel, pwm) in self.faults.rc_switches(ap.t) {
+                tracing::warn!(t = ap.t, "the pilot moves RC channel {channel} to {pwm} µs");
+                if let Some(c) = ap
+                    .rc
+                    .as_mut()
+                    .and_then(|rc| rc.get_mut(usize::from(channel).wrapping_sub(1)))
+                {
+                    *c = pwm;
+                }
             }
             for pct in self.faults.battery_drops(ap.t) {
                 tracing::warn!("fault: battery loses {pct} %");

@@ -9,7 +9,7 @@
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sar_interfaces::Vector;
-use sar_interfaces::messages::{BoundingBox, Detection, Detections, MAX_DETECTIONS};
+use sar_interfaces::messages::{BoundingBox, Detection, Detections, FrameOrigin, MAX_DETECTIONS};
 use sar_interfaces::optics::{Camera, Pose, victim_box};
 use sar_interfaces::scenario::Victim;
 
@@ -61,6 +61,7 @@ impl SyntheticDetector {
             capture_time_ns,
             image_width: self.width,
             image_height: self.height,
+            frame_origin: FrameOrigin::Rendered,
             ..Default::default()
         };
         let victims = self.victims.clone();

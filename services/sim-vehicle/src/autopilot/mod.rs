@@ -78,6 +78,8 @@ pub struct Autopilot {
     clock: AutopilotClock,
     /// Human-readable record of mode changes and refusals, drained by the caller for its log.
     pub events: Vec<String>,
+    /// The pilot's radio, when one is bound: each channel's pulse width, µs.
+    pub rc: Option<[u16; 18]>,
 }
 
 impl Autopilot {
@@ -112,6 +114,7 @@ impl Autopilot {
             schedule: Schedule::default(),
             clock: scenario.autopilot_clock,
             events: Vec::new(),
+            rc: None,
         }
     }
 

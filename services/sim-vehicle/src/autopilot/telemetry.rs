@@ -42,6 +42,7 @@ pub(super) struct Schedule {
     extended: Every,
     home: Every,
     timesync: Every,
+    rc: Every,
 }
 
 impl Default for Schedule {
@@ -57,6 +58,7 @@ impl Default for Schedule {
             extended: Every::hz(2.0),
             home: Every::hz(0.5),
             timesync: Every::hz(1.0),
+            rc: Every::hz(5.0),
         }
     }
 }
@@ -208,6 +210,33 @@ impl Autopilot {
             out.push(MavMessage::TIMESYNC(TIMESYNC_DATA {
                 tc1: 0,
                 ts1: boot_ns as i64,
+            }));
+        }
+        if let Some(c) = self.rc
+            && self.schedule.rc.due(t)
+        {
+            out.push(MavMessage::RC_CHANNELS(RC_CHANNELS_DATA {
+                time_boot_ms: (boot_ns / 1_000_000) as u32,
+                chan1_raw: c[0],
+                chan2_raw: c[1],
+                chan3_raw: c[2],
+                chan4_raw: c[3],
+                chan5_raw: c[4],
+                chan6_raw: c[5],
+                chan7_raw: c[6],
+                chan8_raw: c[7],
+                chan9_raw: c[8],
+                chan10_raw: c[9],
+                chan11_raw: c[10],
+                chan12_raw: c[11],
+                chan13_raw: c[12],
+                chan14_raw: c[13],
+                chan15_raw: c[14],
+                chan16_raw: c[15],
+                chan17_raw: c[16],
+                chan18_raw: c[17],
+                chancount: 18,
+                rssi: 200,
             }));
         }
         if self.schedule.home.due(t) {
