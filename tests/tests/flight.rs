@@ -343,14 +343,7 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
         .iter()
         .map(|v| v.as_str().unwrap())
         .collect();
-    for p in [
-        "GF_ACTION",
-        "NAV_DLL_ACT",
-        "COM_DL_LOSS_T",
-        "BAT_LOW_THR",
-        "BAT_CRIT_THR",
-        "COM_OF_LOSS_T",
-    ] {
+    for p in sar_interfaces::messages::PX4_FAILSAFE_PARAMS {
         assert!(reqs.contains(&p), "{p} not read: {reqs:?}");
     }
 }
