@@ -166,6 +166,11 @@ impl Mission {
             // Its action was no pilot's choice: take the mission back.
             self.resume_wanted = true;
         }
+        if overrides {
+            // The mode changes that follow are the failsafe's, even if it lets go again
+            // before the next vehicle state shows them (a Hold of a few milliseconds).
+            self.offboard_seen = false;
+        }
         self.overridden = overrides;
     }
 
@@ -322,6 +327,16 @@ impl Mission {
     }
 
     pub fn on_result(&mut self, r: &CommandResult) -> Vec<String> {
+        if r.source == CommandSource::Failsafe
+            && r.outcome == CommandOutcome::Accepted
+            && r.kind == CommandKind::Hold
+            && self.step == Step::Flying
+        {
+            // The stack's own safety net held the vehicle (the bridge's watchdog, or the
+            // failsafe): no pilot's choice, so the mission takes it back once it lets go.
+            self.offboard_seen = false;
+            self.resume_wanted = true;
+        }
         let Some((seq, kind, _)) = self.awaiting else {
             return vec![];
         };
@@ -539,6 +554,11 @@ impl Mission {
         if v.flight_mode == FlightMode::Unknown {
             // No mode heard (a bridge that restarted): no one changed anything.
             return true;
+        }
+        if self.offboard_seen && self.resume_wanted {
+            // The failsafe's override just ended: the mode it left is its own, not a
+            // pilot's (the planner may have taken offboard back in between, restarting).
+            self.offboard_seen = false;
         }
         if self.offboard_seen {
             // Left offboard by a change nobody here asked for: PX4's own failsafe, the
@@ -922,6 +942,20 @@ mod tests {
                 m.step().command.map(|c| c.kind)
             })
             .collect()
+    }
+
+    #[test]
+    fn a_failsafe_hold_over_before_the_next_state_is_no_pilots_switch() {
+        let mut m = flying_mission();
+        let hold = FailsafeState {
+            action: FailsafeAction::Hold,
+            ..Default::default()
+        };
+        m.on_failsafe(&hold, 2_000_000_000);
+        m.on_failsafe(&nominal(), 2_010_000_000);
+        let kinds = commands_over(&mut m, 2, 3, FlightMode::Hold);
+        assert!(m.status().mode != PlannerMode::Paused, "{:?}", m.status().mode);
+        assert!(kinds.contains(&CommandKind::StartOffboard), "{kinds:?}");
     }
 
     #[test]
