@@ -26,8 +26,9 @@ if ((${#need_apt[@]})); then
         DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq "${missing[@]}"
     fi
 fi
-# Independent test peers from PyPI (pinned): pymavlink speaks MAVLink from outside our code.
-python_peers=("pymavlink==2.4.50")
+# Independent test peers from PyPI (pinned): pymavlink speaks MAVLink from outside our code;
+# mcap reads our recordings and jsonschema checks their messages against their schemas.
+python_peers=("pymavlink==2.4.50" "mcap==1.6.0" "jsonschema==4.26.0")
 missing_py=()
 for spec in "${python_peers[@]}"; do
     name="${spec%%==*}"; want="${spec##*==}"

@@ -14,6 +14,7 @@
 use iceoryx2::prelude::{PlacementDefault, ZeroCopySend};
 use iceoryx2_bb_container::string::StaticString;
 use iceoryx2_bb_container::vector::StaticVec;
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// Most detections one frame can carry (YOLO after NMS rarely passes 20 on our scenes).
@@ -41,7 +42,7 @@ macro_rules! shm_enum {
     ($(#[$meta:meta])* $name:ident : $type_name:literal { $($(#[$vmeta:meta])* $variant:ident = $value:expr),+ $(,)? } default $default:ident) => {
         $(#[$meta])*
         #[repr(C)]
-        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ZeroCopySend)]
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
         #[serde(rename_all = "snake_case")]
         #[type_name($type_name)]
         pub enum $name {
@@ -63,7 +64,7 @@ macro_rules! shm_enum {
 /// A point or vector in the local North-East-Down frame about home, in metres
 /// (or metres per second for velocities).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::Ned.v1")]
 pub struct Ned {
     pub north: f64,
@@ -84,7 +85,7 @@ impl Ned {
 
 /// A WGS84 position: latitude and longitude in degrees, altitude above mean sea level in m.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::GeoPoint.v1")]
 pub struct GeoPoint {
     pub lat_deg: f64,
@@ -95,7 +96,7 @@ pub struct GeoPoint {
 /// A unit quaternion (Hamilton, w first) rotating body-frame vectors into NED,
 /// the convention of MAVLink's ATTITUDE_QUATERNION.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::Quaternion.v1")]
 pub struct Quaternion {
     pub w: f64,
@@ -117,7 +118,7 @@ impl Default for Quaternion {
 
 /// A point on the ground in the local frame (north, east), metres.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::GroundPoint.v1")]
 pub struct GroundPoint {
     pub north: f32,
@@ -166,7 +167,7 @@ shm_enum! {
 /// The header carried with every frame; the pixels are the sample's `[u8]` payload,
 /// `stride * height` bytes.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::FrameHeader.v1")]
 pub struct FrameHeader {
     /// Counts frames of one camera from 0; a gap means frames were dropped.
@@ -197,7 +198,7 @@ impl FrameHeader {
 
 /// An axis-aligned box in pixels of the original frame.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::BoundingBox.v1")]
 pub struct BoundingBox {
     pub x1: f32,
@@ -208,7 +209,7 @@ pub struct BoundingBox {
 
 /// One detected object.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::Detection.v1")]
 pub struct Detection {
     pub bbox: BoundingBox,
@@ -218,7 +219,7 @@ pub struct Detection {
 
 /// Where the time of one inference went, in microseconds.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::InferenceTimings.v1")]
 pub struct InferenceTimings {
     pub preprocess_us: f32,
@@ -232,7 +233,9 @@ placement_via_default!(BoundingBox, Detection, InferenceTimings);
 
 /// All detections of one frame.
 #[repr(C)]
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend, PlacementDefault,
+)]
 #[type_name("sar::Detections.v2")]
 pub struct Detections {
     pub frame_sequence: u64,
@@ -241,6 +244,7 @@ pub struct Detections {
     pub image_width: u32,
     pub image_height: u32,
     pub timings: InferenceTimings,
+    #[schemars(with = "Vec<Detection>")]
     pub items: StaticVec<Detection, MAX_DETECTIONS>,
     /// The frame's origin, so a pre-flight check can tell a detector looking at the test
     /// pattern from one looking at the world (older recordings lack it: `Unknown`).
@@ -264,7 +268,7 @@ shm_enum! {
 
 /// A possible victim on the ground.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::Roi.v1")]
 pub struct Roi {
     /// Stable for the life of the mission, never reused, from 1.
@@ -287,12 +291,15 @@ placement_via_default!(Roi);
 /// The tracker's full list of ROIs: a snapshot, so a late or restarted subscriber is
 /// consistent after one message.
 #[repr(C)]
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend, PlacementDefault,
+)]
 #[type_name("sar::RoiArray.v1")]
 pub struct RoiArray {
     pub stamp_ns: u64,
     /// Increments with every change; a subscriber can tell a repeat from news.
     pub revision: u64,
+    #[schemars(with = "Vec<Roi>")]
     pub items: StaticVec<Roi, MAX_ROIS>,
 }
 
@@ -350,7 +357,7 @@ shm_enum! {
 
 /// Everything the rest of the stack knows about the vehicle, published by the bridge.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::VehicleState.v1")]
 pub struct VehicleState {
     pub stamp_ns: u64,
@@ -419,7 +426,7 @@ shm_enum! {
 /// The planner's continuous output: where to fly now. Streamed by the bridge to the
 /// autopilot as offboard position setpoints.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::Setpoint.v1")]
 pub struct Setpoint {
     pub stamp_ns: u64,
@@ -459,7 +466,7 @@ shm_enum! {
 
 /// A discrete vehicle command (arm, take off, mode changes).
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::VehicleCommand.v1")]
 pub struct VehicleCommand {
     pub stamp_ns: u64,
@@ -488,7 +495,7 @@ shm_enum! {
 
 /// The answer to one [`VehicleCommand`], published by the bridge.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::CommandResult.v1")]
 pub struct CommandResult {
     pub stamp_ns: u64,
@@ -543,7 +550,7 @@ shm_enum! {
 /// Health of the link to the autopilot, published by the bridge about once a second and
 /// on every change of status.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::LinkReport.v2")]
 pub struct LinkReport {
     pub stamp_ns: u64,
@@ -583,7 +590,7 @@ shm_enum! {
     /// Whose turn a lock-step tick is, in the order a step runs them (each stage sees what
     /// the stages before it published in the same step). `Free` ticks only carry the time
     /// (a real-time simulation: no one waits for anyone).
-    LockstepStage: "sar::LockstepStage.v2" {
+    LockstepStage: "sar::LockstepStage.v3" {
         Free = 0,
         Vehicle = 1,
         Bridge = 2,
@@ -592,12 +599,14 @@ shm_enum! {
         Tracker = 5,
         Planner = 6,
         Failsafe = 7,
+        /// Records what every stage before it published in the step.
+        Recorder = 8,
     } default Free
 }
 
 /// The simulation's clock: its time, and in lock-step the step and whose turn it is.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::SimClock.v2")]
 pub struct SimClock {
     /// Simulated time, ns: the mission clock under simulation.
@@ -615,7 +624,7 @@ placement_via_default!(SimClock);
 /// A lock-step participant's word that its turn is done: every output of that turn is
 /// published (and every MAVLink datagram sent) before this is.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::LockstepAck.v2")]
 pub struct LockstepAck {
     pub step: u64,
@@ -709,7 +718,7 @@ impl FailsafeReason {
 /// The failsafe's decision, published on every change and at `[failsafe] publish_hz`:
 /// the bridge treats its absence for `failsafe_heartbeat_s` as a dead failsafe and holds.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::FailsafeState.v2")]
 pub struct FailsafeState {
     pub stamp_ns: u64,
@@ -738,7 +747,7 @@ shm_enum! {
 
 /// One ground station and when it was last heard.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::GroundPeer.v1")]
 pub struct GroundPeer {
     /// MAVLink system id, or a hash of the Zenoh station name.
@@ -755,11 +764,14 @@ pub const MAX_GROUND_PEERS: usize = 8;
 /// The ground link as one publisher (bridge or telemetry) hears it: the failsafe's
 /// link-loss rule watches the newest heartbeat over every publisher and peer.
 #[repr(C)]
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend, PlacementDefault,
+)]
 #[type_name("sar::GroundLink.v1")]
 pub struct GroundLink {
     pub stamp_ns: u64,
     pub via: GroundLinkVia,
+    #[schemars(with = "Vec<GroundPeer>")]
     pub peers: StaticVec<GroundPeer, MAX_GROUND_PEERS>,
 }
 
@@ -785,10 +797,11 @@ shm_enum! {
 
 /// One supervised service.
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::ServiceHealth.v1")]
 pub struct ServiceHealth {
     /// The manifest's name for it.
+    #[schemars(with = "String")]
     pub name: StaticString<32>,
     pub state: ServiceRunState,
     pub restarts: u32,
@@ -819,11 +832,14 @@ pub const MAX_SERVICES: usize = 24;
 
 /// What the supervisor runs, published every second and on every change.
 #[repr(C)]
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend, PlacementDefault,
+)]
 #[type_name("sar::SupervisorHealth.v1")]
 pub struct SupervisorHealth {
     /// The supervisor's monotonic clock (it does not follow a simulated one).
     pub stamp_ns: u64,
+    #[schemars(with = "Vec<ServiceHealth>")]
     pub services: StaticVec<ServiceHealth, MAX_SERVICES>,
 }
 
@@ -847,7 +863,7 @@ shm_enum! {
 }
 
 #[repr(C)]
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
 #[type_name("sar::MissionCommand.v1")]
 pub struct MissionCommand {
     pub stamp_ns: u64,
@@ -857,6 +873,41 @@ pub struct MissionCommand {
 }
 
 placement_via_default!(MissionCommand);
+
+/// The recorder's word on its recording, about once a second and on every change of
+/// what it records.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
+#[type_name("sar::RecorderStatus.v1")]
+pub struct RecorderStatus {
+    pub stamp_ns: u64,
+    /// The file being written (`….mcap.tmp` until it is closed), relative to the working
+    /// directory of the recorder.
+    #[schemars(with = "String")]
+    pub path: StaticString<240>,
+    /// Files begun so far (rotation), counting this one.
+    pub files: u32,
+    pub messages: u64,
+    pub frames: u64,
+    /// Bytes written to the current file (flushed chunks).
+    pub bytes: u64,
+    /// Frames are not recorded because the disk is nearly full (messages still are).
+    pub frames_paused_for_disk: bool,
+    pub disk_free_mb: u64,
+}
+
+placement_via_default!(RecorderStatus);
+
+impl RecorderStatus {
+    /// Sets `path`, cut to what fits.
+    pub fn set_path(&mut self, path: &str) {
+        let mut end = path.len().min(240);
+        while !path.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.path = StaticString::from_bytes(&path.as_bytes()[..end]).unwrap_or_default();
+    }
+}
 
 shm_enum! {
     /// The planner's mode (the paper's SWEEP/SERVICE plus the way home).
@@ -878,7 +929,9 @@ shm_enum! {
 
 /// What the planner is doing and intends to do next.
 #[repr(C)]
-#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, ZeroCopySend, PlacementDefault)]
+#[derive(
+    Debug, Clone, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend, PlacementDefault,
+)]
 #[type_name("sar::PlannerStatus.v2")]
 pub struct PlannerStatus {
     pub stamp_ns: u64,
@@ -893,8 +946,10 @@ pub struct PlannerStatus {
     /// Time the last re-plan took, µs.
     pub replan_us: f32,
     /// The pending route from the current target on (first `MAX_ROUTE_POINTS` points).
+    #[schemars(with = "Vec<GroundPoint>")]
     pub route: StaticVec<GroundPoint, MAX_ROUTE_POINTS>,
     /// Every ROI serviced so far this mission; the tracker marks them visited.
+    #[schemars(with = "Vec<u32>")]
     pub serviced_roi_ids: StaticVec<u32, MAX_ROIS>,
 }
 

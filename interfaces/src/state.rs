@@ -43,11 +43,16 @@ pub fn mission_id() -> String {
 
 /// A fresh mission id: the UTC start time and the process id, readable in file names.
 pub fn new_mission_id() -> String {
+    format!("{}-{}", utc_stamp(), std::process::id())
+}
+
+/// The UTC time now as `20261215T075434Z` (for file and folder names).
+pub fn utc_stamp() -> String {
     let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default();
     let (y, mo, d, h, mi, s) = civil_utc(now.as_secs());
-    format!("{y:04}{mo:02}{d:02}T{h:02}{mi:02}{s:02}Z-{}", std::process::id())
+    format!("{y:04}{mo:02}{d:02}T{h:02}{mi:02}{s:02}Z")
 }
 
 /// Seconds since 1970 as a UTC calendar date and time (Howard Hinnant's days-from-civil,

@@ -60,6 +60,7 @@ pub const FAILSAFE_STATE: &str = "sar/failsafe/state/v2";
 pub const GROUND_LINK: &str = "sar/ground/link/v1";
 pub const SUPERVISOR_HEALTH: &str = "sar/supervisor/health/v1";
 pub const MISSION_COMMAND: &str = "sar/mission/command/v1";
+pub const RECORDER_STATUS: &str = "sar/recorder/status/v1";
 pub const SIM_CLOCK: &str = "sar/sim/clock/v2";
 pub const LOCKSTEP_ACK: &str = "sar/sim/lockstep_ack/v2";
 
@@ -104,6 +105,9 @@ impl Message for SupervisorHealth {
 impl Message for MissionCommand {
     const TOPIC: TopicSpec = TopicSpec::new(MISSION_COMMAND, 8, 0);
 }
+impl Message for RecorderStatus {
+    const TOPIC: TopicSpec = TopicSpec::new(RECORDER_STATUS, 8, 1);
+}
 impl Message for SimClock {
     const TOPIC: TopicSpec = TopicSpec::new(SIM_CLOCK, 64, 1);
 }
@@ -126,6 +130,7 @@ pub const ALL: &[&str] = &[
     GROUND_LINK,
     SUPERVISOR_HEALTH,
     MISSION_COMMAND,
+    RECORDER_STATUS,
     SIM_CLOCK,
     LOCKSTEP_ACK,
 ];
@@ -183,6 +188,10 @@ macro_rules! with_message_type {
             }
             $crate::topics::MISSION_COMMAND => {
                 type $t = MissionCommand;
+                Some($body)
+            }
+            $crate::topics::RECORDER_STATUS => {
+                type $t = RecorderStatus;
                 Some($body)
             }
             $crate::topics::SIM_CLOCK => {

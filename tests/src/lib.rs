@@ -268,6 +268,8 @@ pub struct SmallSim {
     pub restart: Vec<(String, String)>,
     /// Lines replaced in the configuration, (from, to).
     pub config_edits: Vec<(String, String)>,
+    /// Run the recorder too, into the run's scratch folder.
+    pub record: bool,
 }
 
 /// What a `sar sim` run printed and how it ended.
@@ -278,6 +280,13 @@ pub struct SimRun {
 }
 
 impl SimRun {
+    /// The recording `sar sim` reported, and whether it was closed.
+    pub fn recording(&self) -> Option<(std::path::PathBuf, bool)> {
+        let line = self.stdout.lines().find_map(|l| l.strip_prefix("recording: "))?;
+        let path = line.split(" (").next()?;
+        Some((path.into(), !line.contains("NOT CLOSED")))
+    }
+
     /// The failsafe's changes from the summary: (simulated s, action, reason).
     pub fn failsafe_events(&self) -> Vec<(f64, String, String)> {
         let mut lines = self.stdout.lines().skip_while(|l| !l.starts_with("failsafe ("));
@@ -343,6 +352,7 @@ impl SmallSim {
             scenario: None,
             restart: Vec::new(),
             config_edits: Vec::new(),
+            record: false,
         }
     }
 
@@ -405,6 +415,14 @@ impl SmallSim {
                 manifest += &service("inference", "sar-inference", &cfg);
             }
             _ => manifest += &service("camera", "sar-camera", &format!("{cfg}, \"--fps\", \"2\"")),
+        }
+        if self.record {
+            edit_config(
+                &config,
+                "dir = \"recordings/runs\"",
+                &format!("dir = \"{}\"", dir.join("recordings").display()),
+            );
+            manifest += &service("recorder", "sar-recorder", &cfg);
         }
         let manifest_path = dir.join("sim.toml");
         std::fs::write(&manifest_path, manifest).unwrap();

@@ -12,6 +12,7 @@ mod inference;
 mod mission;
 mod planner;
 mod px4_bridge;
+mod recorder;
 mod section;
 mod tracker;
 
@@ -21,6 +22,7 @@ pub use inference::{InferenceConfig, check_imgsz};
 pub use mission::MissionConfig;
 pub use planner::{PlannerConfig, RouterKind};
 pub use px4_bridge::Px4BridgeConfig;
+pub use recorder::RecorderConfig;
 pub use section::Section;
 pub use tracker::TrackerConfig;
 
@@ -41,6 +43,7 @@ pub struct SarConfig {
     pub planner: PlannerConfig,
     pub tracker: TrackerConfig,
     pub inference: InferenceConfig,
+    pub recorder: RecorderConfig,
 }
 
 /// A configuration that could not be used, with where and why.
@@ -117,7 +120,7 @@ impl SarConfig {
     /// Range checks serde cannot express, section by section; returns the dotted field
     /// and what is wrong.
     fn validate(&self) -> Result<(), (String, String)> {
-        let sections: [(&str, &dyn Section); 7] = [
+        let sections: [(&str, &dyn Section); 8] = [
             ("camera", &self.camera),
             ("px4_bridge", &self.px4_bridge),
             ("failsafe", &self.failsafe),
@@ -125,6 +128,7 @@ impl SarConfig {
             ("planner", &self.planner),
             ("tracker", &self.tracker),
             ("inference", &self.inference),
+            ("recorder", &self.recorder),
         ];
         for (name, s) in sections {
             s.validate()

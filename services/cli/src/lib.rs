@@ -7,3 +7,4 @@ pub mod bench_ipc;
 pub mod bench_planner;
 pub mod detect;
 pub mod introspect;
+pub mod record;

@@ -2,7 +2,7 @@
 //! `up` in `sar-supervisor`, `sim` in `sar-sim`, the rest in this crate's `lib.rs`.
 
 use clap::{Parser, Subcommand};
-use sar_cli::{bench_inference, bench_ipc, bench_planner, detect, introspect};
+use sar_cli::{bench_inference, bench_ipc, bench_planner, detect, introspect, record};
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::messages::MissionCommandKind;
 use sar_sim as sim;
@@ -112,6 +112,11 @@ enum Cmd {
         #[arg(long, default_value_t = 10.0)]
         wait: f64,
     },
+    /// Look into a recording (`info`), or make a whole file of one cut short (`recover`).
+    Record {
+        #[command(subcommand)]
+        action: RecordCmd,
+    },
     /// Check a configuration file or print the defaults.
     Config {
         #[command(subcommand)]
@@ -129,6 +134,24 @@ enum MissionAction {
     Start,
     Resume,
     Pause,
+}
+
+#[derive(Subcommand)]
+enum RecordCmd {
+    /// Channels, message counts and time span; for a file cut short, how much was read.
+    Info {
+        file: PathBuf,
+        /// One JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Write what FILE holds up to its damage as a whole, indexed MCAP file.
+    Recover {
+        file: PathBuf,
+        /// The clean copy (default: FILE without `.tmp`, or FILE with `.recovered.mcap`).
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
 }
 
 #[derive(Subcommand)]
@@ -241,6 +264,10 @@ fn main() {
             },
             wait,
         ),
+        Cmd::Record { action } => match action {
+            RecordCmd::Info { file, json } => record::info(&file, json),
+            RecordCmd::Recover { file, output } => record::recover(&file, output),
+        },
         Cmd::Topics { json } => introspect::topics(json),
         Cmd::Echo {
             topic,

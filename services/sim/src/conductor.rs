@@ -1,5 +1,6 @@
 //! The lock-step conductor: the simulation's clock, moved one step at a time, each step a
-//! fixed sequence of turns (vehicle, bridge, camera, detector, tracker, planner, failsafe).
+//! fixed sequence of turns (vehicle, bridge, camera, detector, tracker, planner, failsafe,
+//! recorder).
 //!
 //! Invariant: a stage's turn starts only after the previous stage acknowledged its own,
 //! and every participant publishes a turn's outputs before acknowledging it, so each
@@ -18,13 +19,14 @@ use std::time::{Duration, Instant};
 /// detector share a group: the detector's turn takes only frames of earlier steps (and
 /// the frame just rendered in the next), so the two cores render and detect in parallel
 /// without either seeing a different input.
-pub const ORDER: [&[LockstepStage]; 6] = [
+pub const ORDER: [&[LockstepStage]; 7] = [
     &[LockstepStage::Vehicle],
     &[LockstepStage::Bridge],
     &[LockstepStage::Camera, LockstepStage::Inference],
     &[LockstepStage::Tracker],
     &[LockstepStage::Planner],
     &[LockstepStage::Failsafe],
+    &[LockstepStage::Recorder],
 ];
 
 /// The stage a manifest service takes, by its binary.
@@ -38,6 +40,7 @@ pub fn stage_of(binary: &str) -> Option<LockstepStage> {
         "sar-tracker" => LockstepStage::Tracker,
         "sar-planner" => LockstepStage::Planner,
         "sar-failsafe" => LockstepStage::Failsafe,
+        "sar-recorder" => LockstepStage::Recorder,
         _ => return None,
     })
 }

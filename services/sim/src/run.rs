@@ -255,6 +255,8 @@ struct Watch {
     failsafe: Vec<FailsafeEvent>,
     /// Services killed on purpose: (name, simulated time).
     killed: Vec<(String, f64)>,
+    /// The recorder's file, as it last said (`….mcap.tmp` while open).
+    recording: Option<String>,
 }
 
 impl Watch {
@@ -413,6 +415,7 @@ struct Ports {
     detections: Subscriber<Detections>,
     detections_out: Publisher<Detections>,
     failsafe: Subscriber<FailsafeState>,
+    recorder: Subscriber<RecorderStatus>,
 }
 
 impl Ports {
@@ -452,6 +455,9 @@ impl Ports {
         }
         while let Some(f) = self.failsafe.try_recv()? {
             w.on_failsafe(&f);
+        }
+        while let Some(r) = self.recorder.try_recv()? {
+            w.recording = Some(r.path.to_string());
         }
         Ok(())
     }
@@ -543,6 +549,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         detections: bus.subscriber::<Detections>()?,
         detections_out: bus.publisher::<Detections>()?,
         failsafe: bus.subscriber::<FailsafeState>()?,
+        recorder: bus.subscriber::<RecorderStatus>()?,
     };
     let mut watch = Watch {
         world: sar_camera::world::World::new(&scenario),
@@ -570,6 +577,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         done: false,
         failsafe: Vec::new(),
         killed: Vec::new(),
+        recording: None,
     };
     let mut synthetic = (opts.detector == DetectorChoice::Synthetic).then(|| {
         sar_tracker::synth::SyntheticDetector::new(
@@ -632,6 +640,25 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
             "  {:<12} starts {}  crashes {}  {state}",
             r.name, r.starts, r.crashes
         );
+    }
+    if let Some(tmp) = &watch.recording {
+        // The recorder renames its file once closed, at the end of the run.
+        let path = tmp.strip_suffix(".tmp").unwrap_or(tmp);
+        let closed = std::path::Path::new(path).exists();
+        let shown = if closed { path } else { tmp.as_str() };
+        match sar_recorder::read::scan_file(std::path::Path::new(shown)) {
+            Ok(s) => println!(
+                "recording: {shown} ({} messages, {:.1} MB{})",
+                s.messages,
+                s.file_bytes as f64 / 1e6,
+                if closed {
+                    ""
+                } else {
+                    ", NOT CLOSED: `sar record recover` it"
+                }
+            ),
+            Err(e) => println!("recording: {shown} (unreadable: {e:#})"),
+        }
     }
     let gave_up = reports
         .iter()

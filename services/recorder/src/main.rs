@@ -1,0 +1,313 @@
+//! `sar-recorder`: every topic of the bus (the one list in `interfaces`) into a crash-safe
+//! MCAP file, with JPEG camera frames at `[recorder] frame_rate_hz` and Foxglove's views
+//! beside the JSON channels. In lock-step it takes the last turn of every step, so a
+//! simulated run is recorded whole and the same way every time.
+
+use anyhow::Context;
+use clap::Parser;
+use sar_interfaces::clock::{Every, Pace};
+use sar_interfaces::config::{RecorderConfig, SarConfig};
+use sar_interfaces::ipc::{Bus, FrameSubscriber, Publisher, Subscriber};
+use sar_interfaces::messages::{
+    Detections, FailsafeAction, FailsafeReason, FailsafeState, FlightMode, LockstepStage, RecorderStatus,
+    VehicleState,
+};
+use sar_interfaces::topics::{self, Message};
+use sar_interfaces::with_message_type;
+use sar_recorder::foxglove_view as fx;
+use sar_recorder::{Recording, RunInfo};
+use std::any::Any;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+#[derive(Parser)]
+#[command(name = "sar-recorder", about = "Records every bus topic to MCAP")]
+struct Args {
+    /// Configuration file (default: $SAR_CONFIG, else built-in defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// The file to write (default: `[recorder] dir`/<UTC time>-<scenario>/run.mcap).
+    #[arg(long)]
+    output: Option<PathBuf>,
+}
+
+fn main() {
+    sar_interfaces::logging::run_service("recorder", || run(Args::parse()));
+}
+
+/// Topics that are the simulation's machinery, not the mission: not recorded.
+const MACHINERY: [&str; 2] = [topics::SIM_CLOCK, topics::LOCKSTEP_ACK];
+
+/// What the Foxglove views need from the messages going by.
+#[derive(Default)]
+struct Views {
+    class_names: Vec<String>,
+    flight_mode: Option<FlightMode>,
+    failsafe: Option<(FailsafeAction, FailsafeReason)>,
+}
+
+impl Views {
+    fn add(&mut self, rec: &mut Recording, now: u64, message: &dyn Any) -> anyhow::Result<()> {
+        if let Some(v) = message.downcast_ref::<VehicleState>() {
+            rec.foxglove(fx::LOCATION, now, &fx::location_fix(v))?;
+            if self.flight_mode != Some(v.flight_mode) {
+                let text = format!("flight mode {:?}", v.flight_mode);
+                rec.foxglove(fx::EVENTS, now, &fx::event(now, false, "px4", text))?;
+                self.flight_mode = Some(v.flight_mode);
+            }
+        } else if let Some(d) = message.downcast_ref::<Detections>() {
+            rec.foxglove(
+                fx::DETECTION_BOXES,
+                now,
+                &fx::image_annotations(d, &self.class_names),
+            )?;
+        } else if let Some(f) = message.downcast_ref::<FailsafeState>() {
+            let key = (f.action, f.reason);
+            if self.failsafe != Some(key) {
+                let text = format!("failsafe {:?} ({:?})", f.action, f.reason);
+                let warning = f.action != FailsafeAction::None;
+                rec.foxglove(fx::EVENTS, now, &fx::event(now, warning, "failsafe", text))?;
+                self.failsafe = Some(key);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// One recorded topic.
+trait Tap {
+    /// Records what arrived since the last call; returns how many messages.
+    fn drain(&mut self, rec: &mut Recording, views: &mut Views, now: u64) -> anyhow::Result<u64>;
+}
+
+struct Typed<T: Message> {
+    sub: Subscriber<T>,
+    type_name: &'static str,
+}
+
+impl<T: Message + serde::Serialize + schemars::JsonSchema + 'static> Tap for Typed<T> {
+    fn drain(&mut self, rec: &mut Recording, views: &mut Views, now: u64) -> anyhow::Result<u64> {
+        let mut n = 0;
+        while let Some(s) = self.sub.try_recv()? {
+            rec.message(T::TOPIC.name, self.type_name, now, now, s.payload())?;
+            views.add(rec, now, s.payload())?;
+            n += 1;
+        }
+        Ok(n)
+    }
+}
+
+fn tap<T: Message + serde::Serialize + schemars::JsonSchema + 'static>(
+    bus: &Bus,
+) -> anyhow::Result<Box<dyn Tap>> {
+    // SAFETY: the type name is a constant of the type (iceoryx2's trait marks it unsafe
+    // only to implement).
+    let type_name = unsafe { <T as iceoryx2::prelude::ZeroCopySend>::type_name() };
+    Ok(Box::new(Typed::<T> {
+        sub: bus.subscriber::<T>()?,
+        type_name,
+    }))
+}
+
+/// Frames: the newest one, at most `frame_rate_hz`, as JPEG (and raw on request).
+struct Frames {
+    sub: FrameSubscriber,
+    every: Every,
+    quality: u8,
+    raw: bool,
+    refused: u64,
+}
+
+impl Frames {
+    fn drain(&mut self, rec: &mut Recording, now: u64) -> anyhow::Result<u64> {
+        let Some(frame) = self.sub.latest()? else {
+            return Ok(0);
+        };
+        let h = *frame.user_header();
+        if !self.every.due(h.capture_time_ns) {
+            return Ok(0);
+        }
+        match fx::jpeg(&h, frame.payload(), self.quality) {
+            Ok(jpeg) => {
+                rec.foxglove(fx::CAMERA_JPEG, now, &fx::compressed_image(&h, jpeg))?;
+            }
+            Err(why) => {
+                self.refused += 1;
+                if self.refused.is_power_of_two() {
+                    tracing::warn!(refused = self.refused, "frame not recorded: {why}");
+                }
+            }
+        }
+        rec.message(topics::FRAMES, "sar::FrameHeader.v1", now, h.capture_time_ns, &h)?;
+        if self.raw {
+            rec.raw(
+                fx::CAMERA_RAW,
+                "sar.pixels",
+                now,
+                h.capture_time_ns,
+                frame.payload(),
+            )?;
+        }
+        Ok(1)
+    }
+}
+
+/// A new folder `<dir>/<UTC time>-<scenario>` (with `-2`, `-3`… when one of that second
+/// exists already: parallel simulations).
+fn run_folder(dir: &Path, scenario: &str) -> anyhow::Result<PathBuf> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let base = format!("{}-{scenario}", sar_interfaces::state::utc_stamp());
+    for n in 1.. {
+        let name = if n == 1 {
+            base.clone()
+        } else {
+            format!("{base}-{n}")
+        };
+        let p = dir.join(name);
+        match std::fs::create_dir(&p) {
+            Ok(()) => return Ok(p),
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+            Err(e) => return Err(e).with_context(|| format!("creating {}", p.display())),
+        }
+    }
+    unreachable!()
+}
+
+/// The `n`th file of a run: `run.mcap`, then `run-2.mcap`, ….
+fn nth_file(first: &Path, n: u32) -> PathBuf {
+    if n <= 1 {
+        return first.to_owned();
+    }
+    let stem = first.file_stem().and_then(|s| s.to_str()).unwrap_or("run");
+    first.with_file_name(format!("{stem}-{n}.mcap"))
+}
+
+fn disk_free_mb(path: &Path) -> Option<u64> {
+    use std::os::unix::ffi::OsStrExt;
+    let c = std::ffi::CString::new(path.as_os_str().as_bytes()).ok()?;
+    let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: a valid C string and a zeroed statvfs to fill.
+    (unsafe { libc::statvfs(c.as_ptr(), &mut s) } == 0)
+        .then(|| s.f_bavail as u64 * s.f_frsize as u64 / (1 << 20))
+}
+
+/// What one minute of recording costs at these settings, MB (frames dominate).
+fn budget_mb_per_minute(cfg: &RecorderConfig) -> f64 {
+    // A 640x480 JPEG of the rendered world at quality 80 is about 40 kB; the messages
+    // about 30 kB/s before compression, 3 after.
+    let jpeg_kb = 40.0 * (cfg.jpeg_quality as f64 / 80.0).powi(2);
+    let raw_kb = if cfg.raw_frames { 900.0 } else { 0.0 };
+    (cfg.frame_rate_hz * (jpeg_kb + raw_kb) + 3.0) * 60.0 / 1024.0
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let config = SarConfig::load_or_default(args.config.as_deref())?;
+    let scenario = config.scenario().map_err(anyhow::Error::msg)?;
+    let cfg = config.recorder.clone();
+    let first = match args.output {
+        Some(p) => p,
+        None => run_folder(&cfg.dir, &scenario.name)?.join("run.mcap"),
+    };
+    let info = RunInfo {
+        mission_id: sar_interfaces::state::mission_id(),
+        scenario_name: scenario.name.clone(),
+        config_toml: toml::to_string(&config).unwrap_or_default(),
+        scenario_toml: toml::to_string(&scenario).unwrap_or_default(),
+        git_revision: option_env!("SAR_GIT_REVISION").unwrap_or("unknown").into(),
+    };
+    let bus = Bus::new("recorder")?;
+    let mut taps = Vec::new();
+    for name in topics::ALL
+        .iter()
+        .filter(|n| **n != topics::FRAMES && !MACHINERY.contains(n))
+    {
+        taps.push(with_message_type!(*name, T => tap::<T>(&bus)).expect("a message topic")?);
+    }
+    let mut frames = (cfg.frame_rate_hz > 0.0)
+        .then(|| -> anyhow::Result<Frames> {
+            Ok(Frames {
+                sub: bus.frame_subscriber()?,
+                every: Every::hz(cfg.frame_rate_hz),
+                quality: cfg.jpeg_quality,
+                raw: cfg.raw_frames,
+                refused: 0,
+            })
+        })
+        .transpose()?;
+    let status_pub: Publisher<RecorderStatus> = bus.publisher()?;
+    let mut views = Views {
+        class_names: config.inference.class_names.clone().unwrap_or_default(),
+        ..Default::default()
+    };
+    let mut files = 1u32;
+    let mut rec = Recording::create(&first, &info, cfg.flush_ms)?;
+    tracing::info!(
+        path = %first.display(),
+        topics = taps.len(),
+        budget_mb_per_min = format!("{:.1}", budget_mb_per_minute(&cfg)),
+        frame_rate_hz = cfg.frame_rate_hz,
+        "recording"
+    );
+    let mut pace = Pace::from_env(&bus, LockstepStage::Recorder)?;
+    let mut status_every = Every::hz(1.0);
+    let mut status = RecorderStatus::default();
+    let mut frames_paused = false;
+    let wait = Duration::from_millis(cfg.flush_ms.min(50));
+    while let Some(now) = pace.next(&bus, &[], wait)? {
+        for t in taps.iter_mut() {
+            status.messages += t.drain(&mut rec, &mut views, now)?;
+        }
+        if let Some(f) = frames.as_mut()
+            && !frames_paused
+        {
+            status.frames += f.drain(&mut rec, now)?;
+        }
+        rec.flush_if_due(now)?;
+        if status_every.due(now) {
+            let free = disk_free_mb(first.parent().unwrap_or(Path::new(".")));
+            let low = free.is_some_and(|f| f < cfg.min_free_mb);
+            if low != frames_paused {
+                if low {
+                    tracing::error!(
+                        free_mb = free,
+                        "the disk is nearly full: frames are no longer recorded (messages are)"
+                    );
+                } else {
+                    tracing::warn!(free_mb = free, "disk space is back: recording frames again");
+                }
+                let text = format!(
+                    "frames {} (disk free {free:?} MB)",
+                    if low { "paused" } else { "resumed" }
+                );
+                rec.foxglove(fx::EVENTS, now, &fx::event(now, low, "recorder", text))?;
+                frames_paused = low;
+            }
+            let age_min = rec
+                .started_ns
+                .map_or(0.0, |s| now.saturating_sub(s) as f64 / 60e9);
+            if rec.bytes() >= cfg.rotate_mb << 20 || age_min >= cfg.rotate_minutes {
+                files += 1;
+                let next = nth_file(&first, files);
+                let closed = rec.close()?;
+                tracing::info!(closed = %closed.display(), next = %next.display(), "rotating");
+                rec = Recording::create(&next, &info, cfg.flush_ms)?;
+            }
+            status.stamp_ns = now;
+            status.set_path(&sar_recorder::temporary_path(rec.path()).display().to_string());
+            status.files = files;
+            status.bytes = rec.bytes();
+            status.frames_paused_for_disk = frames_paused;
+            status.disk_free_mb = free.unwrap_or(0);
+            status_pub.publish_copy(&status)?;
+        }
+        pace.done()?;
+    }
+    let path = rec.close()?;
+    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    // The last word: the file under its final name, complete.
+    status.set_path(&path.display().to_string());
+    status.bytes = bytes;
+    status_pub.publish_copy(&status)?;
+    tracing::info!(path = %path.display(), messages = status.messages, frames = status.frames, bytes, "recording closed");
+    Ok(())
+}
