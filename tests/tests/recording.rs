@@ -76,6 +76,7 @@ fn the_mcap_package_reads_every_message_and_every_json_message_fits_its_schema()
         ("foxglove/camera/image", 50),
         ("foxglove/vehicle/location", 1000),
         ("foxglove/log", 3),
+        ("foxglove/map", 3),
     ] {
         let n = counts[topic].as_u64().unwrap_or(0);
         assert!(n >= at_least, "{topic}: {n} messages, {at_least} expected: {py}");
@@ -84,6 +85,7 @@ fn the_mcap_package_reads_every_message_and_every_json_message_fits_its_schema()
     assert_eq!(schemas["foxglove/camera/image"], "foxglove.CompressedImage");
     assert_eq!(schemas["foxglove/vehicle/location"], "foxglove.LocationFix");
     assert_eq!(schemas["foxglove/log"], "foxglove.Log");
+    assert_eq!(schemas["foxglove/map"], "foxglove.SceneUpdate");
     assert_eq!(schemas["sar/tracker/rois/v1"], "sar::RoiArray.v1");
     assert_eq!(py["encodings"]["sar/tracker/rois/v1"], "json");
     assert_eq!(py["encodings"]["foxglove/camera/image"], "protobuf");
@@ -175,4 +177,45 @@ fn a_recorder_killed_mid_run_loses_at_most_flush_ms_and_a_new_file_begins() {
     // And the independent reader reads it as far as it goes.
     let py = python_check(&killed[0]);
     assert_eq!(total(&py["counts"]), k["messages"].as_u64().unwrap());
+}
+
+/// `sar replay` puts the recorded messages back on the bus, in order and whole: every ROI
+/// snapshot of the run arrives again, the last one equal to the last recorded.
+#[test]
+fn a_replay_publishes_the_recorded_rois_again_in_order() {
+    use sar_interfaces::ipc::Bus;
+    use sar_interfaces::messages::RoiArray;
+    use std::time::Duration;
+    let path = recorded();
+    let (messages, damage) = sar_recorder::read::messages(&std::fs::read(path).unwrap());
+    assert!(damage.is_none());
+    let recorded: Vec<RoiArray> = messages
+        .iter()
+        .filter(|m| m.channel.topic == sar_interfaces::topics::ROIS)
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .collect();
+    assert!(recorded.len() >= 3);
+    let ns = namespace();
+    let bus = Bus::in_namespace("replay-test", &ns).unwrap();
+    let rois = bus.subscriber::<RoiArray>().unwrap();
+    let mut replay = command("sar", &ns);
+    replay
+        .args(["replay", "--speed", "20", "--only", "rois"])
+        .arg(path);
+    let mut replay = Proc::spawn(replay);
+    let mut got = Vec::new();
+    while got.len() < recorded.len() {
+        match rois.recv_timeout(Duration::from_secs(30)).unwrap() {
+            Some(s) => got.push(s.payload().clone()),
+            None => break,
+        }
+    }
+    let status = replay.wait_exit(Duration::from_secs(60));
+    assert!(status.is_some_and(|s| s.success()), "sar replay failed");
+    assert_eq!(got.len(), recorded.len(), "every ROI snapshot replayed");
+    assert_eq!(got.last(), recorded.last());
+    assert!(
+        got.windows(2).all(|w| w[0].revision <= w[1].revision),
+        "in recorded order"
+    );
 }

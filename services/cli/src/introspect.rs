@@ -206,7 +206,7 @@ pub fn publish(topic: &str, text: &str, count: u64, rate_hz: f64, linger: f64) -
         .expect("resolved topic")
 }
 
-fn parse_message<T: Message>(text: &str) -> anyhow::Result<T> {
+pub fn parse_message<T: Message>(text: &str) -> anyhow::Result<T> {
     let mut de = serde_json::Deserializer::from_str(text);
     serde_path_to_error::deserialize(&mut de).map_err(|e| {
         let path = e.path().to_string();

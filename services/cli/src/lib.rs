@@ -8,3 +8,4 @@ pub mod bench_planner;
 pub mod detect;
 pub mod introspect;
 pub mod record;
+pub mod replay;

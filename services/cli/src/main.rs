@@ -2,7 +2,7 @@
 //! `up` in `sar-supervisor`, `sim` in `sar-sim`, the rest in this crate's `lib.rs`.
 
 use clap::{Parser, Subcommand};
-use sar_cli::{bench_inference, bench_ipc, bench_planner, detect, introspect, record};
+use sar_cli::{bench_inference, bench_ipc, bench_planner, detect, introspect, record, replay};
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::messages::MissionCommandKind;
 use sar_sim as sim;
@@ -111,6 +111,24 @@ enum Cmd {
         /// Seconds to wait for the planner, and then for its answer.
         #[arg(long, default_value_t = 10.0)]
         wait: f64,
+    },
+    /// Publish a recording's bus messages back into iceoryx2 with their recorded timing.
+    Replay {
+        file: PathBuf,
+        /// Faster (2) or slower (0.5) than recorded.
+        #[arg(long, default_value_t = 1.0)]
+        speed: f64,
+        /// Seconds from the recording's start to begin at, and to end at.
+        #[arg(long)]
+        start: Option<f64>,
+        #[arg(long)]
+        end: Option<f64>,
+        /// Start over at the end, until stopped.
+        #[arg(long = "loop")]
+        repeat: bool,
+        /// Only these topics (`rois,vehicle/state`).
+        #[arg(long, value_delimiter = ',')]
+        only: Vec<String>,
     },
     /// Look into a recording (`info`), or make a whole file of one cut short (`recover`).
     Record {
@@ -263,6 +281,23 @@ fn main() {
                 MissionAction::Pause => MissionCommandKind::Pause,
             },
             wait,
+        ),
+        Cmd::Replay {
+            file,
+            speed,
+            start,
+            end,
+            repeat,
+            only,
+        } => replay::replay(
+            &file,
+            &replay::ReplayOptions {
+                speed,
+                start_s: start,
+                end_s: end,
+                repeat,
+                only: &only,
+            },
         ),
         Cmd::Record { action } => match action {
             RecordCmd::Info { file, json } => record::info(&file, json),

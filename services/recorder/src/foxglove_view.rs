@@ -1,22 +1,28 @@
 //! The bus seen through Foxglove's well-known schemas: camera frames as
 //! `foxglove.CompressedImage`, detections as `foxglove.ImageAnnotations`, the vehicle's
-//! position as `foxglove.LocationFix`, failsafe and flight-mode changes as `foxglove.Log`.
+//! position as `foxglove.LocationFix`, the map (fence, route, ROIs with their 2-σ extent)
+//! as `foxglove.SceneUpdate`, failsafe and flight-mode changes as `foxglove.Log`.
 //! Foxglove and Lichtblick display these without a plug-in; the JSON channels beside them
 //! keep every field.
 //!
 //! Invariant: pure conversions; timestamps are the mission clock (as the MCAP log times).
 
 use foxglove::schemas::{
-    Color, CompressedImage, ImageAnnotations, LocationFix, Log, Point2, PointsAnnotation, TextAnnotation,
-    Timestamp, location_fix, log, points_annotation,
+    Color, CompressedImage, ImageAnnotations, LinePrimitive, LocationFix, Log, Point2, Point3,
+    PointsAnnotation, Pose, SceneEntity, SceneUpdate, SpherePrimitive, TextAnnotation, TextPrimitive,
+    Timestamp, Vector3, line_primitive, location_fix, log, points_annotation,
 };
-use sar_interfaces::messages::{Detections, FrameHeader, PixelFormat, VehicleState};
+use sar_interfaces::geo::Polygon;
+use sar_interfaces::messages::{
+    Detections, FrameHeader, PixelFormat, PlannerStatus, RoiArray, RoiState, VehicleState,
+};
 
 /// The Foxglove topics the recorder adds beside the bus's own.
 pub const CAMERA_JPEG: &str = "foxglove/camera/image";
 pub const DETECTION_BOXES: &str = "foxglove/camera/detections";
 pub const LOCATION: &str = "foxglove/vehicle/location";
 pub const EVENTS: &str = "foxglove/log";
+pub const MAP: &str = "foxglove/map";
 /// Raw frames (on request): the pixels as published, the header on the JSON channel.
 pub const CAMERA_RAW: &str = "sar/camera/frames/raw";
 
@@ -147,6 +153,130 @@ pub fn event(at_ns: u64, warning: bool, source: &str, message: String) -> Log {
     }
 }
 
+/// The map's frame: x east, y north, z up, metres from home (Foxglove's 3D panel is ENU).
+const MAP_FRAME: &str = "map";
+
+fn enu(north: f64, east: f64, up: f64) -> Point3 {
+    Point3 {
+        x: east,
+        y: north,
+        z: up,
+    }
+}
+
+fn at(north: f64, east: f64, up: f64) -> Option<Pose> {
+    Some(Pose {
+        position: Some(Vector3 {
+            x: east,
+            y: north,
+            z: up,
+        }),
+        orientation: Some(foxglove::schemas::Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        }),
+    })
+}
+
+fn entity(id: &str, now_ns: u64) -> SceneEntity {
+    SceneEntity {
+        timestamp: Some(timestamp(now_ns)),
+        frame_id: MAP_FRAME.into(),
+        id: id.into(),
+        ..Default::default()
+    }
+}
+
+fn line(kind: line_primitive::Type, points: Vec<Point3>, c: Color, thickness: f64) -> LinePrimitive {
+    LinePrimitive {
+        r#type: kind as i32,
+        pose: at(0.0, 0.0, 0.0),
+        thickness,
+        scale_invariant: true,
+        points,
+        color: Some(c),
+        ..Default::default()
+    }
+}
+
+/// The geofence, drawn once.
+pub fn fence_scene(fence: &Polygon, now_ns: u64) -> SceneUpdate {
+    let mut e = entity("fence", now_ns);
+    let points = fence.vertices.iter().map(|p| enu(p[0], p[1], 0.0)).collect();
+    e.lines.push(line(
+        line_primitive::Type::LineLoop,
+        points,
+        color(1.0, 0.2, 0.2),
+        3.0,
+    ));
+    SceneUpdate {
+        entities: vec![e],
+        ..Default::default()
+    }
+}
+
+/// The planner's pending route from the vehicle's target on.
+pub fn route_scene(s: &PlannerStatus, now_ns: u64) -> SceneUpdate {
+    let mut e = entity("route", now_ns);
+    let points: Vec<Point3> = s
+        .route
+        .iter()
+        .map(|p| enu(p.north as f64, p.east as f64, 0.5))
+        .collect();
+    if points.len() >= 2 {
+        e.lines.push(line(
+            line_primitive::Type::LineStrip,
+            points,
+            color(0.2, 0.6, 1.0),
+            2.0,
+        ));
+    }
+    SceneUpdate {
+        entities: vec![e],
+        ..Default::default()
+    }
+}
+
+/// Every ROI: a disc of its 2-σ extent (the larger axis of its covariance) and its id.
+pub fn rois_scene(r: &RoiArray, now_ns: u64) -> SceneUpdate {
+    let mut e = entity("rois", now_ns);
+    for roi in r.items.iter() {
+        let (n, east) = (roi.position_ned.north, roi.position_ned.east);
+        let [a, b, _, d] = roi.covariance.map(f64::from);
+        // Largest eigenvalue of [[a, b], [b, d]].
+        let largest = (a + d) / 2.0 + (((a - d) / 2.0).powi(2) + b * b).sqrt();
+        let two_sigma = 2.0 * largest.max(0.0).sqrt();
+        let c = match roi.state {
+            RoiState::Tentative => color(0.9, 0.9, 0.2),
+            RoiState::Confirmed => color(1.0, 0.5, 0.0),
+            RoiState::Visited => color(0.2, 0.9, 0.3),
+        };
+        e.spheres.push(SpherePrimitive {
+            pose: at(n, east, 0.0),
+            size: Some(Vector3 {
+                x: 2.0 * two_sigma.max(0.5),
+                y: 2.0 * two_sigma.max(0.5),
+                z: 0.2,
+            }),
+            color: Some(Color { a: 0.6, ..c }),
+        });
+        e.texts.push(TextPrimitive {
+            pose: at(n, east, 2.0),
+            billboard: true,
+            font_size: 14.0,
+            scale_invariant: true,
+            color: Some(color(1.0, 1.0, 1.0)),
+            text: format!("ROI {}", roi.id),
+        });
+    }
+    SceneUpdate {
+        entities: vec![e],
+        ..Default::default()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -190,6 +320,25 @@ mod tests {
         assert_eq!(a.points[0].points.len(), 4);
         assert_eq!(a.points[0].points[2].x, 30.0);
         assert_eq!(a.texts[0].text, "person_standing 0.87");
+    }
+
+    #[test]
+    fn rois_are_drawn_where_they_are_with_their_two_sigma_extent() {
+        use sar_interfaces::messages::{Ned, Roi};
+        let mut r = RoiArray::default();
+        let _ = r.items.push(Roi {
+            id: 4,
+            state: RoiState::Confirmed,
+            position_ned: Ned::new(30.0, 10.0, 0.0),
+            covariance: [4.0, 0.0, 0.0, 1.0],
+            ..Default::default()
+        });
+        let s = rois_scene(&r, 0);
+        let sphere = &s.entities[0].spheres[0];
+        let p = sphere.pose.as_ref().unwrap().position.as_ref().unwrap();
+        assert_eq!((p.x, p.y), (10.0, 30.0), "east is x, north is y");
+        assert_eq!(sphere.size.as_ref().unwrap().x, 8.0, "2 sigma of 2 m, both sides");
+        assert_eq!(s.entities[0].texts[0].text, "ROI 4");
     }
 
     #[test]

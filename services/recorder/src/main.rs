@@ -9,8 +9,8 @@ use sar_interfaces::clock::{Every, Pace};
 use sar_interfaces::config::{RecorderConfig, SarConfig};
 use sar_interfaces::ipc::{Bus, FrameSubscriber, Publisher, Subscriber};
 use sar_interfaces::messages::{
-    Detections, FailsafeAction, FailsafeReason, FailsafeState, FlightMode, LockstepStage, RecorderStatus,
-    VehicleState,
+    Detections, FailsafeAction, FailsafeReason, FailsafeState, FlightMode, LockstepStage, PlannerStatus,
+    RecorderStatus, RoiArray, VehicleState,
 };
 use sar_interfaces::topics::{self, Message};
 use sar_interfaces::with_message_type;
@@ -44,6 +44,8 @@ struct Views {
     class_names: Vec<String>,
     flight_mode: Option<FlightMode>,
     failsafe: Option<(FailsafeAction, FailsafeReason)>,
+    /// The route last drawn (redrawn only when it changes).
+    route: Vec<(f32, f32)>,
 }
 
 impl Views {
@@ -54,6 +56,14 @@ impl Views {
                 let text = format!("flight mode {:?}", v.flight_mode);
                 rec.foxglove(fx::EVENTS, now, &fx::event(now, false, "px4", text))?;
                 self.flight_mode = Some(v.flight_mode);
+            }
+        } else if let Some(r) = message.downcast_ref::<RoiArray>() {
+            rec.foxglove(fx::MAP, now, &fx::rois_scene(r, now))?;
+        } else if let Some(p) = message.downcast_ref::<PlannerStatus>() {
+            let route: Vec<(f32, f32)> = p.route.iter().map(|g| (g.north, g.east)).collect();
+            if route != self.route {
+                rec.foxglove(fx::MAP, now, &fx::route_scene(p, now))?;
+                self.route = route;
             }
         } else if let Some(d) = message.downcast_ref::<Detections>() {
             rec.foxglove(
@@ -248,12 +258,18 @@ fn run(args: Args) -> anyhow::Result<()> {
         frame_rate_hz = cfg.frame_rate_hz,
         "recording"
     );
+    let fence = scenario.fence();
+    let mut fence_drawn = false;
     let mut pace = Pace::from_env(&bus, LockstepStage::Recorder)?;
     let mut status_every = Every::hz(1.0);
     let mut status = RecorderStatus::default();
     let mut frames_paused = false;
     let wait = Duration::from_millis(cfg.flush_ms.min(50));
     while let Some(now) = pace.next(&bus, &[], wait)? {
+        if !fence_drawn {
+            rec.foxglove(fx::MAP, now, &fx::fence_scene(&fence, now))?;
+            fence_drawn = true;
+        }
         for t in taps.iter_mut() {
             status.messages += t.drain(&mut rec, &mut views, now)?;
         }
@@ -291,6 +307,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 let closed = rec.close()?;
                 tracing::info!(closed = %closed.display(), next = %next.display(), "rotating");
                 rec = Recording::create(&next, &info, cfg.flush_ms)?;
+                fence_drawn = false;
             }
             status.stamp_ns = now;
             status.set_path(&sar_recorder::temporary_path(rec.path()).display().to_string());
