@@ -203,11 +203,11 @@ fn disk_free_mb(path: &Path) -> Option<u64> {
 
 /// What one minute of recording costs at these settings, MB (frames dominate).
 fn budget_mb_per_minute(cfg: &RecorderConfig) -> f64 {
-    // A 640x480 JPEG of the rendered world at quality 80 is about 40 kB; the messages
-    // about 30 kB/s before compression, 3 after.
-    let jpeg_kb = 40.0 * (cfg.jpeg_quality as f64 / 80.0).powi(2);
+    // Measured on the paper mission: a 640x480 JPEG of the rendered world at quality 80
+    // is about 24 kB; the messages about 9 kB/s after zstd.
+    let jpeg_kb = 24.0 * (cfg.jpeg_quality as f64 / 80.0).powi(2);
     let raw_kb = if cfg.raw_frames { 900.0 } else { 0.0 };
-    (cfg.frame_rate_hz * (jpeg_kb + raw_kb) + 3.0) * 60.0 / 1024.0
+    (cfg.frame_rate_hz * (jpeg_kb + raw_kb) + 9.0) * 60.0 / 1024.0
 }
 
 fn run(args: Args) -> anyhow::Result<()> {
