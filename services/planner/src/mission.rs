@@ -91,6 +91,9 @@ pub struct Mission {
     /// Mission time of the newest failsafe state and detections, for the pre-flight checks.
     failsafe_heard_ns: Option<u64>,
     detections_heard_ns: Option<u64>,
+    /// Mission time the stack's own safety net last held the vehicle (a Hold sent with
+    /// the failsafe's authority and accepted).
+    stack_hold_ns: Option<u64>,
     /// Where the newest detections' frames came from.
     detections_origin: FrameOrigin,
     /// The bridge's newest link report (its check of PX4's failsafe parameters).
@@ -100,6 +103,8 @@ pub struct Mission {
 const RETRY_NS: u64 = 2_000_000_000;
 /// How long PX4 may take to report offboard after accepting it.
 const OFFBOARD_GRACE_NS: u64 = 5_000_000_000;
+/// A Hold that follows the stack's own hold within this long is that hold, not a pilot's.
+const STACK_HOLD_GRACE_NS: u64 = 2_000_000_000;
 
 impl Mission {
     pub fn new(scenario: &Scenario, cfg: PlannerConfig, progress: Progress) -> Self {
@@ -144,6 +149,7 @@ impl Mission {
             start_requested: false,
             failsafe_heard_ns: None,
             detections_heard_ns: None,
+            stack_hold_ns: None,
             detections_origin: FrameOrigin::Unknown,
             link: None,
             cfg,
@@ -330,12 +336,15 @@ impl Mission {
         if r.source == CommandSource::Failsafe
             && r.outcome == CommandOutcome::Accepted
             && r.kind == CommandKind::Hold
-            && self.step == Step::Flying
         {
             // The stack's own safety net held the vehicle (the bridge's watchdog, or the
-            // failsafe): no pilot's choice, so the mission takes it back once it lets go.
-            self.offboard_seen = false;
-            self.resume_wanted = true;
+            // failsafe), perhaps before this planner (restarted) took its first step: no
+            // pilot's choice, so the mission takes it back once it lets go.
+            self.stack_hold_ns = Some(r.stamp_ns);
+            if self.step == Step::Flying {
+                self.offboard_seen = false;
+                self.resume_wanted = true;
+            }
         }
         let Some((seq, kind, _)) = self.awaiting else {
             return vec![];
@@ -555,7 +564,11 @@ impl Mission {
             // No mode heard (a bridge that restarted): no one changed anything.
             return true;
         }
-        if self.offboard_seen && self.resume_wanted {
+        let stack_held = self
+            .stack_hold_ns
+            .is_some_and(|t| now.saturating_sub(t) <= STACK_HOLD_GRACE_NS);
+        if self.offboard_seen && (self.resume_wanted || (stack_held && v.flight_mode == FlightMode::Hold)) {
+            self.resume_wanted = true;
             // The failsafe's override just ended: the mode it left is its own, not a
             // pilot's (the planner may have taken offboard back in between, restarting).
             self.offboard_seen = false;
@@ -954,6 +967,26 @@ mod tests {
         m.on_failsafe(&hold, 2_000_000_000);
         m.on_failsafe(&nominal(), 2_010_000_000);
         let kinds = commands_over(&mut m, 2, 3, FlightMode::Hold);
+        assert!(m.status().mode != PlannerMode::Paused, "{:?}", m.status().mode);
+        assert!(kinds.contains(&CommandKind::StartOffboard), "{kinds:?}");
+    }
+
+    #[test]
+    fn a_restarted_planner_that_finds_the_stacks_hold_takes_the_mission_back() {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, auto(), Progress::default());
+        // The bridge held with the failsafe's authority before this planner's first step.
+        m.on_result(&CommandResult {
+            stamp_ns: 45_000_000_000,
+            kind: CommandKind::Hold,
+            source: CommandSource::Failsafe,
+            outcome: CommandOutcome::Accepted,
+            ..Default::default()
+        });
+        m.on_failsafe(&nominal(), 45_000_000_000);
+        m.on_vehicle(&vehicle(10.0, 10.0, FlightMode::Offboard, 45_010_000_000));
+        m.step();
+        let kinds = commands_over(&mut m, 46, 3, FlightMode::Hold);
         assert!(m.status().mode != PlannerMode::Paused, "{:?}", m.status().mode);
         assert!(kinds.contains(&CommandKind::StartOffboard), "{kinds:?}");
     }
