@@ -160,10 +160,16 @@ fn with_the_failsafe_killed_the_bridge_holds_within_half_a_second() {
     let t = logged_time(&run.stderr, "holding: no failsafe state heard")
         .unwrap_or_else(|| panic!("the bridge did not hold: {log}"));
     assert!(t > 60.0 && t <= 60.55, "held at {t}: {log}");
-    // And nobody takes control back: the planner pauses, the vehicle stays in Hold.
-    assert!(run.stderr.contains("paused: PX4 switched to Hold"), "{log}");
+    // The hold is the stack's own, so the planner wants the mission back; but with no
+    // live failsafe the bridge refuses offboard: the vehicle stays in Hold to the end.
+    assert!(run.stderr.contains("asking for offboard"), "{log}");
     let modes = run.flight_modes();
-    assert_eq!(modes.last().map(|(m, _)| m.as_str()), Some("Hold"), "{modes:?}");
+    let after: Vec<&str> = modes
+        .iter()
+        .filter(|(_, t)| *t > 60.0)
+        .map(|(m, _)| m.as_str())
+        .collect();
+    assert_eq!(after, ["Hold"], "{modes:?}");
 }
 
 #[test]
