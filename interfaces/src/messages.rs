@@ -288,6 +288,23 @@ pub struct Roi {
 
 placement_via_default!(Roi);
 
+impl Roi {
+    /// The ellipse holding the position at 2 σ: semi-axes (major, minor), m, and the major
+    /// axis's angle from north towards east, rad (the eigen-decomposition of the
+    /// horizontal covariance).
+    pub fn two_sigma_ellipse(&self) -> (f64, f64, f64) {
+        let [a, b, _, d] = self.covariance.map(f64::from);
+        let mean = (a + d) / 2.0;
+        let spread = (((a - d) / 2.0).powi(2) + b * b).sqrt();
+        let (major, minor) = ((mean + spread).max(0.0), (mean - spread).max(0.0));
+        (
+            2.0 * major.sqrt(),
+            2.0 * minor.sqrt(),
+            0.5 * (2.0 * b).atan2(a - d),
+        )
+    }
+}
+
 /// The tracker's full list of ROIs: a snapshot, so a late or restarted subscriber is
 /// consistent after one message.
 #[repr(C)]
@@ -1012,3 +1029,23 @@ const _: () = {
     layout!(SimClock, 32, 8);
     layout!(LockstepAck, 16, 8);
 };
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_rois_two_sigma_ellipse_follows_its_covariance() {
+        let roi = |covariance| Roi {
+            covariance,
+            ..Default::default()
+        };
+        // 4 m² north, 1 m² east: 4 m and 2 m at 2 σ, the long axis north.
+        let (major, minor, angle) = roi([4.0, 0.0, 0.0, 1.0]).two_sigma_ellipse();
+        assert!((major - 4.0).abs() < 1e-9 && (minor - 2.0).abs() < 1e-9 && angle.abs() < 1e-9);
+        // Correlated equally: the long axis halfway between north and east.
+        let (major, minor, angle) = roi([2.0, 1.0, 1.0, 2.0]).two_sigma_ellipse();
+        assert!((major - 2.0 * 3f64.sqrt()).abs() < 1e-6 && (minor - 2.0).abs() < 1e-6);
+        assert!((angle - std::f64::consts::FRAC_PI_4).abs() < 1e-9);
+    }
+}

@@ -244,10 +244,7 @@ pub fn rois_scene(r: &RoiArray, now_ns: u64) -> SceneUpdate {
     let mut e = entity("rois", now_ns);
     for roi in r.items.iter() {
         let (n, east) = (roi.position_ned.north, roi.position_ned.east);
-        let [a, b, _, d] = roi.covariance.map(f64::from);
-        // Largest eigenvalue of [[a, b], [b, d]].
-        let largest = (a + d) / 2.0 + (((a - d) / 2.0).powi(2) + b * b).sqrt();
-        let two_sigma = 2.0 * largest.max(0.0).sqrt();
+        let (two_sigma, _, _) = roi.two_sigma_ellipse();
         let c = match roi.state {
             RoiState::Tentative => color(0.9, 0.9, 0.2),
             RoiState::Confirmed => color(1.0, 0.5, 0.0),

@@ -122,7 +122,9 @@ fn tap<T: Message + serde::Serialize + schemars::JsonSchema + 'static>(
 /// Frames: the newest one, at most `frame_rate_hz`, as JPEG (and raw on request).
 struct Frames {
     sub: FrameSubscriber,
-    every: Every,
+    /// Frames closer than this to the last one recorded are not recorded.
+    min_gap_ns: u64,
+    last_ns: Option<u64>,
     quality: u8,
     raw: bool,
     refused: u64,
@@ -134,9 +136,13 @@ impl Frames {
             return Ok(0);
         };
         let h = *frame.user_header();
-        if !self.every.due(h.capture_time_ns) {
+        if self
+            .last_ns
+            .is_some_and(|t| h.capture_time_ns < t.saturating_add(self.min_gap_ns))
+        {
             return Ok(0);
         }
+        self.last_ns = Some(h.capture_time_ns);
         match fx::jpeg(&h, frame.payload(), self.quality) {
             Ok(jpeg) => {
                 rec.foxglove(fx::CAMERA_JPEG, now, &fx::compressed_image(&h, jpeg))?;
@@ -237,7 +243,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         .then(|| -> anyhow::Result<Frames> {
             Ok(Frames {
                 sub: bus.frame_subscriber()?,
-                every: Every::hz(cfg.frame_rate_hz),
+                // 10 % short of the period: a camera at the recording's own rate, a
+                // little early now and then, is recorded whole (a strict timer lost one
+                // frame in a hundred to that).
+                min_gap_ns: (0.9e9 / cfg.frame_rate_hz) as u64,
+                last_ns: None,
                 quality: cfg.jpeg_quality,
                 raw: cfg.raw_frames,
                 refused: 0,

@@ -4,11 +4,14 @@
 //! Invariant: a damaged file is never an error by itself: what precedes the damage is
 //! returned, and the damage is described beside it.
 
+use crate::foxglove_view::{CAMERA_JPEG, CAMERA_RAW};
 use anyhow::Context;
 use mcap::read::{MessageStream, Options};
 use mcap::records::Record;
+use sar_interfaces::messages::{FrameHeader, PixelFormat};
+use sar_interfaces::topics;
 use std::borrow::Cow;
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 /// One channel's share of a recording.
@@ -82,7 +85,7 @@ fn damage(e: mcap::McapError) -> String {
 }
 
 /// The metadata records of `bytes` (read linearly, so a cut file has them too).
-fn metadata(bytes: &[u8]) -> BTreeMap<String, String> {
+pub fn metadata(bytes: &[u8]) -> BTreeMap<String, String> {
     let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into()) else {
         return BTreeMap::new();
     };
@@ -162,6 +165,123 @@ pub fn recover(input: &Path, output: &Path) -> anyhow::Result<(u64, Option<Strin
     }
     w.finish()?;
     Ok((messages.len() as u64, damage))
+}
+
+/// A camera frame of a recording: its header (the JSON channel) and where its pixels are
+/// (the raw channel when frames were recorded raw, else the JPEG of Foxglove's view).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RecordedFrame {
+    pub log_time: u64,
+    pub header: FrameHeader,
+    pub pixels: Option<FramePixels>,
+}
+
+/// Which message of the recording holds a frame's pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FramePixels {
+    /// The bytes as published: replay gives the very frame.
+    Raw(usize),
+    /// A JPEG: replay gives the frame as the encoding left it.
+    Jpeg(usize),
+}
+
+/// A `foxglove.CompressedImage` message's capture time (ns) and image bytes.
+pub fn compressed_image(data: &[u8]) -> Option<(u64, Vec<u8>)> {
+    use foxglove::Decode;
+    let img = foxglove::schemas::CompressedImage::decode(data).ok()?;
+    let t = img.timestamp?;
+    Some((
+        t.sec() as u64 * 1_000_000_000 + t.nsec() as u64,
+        img.data.to_vec(),
+    ))
+}
+
+/// The frames of `messages` (in file order), each with its pixels found by capture time.
+pub fn frames(messages: &[mcap::Message<'_>]) -> Vec<RecordedFrame> {
+    let mut raw = HashMap::new();
+    let mut jpeg = HashMap::new();
+    for (i, m) in messages.iter().enumerate() {
+        match m.channel.topic.as_str() {
+            CAMERA_RAW => {
+                raw.insert(m.publish_time, i);
+            }
+            CAMERA_JPEG => {
+                if let Some((t, _)) = compressed_image(&m.data) {
+                    jpeg.insert(t, i);
+                }
+            }
+            _ => {}
+        }
+    }
+    messages
+        .iter()
+        .filter(|m| m.channel.topic == topics::FRAMES)
+        .filter_map(|m| {
+            let header: FrameHeader = serde_json::from_slice(&m.data).ok()?;
+            let t = header.capture_time_ns;
+            let pixels = raw
+                .get(&t)
+                .map(|&i| FramePixels::Raw(i))
+                .or_else(|| jpeg.get(&t).map(|&i| FramePixels::Jpeg(i)));
+            Some(RecordedFrame {
+                log_time: m.log_time,
+                header,
+                pixels,
+            })
+        })
+        .collect()
+}
+
+/// A recorded frame's header and pixels as they go back on the bus: raw bytes as they
+/// were, a JPEG decoded to the header's pixel format (rows packed, the stride adjusted).
+pub fn frame_pixels(
+    messages: &[mcap::Message<'_>],
+    frame: &RecordedFrame,
+) -> Result<(FrameHeader, Vec<u8>), String> {
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    let mut h = frame.header;
+    match frame.pixels {
+        None => Err(format!("frame {}: its pixels were not recorded", h.sequence)),
+        Some(FramePixels::Raw(i)) => {
+            let px = messages[i].data.to_vec();
+            if px.len() != h.payload_len() {
+                return Err(format!(
+                    "frame {}: {} raw bytes for {}x{} at stride {}",
+                    h.sequence,
+                    px.len(),
+                    h.width,
+                    h.height,
+                    h.stride
+                ));
+            }
+            Ok((h, px))
+        }
+        Some(FramePixels::Jpeg(i)) => {
+            let (_, jpeg) = compressed_image(&messages[i].data)
+                .ok_or_else(|| format!("frame {}: not a foxglove.CompressedImage", h.sequence))?;
+            let (space, bpp) = match h.pixel_format {
+                PixelFormat::Rgb8 => (ColorSpace::RGB, 3),
+                PixelFormat::Bgr8 => (ColorSpace::BGR, 3),
+                PixelFormat::Gray8 => (ColorSpace::Luma, 1),
+                PixelFormat::Yuyv => return Err(format!("frame {}: YUYV has no JPEG", h.sequence)),
+            };
+            let options =
+                zune_jpeg::zune_core::options::DecoderOptions::default().jpeg_set_out_colorspace(space);
+            let mut dec = zune_jpeg::JpegDecoder::new_with_options(&jpeg[..], options);
+            let px = dec
+                .decode()
+                .map_err(|e| format!("frame {}: JPEG: {e:?}", h.sequence))?;
+            let size = dec.info().map(|i| (i.width as u32, i.height as u32));
+            if size != Some((h.width, h.height)) || px.len() != (h.width * h.height) as usize * bpp {
+                return Err(format!(
+                    "frame {}: the JPEG is {size:?}, the header says {}x{}",
+                    h.sequence, h.width, h.height
+                ));
+            }
+            h.stride = h.width * bpp as u32;
+            Ok((h, px))
+        }
+    }
 }
 
 #[cfg(test)]
