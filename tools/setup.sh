@@ -6,8 +6,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 # Debian packages the build and the tests need: libclang for the v4l bindings, cmake
-# to build NCNN, faketime to fetch NCNN's source (see tools/build-ncnn.sh).
-need_apt=(libclang-dev cmake faketime)
+# to build NCNN, faketime to fetch NCNN's source (see tools/build-ncnn.sh), and DejaVu
+# Sans for the text of the mission report (`sar report`).
+need_apt=(libclang-dev cmake faketime fonts-dejavu-core)
 
 if ! command -v cargo >/dev/null; then
     echo "setup: cargo is missing: install the Rust toolchain (rustup) first" >&2
@@ -27,8 +28,9 @@ if ((${#need_apt[@]})); then
     fi
 fi
 # Independent test peers from PyPI (pinned): pymavlink speaks MAVLink from outside our code;
-# mcap reads our recordings and jsonschema checks their messages against their schemas.
-python_peers=("pymavlink==2.4.50" "mcap==1.6.0" "jsonschema==4.26.0")
+# mcap reads our recordings and jsonschema checks their messages against their schemas;
+# rerun-sdk (the version services/rerun writes with) reads the .rrd files.
+python_peers=("pymavlink==2.4.50" "mcap==1.6.0" "jsonschema==4.26.0" "rerun-sdk==0.36.3")
 missing_py=()
 for spec in "${python_peers[@]}"; do
     name="${spec%%==*}"; want="${spec##*==}"

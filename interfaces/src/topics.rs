@@ -229,6 +229,19 @@ pub fn resolve(user: &str) -> Result<&'static str, String> {
     }
 }
 
+/// One message of topic `T` from its JSON (`sar pub`, replays), the field named on failure.
+pub fn parse_message<T: Message>(json: &str) -> Result<T, String> {
+    let mut de = serde_json::Deserializer::from_str(json);
+    serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        format!(
+            "message for {}: field `{path}`: {}",
+            T::TOPIC.name,
+            e.into_inner()
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -5,9 +5,10 @@ use sar_system_tests::*;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-/// One recorded small mission, shared by the tests that only read it.
-fn recorded() -> &'static PathBuf {
-    static RUN: OnceLock<PathBuf> = OnceLock::new();
+/// One recorded small mission, shared by the tests that only read it: the recording and
+/// what `sar sim` printed.
+fn recorded_run() -> &'static (PathBuf, String) {
+    static RUN: OnceLock<(PathBuf, String)> = OnceLock::new();
     RUN.get_or_init(|| {
         let mut sim = SmallSim::new("synthetic");
         sim.record = true;
@@ -17,8 +18,12 @@ fn recorded() -> &'static PathBuf {
             .recording()
             .unwrap_or_else(|| panic!("no recording line: {}", run.stdout));
         assert!(closed, "{}", run.stdout);
-        path
+        (path, run.stdout)
     })
+}
+
+fn recorded() -> &'static PathBuf {
+    &recorded_run().0
 }
 
 fn python_check(path: &Path) -> serde_json::Value {
@@ -217,5 +222,210 @@ fn a_replay_publishes_the_recorded_rois_again_in_order() {
     assert!(
         got.windows(2).all(|w| w[0].revision <= w[1].revision),
         "in recorded order"
+    );
+}
+
+/// Runs `sar replay ARGS FILE`; its stdout and whether it succeeded.
+fn replay(path: &Path, args: &[&str]) -> (String, bool) {
+    let out = command("sar", &namespace())
+        .arg("replay")
+        .args(args)
+        .arg(path)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    if !out.status.success() && !stdout.contains("compare:") {
+        panic!(
+            "sar replay failed: {stdout}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    (stdout, out.status.success())
+}
+
+fn digest_of(stdout: &str) -> String {
+    stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("digest: "))
+        .and_then(|l| l.split(' ').next())
+        .unwrap_or_else(|| panic!("no digest: {stdout}"))
+        .to_string()
+}
+
+/// The whole pipeline on an old flight: camera frames (raw) and the vehicle replayed, the
+/// NCNN detector, tracker, planner and failsafe run live in lock-step. Twice the same
+/// digest, and the same outputs as recorded, message for message.
+#[test]
+fn the_recorded_inputs_through_live_services_give_the_same_digest_twice_and_the_recorded_outputs() {
+    let mut sim = SmallSim::new("ncnn");
+    sim.record = true;
+    sim.config_edits = vec![("raw_frames = false".into(), "raw_frames = true".into())];
+    let run = sim.run();
+    assert!(run.success, "{}", run.stdout);
+    let (path, closed) = run.recording().unwrap();
+    assert!(closed);
+    let (first, ok) = replay(&path, &["--inputs", "--compare"]);
+    assert!(ok, "{first}");
+    assert!(
+        first.contains("compare: no difference from the recorded outputs (identical)"),
+        "{first}"
+    );
+    assert!(
+        first.contains("live: inference, tracker, planner, failsafe"),
+        "{first}"
+    );
+    // Every frame the camera made went back through the detector, as recorded (raw).
+    let frames: u64 = run
+        .stdout
+        .lines()
+        .find_map(|l| l.strip_prefix("camera: "))
+        .and_then(|l| l.split(' ').next()?.parse().ok())
+        .unwrap();
+    assert!(
+        first.contains(&format!("({frames} frames, 0 of them from JPEG; 0 refused)")),
+        "{frames} frames made: {first}"
+    );
+    let (second, _) = replay(&path, &["--inputs"]);
+    assert_eq!(digest_of(&first), digest_of(&second), "{first}\n{second}");
+    std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
+}
+
+/// A new tracker judged on an old flight: with the recorded configuration nothing changes;
+/// with the association gate made tight the comparison names what changed (an ROI lost,
+/// the planner's route and modes) and exits with 1.
+#[test]
+fn compare_says_nothing_changed_until_the_trackers_gate_is_altered() {
+    let path = recorded();
+    let (same, ok) = replay(path, &["--only", "vehicle,inference", "--compare"]);
+    assert!(ok && same.contains("(identical)"), "{same}");
+    assert!(same.contains("live: tracker, planner, failsafe"), "{same}");
+    let config = sar_recorder::read::scan_file(path).unwrap().metadata["config_toml"].clone();
+    assert!(config.contains("gate = 9.21"), "{config}");
+    let dir = scratch(&namespace());
+    let tight = dir.join("tight-gate.toml");
+    std::fs::write(&tight, config.replace("gate = 9.21", "gate = 0.0001")).unwrap();
+    let (changed, ok) = replay(
+        path,
+        &[
+            "--only",
+            "vehicle,inference",
+            "--compare",
+            "--config",
+            tight.to_str().unwrap(),
+        ],
+    );
+    assert!(!ok, "differences exit with 1: {changed}");
+    assert!(
+        changed.contains("difference(s) from the recorded outputs:"),
+        "{changed}"
+    );
+    assert!(
+        changed.lines().any(|l| l.contains("ROI ") && l.contains(" lost")),
+        "{changed}"
+    );
+    assert!(changed.contains("planner mode"), "{changed}");
+    assert_ne!(digest_of(&same), digest_of(&changed));
+}
+
+/// What `sar sim` printed after `prefix` (a path up to the first ` (` or the line's end).
+fn printed_path(stdout: &str, prefix: &str) -> PathBuf {
+    let line = stdout
+        .lines()
+        .find_map(|l| l.strip_prefix(prefix))
+        .unwrap_or_else(|| panic!("no `{prefix}` line: {stdout}"));
+    PathBuf::from(line.split(" (").next().unwrap())
+}
+
+/// `sar sim` writes `run.rrd` beside the recording, and Rerun's own Python SDK (the same
+/// version) reads every entity the README names, with the archetypes they should be.
+#[test]
+fn the_run_as_a_rerun_file_holds_the_image_boxes_map_plots_and_events() {
+    let (path, stdout) = recorded_run();
+    let rrd = printed_path(stdout, "rerun: ");
+    assert_eq!(rrd, path.with_file_name("run.rrd"), "{stdout}");
+    let out = std::process::Command::new("python3")
+        .arg(repo_root().join("tests/peers/rrd_check.py"))
+        .arg(&rrd)
+        .output()
+        .expect("python3 with rerun-sdk (tools/setup.sh installs it)");
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let py: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(py["rerun_version"], "0.36.3", "the SDK the Rust side writes with");
+    assert!(
+        py["timelines"]
+            .as_array()
+            .unwrap()
+            .contains(&"mission_time".into()),
+        "{py}"
+    );
+    let entities = &py["entities"];
+    for e in sar_rerun::ENTITIES {
+        assert!(entities[e]["rows"].as_u64().unwrap_or(0) > 0, "{e} missing: {py}");
+    }
+    for (entity, component, at_least) in [
+        ("camera/image", "EncodedImage:blob", 50),
+        ("camera/image/detections", "Boxes2D:half_sizes", 50),
+        ("map/fence", "LineStrips2D:strips", 1),
+        ("map/victims", "Points2D:positions", 1),
+        ("map/track", "LineStrips2D:strips", 20),
+        ("map/rois", "Points2D:labels", 3),
+        ("map/rois/extent", "LineStrips2D:strips", 3),
+        ("plots/altitude_m", "Scalars:scalars", 200),
+        ("plots/battery_percent", "Scalars:scalars", 200),
+        ("events", "TextLog:text", 5),
+    ] {
+        let e = &entities[entity];
+        assert!(
+            e["components"].as_array().unwrap().contains(&component.into()),
+            "{entity} has no {component}: {e}"
+        );
+        assert!(e["rows"].as_u64().unwrap() >= at_least, "{entity}: {e}");
+    }
+    assert_eq!(entities["map/fence"]["static"], true);
+}
+
+/// `sar sim` draws `report.png`: a 1600x1000 PNG with the fence (red), the flown track
+/// (blue) and found victims (green) in it; `sar report` says what it drew, as the summary.
+#[test]
+fn the_report_is_a_picture_of_the_mission_and_says_what_the_summary_says() {
+    let (path, stdout) = recorded_run();
+    let png_path = printed_path(stdout, "report: ");
+    assert_eq!(png_path, path.with_file_name("report.png"));
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&png_path).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!((info.width, info.height), (1600, 1000));
+    let bpp = info.color_type.samples();
+    let count = |rgb: [u8; 3]| buf.chunks(bpp).filter(|p| p[..3] == rgb).count();
+    assert!(count([255, 0, 0]) > 1000, "the fence");
+    assert!(count([40, 110, 230]) > 1000, "the track");
+    assert!(count([30, 170, 60]) > 100, "found victims");
+    let dir = scratch(&namespace());
+    let again = dir.join("again.png");
+    let out = command("sar", &namespace())
+        .arg("report")
+        .arg(path)
+        .arg("-o")
+        .arg(&again)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let said = String::from_utf8_lossy(&out.stdout);
+    let found = stdout
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("sweep waypoints "))
+        .and_then(|l| l.split("victims found ").nth(1))
+        .and_then(|l| l.split(' ').next())
+        .unwrap()
+        .replace('/', " of ");
+    assert!(
+        said.contains(&format!("{found} victims found")),
+        "{said} vs {found}"
+    );
+    assert_eq!(
+        std::fs::read(&again).unwrap(),
+        std::fs::read(&png_path).unwrap(),
+        "the same picture"
     );
 }

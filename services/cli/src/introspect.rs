@@ -206,18 +206,6 @@ pub fn publish(topic: &str, text: &str, count: u64, rate_hz: f64, linger: f64) -
         .expect("resolved topic")
 }
 
-pub fn parse_message<T: Message>(text: &str) -> anyhow::Result<T> {
-    let mut de = serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(&mut de).map_err(|e| {
-        let path = e.path().to_string();
-        anyhow::anyhow!(
-            "message for {}: field `{path}`: {}",
-            T::TOPIC.name,
-            e.into_inner()
-        )
-    })
-}
-
 fn publish_as<T: Message + Clone>(
     bus: &Bus,
     text: &str,
@@ -231,10 +219,14 @@ fn publish_as<T: Message + Clone>(
             .lines()
             .enumerate()
             .filter(|(_, l)| l.as_ref().map_or(true, |l| !l.trim().is_empty()))
-            .map(|(i, l)| parse_message::<T>(&l?).with_context(|| format!("stdin line {}", i + 1)))
+            .map(|(i, l)| {
+                topics::parse_message::<T>(&l?)
+                    .map_err(anyhow::Error::msg)
+                    .with_context(|| format!("stdin line {}", i + 1))
+            })
             .collect::<anyhow::Result<_>>()?
     } else {
-        let msg = parse_message::<T>(text)?;
+        let msg = topics::parse_message::<T>(text).map_err(anyhow::Error::msg)?;
         (0..count).map(|_| msg.clone()).collect()
     };
     let publisher = bus.publisher::<T>()?;

@@ -126,9 +126,51 @@ enum Cmd {
         /// Start over at the end, until stopped.
         #[arg(long = "loop")]
         repeat: bool,
-        /// Only these topics (`rois,vehicle/state`).
+        /// Only these topics (`rois,vehicle/state`), published as recorded; or only these
+        /// sources (`camera,vehicle`, and any of `inference,tracker,planner,failsafe`),
+        /// with the downstream services not named run live on them, in lock-step.
         #[arg(long, value_delimiter = ',')]
         only: Vec<String>,
+        /// Replay the inputs (camera and vehicle) and run the detector, tracker, planner
+        /// and failsafe live on them, in lock-step: `--only camera,vehicle`.
+        #[arg(long)]
+        inputs: bool,
+        /// Live replay: report where the live services' outputs differ from the recorded
+        /// ones (exit status 1 when they do).
+        #[arg(long)]
+        compare: bool,
+        /// `--compare`: an ROI or route point further than this from the recorded one has
+        /// moved, m.
+        #[arg(long, default_value_t = 1.0)]
+        moved_m: f64,
+        /// `--compare`: transitions (modes, commands, failsafe) this far apart are one, s.
+        #[arg(long, default_value_t = 0.5)]
+        time_s: f64,
+        /// Live replay: run the services with this configuration instead of the recorded
+        /// one (the recorded scenario stays).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Live replay: the services that may run live.
+        #[arg(long, default_value = "deploy/replay.toml")]
+        manifest: PathBuf,
+        /// Live replay: simulated ms a step (default: the recording's own step).
+        #[arg(long)]
+        step_ms: Option<u64>,
+    },
+    /// Draw a picture of a recorded mission (map, track, victims, ROIs; altitude and
+    /// battery over time) as a PNG.
+    Report {
+        file: PathBuf,
+        /// Default: `report.png` beside the recording.
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+    },
+    /// Convert a recording to a Rerun file (`rerun run.rrd` opens it); runs `sar-rerun`.
+    Rerun {
+        file: PathBuf,
+        /// Default: beside the recording, `.rrd` for `.mcap`.
+        #[arg(short, long)]
+        output: Option<PathBuf>,
     },
     /// Look into a recording (`info`), or make a whole file of one cut short (`recover`).
     Record {
@@ -289,6 +331,13 @@ fn main() {
             end,
             repeat,
             only,
+            inputs,
+            compare,
+            moved_m,
+            time_s,
+            config,
+            manifest,
+            step_ms,
         } => replay::replay(
             &file,
             &replay::ReplayOptions {
@@ -297,8 +346,46 @@ fn main() {
                 end_s: end,
                 repeat,
                 only: &only,
+                inputs,
+                compare: compare.then_some(sim::replay::compare::Tolerance {
+                    moved_m,
+                    time_s,
+                    ..Default::default()
+                }),
+                config: config.as_deref(),
+                manifest: &manifest,
+                step_ms,
             },
         ),
+        Cmd::Report { file, output } => (|| {
+            let out = output.unwrap_or_else(|| file.with_file_name("report.png"));
+            let m = sar_report::report_file(&file, &out)?;
+            println!(
+                "report: {} ({:.0} s of mission, {} ROIs, {} of {} victims found)",
+                out.display(),
+                m.span_s,
+                m.rois.len(),
+                m.found.iter().filter(|f| **f == Some(true)).count(),
+                m.found.iter().filter(|f| f.is_some()).count()
+            );
+            Ok(())
+        })(),
+        Cmd::Rerun { file, output } => (|| {
+            let bin = sar_supervisor::run::resolve_binary("sar-rerun");
+            let mut c = std::process::Command::new(&bin);
+            c.arg(&file);
+            if let Some(o) = output {
+                c.arg("-o").arg(o);
+            }
+            let status = c.status().map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: {e} (built with `cargo build --release --workspace`?)",
+                    bin.display()
+                )
+            })?;
+            anyhow::ensure!(status.success(), "sar-rerun {status}");
+            Ok(())
+        })(),
         Cmd::Record { action } => match action {
             RecordCmd::Info { file, json } => record::info(&file, json),
             RecordCmd::Recover { file, output } => record::recover(&file, output),

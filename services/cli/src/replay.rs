@@ -1,15 +1,19 @@
 //! `sar replay FILE.mcap`: the recorded bus messages published back into iceoryx2 with
-//! their recorded timing (`--speed`, `--start`/`--end`, `--loop`, `--only`), with progress.
+//! their recorded timing (`--speed`, `--start`/`--end`, `--loop`, `--only TOPICS`), with
+//! progress; or, with `--inputs` / `--only SOURCES`, the recorded inputs conducted in
+//! lock-step through the downstream services run live (`sar_sim::replay`), with a digest
+//! and `--compare` against the recorded outputs.
 //!
 //! Invariant: a message is published as it was recorded (the JSON channels hold every
 //! field) and in recorded order; one that does not parse as its topic's type today (a
 //! recording of another version) is counted and skipped, never published half-read.
 
-use crate::introspect::parse_message;
 use anyhow::Context;
 use sar_interfaces::ipc::Bus;
-use sar_interfaces::topics::{self, Message};
+use sar_interfaces::topics;
 use sar_interfaces::with_message_type;
+use sar_sim::replay::compare::Tolerance;
+use sar_sim::replay::{LiveReplay, Publish, Source, json_publisher, replay_live};
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -19,8 +23,16 @@ pub struct ReplayOptions<'a> {
     pub start_s: Option<f64>,
     pub end_s: Option<f64>,
     pub repeat: bool,
-    /// Topic names as a user types them (`rois`, `vehicle/state`); empty: every topic.
+    /// Topic names as a user types them (`rois`, `vehicle/state`), or sources
+    /// (`camera,vehicle`); empty: every topic.
     pub only: &'a [String],
+    /// `--only camera,vehicle`.
+    pub inputs: bool,
+    /// Live replay: compare with the recorded outputs.
+    pub compare: Option<Tolerance>,
+    pub config: Option<&'a Path>,
+    pub manifest: &'a Path,
+    pub step_ms: Option<u64>,
 }
 
 /// One recorded message to publish: its topic, its time from the start of the
@@ -76,19 +88,37 @@ pub fn select(
     (out, skipped)
 }
 
-type Publish = Box<dyn Fn(&[u8]) -> anyhow::Result<()>>;
-
-fn publisher<T: Message + Clone>(bus: &Bus) -> anyhow::Result<Publish> {
-    let p = bus.publisher::<T>()?;
-    Ok(Box::new(move |json| {
-        let text = std::str::from_utf8(json).context("a JSON message that is no UTF-8")?;
-        let value: T = parse_message(text)?;
-        p.publish_copy(&value)?;
-        Ok(())
-    }))
+/// What `--only` names: sources (a live replay) or topics (published as recorded).
+fn sources(o: &ReplayOptions) -> anyhow::Result<Option<BTreeSet<Source>>> {
+    if o.inputs {
+        anyhow::ensure!(
+            o.only.is_empty(),
+            "--inputs is `--only camera,vehicle`: give one of them"
+        );
+        return Ok(Some(Source::INPUTS.into_iter().collect()));
+    }
+    let named: Vec<Option<Source>> = o.only.iter().map(|s| Source::parse(s)).collect();
+    if named.is_empty() || named.iter().all(Option::is_none) {
+        return Ok(None);
+    }
+    if let Some(i) = named.iter().position(Option::is_none) {
+        anyhow::bail!(
+            "--only `{}` is no source ({}), and topics and sources do not mix",
+            o.only[i],
+            Source::ALL.map(|s| s.name()).join(", ")
+        );
+    }
+    Ok(Some(named.into_iter().flatten().collect()))
 }
 
 pub fn replay(file: &Path, o: &ReplayOptions) -> anyhow::Result<()> {
+    if let Some(replayed) = sources(o)? {
+        return live(file, o, replayed);
+    }
+    anyhow::ensure!(
+        o.compare.is_none() && o.config.is_none(),
+        "--compare and --config are for a live replay (--inputs, or --only SOURCES)"
+    );
     anyhow::ensure!(o.speed > 0.0, "--speed must be more than 0");
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
     let (messages, damage) = sar_recorder::read::messages(&bytes);
@@ -113,7 +143,7 @@ pub fn replay(file: &Path, o: &ReplayOptions) -> anyhow::Result<()> {
     let mut publishers: BTreeMap<&'static str, Publish> = BTreeMap::new();
     for r in &selected {
         if !publishers.contains_key(r.topic) {
-            let p = with_message_type!(r.topic, T => publisher::<T>(&bus)).expect("a bus topic")?;
+            let p = with_message_type!(r.topic, T => json_publisher::<T>(&bus)).expect("a bus topic")?;
             publishers.insert(r.topic, p);
         }
     }
@@ -164,6 +194,76 @@ pub fn replay(file: &Path, o: &ReplayOptions) -> anyhow::Result<()> {
         "replayed {published} messages on {} topics ({refused} refused)",
         publishers.len()
     );
+    Ok(())
+}
+
+/// The recorded inputs through live services, in lock-step; the report on stdout.
+fn live(file: &Path, o: &ReplayOptions, replayed: BTreeSet<Source>) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        o.speed == 1.0 && !o.repeat && o.start_s.is_none() && o.end_s.is_none(),
+        "a live replay runs lock-step over the whole recording: --speed, --loop, --start and --end do not apply"
+    );
+    let r = replay_live(&LiveReplay {
+        file,
+        manifest: o.manifest,
+        config: o.config,
+        replayed,
+        compare: o.compare,
+        step_ms: o.step_ms,
+        duration: Duration::from_secs(3600),
+    })?;
+    if let Some(why) = &r.damage {
+        println!("replay: the recording is damaged; replayed up to it: {why}");
+    }
+    let total: u64 = r.replayed.values().sum();
+    println!(
+        "replay: {} steps of {} ms ({:.1} s), {total} recorded messages replayed ({} frames, {} of them from JPEG; {} refused)",
+        r.steps,
+        r.step_ns / 1_000_000,
+        r.span_s,
+        r.replayed.get(topics::FRAMES).copied().unwrap_or(0),
+        r.jpeg_frames,
+        r.refused
+    );
+    println!(
+        "live: {} published {}",
+        r.live_services.join(", "),
+        r.live
+            .iter()
+            .map(|(t, n)| format!("{n} on {t}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    println!(
+        "digest: {} ({} messages; the same recording, the same digest)",
+        r.digest, r.digest_messages
+    );
+    if r.detections_not_compared > 0 {
+        println!(
+            "compare: {} recorded detections are of frames whose pixels were not recorded: not compared",
+            r.detections_not_compared
+        );
+    }
+    if let Some(d) = &r.differences {
+        if d.is_empty() {
+            match r.first_mismatch {
+                None => println!("compare: no difference from the recorded outputs (identical)"),
+                Some((topic, i, t)) => println!(
+                    "compare: no difference beyond the tolerances (ROIs {} m, times {} s), but not identical: {topic} message {} ({:.2} s) is the first that differs",
+                    o.compare.map_or(0.0, |t| t.moved_m),
+                    o.compare.map_or(0.0, |t| t.time_s),
+                    i + 1,
+                    t as f64 / 1e9
+                ),
+            }
+        } else {
+            println!("compare: {} difference(s) from the recorded outputs:", d.len());
+            for x in d {
+                println!("  {:>8.2} s  {}", x.at_ns as f64 / 1e9, x.what);
+            }
+            anyhow::bail!("the live outputs differ from the recorded ones");
+        }
+    }
     Ok(())
 }
 

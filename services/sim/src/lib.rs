@@ -3,10 +3,13 @@
 //! outside (vehicle, ROIs, planner, frames, detections), plays the synthetic detector when
 //! asked, verifies frames ([`frames`]) and scores the ROIs against the scenario's victims
 //! (`sar_interfaces::score`, the scoring the tracker tests share). In lock-step it is the
-//! conductor ([`conductor`]) that moves simulated time.
+//! conductor ([`conductor`]) that moves simulated time; [`replay`] conducts a recording's
+//! inputs through live services the same way.
 
 pub mod conductor;
+pub mod digest;
 pub mod frames;
+pub mod replay;
 mod run;
 
 pub use run::{DetectorChoice, Kill, SimOptions, Timing, sim};

@@ -14,6 +14,7 @@
 //! positives), to tell tracker and planner problems apart from detector ones.
 
 use crate::conductor::{Conductor, ORDER, RunningServices, stage_of};
+use crate::digest::{RunDigest, masked_detections, masked_status};
 use crate::frames::FrameCheck;
 use sar_camera::TestPattern;
 use sar_interfaces::Vector;
@@ -29,7 +30,6 @@ use sar_interfaces::time::monotonic_ns;
 use sar_supervisor::manifest::Manifest;
 use sar_supervisor::run::{FinalState, run};
 use sar_supervisor::up::{MissionStart, install_stop_flag};
-use sha2::{Digest, Sha256};
 use std::collections::{BTreeMap, VecDeque};
 use std::path::Path;
 use std::sync::atomic::Ordering;
@@ -194,42 +194,6 @@ struct FlightLog {
     link_losses: u32,
 }
 
-/// A digest of what the stack published (states, setpoints, ROIs, planner status and
-/// detections), with the fields that measure this machine masked (`replan_us`, inference
-/// timings, publish times): two lock-step runs of one scenario give the same digest.
-struct RunDigest {
-    hash: Sha256,
-    messages: u64,
-}
-
-impl RunDigest {
-    fn new() -> Self {
-        Self {
-            hash: Sha256::new(),
-            messages: 0,
-        }
-    }
-
-    fn add<T: serde::Serialize>(&mut self, topic: &str, m: &T) {
-        self.hash.update(topic.as_bytes());
-        // serde_json prints floats in their shortest round-trip form: the bits, in text.
-        self.hash
-            .update(serde_json::to_vec(m).expect("messages serialise"));
-        self.messages += 1;
-    }
-
-    /// The first 8 bytes of the digest so far, in hex.
-    fn hex(&self) -> String {
-        self.hash
-            .clone()
-            .finalize()
-            .iter()
-            .take(8)
-            .map(|b| format!("{b:02x}"))
-            .collect()
-    }
-}
-
 /// Everything `sar sim` sees, and the checks it makes as it goes.
 struct Watch {
     world: sar_camera::world::World,
@@ -346,9 +310,7 @@ impl Watch {
     }
 
     fn on_status(&mut self, s: &PlannerStatus) {
-        let mut masked = s.clone();
-        masked.replan_us = 0.0;
-        self.digest.add("status", &masked);
+        self.digest.add("status", &masked_status(s));
         self.status = s.clone();
         if s.replan_us != self.last_replan {
             self.replans_us.push(s.replan_us as f64);
@@ -391,9 +353,7 @@ impl Watch {
     }
 
     fn on_detections(&mut self, d: &Detections) {
-        let mut masked = d.clone();
-        masked.timings = InferenceTimings::default();
-        self.digest.add("detections", &masked);
+        self.digest.add("detections", &masked_detections(d));
         self.inference.add(d);
     }
 
@@ -465,7 +425,7 @@ impl Ports {
 
 /// Sets the children's namespace, state folder, clock and (new) mission. Must run before
 /// any thread starts.
-fn isolate_run(timing: Timing) -> anyhow::Result<String> {
+pub(crate) fn isolate_run(timing: Timing) -> anyhow::Result<String> {
     let ns = format!("sim{}", std::process::id());
     let state = std::env::temp_dir().join(format!("sar-sim-state-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&state);
@@ -642,23 +602,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         );
     }
     if let Some(tmp) = &watch.recording {
-        // The recorder renames its file once closed, at the end of the run.
-        let path = tmp.strip_suffix(".tmp").unwrap_or(tmp);
-        let closed = std::path::Path::new(path).exists();
-        let shown = if closed { path } else { tmp.as_str() };
-        match sar_recorder::read::scan_file(std::path::Path::new(shown)) {
-            Ok(s) => println!(
-                "recording: {shown} ({} messages, {:.1} MB{})",
-                s.messages,
-                s.file_bytes as f64 / 1e6,
-                if closed {
-                    ""
-                } else {
-                    ", NOT CLOSED: `sar record recover` it"
-                }
-            ),
-            Err(e) => println!("recording: {shown} (unreadable: {e:#})"),
-        }
+        after_the_recording(tmp);
     }
     let gave_up = reports
         .iter()
@@ -689,6 +633,56 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         anyhow::bail!("the simulated mission did not complete (see above)");
     }
     Ok(())
+}
+
+/// The recording's line of the summary, its picture (`report.png`) and its Rerun file
+/// (`run.rrd`, by `sar-rerun`) beside it. The recorder renames its file once closed, at
+/// the end of the run: `….mcap.tmp` means it never closed.
+fn after_the_recording(tmp: &str) {
+    let path = tmp.strip_suffix(".tmp").unwrap_or(tmp);
+    let closed = Path::new(path).exists();
+    let shown = Path::new(if closed { path } else { tmp });
+    let bytes = match std::fs::read(shown) {
+        Ok(b) => b,
+        Err(e) => {
+            println!("recording: {} (unreadable: {e})", shown.display());
+            return;
+        }
+    };
+    let (messages, _) = sar_recorder::read::messages(&bytes);
+    println!(
+        "recording: {} ({} messages, {:.1} MB{})",
+        shown.display(),
+        messages.len(),
+        bytes.len() as f64 / 1e6,
+        if closed {
+            ""
+        } else {
+            ", NOT CLOSED: `sar record recover` it"
+        }
+    );
+    let dir = shown.parent().unwrap_or(Path::new("."));
+    let mission = sar_report::mission(&messages, &sar_recorder::read::metadata(&bytes));
+    drop(messages);
+    let png = dir.join("report.png");
+    match sar_report::draw(&mission, &png, (1600, 1000)) {
+        Ok(()) => println!("report: {}", png.display()),
+        Err(e) => println!("report: not drawn: {e:#}"),
+    }
+    let rrd = dir.join("run.rrd");
+    let rerun = sar_supervisor::run::resolve_binary("sar-rerun");
+    // Its own process: the Rerun SDK is heavy to build, and only that binary links it.
+    match std::process::Command::new(&rerun)
+        .arg(shown)
+        .arg("-o")
+        .arg(&rrd)
+        .stderr(std::process::Stdio::null())
+        .status()
+    {
+        Ok(s) if s.success() => {}
+        Ok(s) => println!("rerun: not written ({} {s})", rerun.display()),
+        Err(e) => println!("rerun: not written ({}: {e})", rerun.display()),
+    }
 }
 
 /// The lock-step loop: one step at a time, every stage in turn.
