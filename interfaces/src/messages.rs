@@ -828,15 +828,20 @@ pub struct ServiceHealth {
 
 placement_via_default!(ServiceHealth);
 
+/// `s` in a fixed-capacity string, cut at the last character that fits.
+pub fn static_str<const N: usize>(s: &str) -> StaticString<N> {
+    let mut end = s.len().min(N);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    StaticString::from_bytes(&s.as_bytes()[..end]).unwrap_or_default()
+}
+
 impl ServiceHealth {
     /// `name` is cut to 32 bytes (manifest names are short).
     pub fn new(name: &str, state: ServiceRunState, restarts: u32, pid: u32) -> Self {
-        let mut end = name.len().min(32);
-        while !name.is_char_boundary(end) {
-            end -= 1;
-        }
         Self {
-            name: StaticString::from_bytes(&name.as_bytes()[..end]).unwrap_or_default(),
+            name: static_str(name),
             state,
             restarts,
             pid,
@@ -918,11 +923,7 @@ placement_via_default!(RecorderStatus);
 impl RecorderStatus {
     /// Sets `path`, cut to what fits.
     pub fn set_path(&mut self, path: &str) {
-        let mut end = path.len().min(240);
-        while !path.is_char_boundary(end) {
-            end -= 1;
-        }
-        self.path = StaticString::from_bytes(&path.as_bytes()[..end]).unwrap_or_default();
+        self.path = static_str(path);
     }
 }
 
@@ -1033,6 +1034,13 @@ const _: () = {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_long_name_is_cut_at_a_character_boundary() {
+        let s: StaticString<4> = static_str("abcé");
+        assert_eq!(s.to_string(), "abc", "é is two bytes: it does not fit");
+        assert_eq!(static_str::<8>("short").to_string(), "short");
+    }
 
     #[test]
     fn an_rois_two_sigma_ellipse_follows_its_covariance() {

@@ -122,15 +122,14 @@ impl Recording {
         self.file.metadata().map(|m| m.len()).unwrap_or(0)
     }
 
-    fn channel(
+    /// Adds the channel of `topic` (its schema too, once per schema name); callers look
+    /// for an existing one first, which costs them nothing when there is.
+    fn new_channel(
         &mut self,
         topic: &str,
         schema: (&str, &str, Cow<'_, [u8]>),
         message_encoding: &str,
     ) -> anyhow::Result<u16> {
-        if let Some(id) = self.channels.get(topic) {
-            return Ok(*id);
-        }
         let (name, encoding, data) = schema;
         let schema_id = match self.schemas.get(name) {
             Some(id) => *id,
@@ -178,7 +177,7 @@ impl Recording {
             Some(id) => *id,
             None => {
                 let schema = serde_json::to_vec(&schemars::schema_for!(T))?;
-                self.channel(topic, (type_name, "jsonschema", schema.into()), "json")?
+                self.new_channel(topic, (type_name, "jsonschema", schema.into()), "json")?
             }
         };
         let json = serde_json::to_vec(value)?;
@@ -197,7 +196,7 @@ impl Recording {
             None => {
                 let schema = T::get_schema().context("a Foxglove schema")?;
                 let encoding = T::get_message_encoding();
-                self.channel(topic, (&schema.name, &schema.encoding, schema.data), &encoding)?
+                self.new_channel(topic, (&schema.name, &schema.encoding, schema.data), &encoding)?
             }
         };
         let mut buf = Vec::with_capacity(value.encoded_len().unwrap_or(256));
