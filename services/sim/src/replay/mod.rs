@@ -546,19 +546,19 @@ pub fn replay_live(o: &LiveReplay) -> anyhow::Result<LiveReplayReport> {
                 outputs.drain()?;
             }
             next_input = due_end;
-            if last_progress.elapsed() >= Duration::from_secs(1) {
+            // A line every 10 s, as `sar sim` does: the services log between them.
+            if last_progress.elapsed() >= Duration::from_secs(10) {
                 last_progress = Instant::now();
                 let at = (now - t0) as f64 / 1e9;
                 let span = (t_end - t0) as f64 / 1e9;
-                eprint!(
-                    "\rreplay {at:7.1} / {span:.1} s ({:5.1} %), {} live outputs",
+                eprintln!(
+                    "  replay {at:>7.1} / {span:.1} s ({:5.1} %), {} live outputs",
                     100.0 * at / span.max(1e-9),
                     outputs.digest.messages
                 );
             }
             step += 1;
         }
-        eprintln!();
         Ok(Conducted {
             steps: step - 1,
             replayed,
