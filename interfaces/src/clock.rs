@@ -84,6 +84,21 @@ impl Pace {
         Ok(Self { mode })
     }
 
+    /// For a process that takes no lock-step turn (telemetry to the ground, watching the
+    /// bus): the simulator's clock under simulation, free-running (it only reads what the
+    /// turns publish), else the monotonic clock.
+    pub fn observer(bus: &Bus) -> Result<Self, IpcError> {
+        let mode = if sim_clock_from_env() {
+            Mode::Sim {
+                sub: bus.subscriber::<SimClock>()?,
+                now_ns: 0,
+            }
+        } else {
+            Mode::Monotonic
+        };
+        Ok(Self { mode })
+    }
+
     /// The companion's monotonic clock, whatever the environment (tools, tests).
     pub fn monotonic() -> Self {
         Self {

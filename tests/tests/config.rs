@@ -75,6 +75,11 @@ fn the_simulation_config_differs_from_the_vehicles_only_where_it_says() {
     assert!(vehicle.planner.require_px4_failsafes && sim.planner.require_px4_failsafes);
     assert!(!vehicle.px4_bridge.set_failsafe_params && sim.px4_bridge.set_failsafe_params);
     sim.px4_bridge.set_failsafe_params = vehicle.px4_bridge.set_failsafe_params;
+    // The ground station's router: on this machine for the simulation, over the radio
+    // for the vehicle; a client of it either way, listening on nothing.
+    assert_eq!(sim.telemetry.connect, ["tcp/127.0.0.1:7447"]);
+    assert!(vehicle.telemetry.listen.is_empty() && sim.telemetry.listen.is_empty());
+    sim.telemetry.connect = vehicle.telemetry.connect.clone();
     assert_eq!(sim, vehicle);
 }
 

@@ -14,6 +14,7 @@ mod planner;
 mod px4_bridge;
 mod recorder;
 mod section;
+mod telemetry;
 mod tracker;
 
 pub use camera::{CameraConfig, FrameSourceKind};
@@ -24,6 +25,7 @@ pub use planner::{PlannerConfig, RouterKind};
 pub use px4_bridge::Px4BridgeConfig;
 pub use recorder::RecorderConfig;
 pub use section::Section;
+pub use telemetry::{TelemetryConfig, listens_everywhere};
 pub use tracker::TrackerConfig;
 
 use serde::{Deserialize, Serialize};
@@ -44,6 +46,7 @@ pub struct SarConfig {
     pub tracker: TrackerConfig,
     pub inference: InferenceConfig,
     pub recorder: RecorderConfig,
+    pub telemetry: TelemetryConfig,
 }
 
 /// A configuration that could not be used, with where and why.
@@ -120,7 +123,7 @@ impl SarConfig {
     /// Range checks serde cannot express, section by section; returns the dotted field
     /// and what is wrong.
     fn validate(&self) -> Result<(), (String, String)> {
-        let sections: [(&str, &dyn Section); 8] = [
+        let sections: [(&str, &dyn Section); 9] = [
             ("camera", &self.camera),
             ("px4_bridge", &self.px4_bridge),
             ("failsafe", &self.failsafe),
@@ -129,6 +132,7 @@ impl SarConfig {
             ("tracker", &self.tracker),
             ("inference", &self.inference),
             ("recorder", &self.recorder),
+            ("telemetry", &self.telemetry),
         ];
         for (name, s) in sections {
             s.validate()

@@ -1,0 +1,306 @@
+//! `sar-telemetry`: the bus to the ground over Zenoh, and the ground stations' heartbeats
+//! back to the bus as the ground link the failsafe watches. Late joiners ask (a Zenoh
+//! query on `sar/<vehicle_id>/**`) for the newest of every key, and for the events after
+//! the last they have (`sar/<vehicle_id>/events/*?since=N`). The session opens in the
+//! background: the vehicle starts without the ground, keeps its events, and sends once
+//! the ground is there.
+
+use clap::Parser;
+use sar_interfaces::clock::{Every, Pace};
+use sar_interfaces::config::{SarConfig, TelemetryConfig};
+use sar_interfaces::ipc::Bus;
+use sar_interfaces::messages::*;
+use sar_telemetry::{
+    Delivery, GROUND_HEARTBEATS, GroundStations, Keys, LinkCount, Outgoing, Telemetry, since_of, station_of,
+};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Duration;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::key_expr::KeyExpr;
+use zenoh::qos::{CongestionControl, Priority};
+
+#[derive(Parser)]
+#[command(name = "sar-telemetry", about = "Forwards the bus to the ground over Zenoh")]
+struct Args {
+    /// Configuration file (default: $SAR_CONFIG, else built-in defaults).
+    #[arg(long)]
+    config: Option<PathBuf>,
+}
+
+fn main() {
+    sar_interfaces::logging::run_service("telemetry", || run(Args::parse()));
+}
+
+/// The Zenoh configuration: the file's (if any), then `[telemetry]`'s mode and
+/// endpoints, scouting off unless the file turns it on.
+fn zenoh_config(cfg: &TelemetryConfig) -> anyhow::Result<zenoh::Config> {
+    let mut z = match &cfg.zenoh_config {
+        Some(p) => zenoh::Config::from_file(p)
+            .map_err(|e| anyhow::anyhow!("[telemetry] zenoh_config {}: {e}", p.display()))?,
+        None => {
+            let mut z = zenoh::Config::default();
+            z.insert_json5("scouting/multicast/enabled", "false")
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            z
+        }
+    };
+    let set = |z: &mut zenoh::Config, key: &str, value: String| {
+        z.insert_json5(key, &value)
+            .map_err(|e| anyhow::anyhow!("[telemetry] {key} = {value}: {e}"))
+    };
+    set(&mut z, "mode", serde_json::to_string(&cfg.mode)?)?;
+    set(&mut z, "connect/endpoints", serde_json::to_string(&cfg.connect)?)?;
+    set(&mut z, "listen/endpoints", serde_json::to_string(&cfg.listen)?)?;
+    // The vehicle boots whether or not the radio reaches the ground yet, and keeps trying.
+    set(&mut z, "connect/exit_on_failure", "false".into())?;
+    set(&mut z, "connect/timeout_ms", "0".into())?;
+    Ok(z)
+}
+
+/// The Zenoh side, once the session is open: the session, its queryable and heartbeat
+/// subscriber, and a publisher per key (declared on first use with the key's delivery).
+struct Ground {
+    session: zenoh::Session,
+    queries: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    heartbeats: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    publishers: HashMap<(String, bool), zenoh::pubsub::Publisher<'static>>,
+}
+
+impl Ground {
+    fn declare(session: zenoh::Session, keys: &Keys) -> anyhow::Result<Self> {
+        let queries = session
+            .declare_queryable(keys.all())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the queryable {}: {e}", keys.all()))?;
+        let heartbeats = session
+            .declare_subscriber(GROUND_HEARTBEATS)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("subscribing to {GROUND_HEARTBEATS}: {e}"))?;
+        Ok(Self {
+            session,
+            queries,
+            heartbeats,
+            publishers: HashMap::new(),
+        })
+    }
+
+    fn put(&mut self, o: &Outgoing) -> anyhow::Result<()> {
+        let reliable = o.delivery == Delivery::Reliable;
+        let p = match self.publishers.entry((o.key.clone(), reliable)) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                let (cc, priority) = if reliable {
+                    (CongestionControl::Block, Priority::InteractiveHigh)
+                } else {
+                    (CongestionControl::Drop, Priority::DataLow)
+                };
+                let p = self
+                    .session
+                    .declare_publisher(o.key.clone())
+                    .encoding(Encoding::APPLICATION_JSON)
+                    .congestion_control(cc)
+                    .priority(priority)
+                    .wait()
+                    .map_err(|e| anyhow::anyhow!("declaring {}: {e}", o.key))?;
+                e.insert(p)
+            }
+        };
+        p.put(o.json.clone())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("putting {}: {e}", o.key))
+    }
+
+    /// Whether a router or a peer is connected now.
+    fn reachable(&self) -> bool {
+        self.session.info().routers_zid().wait().next().is_some()
+            || self.session.info().peers_zid().wait().next().is_some()
+    }
+}
+
+/// Opens the session on a thread of its own, trying again every second: a client's open
+/// fails while its router is out of reach, and the vehicle must not wait for the ground.
+fn open_in_background(z: zenoh::Config) -> std::sync::mpsc::Receiver<zenoh::Session> {
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let mut tries = 0u64;
+        loop {
+            match zenoh::open(z.clone()).wait() {
+                Ok(s) => {
+                    let _ = tx.send(s);
+                    return;
+                }
+                Err(e) => {
+                    tries += 1;
+                    if tries.is_power_of_two() {
+                        tracing::warn!(
+                            tries,
+                            "the ground is out of reach, trying again every second: {e}"
+                        );
+                    }
+                    std::thread::sleep(Duration::from_secs(1));
+                }
+            }
+        }
+    });
+    rx
+}
+
+fn run(args: Args) -> anyhow::Result<()> {
+    let config = SarConfig::load_or_default(args.config.as_deref())?;
+    let cfg = config.telemetry.clone();
+    anyhow::ensure!(
+        cfg.mode == "peer" || !cfg.connect.is_empty(),
+        "[telemetry] connect is empty: a client needs the ground station's router (e.g. connect = [\"tcp/192.168.10.1:7447\"])"
+    );
+    let opening = open_in_background(zenoh_config(&cfg)?);
+    let mut ground: Option<Ground> = None;
+    let mut telemetry = Telemetry::new(&cfg.vehicle_id, &cfg);
+    let keys = telemetry.keys().clone();
+    let bus = Bus::new("telemetry")?;
+    let states = bus.subscriber::<VehicleState>()?;
+    let rois = bus.subscriber::<RoiArray>()?;
+    let statuses = bus.subscriber::<PlannerStatus>()?;
+    let failsafe = bus.subscriber::<FailsafeState>()?;
+    let links = bus.subscriber::<LinkReport>()?;
+    let health = bus.subscriber::<SupervisorHealth>()?;
+    let detections = bus.subscriber::<Detections>()?;
+    let ground_out = bus.publisher::<GroundLink>()?;
+    let mut pace = Pace::observer(&bus)?;
+    // Subscribed to the bus: from here on nothing of it is missed (a readiness signal).
+    tracing::info!(
+        vehicle = %cfg.vehicle_id,
+        mode = %cfg.mode,
+        connect = ?cfg.connect,
+        listen = ?cfg.listen,
+        "telemetry up"
+    );
+    let mut stations = GroundStations::default();
+    let mut ground_every = Every::hz(1.0);
+    let mut link_check = Every::hz(1.0);
+    let mut link = LinkCount::default();
+    let (mut sent, mut failed, mut unsent) = (0u64, 0u64, 0u64);
+    let inputs: [&dyn sar_interfaces::ipc::Wakeable; 7] =
+        [&states, &rois, &statuses, &failsafe, &links, &health, &detections];
+    // Zenoh's handlers are polled: wake at least this often for queries and heartbeats.
+    while let Some(now) = pace.next(&bus, &inputs, Duration::from_millis(50))? {
+        if ground.is_none()
+            && let Ok(session) = opening.try_recv()
+        {
+            tracing::info!(zid = %session.zid(), "Zenoh session open");
+            ground = Some(Ground::declare(session, &keys)?);
+        }
+        let mut out: Vec<Outgoing> = Vec::new();
+        while let Some(s) = states.try_recv()? {
+            out.extend(telemetry.on_state(&s, now));
+        }
+        while let Some(r) = rois.try_recv()? {
+            out.extend(telemetry.on_rois(&r));
+        }
+        while let Some(s) = statuses.try_recv()? {
+            out.extend(telemetry.on_planner(&s, now));
+        }
+        while let Some(f) = failsafe.try_recv()? {
+            out.extend(telemetry.on_failsafe(&f, now));
+        }
+        while let Some(l) = links.try_recv()? {
+            out.extend(telemetry.on_link(&l, now));
+        }
+        while let Some(h) = health.try_recv()? {
+            out.extend(telemetry.on_health(&h, now));
+        }
+        while let Some(d) = detections.try_recv()? {
+            out.extend(telemetry.on_detections(&d, now));
+        }
+        let Some(g) = ground.as_mut() else {
+            // No session yet: what matters is kept (the newest of every key, the events)
+            // for the ground to ask for; the rest is stale by the time it could go.
+            unsent += out.len() as u64;
+            // The ground link once a second even so: the bus sees this publisher is
+            // alive and heard nobody.
+            if ground_every.due(now) {
+                ground_out.publish_copy(&stations.link(now))?;
+            }
+            continue;
+        };
+        for o in &out {
+            match g.put(o) {
+                Ok(()) => sent += 1,
+                Err(e) => {
+                    failed += 1;
+                    if failed.is_power_of_two() {
+                        tracing::warn!(failed, "not sent: {e:#}");
+                    }
+                }
+            }
+        }
+        let mut heard = false;
+        while let Ok(Some(s)) = g.heartbeats.try_recv() {
+            if let Some(station) = station_of(s.key_expr().as_str()) {
+                stations.heard(station, now);
+                heard = true;
+            }
+        }
+        if heard || ground_every.due(now) {
+            ground_out.publish_copy(&stations.link(now))?;
+        }
+        while let Ok(Some(q)) = g.queries.try_recv() {
+            answer(&q, &telemetry)?;
+        }
+        if link_check.due(now)
+            && let Some(up) = link.observe(g.reachable())
+        {
+            if up {
+                tracing::info!(reconnects = link.reconnects, "ground reachable");
+            } else {
+                tracing::warn!(
+                    drops = link.drops,
+                    "ground unreachable: states are dropped, events kept for the ground to ask for"
+                );
+            }
+        }
+    }
+    tracing::info!(
+        sent,
+        failed,
+        unsent,
+        drops = link.drops,
+        reconnects = link.reconnects,
+        "stopped"
+    );
+    Ok(())
+}
+
+/// A late joiner's query: the newest sample of every key it names, and the events after
+/// `since` (all kept, without one) whose keys it names.
+fn answer(q: &zenoh::query::Query, t: &Telemetry) -> anyhow::Result<()> {
+    let asked = q.key_expr().clone();
+    let key = |k: String| KeyExpr::try_from(k).map_err(|e| anyhow::anyhow!("a telemetry key: {e}"));
+    let reply = |k: KeyExpr<'static>, json: Vec<u8>| {
+        q.reply(k, json)
+            .encoding(Encoding::APPLICATION_JSON)
+            .wait()
+            .map_err(|e| anyhow::anyhow!("answering {asked}: {e}"))
+    };
+    let since = match since_of(q.parameters().as_str()) {
+        Ok(s) => s,
+        Err(why) => {
+            q.reply_err(why).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+            return Ok(());
+        }
+    };
+    for e in t.events_after(since) {
+        let k = key(t.keys().event(e.seq))?;
+        if asked.intersects(&k) {
+            reply(k, serde_json::to_vec(e)?)?;
+        }
+    }
+    for (k, json) in t.all_latest() {
+        let k = key(k.to_owned())?;
+        if asked.intersects(&k) {
+            reply(k, json.to_vec())?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,93 @@
+#!/usr/bin/env python3
+"""A ground station written with Zenoh's own Python package, to check `sar-telemetry` from
+outside our code: it listens (peer mode) where the vehicle connects, sends its heartbeat,
+takes every sample under `sar/<vehicle>/**` until it has `--wait-events` live events and a
+sample of `--wait-key` (or `--timeout` passes), then asks, as a late joiner would, for the
+newest of every key and the events after `--since`. Prints "ready" once listening, then
+one JSON summary."""
+import argparse
+import json
+import threading
+import time
+
+import zenoh
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--listen", required=True)
+    ap.add_argument("--vehicle", required=True)
+    ap.add_argument("--station", default="ground1")
+    ap.add_argument("--wait-events", type=int, default=0)
+    ap.add_argument("--wait-key", default="state")
+    ap.add_argument("--timeout", type=float, default=60.0)
+    ap.add_argument("--since", type=int, default=0)
+    ap.add_argument("--heartbeat", type=int, default=1, help="0: send no heartbeat")
+    a = ap.parse_args()
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps("peer"))
+    conf.insert_json5("listen/endpoints", json.dumps([a.listen]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    samples: dict[str, list] = {}
+    encodings: dict[str, str] = {}
+    arrivals: list = []  # events as they came, to see their order
+    lock = threading.Lock()
+
+    def on_sample(s: "zenoh.Sample") -> None:
+        key = str(s.key_expr)
+        with lock:
+            samples.setdefault(key, []).append((time.monotonic(), s.payload.to_bytes().decode()))
+            encodings[key] = str(s.encoding)
+            if key.startswith(f"sar/{a.vehicle}/events/"):
+                arrivals.append(json.loads(s.payload.to_bytes().decode()))
+
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber(f"sar/{a.vehicle}/**", on_sample)
+        hb = session.declare_publisher(f"sar/ground/{a.station}/heartbeat")
+        print("ready", flush=True)
+        end = time.monotonic() + a.timeout
+        wait_key = f"sar/{a.vehicle}/{a.wait_key}"
+
+        def done() -> bool:
+            with lock:
+                return len(arrivals) >= a.wait_events and wait_key in samples
+
+        while time.monotonic() < end and not done():
+            if a.heartbeat:
+                hb.put(json.dumps({"station": a.station}))
+            time.sleep(0.2)
+        latest = {}
+        for r in session.get(f"sar/{a.vehicle}/**", timeout=5.0, consolidation=zenoh.ConsolidationMode.NONE):
+            if r.ok is not None:
+                latest.setdefault(str(r.ok.key_expr), []).append(r.ok.payload.to_bytes().decode())
+        events = []
+        # No consolidation: every reply, in the order it came (the order is the test's).
+        for r in session.get(
+            f"sar/{a.vehicle}/events/*?since={a.since}",
+            timeout=5.0,
+            consolidation=zenoh.ConsolidationMode.NONE,
+        ):
+            if r.ok is not None:
+                events.append(json.loads(r.ok.payload.to_bytes().decode()))
+        sub.undeclare()
+        with lock:
+            times = {k: [t for t, _ in v] for k, v in samples.items()}
+            live = list(arrivals)
+        print(
+            json.dumps(
+                {
+                    "counts": {k: len(v) for k, v in samples.items()},
+                    "encodings": encodings,
+                    "span_s": {k: (max(t) - min(t)) if t else 0 for k, t in times.items()},
+                    "events_live": live,
+                    "latest_keys": sorted(latest),
+                    "latest": {k: json.loads(v[-1]) for k, v in latest.items()},
+                    "events_queried": events,
+                }
+            ),
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,228 @@
+//! `sar-telemetry` against a ground station written with Zenoh's own Python package
+//! (`tests/peers/zenoh_ground.py`): a real Zenoh session over TCP, the vehicle in client
+//! mode connecting to the ground, the bus on one side, the ground's samples and queries on
+//! the other.
+
+use sar_interfaces::Vector;
+use sar_interfaces::ipc::Bus;
+use sar_interfaces::messages::*;
+use sar_system_tests::*;
+use std::time::{Duration, Instant};
+
+fn free_tcp_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn ground(port: u16, vehicle: &str, args: &[&str]) -> Proc {
+    let mut c = std::process::Command::new("python3");
+    c.arg(repo_root().join("tests/peers/zenoh_ground.py"))
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--vehicle", vehicle])
+        .args(args);
+    let p = Proc::spawn(c);
+    assert!(
+        wait_line(&p.stdout, &["ready"], Duration::from_secs(60)).is_some(),
+        "the Python ground station did not start (tools/setup.sh installs eclipse-zenoh)"
+    );
+    p
+}
+
+fn telemetry(ns: &str, port: u16, vehicle: &str) -> Proc {
+    let dir = scratch(ns);
+    let config = dir.join("telemetry.toml");
+    std::fs::write(
+        &config,
+        format!("[telemetry]\nvehicle_id = \"{vehicle}\"\nconnect = [\"tcp/127.0.0.1:{port}\"]\n"),
+    )
+    .unwrap();
+    let mut c = command("sar-telemetry", ns);
+    c.arg("--config").arg(&config);
+    let p = Proc::spawn(c);
+    assert!(
+        p.wait_stderr(&["telemetry up"], Duration::from_secs(30))
+            .is_some()
+    );
+    p
+}
+
+fn summary(mut g: Proc) -> serde_json::Value {
+    let lines = g.collect_stdout(Duration::from_secs(90));
+    let last = lines
+        .last()
+        .unwrap_or_else(|| panic!("no summary from the ground"));
+    serde_json::from_str(last).unwrap_or_else(|e| panic!("{e}: {last}"))
+}
+
+fn roi_list(revision: u64, id: u32) -> RoiArray {
+    let mut r = RoiArray {
+        stamp_ns: revision,
+        revision,
+        ..Default::default()
+    };
+    r.items
+        .push(Roi {
+            id,
+            state: RoiState::Confirmed,
+            confidence: 0.9,
+            position_ned: Ned {
+                north: 12.0,
+                east: 34.0,
+                down: 0.0,
+            },
+            ..Default::default()
+        })
+        .unwrap();
+    r
+}
+
+/// States at 50 Hz reach the ground at most at 5 Hz, as JSON; the ROI confirmation and the
+/// failsafe's transition are numbered events; the ground's heartbeat is the bus's ground
+/// link; a late joiner's query gets the newest state, ROIs and route.
+#[test]
+fn the_ground_gets_state_at_five_hz_events_in_order_and_answers_to_late_joiners() {
+    let ns = namespace();
+    let port = free_tcp_port();
+    let g = ground(port, "t1", &["--wait-events", "2", "--wait-key", "route"]);
+    let _t = telemetry(&ns, port, "t1");
+    let bus = Bus::in_namespace("telemetry-test", &ns).unwrap();
+    let ground_link = bus.subscriber::<GroundLink>().unwrap();
+    // The ground's heartbeat arrives as a Zenoh ground link: the session is up both ways.
+    let link = wait_for(&ground_link, Duration::from_secs(30), |g| {
+        g.via == GroundLinkVia::Zenoh && g.last_heard_ns().is_some()
+    });
+    assert!(link.is_some(), "no ground link from the heartbeat");
+    let states = bus.publisher::<VehicleState>().unwrap();
+    let rois = bus.publisher::<RoiArray>().unwrap();
+    let failsafe = bus.publisher::<FailsafeState>().unwrap();
+    let planner = bus.publisher::<PlannerStatus>().unwrap();
+    let start = Instant::now();
+    let mut sent_states = 0u64;
+    failsafe.publish_copy(&FailsafeState::default()).unwrap();
+    while start.elapsed() < Duration::from_secs(3) {
+        states
+            .publish_copy(&VehicleState {
+                stamp_ns: sent_states,
+                battery_percent: 80.0,
+                ..Default::default()
+            })
+            .unwrap();
+        sent_states += 1;
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    rois.publish_copy(&roi_list(1, 5)).unwrap();
+    failsafe
+        .publish_copy(&FailsafeState {
+            stamp_ns: 7,
+            action: FailsafeAction::Hold,
+            reason: FailsafeReason::LinkLoss,
+            ..Default::default()
+        })
+        .unwrap();
+    let mut status = PlannerStatus {
+        mode: PlannerMode::Sweep,
+        ..Default::default()
+    };
+    status
+        .route
+        .push(GroundPoint {
+            north: 1.0,
+            east: 2.0,
+        })
+        .unwrap();
+    planner.publish_copy(&status).unwrap();
+    let s = summary(g);
+    let state = &s["counts"]["sar/t1/state"];
+    let span = s["span_s"]["sar/t1/state"].as_f64().unwrap();
+    let n = state.as_u64().unwrap_or(0);
+    assert!(n >= 1, "{s}");
+    assert!(
+        (n as f64) <= span * 5.0 + 2.0 && n < sent_states,
+        "{n} states in {span:.2} s at the ground, {sent_states} on the bus: {s}"
+    );
+    assert_eq!(s["encodings"]["sar/t1/state"], "application/json");
+    let events = s["events_live"].as_array().unwrap();
+    assert_eq!(events.len(), 2, "{s}");
+    assert_eq!(events[0]["seq"], 1);
+    assert_eq!(events[0]["kind"], "roi_confirmed");
+    assert_eq!(events[0]["roi"]["id"], 5);
+    assert_eq!(events[1]["seq"], 2);
+    assert_eq!(events[1]["kind"], "failsafe");
+    assert_eq!(events[1]["action"], "hold");
+    // The late joiner's query: the newest of every key.
+    for key in ["sar/t1/state", "sar/t1/rois", "sar/t1/route", "sar/t1/failsafe"] {
+        assert!(
+            s["latest_keys"].as_array().unwrap().contains(&key.into()),
+            "{key} not answered: {s}"
+        );
+    }
+    assert_eq!(s["latest"]["sar/t1/rois"]["items"][0]["id"], 5);
+    assert_eq!(s["events_queried"].as_array().unwrap().len(), 2);
+}
+
+/// Events made while no ground station is reachable are kept: a station that comes up
+/// later asks for the events after the last it has (none) and gets them all, in order.
+#[test]
+fn events_made_while_the_ground_is_away_reach_it_in_order_when_it_comes() {
+    let ns = namespace();
+    let port = free_tcp_port();
+    // Nothing listens on the port yet: the vehicle starts anyway and keeps trying.
+    let t = telemetry(&ns, port, "t2");
+    let bus = Bus::in_namespace("telemetry-test", &ns).unwrap();
+    let ground_link = bus.subscriber::<GroundLink>().unwrap();
+    let rois = bus.publisher::<RoiArray>().unwrap();
+    let failsafe = bus.publisher::<FailsafeState>().unwrap();
+    failsafe.publish_copy(&FailsafeState::default()).unwrap();
+    for (i, id) in [3u32, 4, 9].into_iter().enumerate() {
+        rois.publish_copy(&roi_list(i as u64 + 1, id)).unwrap();
+    }
+    failsafe
+        .publish_copy(&FailsafeState {
+            action: FailsafeAction::ReturnToLaunch,
+            reason: FailsafeReason::BatteryLow,
+            ..Default::default()
+        })
+        .unwrap();
+    // The telemetry took them once it published a ground link after them (it drains its
+    // inputs first in every pass).
+    let _ = ground_link.try_recv();
+    assert!(wait_for(&ground_link, Duration::from_secs(30), |_| true).is_some());
+    assert!(wait_for(&ground_link, Duration::from_secs(30), |_| true).is_some());
+    // States keep coming meanwhile: the ground asks once the first one reached it.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let streaming = {
+        let (stop, ns) = (stop.clone(), ns.clone());
+        std::thread::spawn(move || {
+            let bus = Bus::in_namespace("telemetry-test-states", &ns).unwrap();
+            let states = bus.publisher::<VehicleState>().unwrap();
+            while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+                states.publish_copy(&VehicleState::default()).unwrap();
+                std::thread::sleep(Duration::from_millis(20));
+            }
+        })
+    };
+    let g = ground(port, "t2", &["--wait-key", "state", "--since", "0"]);
+    let s = summary(g);
+    stop.store(true, std::sync::atomic::Ordering::SeqCst);
+    streaming.join().unwrap();
+    assert!(s["counts"]["sar/t2/state"].as_u64().unwrap_or(0) >= 1, "{s}");
+    let seqs: Vec<u64> = s["events_queried"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["seq"].as_u64().unwrap())
+        .collect();
+    assert_eq!(seqs, [1, 2, 3, 4], "{s}");
+    let ids: Vec<u64> = s["events_queried"].as_array().unwrap()[..3]
+        .iter()
+        .map(|e| e["roi"]["id"].as_u64().unwrap())
+        .collect();
+    assert_eq!(ids, [3, 4, 9]);
+    assert_eq!(s["events_queried"][3]["action"], "return_to_launch");
+    assert!(
+        t.wait_stderr(&["ground reachable"], Duration::from_secs(10))
+            .is_some()
+    );
+}
