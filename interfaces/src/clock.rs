@@ -63,8 +63,11 @@ pub struct Pace {
 impl Pace {
     /// The pacing the environment asks for, for a service that runs at `stage`.
     pub fn from_env(bus: &Bus, stage: LockstepStage) -> Result<Self, IpcError> {
-        let mode = if lockstep_from_env() {
-            Mode::Lockstep {
+        if !lockstep_from_env() {
+            return Self::observer(bus);
+        }
+        Ok(Self {
+            mode: Mode::Lockstep {
                 stage,
                 sub: bus.subscriber::<SimClock>()?,
                 ack: bus.publisher::<LockstepAck>()?,
@@ -72,16 +75,8 @@ impl Pace {
                 issued_ns: 0,
                 turn: None,
                 done: None,
-            }
-        } else if sim_clock_from_env() {
-            Mode::Sim {
-                sub: bus.subscriber::<SimClock>()?,
-                now_ns: 0,
-            }
-        } else {
-            Mode::Monotonic
-        };
-        Ok(Self { mode })
+            },
+        })
     }
 
     /// For a process that takes no lock-step turn (telemetry to the ground, watching the
