@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """A ground station written with Zenoh's own Python package, to check `sar-telemetry` from
 outside our code: it listens (peer mode) where the vehicle connects, sends its heartbeat,
-takes every sample under `sar/<vehicle>/**` until it has `--wait-events` live events and a
-sample of `--wait-key` (or `--timeout` passes), then asks, as a late joiner would, for the
+takes every sample under `sar/<vehicle>/**` until it has `--wait-events` live events, a
+sample of `--wait-key` and a query answering `--wait-queried` events (or `--timeout`
+passes; the heartbeat every 0.2 s paces the loop), then asks, as a late joiner would, for the
 newest of every key and the events after `--since`. Prints "ready" once listening, then
 one JSON summary."""
 import argparse
@@ -19,7 +20,8 @@ def main() -> None:
     ap.add_argument("--vehicle", required=True)
     ap.add_argument("--station", default="ground1")
     ap.add_argument("--wait-events", type=int, default=0)
-    ap.add_argument("--wait-key", default="state")
+    ap.add_argument("--wait-key", default="")
+    ap.add_argument("--wait-queried", type=int, default=0, help="events a query must answer")
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--since", type=int, default=0)
     ap.add_argument("--heartbeat", type=int, default=1, help="0: send no heartbeat")
@@ -48,9 +50,20 @@ def main() -> None:
         end = time.monotonic() + a.timeout
         wait_key = f"sar/{a.vehicle}/{a.wait_key}"
 
+        def queried() -> int:
+            if not a.wait_queried:
+                return 0
+            replies = session.get(
+                f"sar/{a.vehicle}/events/*?since={a.since}",
+                timeout=2.0,
+                consolidation=zenoh.ConsolidationMode.NONE,
+            )
+            return sum(1 for r in replies if r.ok is not None)
+
         def done() -> bool:
             with lock:
-                return len(arrivals) >= a.wait_events and wait_key in samples
+                live = len(arrivals) >= a.wait_events and (not a.wait_key or wait_key in samples)
+            return live and queried() >= a.wait_queried
 
         while time.monotonic() < end and not done():
             if a.heartbeat:

@@ -7,7 +7,7 @@ use sar_interfaces::Vector;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::*;
 use sar_system_tests::*;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn free_tcp_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
@@ -30,7 +30,8 @@ fn ground(port: u16, vehicle: &str, args: &[&str]) -> Proc {
     p
 }
 
-fn telemetry(ns: &str, port: u16, vehicle: &str) -> Proc {
+/// `sim_clock`: the telemetry takes its time from `sar/sim/clock` (the test moves it).
+fn telemetry(ns: &str, port: u16, vehicle: &str, sim_clock: bool) -> Proc {
     let dir = scratch(ns);
     let config = dir.join("telemetry.toml");
     std::fs::write(
@@ -40,6 +41,9 @@ fn telemetry(ns: &str, port: u16, vehicle: &str) -> Proc {
     .unwrap();
     let mut c = command("sar-telemetry", ns);
     c.arg("--config").arg(&config);
+    if sim_clock {
+        c.env(sar_interfaces::clock::CLOCK_ENV, "sim");
+    }
     let p = Proc::spawn(c);
     assert!(
         p.wait_stderr(&["telemetry up"], Duration::from_secs(30))
@@ -86,7 +90,7 @@ fn the_ground_gets_state_at_five_hz_events_in_order_and_answers_to_late_joiners(
     let ns = namespace();
     let port = free_tcp_port();
     let g = ground(port, "t1", &["--wait-events", "2", "--wait-key", "route"]);
-    let _t = telemetry(&ns, port, "t1");
+    let _t = telemetry(&ns, port, "t1", true);
     let bus = Bus::in_namespace("telemetry-test", &ns).unwrap();
     let ground_link = bus.subscriber::<GroundLink>().unwrap();
     // The ground's heartbeat arrives as a Zenoh ground link: the session is up both ways.
@@ -94,23 +98,30 @@ fn the_ground_gets_state_at_five_hz_events_in_order_and_answers_to_late_joiners(
         g.via == GroundLinkVia::Zenoh && g.last_heard_ns().is_some()
     });
     assert!(link.is_some(), "no ground link from the heartbeat");
+    let clock = bus.publisher::<SimClock>().unwrap();
     let states = bus.publisher::<VehicleState>().unwrap();
     let rois = bus.publisher::<RoiArray>().unwrap();
     let failsafe = bus.publisher::<FailsafeState>().unwrap();
     let planner = bus.publisher::<PlannerStatus>().unwrap();
-    let start = Instant::now();
-    let mut sent_states = 0u64;
     failsafe.publish_copy(&FailsafeState::default()).unwrap();
-    while start.elapsed() < Duration::from_secs(3) {
+    // 3 s of states at 50 Hz on the mission clock the test moves: the telemetry's rate
+    // limit reads that clock, so what it may send does not depend on this machine.
+    let sent_states = 150u64;
+    for i in 0..sent_states {
+        let t = i * 20_000_000;
+        clock
+            .publish_copy(&SimClock {
+                now_ns: t,
+                ..Default::default()
+            })
+            .unwrap();
         states
             .publish_copy(&VehicleState {
-                stamp_ns: sent_states,
+                stamp_ns: t,
                 battery_percent: 80.0,
                 ..Default::default()
             })
             .unwrap();
-        sent_states += 1;
-        std::thread::sleep(Duration::from_millis(20));
     }
     rois.publish_copy(&roi_list(1, 5)).unwrap();
     failsafe
@@ -135,12 +146,12 @@ fn the_ground_gets_state_at_five_hz_events_in_order_and_answers_to_late_joiners(
     planner.publish_copy(&status).unwrap();
     let s = summary(g);
     let state = &s["counts"]["sar/t1/state"];
-    let span = s["span_s"]["sar/t1/state"].as_f64().unwrap();
     let n = state.as_u64().unwrap_or(0);
     assert!(n >= 1, "{s}");
+    // 2.98 s of mission time at 5 Hz from 0: 0, 0.2, …, 2.8 s, 15 at most.
     assert!(
-        (n as f64) <= span * 5.0 + 2.0 && n < sent_states,
-        "{n} states in {span:.2} s at the ground, {sent_states} on the bus: {s}"
+        n <= 15,
+        "{n} states at the ground of {sent_states} on the bus over 2.98 s: {s}"
     );
     assert_eq!(s["encodings"]["sar/t1/state"], "application/json");
     let events = s["events_live"].as_array().unwrap();
@@ -169,7 +180,7 @@ fn events_made_while_the_ground_is_away_reach_it_in_order_when_it_comes() {
     let ns = namespace();
     let port = free_tcp_port();
     // Nothing listens on the port yet: the vehicle starts anyway and keeps trying.
-    let t = telemetry(&ns, port, "t2");
+    let t = telemetry(&ns, port, "t2", false);
     let bus = Bus::in_namespace("telemetry-test", &ns).unwrap();
     let ground_link = bus.subscriber::<GroundLink>().unwrap();
     let rois = bus.publisher::<RoiArray>().unwrap();
@@ -190,24 +201,9 @@ fn events_made_while_the_ground_is_away_reach_it_in_order_when_it_comes() {
     let _ = ground_link.try_recv();
     assert!(wait_for(&ground_link, Duration::from_secs(30), |_| true).is_some());
     assert!(wait_for(&ground_link, Duration::from_secs(30), |_| true).is_some());
-    // States keep coming meanwhile: the ground asks once the first one reached it.
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let streaming = {
-        let (stop, ns) = (stop.clone(), ns.clone());
-        std::thread::spawn(move || {
-            let bus = Bus::in_namespace("telemetry-test-states", &ns).unwrap();
-            let states = bus.publisher::<VehicleState>().unwrap();
-            while !stop.load(std::sync::atomic::Ordering::SeqCst) {
-                states.publish_copy(&VehicleState::default()).unwrap();
-                std::thread::sleep(Duration::from_millis(20));
-            }
-        })
-    };
-    let g = ground(port, "t2", &["--wait-key", "state", "--since", "0"]);
+    // The station asks for the events until its query is answered with all four.
+    let g = ground(port, "t2", &["--wait-queried", "4", "--since", "0"]);
     let s = summary(g);
-    stop.store(true, std::sync::atomic::Ordering::SeqCst);
-    streaming.join().unwrap();
-    assert!(s["counts"]["sar/t2/state"].as_u64().unwrap_or(0) >= 1, "{s}");
     let seqs: Vec<u64> = s["events_queried"]
         .as_array()
         .unwrap()
