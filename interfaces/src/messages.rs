@@ -474,10 +474,13 @@ shm_enum! {
 shm_enum! {
     /// Who asked for a command; the bridge lets the failsafe override everyone.
     CommandSource: "sar::CommandSource.v1" {
+        /// The pilot (RC switch) or a local operator.
         Operator = 0,
         Planner = 1,
         Failsafe = 2,
         Supervisor = 3,
+        /// A ground station over Zenoh (`sar-telemetry`), numbering its own commands.
+        Ground = 4,
     } default Operator
 }
 
@@ -513,7 +516,7 @@ shm_enum! {
 /// The answer to one [`VehicleCommand`], published by the bridge.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
-#[type_name("sar::CommandResult.v1")]
+#[type_name("sar::CommandResult.v2")]
 pub struct CommandResult {
     pub stamp_ns: u64,
     /// The `sequence` of the command answered.
@@ -524,6 +527,10 @@ pub struct CommandResult {
     /// The raw MAV_RESULT when the autopilot answered, else 255.
     pub mav_result: u8,
     pub attempts: u8,
+    /// Why it was refused, when anyone said: the bridge's own reason, or the autopilot's
+    /// last STATUSTEXT before its refusal ("Preflight Fail: ..."). Empty otherwise.
+    #[schemars(with = "String")]
+    pub reason: StaticString<96>,
 }
 
 placement_via_default!(CommandResult);
@@ -568,7 +575,7 @@ shm_enum! {
 /// on every change of status.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
-#[type_name("sar::LinkReport.v2")]
+#[type_name("sar::LinkReport.v3")]
 pub struct LinkReport {
     pub stamp_ns: u64,
     pub status: LinkStatus,
@@ -595,9 +602,50 @@ pub struct LinkReport {
     /// [`PX4_FAILSAFE_PARAMS`]) name those that differ or never answered.
     pub px4_params: Px4ParamCheck,
     pub px4_params_bad: u32,
+    /// Datagrams dropped because they came from an address other than the autopilot's
+    /// (or the ground station's, on the forward).
+    pub foreign_datagrams: u64,
+    /// Frames dropped because they came from a system or component that is not the
+    /// autopilot the bridge locked to, or from an autopilot that is not PX4.
+    pub foreign_frames: u64,
+    /// Ground-station frames not forwarded to the autopilot (writes and commands while
+    /// `gcs_control` is off).
+    pub gcs_refused: u64,
+    /// Messages the bridge needs that never came although requested (bits over
+    /// [`REQUESTED_STREAMS`]).
+    pub streams_missing: u32,
 }
 
 placement_via_default!(LinkReport);
+
+/// The autopilot messages the bridge needs, in the order of the bits of
+/// [`LinkReport::streams_missing`].
+pub const REQUESTED_STREAMS: [&str; 9] = [
+    "ATTITUDE_QUATERNION",
+    "GLOBAL_POSITION_INT",
+    "LOCAL_POSITION_NED",
+    "GPS_RAW_INT",
+    "SYS_STATUS",
+    "BATTERY_STATUS",
+    "EXTENDED_SYS_STATE",
+    "HOME_POSITION",
+    "RC_CHANNELS",
+];
+
+/// A line of text the autopilot sent (MAVLink STATUSTEXT, chunks joined): PX4 says there
+/// why it refuses to arm, what its failsafe does, what its estimator thinks.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
+#[type_name("sar::AutopilotText.v1")]
+pub struct AutopilotText {
+    pub stamp_ns: u64,
+    /// MAV_SEVERITY: 0 emergency ... 3 error, 4 warning, 6 info, 7 debug.
+    pub severity: u8,
+    #[schemars(with = "String")]
+    pub text: StaticString<200>,
+}
+
+placement_via_default!(AutopilotText);
 
 // ---------------------------------------------------------------------------------------
 // Simulation clock and lock-step
@@ -684,6 +732,36 @@ impl FailsafeAction {
     /// Whether the action takes the vehicle away from the planner.
     pub fn overrides_planner(self) -> bool {
         self >= FailsafeAction::Hold
+    }
+
+    /// How far it goes toward ending the flight, on [`CommandKind::severity`]'s scale.
+    pub fn severity(self) -> u8 {
+        match self {
+            FailsafeAction::None | FailsafeAction::Warn => 0,
+            FailsafeAction::Hold => CommandKind::Hold.severity(),
+            FailsafeAction::ReturnToLaunch => CommandKind::ReturnToLaunch.severity(),
+            FailsafeAction::Land => CommandKind::Land.severity(),
+        }
+    }
+
+    /// Why a command from anyone but the failsafe may not replace this action: one
+    /// milder than it (a Hold over a Land would stop a landing on a flat battery).
+    pub fn forbids(self, kind: CommandKind) -> Option<String> {
+        let s = kind.severity();
+        (s > 0 && s < self.severity()).then(|| format!("failsafe {self:?} is in force"))
+    }
+}
+
+impl CommandKind {
+    /// How far a command goes toward ending the flight: Hold 1 < return 2 < Land 3;
+    /// 0 for the others.
+    pub fn severity(self) -> u8 {
+        match self {
+            CommandKind::Hold => 1,
+            CommandKind::ReturnToLaunch => 2,
+            CommandKind::Land => 3,
+            _ => 0,
+        }
     }
 }
 
@@ -896,6 +974,25 @@ pub struct MissionCommand {
 
 placement_via_default!(MissionCommand);
 
+/// The planner's answer to one [`MissionCommand`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
+#[type_name("sar::MissionCommandResult.v1")]
+pub struct MissionCommandResult {
+    pub stamp_ns: u64,
+    /// The `sequence` of the command answered.
+    pub sequence: u64,
+    pub kind: MissionCommandKind,
+    pub source: CommandSource,
+    pub accepted: bool,
+    /// What the planner made of it ("paused by an operator: holding", "resume ignored:
+    /// not paused").
+    #[schemars(with = "String")]
+    pub note: StaticString<512>,
+}
+
+placement_via_default!(MissionCommandResult);
+
 /// The recorder's word on its recording, about once a second and on every change of
 /// what it records.
 #[repr(C)]
@@ -1010,8 +1107,9 @@ const _: () = {
     layout!(CommandSource, 4, 4);
     layout!(VehicleCommand, 32, 8);
     layout!(CommandOutcome, 4, 4);
-    layout!(CommandResult, 32, 8);
-    layout!(LinkReport, 104, 8);
+    layout!(CommandResult, 144, 8);
+    layout!(LinkReport, 136, 8);
+    layout!(AutopilotText, 232, 8);
     layout!(Px4ParamCheck, 4, 4);
     layout!(FailsafeAction, 4, 4);
     layout!(FailsafeReason, 4, 4);
@@ -1024,6 +1122,7 @@ const _: () = {
     layout!(SupervisorHealth, 1552, 8);
     layout!(MissionCommandKind, 4, 4);
     layout!(MissionCommand, 24, 8);
+    layout!(MissionCommandResult, 560, 8);
     layout!(PlannerMode, 4, 4);
     layout!(PlannerStatus, 1104, 8);
     layout!(LockstepStage, 4, 4);

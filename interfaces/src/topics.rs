@@ -52,14 +52,16 @@ pub const DETECTIONS: &str = "sar/inference/detections/v2";
 pub const ROIS: &str = "sar/tracker/rois/v1";
 pub const VEHICLE_STATE: &str = "sar/vehicle/state/v1";
 pub const VEHICLE_COMMAND: &str = "sar/vehicle/command/v1";
-pub const COMMAND_RESULT: &str = "sar/vehicle/command_result/v1";
-pub const LINK_REPORT: &str = "sar/vehicle/link/v2";
+pub const COMMAND_RESULT: &str = "sar/vehicle/command_result/v2";
+pub const LINK_REPORT: &str = "sar/vehicle/link/v3";
+pub const AUTOPILOT_TEXT: &str = "sar/vehicle/statustext/v1";
 pub const SETPOINT: &str = "sar/planner/setpoint/v1";
 pub const PLANNER_STATUS: &str = "sar/planner/status/v2";
 pub const FAILSAFE_STATE: &str = "sar/failsafe/state/v2";
 pub const GROUND_LINK: &str = "sar/ground/link/v1";
 pub const SUPERVISOR_HEALTH: &str = "sar/supervisor/health/v1";
 pub const MISSION_COMMAND: &str = "sar/mission/command/v1";
+pub const MISSION_COMMAND_RESULT: &str = "sar/mission/command_result/v1";
 pub const RECORDER_STATUS: &str = "sar/recorder/status/v1";
 pub const SIM_CLOCK: &str = "sar/sim/clock/v2";
 pub const LOCKSTEP_ACK: &str = "sar/sim/lockstep_ack/v2";
@@ -86,6 +88,9 @@ impl Message for CommandResult {
 impl Message for LinkReport {
     const TOPIC: TopicSpec = TopicSpec::new(LINK_REPORT, 8, 1);
 }
+impl Message for AutopilotText {
+    const TOPIC: TopicSpec = TopicSpec::new(AUTOPILOT_TEXT, 16, 0);
+}
 impl Message for Setpoint {
     const TOPIC: TopicSpec = TopicSpec::new(SETPOINT, 16, 1);
 }
@@ -104,6 +109,9 @@ impl Message for SupervisorHealth {
 }
 impl Message for MissionCommand {
     const TOPIC: TopicSpec = TopicSpec::new(MISSION_COMMAND, 8, 0);
+}
+impl Message for MissionCommandResult {
+    const TOPIC: TopicSpec = TopicSpec::new(MISSION_COMMAND_RESULT, 8, 0);
 }
 impl Message for RecorderStatus {
     const TOPIC: TopicSpec = TopicSpec::new(RECORDER_STATUS, 8, 1);
@@ -124,12 +132,14 @@ pub const ALL: &[&str] = &[
     VEHICLE_COMMAND,
     COMMAND_RESULT,
     LINK_REPORT,
+    AUTOPILOT_TEXT,
     SETPOINT,
     PLANNER_STATUS,
     FAILSAFE_STATE,
     GROUND_LINK,
     SUPERVISOR_HEALTH,
     MISSION_COMMAND,
+    MISSION_COMMAND_RESULT,
     RECORDER_STATUS,
     SIM_CLOCK,
     LOCKSTEP_ACK,
@@ -166,6 +176,10 @@ macro_rules! with_message_type {
                 type $t = LinkReport;
                 Some($body)
             }
+            $crate::topics::AUTOPILOT_TEXT => {
+                type $t = AutopilotText;
+                Some($body)
+            }
             $crate::topics::SETPOINT => {
                 type $t = Setpoint;
                 Some($body)
@@ -188,6 +202,10 @@ macro_rules! with_message_type {
             }
             $crate::topics::MISSION_COMMAND => {
                 type $t = MissionCommand;
+                Some($body)
+            }
+            $crate::topics::MISSION_COMMAND_RESULT => {
+                type $t = MissionCommandResult;
                 Some($body)
             }
             $crate::topics::RECORDER_STATUS => {

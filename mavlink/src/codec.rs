@@ -162,10 +162,16 @@ impl Encoder {
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
-        let mut raw = MAVLinkV2MessageRaw::new();
-        raw.serialize_message(header, msg);
-        raw.raw_bytes().to_vec()
+        frame(header, msg)
     }
+}
+
+/// One MAVLink 2 frame of `msg` with someone else's header (relaying a ground station's
+/// frame after checking it).
+pub fn frame(header: MavHeader, msg: &MavMessage) -> Vec<u8> {
+    let mut raw = MAVLinkV2MessageRaw::new();
+    raw.serialize_message(header, msg);
+    raw.raw_bytes().to_vec()
 }
 
 #[cfg(test)]

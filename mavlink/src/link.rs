@@ -2,12 +2,17 @@
 //! (the Pi's UART to a Pixhawk), behind one type.
 //!
 //! Address forms, as MAVLink tools write them:
-//! - `udpin:HOST:PORT`: bind there and answer whoever sent last (the companion side of
-//!   PX4 SITL is `udpin:0.0.0.0:14540`),
+//! - `udpin:HOST:PORT`: bind there, hear anyone until the caller locks the link to one
+//!   sender ([`Link::lock_peer`], the autopilot once identified), then that sender only
+//!   (the companion side of PX4 SITL is `udpin:127.0.0.1:14540`),
 //! - `udpout:HOST:PORT`: send there from an ephemeral port (a ground station),
 //! - `udp:BIND_HOST:BIND_PORT->PEER_HOST:PEER_PORT`: bind one port, send to a fixed peer
 //!   (how PX4 SITL itself talks: bound to 14580, sending to 14540),
 //! - `serial:/dev/ttyAMA0:921600`.
+//!
+//! Invariant: once a UDP link has a peer (fixed, or locked), a datagram from any other
+//! address is counted in [`Link::foreign_datagrams`] and dropped before anyone decodes it,
+//! so a host that can reach the port cannot inject frames or redirect our replies.
 
 use std::io::{self, Read, Write};
 use std::net::{SocketAddr, ToSocketAddrs, UdpSocket};
@@ -77,10 +82,10 @@ impl std::fmt::Display for LinkAddress {
 }
 
 enum Transport {
+    /// `peer`: the only address heard and answered; `None` on a `udpin` link not locked yet.
     Udp {
         socket: UdpSocket,
         peer: Option<SocketAddr>,
-        reply_to_sender: bool,
     },
     Serial(Box<dyn serialport::SerialPort>),
 }
@@ -89,6 +94,12 @@ enum Transport {
 pub struct Link {
     transport: Transport,
     pub address: LinkAddress,
+    /// Where the last datagram came from (UDP), for the caller to lock onto.
+    last_source: Option<SocketAddr>,
+    /// Datagrams dropped because they came from an address other than the peer.
+    pub foreign_datagrams: u64,
+    /// The newest foreign sender, for the log.
+    pub last_foreign: Option<SocketAddr>,
 }
 
 impl Link {
@@ -97,7 +108,6 @@ impl Link {
             LinkAddress::UdpIn(bind) => Transport::Udp {
                 socket: UdpSocket::bind(bind)?,
                 peer: None,
-                reply_to_sender: true,
             },
             LinkAddress::UdpOut(peer) => {
                 let any: SocketAddr = if peer.is_ipv4() { "0.0.0.0:0" } else { "[::]:0" }
@@ -106,13 +116,11 @@ impl Link {
                 Transport::Udp {
                     socket: UdpSocket::bind(any)?,
                     peer: Some(*peer),
-                    reply_to_sender: false,
                 }
             }
             LinkAddress::UdpPeer { bind, peer } => Transport::Udp {
                 socket: UdpSocket::bind(bind)?,
                 peer: Some(*peer),
-                reply_to_sender: false,
             },
             LinkAddress::Serial { path, baud } => Transport::Serial(
                 serialport::new(path, *baud)
@@ -124,7 +132,35 @@ impl Link {
         Ok(Self {
             transport,
             address: address.clone(),
+            last_source: None,
+            foreign_datagrams: 0,
+            last_foreign: None,
         })
+    }
+
+    /// Where the last datagram came from (UDP only).
+    pub fn last_source(&self) -> Option<SocketAddr> {
+        self.last_source
+    }
+
+    /// From now on hears and answers `peer` only (a `udpin` link's autopilot, once
+    /// identified). Returns false if the link already had a peer (it is not moved).
+    pub fn lock_peer(&mut self, peer: SocketAddr) -> bool {
+        match &mut self.transport {
+            Transport::Udp { peer: p @ None, .. } => {
+                *p = Some(peer);
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// The peer a UDP link hears and answers, if it has one.
+    pub fn peer(&self) -> Option<SocketAddr> {
+        match &self.transport {
+            Transport::Udp { peer, .. } => *peer,
+            Transport::Serial(_) => None,
+        }
     }
 
     /// Whether bytes arrive as a stream (frames may split across reads).
@@ -143,13 +179,20 @@ impl Link {
     pub fn recv(&mut self, buf: &mut [u8], timeout: Duration) -> io::Result<usize> {
         let timeout = timeout.max(Duration::from_millis(1));
         match &mut self.transport {
-            Transport::Udp {
-                socket,
-                peer,
-                reply_to_sender,
-            } => {
+            Transport::Udp { socket, peer } => {
                 socket.set_read_timeout(Some(timeout))?;
-                udp_received(socket.recv_from(buf), peer, *reply_to_sender)
+                loop {
+                    match udp_received(socket.recv_from(buf), *peer)? {
+                        Received::Foreign(from) => {
+                            self.foreign_datagrams += 1;
+                            self.last_foreign = Some(from);
+                        }
+                        Received::Bytes(n, from) => {
+                            self.last_source = from;
+                            return Ok(n);
+                        }
+                    }
+                }
             }
             Transport::Serial(port) => {
                 port.set_timeout(timeout).map_err(io::Error::other)?;
@@ -168,15 +211,23 @@ impl Link {
     /// exactly what the other side sent before it said it was done.
     pub fn try_recv(&mut self, buf: &mut [u8]) -> io::Result<usize> {
         match &mut self.transport {
-            Transport::Udp {
-                socket,
-                peer,
-                reply_to_sender,
-            } => {
+            Transport::Udp { socket, peer } => {
                 socket.set_nonblocking(true)?;
-                let got = socket.recv_from(buf);
+                let got = loop {
+                    match udp_received(socket.recv_from(buf), *peer) {
+                        Ok(Received::Foreign(from)) => {
+                            self.foreign_datagrams += 1;
+                            self.last_foreign = Some(from);
+                        }
+                        Ok(Received::Bytes(n, from)) => {
+                            self.last_source = from;
+                            break Ok(n);
+                        }
+                        Err(e) => break Err(e),
+                    }
+                };
                 socket.set_nonblocking(false)?;
-                udp_received(got, peer, *reply_to_sender)
+                got
             }
             Transport::Serial(port) => {
                 if port.bytes_to_read().map_err(io::Error::other)? == 0 {
@@ -187,7 +238,7 @@ impl Link {
         }
     }
 
-    /// Sends `bytes`; on a `udpin` link before anyone has spoken, there is nobody to send
+    /// Sends `bytes`; on a `udpin` link not locked to a peer yet, there is nobody to send
     /// to and the bytes are dropped (returns false).
     pub fn send(&mut self, bytes: &[u8]) -> io::Result<bool> {
         match &mut self.transport {
@@ -207,22 +258,21 @@ impl Link {
     }
 }
 
-/// What a UDP receive gave: the bytes' length (and, on a `udpin` link, the peer to answer),
-/// or 0 for nothing this time: no datagram yet, a signal (SIGTERM on shutdown) interrupting
-/// the wait (the caller's loop decides), or the ICMP refusal a previous send to a closed
-/// port reports here on Linux (not a failure of ours).
-fn udp_received(
-    got: io::Result<(usize, SocketAddr)>,
-    peer: &mut Option<SocketAddr>,
-    reply_to_sender: bool,
-) -> io::Result<usize> {
+enum Received {
+    /// `n` bytes from `from` (`None`: nothing this time).
+    Bytes(usize, Option<SocketAddr>),
+    /// A datagram from an address other than the peer: dropped.
+    Foreign(SocketAddr),
+}
+
+/// What a UDP receive gave: the bytes' length and sender, a foreign datagram, or 0 for
+/// nothing this time: no datagram yet, a signal (SIGTERM on shutdown) interrupting the
+/// wait (the caller's loop decides), or the ICMP refusal a previous send to a closed port
+/// reports here on Linux (not a failure of ours).
+fn udp_received(got: io::Result<(usize, SocketAddr)>, peer: Option<SocketAddr>) -> io::Result<Received> {
     match got {
-        Ok((n, from)) => {
-            if reply_to_sender {
-                *peer = Some(from);
-            }
-            Ok(n)
-        }
+        Ok((_, from)) if peer.is_some_and(|p| p != from) => Ok(Received::Foreign(from)),
+        Ok((n, from)) => Ok(Received::Bytes(n, Some(from))),
         Err(e)
             if matches!(
                 e.kind(),
@@ -232,7 +282,7 @@ fn udp_received(
                     | io::ErrorKind::ConnectionRefused
             ) =>
         {
-            Ok(0)
+            Ok(Received::Bytes(0, None))
         }
         Err(e) => Err(e),
     }
@@ -279,18 +329,56 @@ mod tests {
     }
 
     #[test]
-    fn udpin_answers_the_last_sender() {
+    fn udpin_answers_only_the_peer_it_was_locked_to_and_counts_the_rest() {
         let mut a = Link::open(&"udpin:127.0.0.1:0".parse().unwrap()).unwrap();
         let addr = a.local_addr().unwrap();
         let mut b = Link::open(&LinkAddress::UdpOut(addr)).unwrap();
+        let mut intruder = Link::open(&LinkAddress::UdpOut(addr)).unwrap();
         assert!(!a.send(b"early").unwrap(), "nobody to answer yet");
         assert!(b.send(b"ping").unwrap());
         let mut buf = [0u8; 16];
         assert_eq!(a.recv(&mut buf, Duration::from_secs(1)).unwrap(), 4);
+        assert!(
+            !a.send(b"pong").unwrap(),
+            "hearing is not answering: not locked yet"
+        );
+        assert!(a.lock_peer(a.last_source().unwrap()));
+        assert!(
+            !a.lock_peer(intruder.local_addr().unwrap()),
+            "a lock is not moved"
+        );
         assert!(a.send(b"pong").unwrap());
         assert_eq!(b.recv(&mut buf, Duration::from_secs(1)).unwrap(), 4);
         assert_eq!(&buf[..4], b"pong");
-        assert_eq!(a.recv(&mut buf, Duration::from_millis(5)).unwrap(), 0);
+        // The intruder's datagrams are counted and dropped; the peer's still come through.
+        intruder.send(b"spoof").unwrap();
+        intruder.send(b"spoof").unwrap();
+        b.send(b"real").unwrap();
+        assert_eq!(a.recv(&mut buf, Duration::from_secs(1)).unwrap(), 4);
+        assert_eq!(&buf[..4], b"real");
+        assert_eq!(a.foreign_datagrams, 2);
+        assert_eq!(
+            a.last_foreign.map(|f| f.port()),
+            intruder.local_addr().map(|l| l.port())
+        );
+        assert_eq!(a.try_recv(&mut buf).unwrap(), 0);
+    }
+
+    #[test]
+    fn a_fixed_peer_link_hears_nobody_else() {
+        let mut a = Link::open(&"udpin:127.0.0.1:0".parse().unwrap()).unwrap();
+        let mut b = Link::open(&LinkAddress::UdpOut(a.local_addr().unwrap())).unwrap();
+        let intruder = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        b.send(b"hello").unwrap();
+        let mut buf = [0u8; 16];
+        a.recv(&mut buf, Duration::from_secs(1)).unwrap();
+        assert!(a.lock_peer(a.last_source().unwrap()));
+        let b_addr = SocketAddr::new("127.0.0.1".parse().unwrap(), b.local_addr().unwrap().port());
+        intruder.send_to(b"spoof", b_addr).unwrap();
+        a.send(b"ok").unwrap();
+        assert_eq!(b.recv(&mut buf, Duration::from_secs(1)).unwrap(), 2);
+        assert_eq!(&buf[..2], b"ok");
+        assert_eq!(b.foreign_datagrams, 1);
     }
 
     #[test]

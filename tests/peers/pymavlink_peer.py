@@ -10,6 +10,14 @@ Modes:
                             answers; print what the bridge sent as JSON.
   drifting-vehicle PORT SECONDS   a hovering vehicle whose boot clock is $OFFSET_S ahead of
                             CLOCK_MONOTONIC and $DRIFT_PPM fast, answering TIMESYNC on it.
+  silent-autopilot PORT SECONDS   an autopilot that sends only its 1 Hz HEARTBEAT until
+                            asked for streams (MAV_CMD_SET_MESSAGE_INTERVAL), then streams
+                            those at the asked rates; $AUTOPILOT=ardupilot says it is
+                            ArduPilot. Prints the requests it got as JSON.
+  intruder PORT SECONDS     another host on the network: claims to be the autopilot toward
+                            the bridge's autopilot port (armed, offboard, a home far away)
+                            and sends ARM to the bridge's ground-station port $GCS_PORT.
+                            Prints what the bridge sent it as JSON.
 """
 import json
 import math
@@ -168,8 +176,13 @@ def vehicle(port, seconds):
             seen["bridge_heartbeats"] += 1
         elif t == "COMMAND_LONG":
             seen["commands"].append({"command": msg.command, "param1": msg.param1, "confirmation": msg.confirmation})
-            # This vehicle refuses to arm (an arming check failed) and accepts everything else.
-            result = m2.MAV_RESULT_DENIED if msg.command == m2.MAV_CMD_COMPONENT_ARM_DISARM else m2.MAV_RESULT_ACCEPTED
+            # This vehicle refuses to arm (an arming check failed, said first in a
+            # STATUSTEXT as PX4 does) and accepts everything else.
+            if msg.command == m2.MAV_CMD_COMPONENT_ARM_DISARM:
+                conn.mav.statustext_send(m2.MAV_SEVERITY_CRITICAL, b"Preflight Fail: vertical velocity unstable")
+                result = m2.MAV_RESULT_DENIED
+            else:
+                result = m2.MAV_RESULT_ACCEPTED
             conn.mav.command_ack_send(msg.command, result)
         elif t == "PARAM_REQUEST_READ":
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode()
@@ -227,7 +240,96 @@ def drifting_vehicle(port, seconds):
     return 0
 
 
+def silent_autopilot(port, seconds):
+    """Heartbeats only, until asked: then each requested message at its requested rate."""
+    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    ardupilot = os.environ.get("AUTOPILOT") == "ardupilot"
+    autopilot = m2.MAV_AUTOPILOT_ARDUPILOTMEGA if ardupilot else m2.MAV_AUTOPILOT_PX4
+    home = (47.397742, 8.545594, 488.0)
+    custom = (PX4_LOITER << 24) | (PX4_AUTO << 16)
+
+    def send(msg_id, t_ms):
+        alt = int((home[2] + 30) * 1000)
+        if msg_id == 31:
+            conn.mav.attitude_quaternion_send(t_ms, 1, 0, 0, 0, 0, 0, 0)
+        elif msg_id == 33:
+            conn.mav.global_position_int_send(t_ms, int(home[0] * 1e7), int(home[1] * 1e7), alt, 30000, 0, 0, 0, 0)
+        elif msg_id == 32:
+            conn.mav.local_position_ned_send(t_ms, 0, 0, -30, 0, 0, 0)
+        elif msg_id == 24:
+            conn.mav.gps_raw_int_send(t_ms * 1000, 3, int(home[0] * 1e7), int(home[1] * 1e7), alt, 80, 120, 0,
+                                      65535, 14)
+        elif msg_id == 1:
+            conn.mav.sys_status_send(0, 0, 0, 500, 15800, 100, 76, 0, 0, 0, 0, 0, 0)
+        elif msg_id == 147:
+            conn.mav.battery_status_send(0, 0, 0, 2500, [3950, 3950, 3950, 3950] + [65535] * 6, 100, -1, -1, 76)
+        elif msg_id == 245:
+            conn.mav.extended_sys_state_send(0, m2.MAV_LANDED_STATE_IN_AIR)
+        elif msg_id == 242:
+            conn.mav.home_position_send(int(home[0] * 1e7), int(home[1] * 1e7), int(home[2] * 1000),
+                                        0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+
+    streams = {}  # message id -> [interval s, next time]
+    requests = []
+    heartbeats = 0
+    start = time.time()
+    next_hb = 0.0
+    while time.time() - start < seconds:
+        now = time.time()
+        if now >= next_hb:
+            next_hb = now + 1.0
+            heartbeats += 1
+            conn.mav.heartbeat_send(m2.MAV_TYPE_QUADROTOR, autopilot, m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom,
+                                    m2.MAV_STATE_STANDBY)
+        t_ms = int((now - start) * 1000)
+        for msg_id, s in streams.items():
+            if now >= s[1]:
+                s[1] = now + s[0]
+                send(msg_id, t_ms)
+        msg = conn.recv_match(type="COMMAND_LONG", blocking=True, timeout=0.005)
+        if msg is not None and msg.command == m2.MAV_CMD_SET_MESSAGE_INTERVAL:
+            requests.append({"id": int(msg.param1), "interval_us": msg.param2})
+            if msg.param2 > 0:
+                streams[int(msg.param1)] = [msg.param2 / 1e6, now]
+            conn.mav.command_ack_send(msg.command, m2.MAV_RESULT_ACCEPTED)
+    print(json.dumps({"requests": requests, "heartbeats": heartbeats}))
+    return 0
+
+
+def intruder(port, seconds):
+    """Speaks for the autopilot from the wrong address, and commands through the GCS port."""
+    gcs_port = int(os.environ["GCS_PORT"])
+    fake = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{gcs_port}", source_system=255, source_component=190)
+    custom = (0 << 24) | (PX4_OFFBOARD << 16)
+    got = {"from_autopilot_port": {}, "from_gcs_port": 0, "sent": 0}
+    start = time.time()
+    next_send = 0.0
+    while time.time() - start < seconds:
+        now = time.time()
+        if now >= next_send:
+            next_send = now + 0.1
+            fake.mav.heartbeat_send(m2.MAV_TYPE_QUADROTOR, m2.MAV_AUTOPILOT_PX4,
+                                    m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m2.MAV_MODE_FLAG_SAFETY_ARMED, custom,
+                                    m2.MAV_STATE_ACTIVE)
+            # A home 5 km away: every position would shift by it.
+            fake.mav.home_position_send(int(47.35 * 1e7), int(8.5 * 1e7), 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+            gcs.mav.command_long_send(1, 1, m2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0)
+            got["sent"] += 3
+        for conn, key in ((fake, "from_autopilot_port"), (gcs, "from_gcs_port")):
+            msg = conn.recv_match(blocking=False)
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                if key == "from_autopilot_port":
+                    got[key][msg.get_type()] = got[key].get(msg.get_type(), 0) + 1
+                else:
+                    got[key] += 1
+        time.sleep(0.002)
+    print(json.dumps(got))
+    return 0
+
+
 if __name__ == "__main__":
     mode, port, seconds = sys.argv[1], int(sys.argv[2]), float(sys.argv[3])
-    modes = {"decode-sim": decode_sim, "vehicle": vehicle, "drifting-vehicle": drifting_vehicle}
+    modes = {"decode-sim": decode_sim, "vehicle": vehicle, "drifting-vehicle": drifting_vehicle,
+             "silent-autopilot": silent_autopilot, "intruder": intruder}
     sys.exit(modes[mode](port, seconds))

@@ -4,8 +4,9 @@ outside our code: it listens (peer mode) where the vehicle connects, sends its h
 takes every sample under `sar/<vehicle>/**` until it has `--wait-events` live events, a
 sample of `--wait-key` and a query answering `--wait-queried` events (or `--timeout`
 passes; the heartbeat every 0.2 s paces the loop), then asks, as a late joiner would, for the
-newest of every key and the events after `--since`. Prints "ready" once listening, then
-one JSON summary."""
+newest of every key and the events after `--since`, and sends each of `--commands` (a
+query on `sar/<vehicle>/cmd/<name>?station=...`, answered with the outcome). Prints
+"ready" once listening, then one JSON summary."""
 import argparse
 import json
 import threading
@@ -25,6 +26,7 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--since", type=int, default=0)
     ap.add_argument("--heartbeat", type=int, default=1, help="0: send no heartbeat")
+    ap.add_argument("--commands", default="", help="comma-separated: hold,resume,return_home,land")
     a = ap.parse_args()
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps("peer"))
@@ -69,6 +71,16 @@ def main() -> None:
             if a.heartbeat:
                 hb.put(json.dumps({"station": a.station}))
             time.sleep(0.2)
+        commands = []
+        for name in [c for c in a.commands.split(",") if c]:
+            answers = []
+            for r in session.get(f"sar/{a.vehicle}/cmd/{name}?station={a.station}", timeout=8.0):
+                if r.ok is not None:
+                    answers.append({"ok": json.loads(r.ok.payload.to_bytes().decode()),
+                                    "encoding": str(r.ok.encoding)})
+                else:
+                    answers.append({"err": r.err.payload.to_bytes().decode()})
+            commands.append({"name": name, "answers": answers})
         latest = {}
         for r in session.get(f"sar/{a.vehicle}/**", timeout=5.0, consolidation=zenoh.ConsolidationMode.NONE):
             if r.ok is not None:
@@ -96,6 +108,7 @@ def main() -> None:
                     "latest_keys": sorted(latest),
                     "latest": {k: json.loads(v[-1]) for k, v in latest.items()},
                     "events_queried": events,
+                    "commands": commands,
                 }
             ),
             flush=True,

@@ -53,6 +53,8 @@ pub struct Proc {
     pub child: Child,
     pub stdout: Receiver<String>,
     pub stderr: Receiver<String>,
+    /// Every stderr line read so far, for [`Proc::saw_stderr`].
+    history: std::cell::RefCell<Vec<String>>,
 }
 
 impl Proc {
@@ -67,6 +69,7 @@ impl Proc {
             child,
             stdout,
             stderr,
+            history: Default::default(),
         }
     }
 
@@ -74,9 +77,30 @@ impl Proc {
         self.child.id() as i32
     }
 
-    /// Waits up to `timeout` for a stderr line containing every one of `needles`.
+    /// Waits up to `timeout` for a stderr line containing every one of `needles`, from the
+    /// lines not read yet (a second wait for the same line finds the next one).
     pub fn wait_stderr(&self, needles: &[&str], timeout: Duration) -> Option<String> {
-        wait_line(&self.stderr, needles, timeout)
+        let end = Instant::now() + timeout;
+        loop {
+            let left = end.checked_duration_since(Instant::now())?;
+            let line = self.stderr.recv_timeout(left).ok()?;
+            self.history.borrow_mut().push(line.clone());
+            if needles.iter().all(|n| line.contains(n)) {
+                return Some(line);
+            }
+        }
+    }
+
+    /// Like [`Proc::wait_stderr`], but a line already read by an earlier wait counts too:
+    /// for lines whose order against others' does not matter.
+    pub fn saw_stderr(&self, needles: &[&str], timeout: Duration) -> Option<String> {
+        let seen = self
+            .history
+            .borrow()
+            .iter()
+            .find(|l| needles.iter().all(|n| l.contains(n)))
+            .cloned();
+        seen.or_else(|| self.wait_stderr(needles, timeout))
     }
 
     /// Waits for exit up to `timeout`; `None` if still running.

@@ -363,6 +363,8 @@ fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
         "# gcs_forward = \"udpout:127.0.0.1:14550\"",
         &format!("gcs_forward = \"udpout:{}\"", gcs.local_addr().unwrap()),
     );
+    // The ground station writes PX4's parameters: it needs control of the forward.
+    edit_config(&config, "gcs_control = false", "gcs_control = true");
     let cfg = format!("\"--config\", \"{}\"", config.display());
     let manifest = dir.join("launch.toml");
     std::fs::write(

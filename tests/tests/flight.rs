@@ -176,14 +176,14 @@ fn arm_takeoff_offboard_to_three_setpoints_hold_rtl_and_land() {
 }
 
 #[test]
-fn a_link_drop_is_reported_within_a_second_and_a_half_and_so_is_recovery() {
+fn a_link_drop_is_reported_within_the_heartbeat_timeout_and_so_is_recovery() {
     let ns = namespace();
     let dir = scratch(&ns);
     let scenario = dir.join("linkloss.toml");
     let base = std::fs::read_to_string(repo_root().join("deploy/scenarios/paper.toml")).unwrap();
     std::fs::write(
         &scenario,
-        format!("{base}\n[[fault]]\nkind = \"link_loss\"\nstart_s = 3.0\nend_s = 6.0\n"),
+        format!("{base}\n[[fault]]\nkind = \"link_loss\"\nstart_s = 3.0\nend_s = 10.0\n"),
     )
     .unwrap();
     let f = Flight::start(&ns, Some(&scenario), 1.0);
@@ -197,12 +197,13 @@ fn a_link_drop_is_reported_within_a_second_and_a_half_and_so_is_recovery() {
         .wait_stderr(&["fault: MAVLink link down"], Duration::from_secs(10))
         .expect("the fault happened");
     let down_at = Instant::now();
-    let lost = f.wait_state("reported lost", Duration::from_secs(3), |s| {
+    // Judged on the 1 Hz heartbeats: `link_timeout_s` (3 s) after the last one.
+    let lost = f.wait_state("reported lost", Duration::from_secs(6), |s| {
         s.link == LinkStatus::Lost
     });
     let detect = down_at.elapsed();
     assert!(
-        detect < Duration::from_millis(1500),
+        detect >= Duration::from_secs(2) && detect < Duration::from_millis(4500),
         "loss reported after {detect:?} ({down})"
     );
     assert_eq!(lost.link, LinkStatus::Lost);
@@ -318,6 +319,19 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
         .expect("a result for the arm command");
     assert_eq!(r.outcome, CommandOutcome::Refused);
     assert_eq!(r.mav_result, 2, "MAV_RESULT_DENIED carried through");
+    assert_eq!(
+        r.reason.to_string(),
+        "Preflight Fail: vertical velocity unstable",
+        "PX4's STATUSTEXT is the refusal's reason"
+    );
+    assert!(
+        bridge
+            .wait_stderr(
+                &["autopilot: Preflight Fail", "severity=2"],
+                Duration::from_secs(5)
+            )
+            .is_some()
+    );
 
     let report = wait_for(&links, Duration::from_secs(5), |r| {
         r.garbage_bytes > 0 && r.malformed_chunks >= 2
@@ -326,7 +340,7 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
     assert_eq!(report.status, LinkStatus::Connected, "garbage is not fatal");
     assert!(
         bridge
-            .wait_stderr(&["NAV_DLL_ACT = 0 differs"], Duration::from_secs(5))
+            .saw_stderr(&["NAV_DLL_ACT = 0 differs"], Duration::from_secs(5))
             .is_some()
     );
 
@@ -335,8 +349,18 @@ fn the_bridge_handles_a_scripted_pymavlink_vehicle_with_a_refusal_and_garbage() 
     let seen: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert!(seen["bridge_heartbeats"].as_u64().unwrap() >= 3, "{seen}");
     let cmds = seen["commands"].as_array().unwrap();
-    assert_eq!(cmds.len(), 1, "a refused command is not retried: {seen}");
-    assert_eq!(cmds[0]["command"], 400);
+    let arms: Vec<_> = cmds.iter().filter(|c| c["command"] == 400).collect();
+    assert_eq!(arms.len(), 1, "a refused command is not retried: {seen}");
+    // The script streams no LOCAL_POSITION_NED, GPS_RAW_INT, BATTERY_STATUS or
+    // EXTENDED_SYS_STATE: those, and only those, are asked for (SET_MESSAGE_INTERVAL).
+    let mut asked: Vec<u64> = cmds
+        .iter()
+        .filter(|c| c["command"] == 511)
+        .map(|c| c["param1"].as_f64().unwrap() as u64)
+        .collect();
+    asked.sort();
+    asked.dedup();
+    assert_eq!(asked, vec![24, 32, 147, 245], "{seen}");
     let reqs: Vec<&str> = seen["param_requests"]
         .as_array()
         .unwrap()
@@ -363,11 +387,12 @@ fn the_raw_stream_is_forwarded_to_a_ground_station_both_ways() {
         "# gcs_forward = \"udpout:127.0.0.1:14550\"",
         &format!("gcs_forward = \"udpout:{}\"", gcs.local_addr().unwrap()),
     );
+    edit_config(&config, "gcs_control = false", "gcs_control = true");
     let bus = Bus::in_namespace("gcs-test", &ns).unwrap();
     let state = bus.subscriber::<VehicleState>().unwrap();
     let mut bridge = command("sar-px4-bridge", &ns);
     bridge.arg("--config").arg(&config);
-    let _bridge = Proc::spawn(bridge);
+    let bridge = Proc::spawn(bridge);
     let mut sim = command("sar-sim-vehicle", &ns);
     sim.args(["--bind", "127.0.0.1:0", "--peer", &format!("127.0.0.1:{port}")]);
     let _sim = Proc::spawn(sim);
@@ -401,6 +426,224 @@ fn the_raw_stream_is_forwarded_to_a_ground_station_both_ways() {
     assert!(
         armed.is_some(),
         "the ground station's arm command did not reach the vehicle"
+    );
+    assert!(
+        bridge
+            .wait_stderr(
+                &["ground station sent COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM"],
+                Duration::from_secs(5)
+            )
+            .is_some(),
+        "a ground station's command is logged"
+    );
+}
+
+/// Another host on the vehicle's network: it speaks for the autopilot from its own address
+/// (armed, offboard, home 5 km away) and sends ARM to the ground-station forward, while the
+/// real ground station (read-only) sends ARM too. Nothing of it reaches the vehicle or the
+/// state, the bridge sends it nothing, and every refusal is counted.
+#[test]
+fn an_intruder_cannot_arm_through_the_gcs_port_redirect_the_setpoints_or_move_home() {
+    use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd, MavMessage};
+    use sar_mavlink::codec::Encoder;
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let port = free_udp_port();
+    let gcs = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    gcs.set_read_timeout(Some(Duration::from_millis(200))).unwrap();
+    let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
+    edit_config(
+        &config,
+        "# gcs_forward = \"udpout:127.0.0.1:14550\"",
+        &format!("gcs_forward = \"udpout:{}\"", gcs.local_addr().unwrap()),
+    );
+    let bus = Bus::in_namespace("intruder-test", &ns).unwrap();
+    let state = bus.subscriber::<VehicleState>().unwrap();
+    let links = bus.subscriber::<LinkReport>().unwrap();
+    let mut bridge = command("sar-px4-bridge", &ns);
+    bridge.arg("--config").arg(&config);
+    let bridge = Proc::spawn(bridge);
+    let mut sim = command("sar-sim-vehicle", &ns);
+    sim.args(["--bind", "127.0.0.1:0", "--peer", &format!("127.0.0.1:{port}")]);
+    let _sim = Proc::spawn(sim);
+    let before =
+        wait_for(&state, Duration::from_secs(10), |s| s.home_valid).expect("the real vehicle's home");
+    assert!(
+        bridge
+            .wait_stderr(&["locked to the autopilot"], Duration::from_secs(5))
+            .is_some()
+    );
+    // Where the bridge's forward is: the address the ground station hears it from.
+    let mut buf = [0u8; 2048];
+    let end = Instant::now() + Duration::from_secs(10);
+    let bridge_gcs = loop {
+        if let Ok((_, from)) = gcs.recv_from(&mut buf) {
+            break from;
+        }
+        assert!(Instant::now() < end, "nothing forwarded to the ground station");
+    };
+    let mut enc = Encoder::new(255, 190);
+    let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+        param1: 1.0,
+        command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        target_system: 1,
+        target_component: 1,
+        ..Default::default()
+    });
+    gcs.send_to(&enc.encode(&arm), bridge_gcs).unwrap();
+    let mut peer = python_with(
+        &["intruder", &port.to_string(), "3"],
+        &[("GCS_PORT", bridge_gcs.port().to_string())],
+    );
+    // Every state while the intruder speaks: the real vehicle's, disarmed, home unmoved.
+    let mut states = 0;
+    while peer.try_wait().unwrap().is_none() {
+        while let Some(s) = state.try_recv().unwrap() {
+            states += 1;
+            assert!(!s.armed, "armed by the intruder: {s:?}");
+            assert_eq!(s.home, before.home, "home moved by the intruder");
+            assert_ne!(s.flight_mode, FlightMode::Offboard);
+        }
+        bus.wait(Duration::from_millis(20));
+    }
+    assert!(states > 10, "the real vehicle's state kept coming ({states})");
+    let out = peer.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(got["sent"].as_u64().unwrap() >= 30, "{got}");
+    assert_eq!(
+        got["from_autopilot_port"],
+        serde_json::json!({}),
+        "the bridge answered the intruder: {got}"
+    );
+    assert_eq!(got["from_gcs_port"], 0, "{got}");
+    let sent = got["sent"].as_u64().unwrap();
+    let report = wait_for(&links, Duration::from_secs(5), |r| {
+        r.foreign_datagrams >= sent && r.gcs_refused >= 1
+    })
+    .expect("the intruder's datagrams and the ground station's ARM counted");
+    assert_eq!(report.status, LinkStatus::Connected);
+    assert!(
+        bridge
+            .wait_stderr(
+                &["ground station's COMMAND_LONG MAV_CMD_COMPONENT_ARM_DISARM not forwarded"],
+                Duration::from_secs(5)
+            )
+            .is_some()
+    );
+    let last = wait_for(&state, Duration::from_secs(5), |_| true).unwrap();
+    assert!(!last.armed && last.home == before.home);
+}
+
+/// A bridge on a loopback port of its own, nothing else running; its port and a bus.
+fn bridge_alone(ns: &str) -> (Proc, u16, Bus) {
+    let dir = scratch(ns);
+    let port = free_udp_port();
+    let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
+    let bus = Bus::in_namespace("bridge-test", ns).unwrap();
+    let mut bridge = command("sar-px4-bridge", ns);
+    bridge.arg("--config").arg(&config);
+    let bridge = Proc::spawn(bridge);
+    assert!(
+        bridge
+            .wait_stderr(&["bridging"], Duration::from_secs(10))
+            .is_some()
+    );
+    (bridge, port, bus)
+}
+
+/// As a real autopilot on a link in another MAVLink mode (or ArduPilot's defaults): only a
+/// 1 Hz heartbeat until asked. The bridge asks for every stream it needs at its rate, the
+/// state fills in, and the link judged on heartbeats never flaps.
+#[test]
+fn an_autopilot_that_streams_nothing_until_asked_gets_its_streams_and_never_flaps_the_link() {
+    let ns = namespace();
+    let (_bridge, port, bus) = bridge_alone(&ns);
+    let state = bus.subscriber::<VehicleState>().unwrap();
+    let links = bus.subscriber::<LinkReport>().unwrap();
+    let peer = python(&["silent-autopilot", &port.to_string(), "14"]);
+    let filled = wait_for(&state, Duration::from_secs(20), |s| {
+        s.home_valid
+            && s.gps_fix == GpsFix::Fix3d
+            && s.battery_voltage > 15.0
+            && s.landed_state == LandedState::InAir
+            && s.position_geo.lat_deg > 47.3
+    });
+    assert!(filled.is_some(), "the state never filled in");
+    let connected = wait_for(&links, Duration::from_secs(5), |r| {
+        r.status == LinkStatus::Connected
+    })
+    .unwrap();
+    // Eight more heartbeat periods on the bridge's clock.
+    let later = wait_for(&links, Duration::from_secs(15), |r| {
+        r.stamp_ns > connected.stamp_ns + 8_000_000_000
+    })
+    .expect("link reports go on");
+    assert_eq!(later.losses, 0, "the link flapped: {later:?}");
+    assert_eq!(later.status, LinkStatus::Connected);
+    assert_eq!(later.streams_missing, 0);
+    let out = peer.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let asked: Vec<(u64, f64)> = got["requests"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| (r["id"].as_u64().unwrap(), r["interval_us"].as_f64().unwrap()))
+        .collect();
+    // ATTITUDE_QUATERNION 50 Hz, GLOBAL_POSITION_INT 50 Hz, HOME_POSITION 1 Hz, ...
+    for (id, interval) in [
+        (31, 20_000.0),
+        (33, 20_000.0),
+        (32, 33_333.0),
+        (24, 200_000.0),
+        (1, 500_000.0),
+        (147, 1e6),
+        (245, 500_000.0),
+        (242, 1e6),
+    ] {
+        assert!(
+            asked
+                .iter()
+                .any(|(i, us)| *i == id && (us - interval).abs() < 1.0),
+            "message {id} not asked for at {interval} us: {asked:?}"
+        );
+    }
+    assert!(
+        !asked.iter().any(|(i, _)| *i == 65),
+        "RC_CHANNELS asked for without a mission switch"
+    );
+}
+
+/// An autopilot that is not PX4 (its heartbeat says ArduPilot) is refused with the reason,
+/// not flown with misread modes: no state is published, its frames are counted.
+#[test]
+fn an_autopilot_that_is_not_px4_is_refused_with_the_reason() {
+    let ns = namespace();
+    let (bridge, port, bus) = bridge_alone(&ns);
+    let state = bus.subscriber::<VehicleState>().unwrap();
+    let links = bus.subscriber::<LinkReport>().unwrap();
+    let peer = python_with(
+        &["silent-autopilot", &port.to_string(), "4"],
+        &[("AUTOPILOT", "ardupilot".into())],
+    );
+    assert!(
+        bridge
+            .wait_stderr(
+                &["refusing the autopilot", "MAV_AUTOPILOT_ARDUPILOTMEGA, not PX4"],
+                Duration::from_secs(10)
+            )
+            .is_some()
+    );
+    let report =
+        wait_for(&links, Duration::from_secs(10), |r| r.foreign_frames >= 2).expect("its heartbeats counted");
+    assert_eq!(report.status, LinkStatus::NeverConnected);
+    let out = peer.wait_with_output().unwrap();
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(got["requests"], serde_json::json!([]), "nothing asked of it");
+    assert!(
+        state.try_recv().unwrap().is_none(),
+        "a state was published for it"
     );
 }
 

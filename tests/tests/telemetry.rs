@@ -222,3 +222,130 @@ fn events_made_while_the_ground_is_away_reach_it_in_order_when_it_comes() {
             .is_some()
     );
 }
+
+/// A ground station's commands as Zenoh queries: Hold goes to the planner and Land to the
+/// bridge over the bus (this test answers for both), each query answered with the outcome
+/// and the station logged; once the failsafe lands the vehicle, a Resume or a Return is
+/// refused by its priority before anything reaches the bus.
+#[test]
+fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priority() {
+    let ns = namespace();
+    let port = free_tcp_port();
+    let bus = Bus::in_namespace("command-test", &ns).unwrap();
+    let mission_commands = bus.subscriber::<MissionCommand>().unwrap();
+    let vehicle_commands = bus.subscriber::<VehicleCommand>().unwrap();
+    let mission_results = bus.publisher::<MissionCommandResult>().unwrap();
+    let vehicle_results = bus.publisher::<CommandResult>().unwrap();
+    let failsafe = bus.publisher::<FailsafeState>().unwrap();
+    let states = bus.publisher::<VehicleState>().unwrap();
+    let ground_link = bus.subscriber::<GroundLink>().unwrap();
+    let g = ground(
+        port,
+        "c1",
+        &[
+            "--station",
+            "ops-tent",
+            "--wait-key",
+            "state",
+            "--commands",
+            "hold,land,resume,return_home",
+        ],
+    );
+    let t = telemetry(&ns, port, "c1", false);
+    failsafe.publish_copy(&FailsafeState::default()).unwrap();
+    assert!(
+        wait_for(&ground_link, Duration::from_secs(30), |g| g.via
+            == GroundLinkVia::Zenoh
+            && g.last_heard_ns().is_some())
+        .is_some(),
+        "the session never came up"
+    );
+    // The station waits for a state before it commands.
+    states.publish_copy(&VehicleState::default()).unwrap();
+    let hold = wait_for(&mission_commands, Duration::from_secs(30), |c| {
+        c.source == CommandSource::Ground
+    })
+    .expect("the Hold reached the planner's topic");
+    assert_eq!(hold.kind, MissionCommandKind::Pause);
+    mission_results
+        .publish_copy(&MissionCommandResult {
+            sequence: hold.sequence,
+            kind: hold.kind,
+            source: hold.source,
+            accepted: true,
+            note: static_str("paused by an operator: holding"),
+            ..Default::default()
+        })
+        .unwrap();
+    let land = wait_for(&vehicle_commands, Duration::from_secs(30), |c| {
+        c.source == CommandSource::Ground
+    })
+    .expect("the Land reached the bridge's topic");
+    assert_eq!(land.kind, CommandKind::Land);
+    // The failsafe lands too (battery); then the bridge says the autopilot took the Land.
+    failsafe
+        .publish_copy(&FailsafeState {
+            action: FailsafeAction::Land,
+            reason: FailsafeReason::BatteryCritical,
+            ..Default::default()
+        })
+        .unwrap();
+    vehicle_results
+        .publish_copy(&CommandResult {
+            sequence: land.sequence,
+            kind: land.kind,
+            source: land.source,
+            outcome: CommandOutcome::Accepted,
+            ..Default::default()
+        })
+        .unwrap();
+    let s = summary(g);
+    let answers: Vec<(String, String, String)> = s["commands"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            let a = &c["answers"][0]["ok"];
+            (
+                c["name"].as_str().unwrap().to_owned(),
+                a["outcome"].as_str().unwrap_or("none").to_owned(),
+                a["reason"].as_str().unwrap_or("").to_owned(),
+            )
+        })
+        .collect();
+    let expect = |n: &str, o: &str, r: &str| (n.to_owned(), o.to_owned(), r.to_owned());
+    assert_eq!(
+        answers,
+        vec![
+            expect("hold", "accepted", "paused by an operator: holding"),
+            expect("land", "accepted", "the autopilot accepted it"),
+            expect("resume", "refused", "failsafe Land is in force"),
+            expect("return_home", "refused", "failsafe Land is in force"),
+        ],
+        "{s}"
+    );
+    for c in s["commands"].as_array().unwrap() {
+        assert_eq!(c["answers"][0]["ok"]["station"], "ops-tent");
+        assert_eq!(c["answers"][0]["encoding"], "application/json");
+    }
+    // Refused by the failsafe's priority: nothing more reached the bus.
+    assert!(mission_commands.try_recv().unwrap().is_none());
+    assert!(vehicle_commands.try_recv().unwrap().is_none());
+    assert!(
+        t.saw_stderr(
+            &["ground command", "command=\"land\"", "station=ops-tent"],
+            Duration::from_secs(5)
+        )
+        .is_some(),
+        "the sender is logged"
+    );
+    // Every command is an event every station sees (asked for after the commands).
+    let commanded: Vec<&str> = s["events_queried"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["kind"] == "command")
+        .map(|e| e["command"].as_str().unwrap())
+        .collect();
+    assert_eq!(commanded, vec!["hold", "land", "resume", "return_home"], "{s}");
+}

@@ -20,8 +20,10 @@ section! {
         pub setpoint_rate_hz: f64 = 20.0,
         /// Setpoints streamed before asking for offboard, s.
         pub offboard_priming_s: f64 = 0.5,
-        /// No frame from the autopilot for this long means the link is lost, s.
-        pub link_timeout_s: f64 = 0.6,
+        /// No HEARTBEAT from the autopilot for this long means the link is lost, s. PX4
+        /// and ArduPilot beat at 1 Hz; three periods, as MAVSDK's default, ride out a
+        /// lost heartbeat or two without flapping.
+        pub link_timeout_s: f64 = 3.0,
         /// Wait for a COMMAND_ACK this long before retrying, s.
         pub command_timeout_s: f64 = 0.5,
         /// Retries after the first attempt.
@@ -31,8 +33,13 @@ section! {
         /// Time-sync samples with a longer round trip are not used, ms (PX4's limit).
         pub timesync_max_rtt_ms: f64 = 10.0,
         /// Forward the raw MAVLink stream to a ground station, e.g.
-        /// `udpout:127.0.0.1:14550` for QGroundControl; unset: off.
+        /// `udpout:127.0.0.1:14550` for QGroundControl, or `udp:BIND->PEER` to choose the
+        /// local address too; only that peer is heard. Unset: off.
         pub gcs_forward: Option<String> = None,
+        /// Let the forwarded ground station command and configure the autopilot (commands,
+        /// parameter and mission writes, manual control; each logged). Off: it only reads
+        /// (heartbeats, parameter and mission reads, message requests, log download).
+        pub gcs_control: bool = false,
         /// Write the failsafe parameters of `[failsafe]` to PX4 at start (else only read
         /// them and report differences).
         pub set_failsafe_params: bool = false,
@@ -50,6 +57,12 @@ impl Section for Px4BridgeConfig {
         validate_link(&self.link).map_err(|e| ("link".to_string(), e))?;
         if let Some(fwd) = &self.gcs_forward {
             validate_link(fwd).map_err(|e| ("gcs_forward".to_string(), e))?;
+            if fwd.starts_with("udpin:") {
+                return Err((
+                    "gcs_forward".into(),
+                    "udpin would take a ground station from anyone who sends first: use udpout:HOST:PORT or udp:BIND->PEER".into(),
+                ));
+            }
         }
         if !(self.setpoint_rate_hz >= 2.0 && self.setpoint_rate_hz <= 100.0) {
             return Err((
@@ -57,7 +70,12 @@ impl Section for Px4BridgeConfig {
                 "use 2 to 100 Hz (PX4 needs at least 2)".into(),
             ));
         }
-        positive("link_timeout_s", self.link_timeout_s)?;
+        if self.link_timeout_s.is_nan() || self.link_timeout_s < 1.5 {
+            return Err((
+                "link_timeout_s".into(),
+                "use at least 1.5 s: the autopilot's heartbeat comes once a second".into(),
+            ));
+        }
         if !(self.timesync_hz > 0.0 && self.timesync_hz <= 50.0) {
             return Err(("timesync_hz".into(), "use more than 0 and at most 50 Hz".into()));
         }

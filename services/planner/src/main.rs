@@ -7,8 +7,8 @@ use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
 use sar_interfaces::messages::{
-    CommandResult, Detections, FailsafeState, LinkReport, LockstepStage, MissionCommand, PlannerStatus,
-    RoiArray, Setpoint, VehicleCommand, VehicleState,
+    CommandResult, Detections, FailsafeState, LinkReport, LockstepStage, MissionCommand,
+    MissionCommandResult, PlannerStatus, RoiArray, Setpoint, VehicleCommand, VehicleState,
 };
 use sar_interfaces::state::{self, Restored, mission_id, state_dir};
 use sar_planner::mission::{Mission, Progress};
@@ -77,6 +77,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         setpoints: bus.publisher::<Setpoint>()?,
         status: bus.publisher::<PlannerStatus>()?,
         commands: bus.publisher::<VehicleCommand>()?,
+        mission_results: bus.publisher::<MissionCommandResult>()?,
         saved: mission.progress.clone(),
         last_status_ns: 0,
         state_path,
@@ -122,6 +123,7 @@ struct Wiring {
     commands: Publisher<VehicleCommand>,
     setpoints: Publisher<Setpoint>,
     status: Publisher<PlannerStatus>,
+    mission_results: Publisher<MissionCommandResult>,
     saved: Progress,
     last_status_ns: u64,
     state_path: PathBuf,
@@ -153,10 +155,14 @@ impl Wiring {
             mission.on_link(&l);
         }
         while let Some(c) = self.mission_commands.try_recv()? {
-            tracing::info!(kind = ?c.kind, source = ?c.source, "mission command");
-            for note in mission.on_mission_command(&c) {
-                tracing::warn!("{note}");
+            tracing::info!(kind = ?c.kind, source = ?c.source, sequence = c.sequence, "mission command");
+            let r = mission.on_mission_command(&c);
+            if r.accepted {
+                tracing::info!("{}", r.note);
+            } else {
+                tracing::warn!("{}", r.note);
             }
+            self.mission_results.publish_copy(&r)?;
         }
         let out = mission.step();
         // Persist before announcing: whatever anyone has seen us report survives a kill.

@@ -264,43 +264,56 @@ impl Mission {
         failed
     }
 
-    /// An operator's word. Returns what to log.
-    pub fn on_mission_command(&mut self, c: &MissionCommand) -> Vec<String> {
+    /// An operator's word: whether it was taken, and what was made of it (to log, and to
+    /// answer whoever asked).
+    pub fn on_mission_command(&mut self, c: &MissionCommand) -> MissionCommandResult {
         let now = self.vehicle.map(|v| v.stamp_ns).unwrap_or(0);
-        match c.kind {
+        let (accepted, note) = match c.kind {
             MissionCommandKind::Start if self.step == Step::WaitReady => {
                 let failed = self.preflight(now);
                 if failed.is_empty() {
                     self.start_requested = true;
-                    vec!["mission start: pre-flight checks passed".into()]
+                    (true, "mission start: pre-flight checks passed".to_string())
                 } else {
-                    vec![format!(
-                        "mission start refused, pre-flight checks failed: {}",
-                        failed.join("; ")
-                    )]
+                    (
+                        false,
+                        format!(
+                            "mission start refused, pre-flight checks failed: {}",
+                            failed.join("; ")
+                        ),
+                    )
                 }
             }
-            MissionCommandKind::Start => {
-                vec![format!("mission start ignored: already {:?}", self.status().mode)]
-            }
+            MissionCommandKind::Start => (
+                false,
+                format!("mission start ignored: already {:?}", self.status().mode),
+            ),
             MissionCommandKind::Resume => match self.paused.take() {
                 Some(why) => {
                     self.retry_at_ns = 0;
                     self.resume_wanted = true;
                     self.offboard_asked_ns = None;
-                    vec![format!("resuming (paused: {why})")]
+                    (true, format!("resuming (paused: {why})"))
                 }
-                None => vec!["resume ignored: not paused".into()],
+                None => (false, "resume ignored: not paused".to_string()),
             },
             MissionCommandKind::Pause => {
                 if self.step == Step::Flying && self.paused.is_none() {
                     self.paused = Some("an operator paused".into());
                     self.pause_hold = true;
-                    vec!["paused by an operator: holding".into()]
+                    (true, "paused by an operator: holding".to_string())
                 } else {
-                    vec!["pause ignored: not flying the mission".into()]
+                    (false, "pause ignored: not flying the mission".to_string())
                 }
             }
+        };
+        MissionCommandResult {
+            stamp_ns: now,
+            sequence: c.sequence,
+            kind: c.kind,
+            source: c.source,
+            accepted,
+            note: static_str(&note),
         }
     }
 
@@ -1007,11 +1020,11 @@ mod tests {
         assert_eq!(m.status().mode, PlannerMode::Paused);
         // A minute later it still has not asked for offboard (it used to after 6 s).
         assert_eq!(commands_over(&mut m, 3, 60, FlightMode::Position), vec![]);
-        let notes = m.on_mission_command(&MissionCommand {
+        let r = m.on_mission_command(&MissionCommand {
             kind: MissionCommandKind::Resume,
             ..Default::default()
         });
-        assert!(notes[0].contains("resuming"), "{notes:?}");
+        assert!(r.accepted && r.note.to_string().contains("resuming"), "{r:?}");
         assert_eq!(
             commands_over(&mut m, 63, 1, FlightMode::Position),
             vec![CommandKind::StartOffboard]
@@ -1091,7 +1104,9 @@ mod tests {
             kind: MissionCommandKind::Start,
             ..Default::default()
         };
-        let notes = m.on_mission_command(&start).join(" ");
+        let r = m.on_mission_command(&start);
+        assert!(!r.accepted);
+        let notes = r.note.to_string();
         for failing in [
             "GNSS Fix2d",
             "battery 30 %",
@@ -1112,7 +1127,7 @@ mod tests {
             px4_params_bad: 0b10,
             ..Default::default()
         });
-        let notes = m.on_mission_command(&start).join(" ");
+        let notes = m.on_mission_command(&start).note.to_string();
         assert!(notes.contains("streams TestPattern frames"), "{notes}");
         assert!(notes.contains("differ from [failsafe]: NAV_DLL_ACT ("), "{notes}");
         assert!(!notes.contains("GNSS") && !notes.contains("battery"), "{notes}");
@@ -1121,8 +1136,8 @@ mod tests {
             px4_params: Px4ParamCheck::Consistent,
             ..Default::default()
         });
-        let notes = m.on_mission_command(&start);
-        assert!(notes[0].contains("passed"), "{notes:?}");
+        let r = m.on_mission_command(&start);
+        assert!(r.accepted && r.note.to_string().contains("passed"), "{r:?}");
         m.step();
         assert_eq!(m.step().command.map(|c| c.kind), Some(CommandKind::Arm));
     }

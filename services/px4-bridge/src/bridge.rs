@@ -10,6 +10,7 @@
 //! `setpoint_stale_s`, it holds by itself; a setpoint outside the fence is never sent; a
 //! failsafe command the autopilot refuses is escalated to Land.
 
+use crate::autopilot::{Admission, AutopilotLock, StreamRequests};
 use crate::commands::{CommandQueue, Finished, Outgoing};
 use crate::params::{ParamCheck, ParamReport, policy_params};
 use crate::rc::MissionSwitch;
@@ -24,8 +25,9 @@ use sar_interfaces::clock::Every;
 use sar_interfaces::config::{FailsafePolicy, Px4BridgeConfig};
 use sar_interfaces::geo::Polygon;
 use sar_interfaces::messages::{
-    CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState, FlightMode,
-    GroundLink, GroundLinkVia, GroundPeer, MAX_GROUND_PEERS, Ned, Px4ParamCheck, Setpoint, VehicleCommand,
+    AutopilotText, CommandKind, CommandOutcome, CommandResult, CommandSource, FailsafeAction, FailsafeState,
+    FlightMode, GroundLink, GroundLinkVia, GroundPeer, LinkStatus, MAX_GROUND_PEERS, Ned, Px4ParamCheck,
+    Setpoint, VehicleCommand, static_str,
 };
 use sar_mavlink::px4;
 use sar_mavlink::timesync::TimeSync;
@@ -50,7 +52,18 @@ pub enum Report {
     Ground(GroundLink),
     /// The pilot moved the mission switch up: ask the planner for a start.
     MissionSwitch,
+    /// The autopilot said something (STATUSTEXT).
+    Text(AutopilotText),
+    /// The configured autopilot is not PX4: why it is not flown.
+    NotPx4(String),
+    /// The set of requested streams that never came changed (bits over
+    /// `REQUESTED_STREAMS`).
+    StreamsMissing(u32),
 }
+
+/// A STATUSTEXT this recent (and at least a warning) is the reason of a refusal: PX4 says
+/// why just before it answers DENIED.
+const REASON_FRESH_NS: u64 = 3_000_000_000;
 
 const FAILSAFE_SILENT: &str = "no failsafe state heard (is sar-failsafe running?)";
 const SETPOINTS_STALE: &str = "the planner's setpoints stopped";
@@ -102,6 +115,12 @@ pub struct Bridge {
     pub refused_setpoints: u64,
     timesync_every: Every,
     mission_switch: MissionSwitch,
+    /// Which autopilot is believed.
+    pub autopilot: AutopilotLock,
+    streams: StreamRequests,
+    streams_missing: u32,
+    /// The autopilot's last warning or worse, and when: a refusal's likely reason.
+    last_warning: Option<(u64, String)>,
 }
 
 impl Bridge {
@@ -128,6 +147,14 @@ impl Bridge {
             ),
             setpoint_period_ns: (1e9 / cfg.setpoint_rate_hz) as u64,
             mission_switch: MissionSwitch::new(cfg.mission_switch_channel, cfg.mission_switch_pwm),
+            autopilot: AutopilotLock::new(cfg.target_system, cfg.target_component),
+            streams: StreamRequests::new(
+                cfg.target_system,
+                cfg.target_component,
+                cfg.mission_switch_channel != 0,
+            ),
+            streams_missing: 0,
+            last_warning: None,
             cfg,
             setpoint: None,
             hold_point: None,
@@ -161,18 +188,51 @@ impl Bridge {
         !matches!(self.offboard, Offboard::Off | Offboard::Adopting)
     }
 
-    pub fn on_mavlink(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) {
-        self.on_ground_message(header, msg, now_ns);
+    /// Takes one frame from the autopilot link; says what was made of it (main locks a UDP
+    /// link to the sender of the frame that took the lock).
+    pub fn on_mavlink(&mut self, header: &MavHeader, msg: &MavMessage, now_ns: u64) -> Admission {
+        let admission = self.autopilot.admit(header, msg);
+        match &admission {
+            Admission::Ground => {
+                self.on_ground_message(header, msg, now_ns);
+                return admission;
+            }
+            Admission::Dropped => return admission,
+            Admission::NotPx4(why) => {
+                self.reports.push(Report::NotPx4(why.clone()));
+                return admission;
+            }
+            Admission::Autopilot | Admission::Locked => {}
+        }
+        self.streams.on_message(msg, now_ns);
         if let Some(e) = self
             .telemetry
             .apply(header.system_id, header.component_id, msg, now_ns)
         {
+            if matches!(e, LinkEvent::Connected | LinkEvent::Recovered) {
+                self.streams.on_connected(now_ns);
+            }
             self.reports.push(Report::Link(e));
         }
-        if header.system_id != self.cfg.target_system as u32 {
-            return;
-        }
         match msg {
+            MavMessage::STATUSTEXT(t) => {
+                let text = t
+                    .text
+                    .to_str()
+                    .unwrap_or("(not UTF-8)")
+                    .trim_end_matches('\0')
+                    .to_string();
+                let severity = t.severity as u8;
+                // MAV_SEVERITY_WARNING is 4; lower is worse.
+                if severity <= 4 {
+                    self.last_warning = Some((now_ns, text.clone()));
+                }
+                self.reports.push(Report::Text(AutopilotText {
+                    stamp_ns: now_ns,
+                    severity,
+                    text: static_str(&text),
+                }));
+            }
             MavMessage::COMMAND_ACK(ack) => {
                 if let Some(done) = self.commands.on_ack(ack, now_ns) {
                     self.finish(done);
@@ -210,6 +270,7 @@ impl Bridge {
             }
             _ => {}
         }
+        admission
     }
 
     /// A message from the ground station's side (on the GCS forward, or through PX4's
@@ -239,7 +300,14 @@ impl Bridge {
     }
 
     fn finish(&mut self, done: Finished) {
-        let r = done.result;
+        let mut r = done.result;
+        if r.outcome == CommandOutcome::Refused
+            && r.reason.is_empty()
+            && let Some((at, why)) = &self.last_warning
+            && r.stamp_ns.saturating_sub(*at) <= REASON_FRESH_NS
+        {
+            r.reason = static_str(why);
+        }
         if r.source == CommandSource::Failsafe
             && matches!(r.kind, CommandKind::ReturnToLaunch | CommandKind::Hold)
             && matches!(r.outcome, CommandOutcome::Refused | CommandOutcome::TimedOut)
@@ -301,12 +369,14 @@ impl Bridge {
                 outcome: CommandOutcome::Superseded,
                 mav_result: 255,
                 attempts: 0,
+                reason: static_str("replaced before it was sent"),
             }));
         }
         self.offboard = Offboard::Off;
     }
 
-    fn refuse(&mut self, cmd: &VehicleCommand, now_ns: u64) {
+    fn refuse(&mut self, cmd: &VehicleCommand, why: &str, now_ns: u64) {
+        tracing::warn!("refusing {:?} from {:?}: {why}", cmd.kind, cmd.source);
         self.reports.push(Report::Command(CommandResult {
             stamp_ns: now_ns,
             sequence: cmd.sequence,
@@ -315,6 +385,7 @@ impl Bridge {
             outcome: CommandOutcome::Refused,
             mav_result: 255,
             attempts: 0,
+            reason: static_str(why),
         }));
     }
 
@@ -334,10 +405,17 @@ impl Bridge {
                 None
             };
             if let Some(why) = why {
-                tracing::warn!("refusing {:?} from {:?}: {why}", cmd.kind, cmd.source);
-                self.refuse(&cmd, now_ns);
+                self.refuse(&cmd, &why, now_ns);
                 return;
             }
+        }
+        // The failsafe keeps priority: nobody else replaces its action by a milder one
+        // (a Hold over its Land would stop a landing on a flat battery).
+        if cmd.source != CommandSource::Failsafe
+            && let Some(why) = self.failsafe_applied.forbids(cmd.kind)
+        {
+            self.refuse(&cmd, &why, now_ns);
+            return;
         }
         let nan = f32::NAN;
         let (command, params) = match cmd.kind {
@@ -349,8 +427,7 @@ impl Bridge {
             CommandKind::Takeoff => {
                 let s = &self.telemetry.state;
                 if !s.home_valid {
-                    tracing::warn!("refusing takeoff: the autopilot has not reported home yet");
-                    self.refuse(&cmd, now_ns);
+                    self.refuse(&cmd, "the autopilot has not reported home yet", now_ns);
                     return;
                 }
                 // PX4 takes the takeoff altitude above mean sea level.
@@ -524,9 +601,7 @@ impl Bridge {
         if let Some(reply) = self.telemetry.timesync_reply.take() {
             out.push(MavMessage::TIMESYNC(reply));
         }
-        if self.telemetry.state.link == sar_interfaces::messages::LinkStatus::Connected
-            && self.timesync_every.due(now_ns)
-        {
+        if self.telemetry.state.link == LinkStatus::Connected && self.timesync_every.due(now_ns) {
             out.push(MavMessage::TIMESYNC(TimeSync::request(now_ns)));
         }
         if let Some(e) = self.telemetry.tick(now_ns) {
@@ -561,12 +636,28 @@ impl Bridge {
         if let Some(long) = send {
             out.push(MavMessage::COMMAND_LONG(long));
         }
-        if self.telemetry.state.link == sar_interfaces::messages::LinkStatus::Connected {
+        if self.telemetry.state.link == LinkStatus::Connected {
             let (msgs, reports) = self.params.poll(now_ns);
             out.extend(msgs);
             self.reports.extend(reports.into_iter().map(Report::Param));
+            out.extend(
+                self.streams
+                    .poll(now_ns)
+                    .into_iter()
+                    .map(MavMessage::COMMAND_LONG),
+            );
+            let missing = self.streams.missing();
+            if missing != self.streams_missing {
+                self.streams_missing = missing;
+                self.reports.push(Report::StreamsMissing(missing));
+            }
         }
         out
+    }
+
+    /// Requested streams that never came (bits over `REQUESTED_STREAMS`).
+    pub fn streams_missing(&self) -> u32 {
+        self.streams_missing
     }
 }
 
@@ -604,7 +695,8 @@ mod tests {
             .collect()
     }
 
-    fn bridge() -> Bridge {
+    /// A bridge that has heard the failsafe but not the autopilot yet.
+    fn unheard_bridge() -> Bridge {
         let mut b = Bridge::new(
             Px4BridgeConfig::default(),
             &FailsafePolicy::default(),
@@ -616,6 +708,13 @@ mod tests {
             ])),
         );
         b.on_failsafe(&FailsafeState::default(), 0);
+        b
+    }
+
+    /// A bridge locked to a disarmed PX4 in Hold that has reported home.
+    fn bridge() -> Bridge {
+        let mut b = unheard_bridge();
+        b.on_mavlink(&px4(), &px4_heartbeat(false, 4), 0);
         let home = MavMessage::HOME_POSITION(HOME_POSITION_DATA {
             latitude: 473_977_420,
             longitude: 85_455_940,
@@ -767,6 +866,21 @@ mod tests {
             matches!(&reports[..], [Report::Command(c)] if c.outcome == CommandOutcome::Refused && c.sequence == 2)
         );
         assert!(!b.offboard_streaming());
+    }
+
+    fn px4_heartbeat(armed: bool, main_mode: u8) -> MavMessage {
+        let mut base_mode = MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED;
+        if armed {
+            base_mode |= MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED;
+        }
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: (main_mode as u32) << 16,
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode,
+            system_status: MavState::MAV_STATE_STANDBY,
+            mavlink_version: 3,
+        })
     }
 
     fn armed_heartbeat(mode: FlightMode) -> MavMessage {
@@ -951,7 +1065,7 @@ mod tests {
 
     #[test]
     fn a_bridge_restarted_in_flight_keeps_pxs_offboard_with_the_planners_setpoints() {
-        let mut b = bridge();
+        let mut b = unheard_bridge();
         b.on_setpoint(
             Setpoint {
                 position: Ned::new(100.0, 100.0, -40.0),
@@ -972,7 +1086,7 @@ mod tests {
             "no mode request: it is already offboard"
         );
         // Restarted on the ground (or in another mode): nothing streams.
-        let mut b = bridge();
+        let mut b = unheard_bridge();
         b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Hold), 0);
         b.on_setpoint(
             Setpoint {
@@ -987,5 +1101,85 @@ mod tests {
             !out.iter()
                 .any(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
         );
+    }
+
+    #[test]
+    fn a_refused_arm_carries_the_autopilots_reason_and_another_system_cannot_move_home() {
+        let mut b = bridge();
+        let home = b.telemetry.state.home;
+        b.on_command(cmd(CommandKind::Arm, CommandSource::Planner, 5), 0);
+        assert_eq!(longs(&b.tick(10 * MS)).len(), 1);
+        let text = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+            severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+            text: "Preflight Fail: vertical velocity unstable".into(),
+        });
+        b.on_mavlink(&px4(), &text, 20 * MS);
+        b.on_mavlink(
+            &px4(),
+            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                result: MavResult::MAV_RESULT_DENIED,
+            }),
+            30 * MS,
+        );
+        let reports = b.take_reports();
+        assert!(reports.iter().any(|r| matches!(r, Report::Text(t)
+            if t.severity == 2 && t.text.to_string().starts_with("Preflight Fail"))));
+        let refused = reports
+            .iter()
+            .find_map(|r| match r {
+                Report::Command(c) if c.sequence == 5 => Some(*c),
+                _ => None,
+            })
+            .unwrap();
+        assert_eq!(refused.outcome, CommandOutcome::Refused);
+        assert_eq!(
+            refused.reason.to_string(),
+            "Preflight Fail: vertical velocity unstable"
+        );
+        // A second "autopilot" (system 2) moving home, acking or heartbeating armed: dropped.
+        let intruder = MavHeader {
+            system_id: 2,
+            component_id: 1,
+            sequence: 0,
+        };
+        let fake_home = MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+            latitude: 473_000_000,
+            longitude: 85_000_000,
+            altitude: 488_000,
+            ..Default::default()
+        });
+        assert_eq!(b.on_mavlink(&intruder, &fake_home, 40 * MS), Admission::Dropped);
+        assert_eq!(
+            b.on_mavlink(&intruder, &armed_heartbeat(FlightMode::Offboard), 40 * MS),
+            Admission::Dropped
+        );
+        assert_eq!(b.telemetry.state.home, home);
+        assert!(!b.telemetry.state.armed);
+        assert_eq!(b.autopilot.foreign_frames, 2);
+    }
+
+    #[test]
+    fn under_a_failsafe_land_a_ground_station_may_land_but_not_hold_or_return() {
+        let mut b = bridge();
+        b.on_failsafe(
+            &FailsafeState {
+                action: FailsafeAction::Land,
+                ..Default::default()
+            },
+            0,
+        );
+        b.take_reports();
+        for (kind, seq) in [(CommandKind::Hold, 1), (CommandKind::ReturnToLaunch, 2)] {
+            b.on_command(cmd(kind, CommandSource::Ground, seq), 10 * MS);
+        }
+        b.on_command(cmd(CommandKind::Land, CommandSource::Ground, 3), 10 * MS);
+        let results = command_results(&mut b);
+        assert_eq!(results.len(), 2, "{results:?}");
+        for r in &results {
+            assert_eq!(r.outcome, CommandOutcome::Refused);
+            assert_eq!(r.reason.to_string(), "failsafe Land is in force");
+        }
+        assert!(b.commands.busy(), "the Land is queued");
     }
 }

@@ -120,7 +120,11 @@ impl CommandQueue {
         }
     }
 
-    /// Handles an acknowledgement; returns the finished command when it answers ours.
+    /// Handles an acknowledgement (from the locked autopilot: the caller checked the
+    /// sender); returns the finished command when it answers the one in flight. The
+    /// dialect as built carries no target in COMMAND_ACK, so the command id is the match:
+    /// one command in flight at a time makes it unambiguous but for a late answer to an
+    /// earlier attempt of the same command, which answers the same question.
     pub fn on_ack(&mut self, ack: &COMMAND_ACK_DATA, now_ns: u64) -> Option<Finished> {
         let f = self.in_flight.as_mut()?;
         if ack.command != f.out.command {
@@ -150,6 +154,7 @@ fn finished(out: &Outgoing, outcome: CommandOutcome, mav_result: u8, attempts: u
             outcome,
             mav_result,
             attempts,
+            reason: Default::default(),
         },
     }
 }

@@ -4,8 +4,10 @@
 //! ([`bridge`]): a pure state machine fed with MAVLink messages, bus messages and the
 //! time, returning what to send.
 
+pub mod autopilot;
 pub mod bridge;
 pub mod commands;
+pub mod gcs;
 pub mod params;
 pub mod rc;
 pub mod telemetry;

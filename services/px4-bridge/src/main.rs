@@ -8,14 +8,17 @@ use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{
-    CommandResult, CommandSource, FailsafeState, GroundLink, LinkReport, LockstepStage, MissionCommand,
-    MissionCommandKind, Setpoint, VehicleCommand, VehicleState,
+    AutopilotText, CommandResult, CommandSource, FailsafeState, GroundLink, LinkReport, LockstepStage,
+    MissionCommand, MissionCommandKind, Setpoint, VehicleCommand, VehicleState,
 };
-use sar_mavlink::codec::{Decoder, Encoder};
+use sar_mavlink::codec::{Decoder, Encoder, frame};
 use sar_mavlink::link::{Link, LinkAddress};
+use sar_px4_bridge::autopilot::{Admission, StreamRequests};
 use sar_px4_bridge::bridge::{Bridge, Report};
+use sar_px4_bridge::gcs::{GroundFrame, classify};
 use sar_px4_bridge::params::ParamReport;
 use sar_px4_bridge::telemetry::LinkEvent;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -71,6 +74,9 @@ fn run(args: Args) -> anyhow::Result<()> {
     let state_pub = bus.publisher::<VehicleState>()?;
     let result_pub = bus.publisher::<CommandResult>()?;
     let link_pub = bus.publisher::<LinkReport>()?;
+    let text_pub = bus.publisher::<AutopilotText>()?;
+    let mut gcs_refused = 0u64;
+    let mut next_gcs_warning_ns = 0u64;
     let ground_pub = bus.publisher::<GroundLink>()?;
     let mission_pub = bus.publisher::<MissionCommand>()?;
     let mut mission_switches = 0u64;
@@ -97,7 +103,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     // at the previous step's time: that is when they count as received (a link with no
     // latency), so a time-sync round trip measures 0, not a whole step.
     let mut previous_turn_ns = 0u64;
-    let mut chunks: Vec<Vec<u8>> = Vec::new();
+    let mut chunks: Vec<(Vec<u8>, Option<SocketAddr>)> = Vec::new();
     loop {
         // Free-running, the link read is the loop's sleep: it returns as soon as the
         // autopilot speaks. In lock-step, the turn takes exactly what the vehicle sent.
@@ -111,7 +117,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 if n == 0 {
                     break;
                 }
-                chunks.push(buf[..n].to_vec());
+                chunks.push((buf[..n].to_vec(), link.last_source()));
             }
             now
         } else {
@@ -122,19 +128,36 @@ fn run(args: Args) -> anyhow::Result<()> {
                 .recv(&mut buf, Duration::from_millis(5))
                 .context("reading the autopilot link")?;
             if n > 0 {
-                chunks.push(buf[..n].to_vec());
+                chunks.push((buf[..n].to_vec(), link.last_source()));
             }
             pace.now_ns()?
         };
         let received_ns = if pace.is_lockstep() { previous_turn_ns } else { now };
         previous_turn_ns = now;
-        for chunk in &chunks {
-            if let Some(g) = gcs.as_mut() {
+        for (chunk, source) in &chunks {
+            // Before the lock, what the link hears is anyone's: nothing of it is relayed.
+            if let Some(g) = gcs.as_mut()
+                && bridge.autopilot.is_locked()
+            {
                 let _ = g.send(chunk);
             }
             for (header, msg) in decoder.decode(chunk) {
-                bridge.on_mavlink(&header, &msg, received_ns);
-                state_dirty = true;
+                match bridge.on_mavlink(&header, &msg, received_ns) {
+                    Admission::Locked => {
+                        // From now on the link hears this sender only.
+                        if let Some(from) = source {
+                            link.lock_peer(*from);
+                        }
+                        tracing::info!(
+                            system = header.system_id,
+                            component = header.component_id,
+                            from = ?source,
+                            "locked to the autopilot: frames of any other sender are counted and dropped"
+                        );
+                    }
+                    Admission::Autopilot => state_dirty = true,
+                    _ => {}
+                }
             }
         }
         if !chunks.is_empty() {
@@ -158,13 +181,35 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
         }
         if let Some(g) = gcs.as_mut() {
-            // The ground station's commands reach the autopilot unchanged; its heartbeats
-            // also tell the failsafe the ground link is up. Never waited on: a blocking
-            // read here (even "1 µs", a whole scheduler tick) would starve the autopilot's.
+            // The ground station's reads reach the autopilot (its commands and writes too
+            // with `gcs_control`); its heartbeats also tell the failsafe the ground link is
+            // up. Never waited on: a blocking read here (even "1 µs", a whole scheduler
+            // tick) would starve the autopilot's.
             let mut gbuf = [0u8; 2048];
             while let Ok(gn @ 1..) = g.try_recv(&mut gbuf) {
-                link.send(&gbuf[..gn])?;
                 for (header, msg) in gcs_decoder.decode(&gbuf[..gn]) {
+                    match classify(&msg, cfg.gcs_control) {
+                        GroundFrame::Read => {}
+                        GroundFrame::Control(what) => {
+                            tracing::info!(
+                                system = header.system_id,
+                                "ground station sent {what} (gcs_control on)"
+                            )
+                        }
+                        GroundFrame::Refused(what) => {
+                            gcs_refused += 1;
+                            if now >= next_gcs_warning_ns {
+                                next_gcs_warning_ns = now + 5_000_000_000;
+                                tracing::warn!(
+                                    system = header.system_id,
+                                    refused = gcs_refused,
+                                    "ground station's {what} not forwarded: it may only read (gcs_control = false; reported at most every 5 s)"
+                                );
+                            }
+                            continue;
+                        }
+                    }
+                    link.send(&frame(header, &msg))?;
                     bridge.on_ground_message(&header, &msg, now);
                 }
             }
@@ -197,6 +242,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                             sequence = r.sequence,
                             mav_result = r.mav_result,
                             attempts = r.attempts,
+                            reason = %r.reason,
                             "command {outcome:?}"
                         ),
                     }
@@ -222,6 +268,20 @@ fn run(args: Args) -> anyhow::Result<()> {
                     tracing::error!("failsafe {from:?} failed at the autopilot: escalated to {to:?}")
                 }
                 Report::Ground(g) => ground_pub.publish(|m| m.clone_from(&g))?,
+                Report::Text(t) => {
+                    match t.severity {
+                        0..=3 => tracing::error!(severity = t.severity, "autopilot: {}", t.text),
+                        4 => tracing::warn!(severity = t.severity, "autopilot: {}", t.text),
+                        _ => tracing::info!(severity = t.severity, "autopilot: {}", t.text),
+                    }
+                    text_pub.publish_copy(&t)?;
+                }
+                Report::NotPx4(why) => tracing::error!("refusing the autopilot: {why}"),
+                Report::StreamsMissing(0) => tracing::info!("every requested autopilot stream comes"),
+                Report::StreamsMissing(bits) => tracing::warn!(
+                    missing = ?StreamRequests::names(bits),
+                    "the autopilot does not send these although asked three times (MAV_CMD_SET_MESSAGE_INTERVAL)"
+                ),
                 Report::MissionSwitch => {
                     mission_switches += 1;
                     tracing::warn!("the pilot's mission switch is up: asking the planner to start");
@@ -274,6 +334,10 @@ fn run(args: Args) -> anyhow::Result<()> {
                 clock_drift_ppm: sync.drift_ppm as f32,
                 px4_params,
                 px4_params_bad,
+                foreign_datagrams: link.foreign_datagrams + gcs.as_ref().map_or(0, |g| g.foreign_datagrams),
+                foreign_frames: bridge.autopilot.foreign_frames,
+                gcs_refused,
+                streams_missing: bridge.streams_missing(),
             })?;
             next_link_report_ns = now + LINK_REPORT_PERIOD_NS;
         }

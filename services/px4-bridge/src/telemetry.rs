@@ -86,10 +86,12 @@ pub struct TelemetryTracker {
     home_local: Ned,
     /// A GLOBAL_POSITION_INT has arrived: `position_geo` is the vehicle's, not a default.
     have_geo: bool,
-    /// Silence longer than this (ns) means the link is lost.
+    /// No heartbeat for longer than this (ns) means the link is lost.
     link_timeout_ns: u64,
     /// Our monotonic ns of the last frame from the autopilot.
     last_rx_ns: Option<u64>,
+    /// Our monotonic ns of the last heartbeat from the autopilot: the link's life.
+    last_heartbeat_rx_ns: Option<u64>,
     pub losses: u32,
     /// The autopilot's boot clock against the mission clock.
     pub timesync: TimeSync,
@@ -121,6 +123,7 @@ impl TelemetryTracker {
             have_geo: false,
             link_timeout_ns: (link_timeout_s * 1e9) as u64,
             last_rx_ns: None,
+            last_heartbeat_rx_ns: None,
             losses: 0,
             timesync: TimeSync::new(timesync_max_rtt_ns),
             timesync_reply: None,
@@ -145,19 +148,28 @@ impl TelemetryTracker {
     }
 
     /// Applies one message from (system, component) received at monotonic `now_ns`.
-    /// Returns a link event when this message ends a silence. Messages from other systems
-    /// or components (a camera, a gimbal) are ignored.
+    /// Returns a link event when this heartbeat ends a silence (the link lives on
+    /// heartbeats, as PX4's and MAVSDK's do: a stream of telemetry without them is no
+    /// autopilot in charge). Messages from other systems or components (a camera, a
+    /// gimbal) are ignored.
     pub fn apply(&mut self, system: u32, component: u8, msg: &MavMessage, now_ns: u64) -> Option<LinkEvent> {
         if system != self.target_system as u32 || component != self.target_component {
             return None;
         }
-        let event = match self.state.link {
-            LinkStatus::NeverConnected => Some(LinkEvent::Connected),
-            LinkStatus::Lost => Some(LinkEvent::Recovered),
-            LinkStatus::Connected => None,
-        };
-        self.state.link = LinkStatus::Connected;
         self.last_rx_ns = Some(now_ns);
+        let event = match msg {
+            MavMessage::HEARTBEAT(hb) if hb.mavtype != MavType::MAV_TYPE_GCS => {
+                self.last_heartbeat_rx_ns = Some(now_ns);
+                let event = match self.state.link {
+                    LinkStatus::NeverConnected => Some(LinkEvent::Connected),
+                    LinkStatus::Lost => Some(LinkEvent::Recovered),
+                    LinkStatus::Connected => None,
+                };
+                self.state.link = LinkStatus::Connected;
+                event
+            }
+            _ => None,
+        };
         if let Err(why) = implausible(msg) {
             self.implausible += 1;
             self.last_implausible = Some(why);
@@ -295,9 +307,9 @@ impl TelemetryTracker {
         event
     }
 
-    /// Checks for silence at monotonic `now_ns`; `Some(Lost)` once when the link goes quiet.
+    /// Checks for silence at monotonic `now_ns`; `Some(Lost)` once when the heartbeats stop.
     pub fn tick(&mut self, now_ns: u64) -> Option<LinkEvent> {
-        let last = self.last_rx_ns?;
+        let last = self.last_heartbeat_rx_ns?;
         if self.state.link == LinkStatus::Connected && now_ns.saturating_sub(last) > self.link_timeout_ns {
             self.state.link = LinkStatus::Lost;
             self.losses += 1;
@@ -333,10 +345,19 @@ mod tests {
         })
     }
 
+    fn px4_heartbeat() -> MavMessage {
+        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            mavtype: MavType::MAV_TYPE_QUADROTOR,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_PX4,
+            ..Default::default()
+        })
+    }
+
     #[test]
     fn global_position_becomes_ned_about_home_and_setpoints_shift_to_px4_local() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
-        assert_eq!(t.apply(1, 1, &home_msg(), 0), Some(LinkEvent::Connected));
+        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        assert_eq!(t.apply(1, 1, &home_msg(), 0), None, "telemetry is no heartbeat");
+        assert_eq!(t.apply(1, 1, &px4_heartbeat(), 0), Some(LinkEvent::Connected));
         let frame = t.home_frame().unwrap();
         let target = Ned::new(300.0, 500.0, -40.0);
         let g = frame.to_geo(&target);
@@ -392,7 +413,7 @@ mod tests {
 
     #[test]
     fn non_finite_or_absurd_telemetry_is_counted_and_dropped_whole() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
+        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
         t.apply(1, 1, &home_msg(), 0);
         t.apply(1, 1, &quat([0.0, 0.0, 0.0, 1.05]), 0);
         t.apply(1, 1, &local(3.0, -40.0, 1.0), 0);
@@ -438,7 +459,7 @@ mod tests {
 
     #[test]
     fn once_time_synced_autopilot_stamps_are_on_the_mission_clock() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
+        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
         // The autopilot booted 2 h before the mission clock's zero.
         let boot = |mission_ns: u64| mission_ns + 7200 * S;
         for k in 1..=6u64 {
@@ -470,7 +491,7 @@ mod tests {
 
     #[test]
     fn home_before_any_global_position_leaves_the_local_position() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
+        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
         t.apply(
             1,
             1,
@@ -489,7 +510,7 @@ mod tests {
 
     #[test]
     fn heartbeat_decodes_armed_and_px4_mode() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
+        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
         t.apply(
             1,
             1,
@@ -515,15 +536,32 @@ mod tests {
     }
 
     #[test]
-    fn silence_is_reported_once_and_recovery_after_it() {
-        let mut t = TelemetryTracker::new(1, 1, 0.6, 10_000_000);
+    fn heartbeats_once_a_second_never_flap_the_link_and_their_silence_is_reported_once() {
+        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
         assert_eq!(t.tick(10 * S), None, "no link yet, nothing to lose");
-        t.apply(1, 1, &home_msg(), S);
-        assert_eq!(t.tick(S + S / 2), None);
-        assert_eq!(t.tick(S + 7 * S / 10), Some(LinkEvent::Lost));
-        assert_eq!(t.tick(3 * S), None);
+        // An autopilot that sends only its 1 Hz heartbeat (nothing streamed yet), with
+        // the tick between them at 50 Hz: connected once, never lost.
+        let mut events = Vec::new();
+        for ms in (1_000..60_000u64).step_by(20) {
+            if ms % 1_000 == 0 {
+                events.extend(t.apply(1, 1, &px4_heartbeat(), ms * 1_000_000));
+            }
+            events.extend(t.tick(ms * 1_000_000));
+        }
+        assert_eq!(events, vec![LinkEvent::Connected]);
+        // Telemetry keeps coming, heartbeats stop: that is a lost link.
+        for ms in (59_000..62_100u64).step_by(20) {
+            t.apply(1, 1, &home_msg(), ms * 1_000_000);
+            events.extend(t.tick(ms * 1_000_000));
+        }
+        assert_eq!(events, vec![LinkEvent::Connected, LinkEvent::Lost]);
+        assert_eq!(t.tick(70 * S), None);
         assert_eq!(t.state.link, LinkStatus::Lost);
-        assert_eq!(t.apply(1, 1, &home_msg(), 4 * S), Some(LinkEvent::Recovered));
+        assert_eq!(t.apply(1, 1, &home_msg(), 71 * S), None);
+        assert_eq!(
+            t.apply(1, 1, &px4_heartbeat(), 71 * S),
+            Some(LinkEvent::Recovered)
+        );
         assert_eq!(t.losses, 1);
     }
 }

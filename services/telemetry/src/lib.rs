@@ -8,6 +8,12 @@
 //! that reconnects asks (`events/*?since=N`) for the ones after the last it has and gets
 //! them in order.
 //!
+//! Commands come the other way as queries on `sar/<vehicle_id>/cmd/<name>` (`hold`,
+//! `resume`, `return_home`, `land`): [`GroundCommand`] names them, the failsafe's priority
+//! is checked first, and [`PendingCommands`] matches the planner's or the bridge's answer
+//! to the query that asked, so every command is answered: accepted, refused with why, or
+//! timed out.
+//!
 //! Invariant: pure (no Zenoh, no bus): messages in, what to send out; the newest of every
 //! key is kept for late joiners' queries, the JSON the same serde types as the bus.
 
@@ -82,6 +88,11 @@ pub enum EventKind {
     Failsafe {
         action: FailsafeAction,
         reason: FailsafeReason,
+    },
+    /// A ground station's command and how it ended.
+    Command {
+        #[serde(flatten)]
+        reply: CommandReply,
     },
 }
 
@@ -266,6 +277,11 @@ impl Telemetry {
 
     pub fn on_health(&mut self, h: &SupervisorHealth, now_ns: u64) -> Option<Outgoing> {
         self.status("health", h, false, now_ns)
+    }
+
+    /// A ground station's command ended: an event, so every station sees who commanded what.
+    pub fn on_command_reply(&mut self, reply: &CommandReply, at_ns: u64) -> Outgoing {
+        self.event(at_ns, EventKind::Command { reply: reply.clone() })
     }
 
     /// The newest sample sent under `key`, for a late joiner's query.
@@ -528,5 +544,354 @@ mod tests {
         assert_eq!(l.observe(false), Some(false));
         assert_eq!(l.observe(true), Some(true));
         assert_eq!((l.drops, l.reconnects), (1, 1));
+    }
+}
+
+/// What a ground station may ask of the vehicle: `sar/<vehicle_id>/cmd/<name>`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GroundCommand {
+    /// The planner pauses the mission and holds where it is.
+    Hold,
+    /// The planner takes the mission up again (after a Hold, or after the pilot or PX4
+    /// took control).
+    Resume,
+    /// PX4 returns home and lands.
+    ReturnHome,
+    /// PX4 lands where it is.
+    Land,
+}
+
+/// What a [`GroundCommand`] becomes on the bus.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BusCommand {
+    /// To the planner.
+    Mission(MissionCommandKind),
+    /// To the bridge (the autopilot).
+    Vehicle(CommandKind),
+}
+
+impl GroundCommand {
+    pub const ALL: [GroundCommand; 4] = [
+        GroundCommand::Hold,
+        GroundCommand::Resume,
+        GroundCommand::ReturnHome,
+        GroundCommand::Land,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            GroundCommand::Hold => "hold",
+            GroundCommand::Resume => "resume",
+            GroundCommand::ReturnHome => "return_home",
+            GroundCommand::Land => "land",
+        }
+    }
+
+    /// The command a query names: exactly `sar/<vehicle_id>/cmd/<name>`. A wildcard query
+    /// (`sar/v1/**`, `cmd/*`) is never a command: nobody lands a vehicle by asking for
+    /// everything.
+    pub fn of_key(keys: &Keys, key: &str) -> Result<Self, String> {
+        let name = key
+            .strip_prefix(&keys.of("cmd/"))
+            .ok_or_else(|| format!("`{key}` is no command of {}", keys.prefix))?;
+        Self::ALL.into_iter().find(|c| c.name() == name).ok_or_else(|| {
+            let names: Vec<&str> = Self::ALL.iter().map(|c| c.name()).collect();
+            format!("no command `{name}`: the commands are {}", names.join(", "))
+        })
+    }
+
+    pub fn on_bus(self) -> BusCommand {
+        match self {
+            GroundCommand::Hold => BusCommand::Mission(MissionCommandKind::Pause),
+            GroundCommand::Resume => BusCommand::Mission(MissionCommandKind::Resume),
+            GroundCommand::ReturnHome => BusCommand::Vehicle(CommandKind::ReturnToLaunch),
+            GroundCommand::Land => BusCommand::Vehicle(CommandKind::Land),
+        }
+    }
+
+    /// Why the failsafe's action in force does not let this command through: nothing
+    /// milder than it, and no resume while it holds the vehicle.
+    pub fn refused_by(self, failsafe: FailsafeAction) -> Option<String> {
+        let as_vehicle_command = match self {
+            GroundCommand::Hold => CommandKind::Hold,
+            GroundCommand::Resume if failsafe.overrides_planner() => {
+                return Some(format!("failsafe {failsafe:?} is in force"));
+            }
+            GroundCommand::Resume => return None,
+            GroundCommand::ReturnHome => CommandKind::ReturnToLaunch,
+            GroundCommand::Land => CommandKind::Land,
+        };
+        failsafe.forbids(as_vehicle_command)
+    }
+}
+
+/// How a ground station's command ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CommandOutcomeOnGround {
+    Accepted,
+    Refused,
+    /// Nobody answered in time (the planner or the bridge is down).
+    TimedOut,
+}
+
+/// The answer to a command query, as JSON.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CommandReply {
+    pub command: GroundCommand,
+    /// The station that asked, as it named itself (`?station=NAME`).
+    pub station: String,
+    /// The bus sequence it travelled with (0 if it never went out).
+    pub sequence: u64,
+    pub outcome: CommandOutcomeOnGround,
+    /// Why, or what was made of it.
+    pub reason: String,
+}
+
+#[derive(Debug, Clone)]
+struct Pending {
+    command: GroundCommand,
+    station: String,
+    deadline_ns: u64,
+}
+
+/// Commands sent to the bus, waiting for the planner's or the bridge's answer.
+#[derive(Debug)]
+pub struct PendingCommands {
+    next_sequence: u64,
+    pending: BTreeMap<u64, Pending>,
+    timeout_ns: u64,
+}
+
+impl PendingCommands {
+    pub fn new(timeout_s: f64) -> Self {
+        Self {
+            next_sequence: 1,
+            pending: BTreeMap::new(),
+            timeout_ns: (timeout_s * 1e9) as u64,
+        }
+    }
+
+    /// Takes a command for the bus; its sequence (the answer names it).
+    pub fn submit(&mut self, command: GroundCommand, station: &str, now_ns: u64) -> u64 {
+        let sequence = self.next_sequence;
+        self.next_sequence += 1;
+        self.pending.insert(
+            sequence,
+            Pending {
+                command,
+                station: station.to_owned(),
+                deadline_ns: now_ns + self.timeout_ns,
+            },
+        );
+        sequence
+    }
+
+    fn finish(
+        &mut self,
+        sequence: u64,
+        outcome: CommandOutcomeOnGround,
+        reason: String,
+    ) -> Option<CommandReply> {
+        let p = self.pending.remove(&sequence)?;
+        Some(CommandReply {
+            command: p.command,
+            station: p.station,
+            sequence,
+            outcome,
+            reason,
+        })
+    }
+
+    /// The bridge answered a vehicle command; the reply if it was one of ours.
+    pub fn on_vehicle_result(&mut self, r: &CommandResult) -> Option<CommandReply> {
+        if r.source != CommandSource::Ground {
+            return None;
+        }
+        let (outcome, reason) = match r.outcome {
+            CommandOutcome::Accepted => (
+                CommandOutcomeOnGround::Accepted,
+                "the autopilot accepted it".to_string(),
+            ),
+            CommandOutcome::TimedOut => (
+                CommandOutcomeOnGround::TimedOut,
+                "the autopilot did not answer".to_string(),
+            ),
+            CommandOutcome::Refused | CommandOutcome::Superseded if !r.reason.is_empty() => {
+                (CommandOutcomeOnGround::Refused, r.reason.to_string())
+            }
+            CommandOutcome::Refused => (
+                CommandOutcomeOnGround::Refused,
+                format!("the autopilot refused it (MAV_RESULT {})", r.mav_result),
+            ),
+            CommandOutcome::Superseded => (
+                CommandOutcomeOnGround::Refused,
+                "replaced by a newer command".to_string(),
+            ),
+        };
+        self.finish(r.sequence, outcome, reason)
+    }
+
+    /// The planner answered a mission command; the reply if it was one of ours.
+    pub fn on_mission_result(&mut self, r: &MissionCommandResult) -> Option<CommandReply> {
+        if r.source != CommandSource::Ground {
+            return None;
+        }
+        let outcome = if r.accepted {
+            CommandOutcomeOnGround::Accepted
+        } else {
+            CommandOutcomeOnGround::Refused
+        };
+        self.finish(r.sequence, outcome, r.note.to_string())
+    }
+
+    /// Commands nobody answered by their deadline.
+    pub fn expired(&mut self, now_ns: u64) -> Vec<CommandReply> {
+        let late: Vec<u64> = self
+            .pending
+            .iter()
+            .filter(|(_, p)| now_ns >= p.deadline_ns)
+            .map(|(s, _)| *s)
+            .collect();
+        late.into_iter()
+            .filter_map(|s| {
+                let who = match self.pending[&s].command.on_bus() {
+                    BusCommand::Mission(_) => "the planner",
+                    BusCommand::Vehicle(_) => "the bridge",
+                };
+                self.finish(
+                    s,
+                    CommandOutcomeOnGround::TimedOut,
+                    format!("no answer from {who}"),
+                )
+            })
+            .collect()
+    }
+}
+
+/// A reply to a command refused before it went out (the failsafe's priority, a bad key).
+pub fn refused_at_once(command: GroundCommand, station: &str, reason: String) -> CommandReply {
+    CommandReply {
+        command,
+        station: station.to_owned(),
+        sequence: 0,
+        outcome: CommandOutcomeOnGround::Refused,
+        reason,
+    }
+}
+
+/// The `station` a command query names itself with (`station=NAME`), or "unnamed".
+pub fn station_of_query(parameters: &str) -> String {
+    parameters
+        .split([';', '&'])
+        .find_map(|p| p.strip_prefix("station="))
+        .filter(|s| !s.is_empty())
+        .map(|s| s.chars().take(64).collect())
+        .unwrap_or_else(|| "unnamed".to_string())
+}
+
+#[cfg(test)]
+mod command_tests {
+    use super::*;
+
+    const S: u64 = 1_000_000_000;
+
+    #[test]
+    fn only_an_exact_command_key_is_a_command() {
+        let k = Keys::new("sar1");
+        assert_eq!(
+            GroundCommand::of_key(&k, "sar/sar1/cmd/hold"),
+            Ok(GroundCommand::Hold)
+        );
+        assert_eq!(
+            GroundCommand::of_key(&k, "sar/sar1/cmd/return_home"),
+            Ok(GroundCommand::ReturnHome)
+        );
+        for bad in [
+            "sar/sar1/cmd/*",
+            "sar/sar1/**",
+            "sar/sar2/cmd/land",
+            "sar/sar1/cmd/selfdestruct",
+        ] {
+            assert!(GroundCommand::of_key(&k, bad).is_err(), "{bad}");
+        }
+        assert!(
+            GroundCommand::of_key(&k, "sar/sar1/cmd/fly")
+                .unwrap_err()
+                .contains("hold, resume, return_home, land")
+        );
+    }
+
+    #[test]
+    fn the_failsafe_keeps_priority_over_the_ground() {
+        use GroundCommand::*;
+        let allowed = |f: FailsafeAction| -> Vec<GroundCommand> {
+            GroundCommand::ALL
+                .into_iter()
+                .filter(|c| c.refused_by(f).is_none())
+                .collect()
+        };
+        assert_eq!(allowed(FailsafeAction::None), GroundCommand::ALL.to_vec());
+        assert_eq!(allowed(FailsafeAction::Warn), GroundCommand::ALL.to_vec());
+        assert_eq!(allowed(FailsafeAction::Hold), vec![Hold, ReturnHome, Land]);
+        assert_eq!(allowed(FailsafeAction::ReturnToLaunch), vec![ReturnHome, Land]);
+        assert_eq!(allowed(FailsafeAction::Land), vec![Land]);
+        assert_eq!(
+            Hold.refused_by(FailsafeAction::Land).unwrap(),
+            "failsafe Land is in force"
+        );
+    }
+
+    #[test]
+    fn every_command_is_answered_once_by_its_own_result_or_by_the_timeout() {
+        let mut p = PendingCommands::new(5.0);
+        let hold = p.submit(GroundCommand::Hold, "gcs-a", 0);
+        let land = p.submit(GroundCommand::Land, "gcs-b", S);
+        let stale = p.submit(GroundCommand::ReturnHome, "gcs-a", S);
+        // Someone else's results (the planner's own, the RC switch's) are not ours.
+        let mut other = MissionCommandResult {
+            sequence: hold,
+            source: CommandSource::Operator,
+            accepted: true,
+            ..Default::default()
+        };
+        assert_eq!(p.on_mission_result(&other), None);
+        other.source = CommandSource::Ground;
+        other.note = static_str("paused by an operator: holding");
+        let r = p.on_mission_result(&other).unwrap();
+        assert_eq!(
+            (r.command, r.station.as_str(), r.outcome),
+            (GroundCommand::Hold, "gcs-a", CommandOutcomeOnGround::Accepted)
+        );
+        assert_eq!(r.reason, "paused by an operator: holding");
+        assert_eq!(p.on_mission_result(&other), None, "answered once");
+        let refused = p
+            .on_vehicle_result(&CommandResult {
+                sequence: land,
+                kind: CommandKind::Land,
+                source: CommandSource::Ground,
+                outcome: CommandOutcome::Refused,
+                reason: static_str("failsafe Land is in force"),
+                ..Default::default()
+            })
+            .unwrap();
+        assert_eq!(refused.outcome, CommandOutcomeOnGround::Refused);
+        assert_eq!(refused.reason, "failsafe Land is in force");
+        assert!(p.expired(5 * S).is_empty());
+        let late = p.expired(6 * S);
+        assert_eq!(late.len(), 1);
+        assert_eq!(
+            (late[0].sequence, late[0].outcome),
+            (stale, CommandOutcomeOnGround::TimedOut)
+        );
+        assert_eq!(late[0].reason, "no answer from the bridge");
+    }
+
+    #[test]
+    fn the_station_is_named_by_the_query() {
+        assert_eq!(station_of_query("station=ground-1"), "ground-1");
+        assert_eq!(station_of_query("x=1;station=b"), "b");
+        assert_eq!(station_of_query(""), "unnamed");
     }
 }

@@ -3,7 +3,8 @@
 //! query on `sar/<vehicle_id>/**`) for the newest of every key, and for the events after
 //! the last they have (`sar/<vehicle_id>/events/*?since=N`). The session opens in the
 //! background: the vehicle starts without the ground, keeps its events, and sends once
-//! the ground is there.
+//! the ground is there. Commands (`sar/<vehicle_id>/cmd/<name>`) are queries too: each goes
+//! to the planner or the bridge over the bus, and the query is answered with the outcome.
 
 use clap::Parser;
 use sar_interfaces::clock::{Every, Pace};
@@ -11,7 +12,8 @@ use sar_interfaces::config::{SarConfig, TelemetryConfig};
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::*;
 use sar_telemetry::{
-    Delivery, GROUND_HEARTBEATS, GroundStations, Keys, LinkCount, Outgoing, Telemetry, since_of, station_of,
+    BusCommand, CommandReply, Delivery, GROUND_HEARTBEATS, GroundCommand, GroundStations, Keys, LinkCount,
+    Outgoing, PendingCommands, Telemetry, refused_at_once, since_of, station_of, station_of_query,
 };
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -64,6 +66,7 @@ fn zenoh_config(cfg: &TelemetryConfig) -> anyhow::Result<zenoh::Config> {
 struct Ground {
     session: zenoh::Session,
     queries: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    commands: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
     heartbeats: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     publishers: HashMap<(String, bool), zenoh::pubsub::Publisher<'static>>,
 }
@@ -74,6 +77,10 @@ impl Ground {
             .declare_queryable(keys.all())
             .wait()
             .map_err(|e| anyhow::anyhow!("declaring the queryable {}: {e}", keys.all()))?;
+        let commands = session
+            .declare_queryable(keys.of("cmd/*"))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the command queryable: {e}"))?;
         let heartbeats = session
             .declare_subscriber(GROUND_HEARTBEATS)
             .wait()
@@ -81,6 +88,7 @@ impl Ground {
         Ok(Self {
             session,
             queries,
+            commands,
             heartbeats,
             publishers: HashMap::new(),
         })
@@ -167,6 +175,13 @@ fn run(args: Args) -> anyhow::Result<()> {
     let health = bus.subscriber::<SupervisorHealth>()?;
     let detections = bus.subscriber::<Detections>()?;
     let ground_out = bus.publisher::<GroundLink>()?;
+    let vehicle_results = bus.subscriber::<CommandResult>()?;
+    let mission_results = bus.subscriber::<MissionCommandResult>()?;
+    let vehicle_commands = bus.publisher::<VehicleCommand>()?;
+    let mission_commands = bus.publisher::<MissionCommand>()?;
+    let mut pending = PendingCommands::new(COMMAND_TIMEOUT_S);
+    let mut waiting: HashMap<u64, zenoh::query::Query> = HashMap::new();
+    let mut failsafe_action = FailsafeAction::None;
     let mut pace = Pace::observer(&bus)?;
     // Subscribed to the bus: from here on nothing of it is missed (a readiness signal).
     tracing::info!(
@@ -181,8 +196,17 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut link_check = Every::hz(1.0);
     let mut link = LinkCount::default();
     let (mut sent, mut failed, mut unsent) = (0u64, 0u64, 0u64);
-    let inputs: [&dyn sar_interfaces::ipc::Wakeable; 7] =
-        [&states, &rois, &statuses, &failsafe, &links, &health, &detections];
+    let inputs: [&dyn sar_interfaces::ipc::Wakeable; 9] = [
+        &states,
+        &rois,
+        &statuses,
+        &failsafe,
+        &links,
+        &health,
+        &detections,
+        &vehicle_results,
+        &mission_results,
+    ];
     // Zenoh's handlers are polled: wake at least this often for queries and heartbeats.
     while let Some(now) = pace.next(&bus, &inputs, Duration::from_millis(50))? {
         if ground.is_none()
@@ -202,7 +226,31 @@ fn run(args: Args) -> anyhow::Result<()> {
             out.extend(telemetry.on_planner(&s, now));
         }
         while let Some(f) = failsafe.try_recv()? {
+            failsafe_action = f.action;
             out.extend(telemetry.on_failsafe(&f, now));
+        }
+        let mut replies: Vec<CommandReply> = Vec::new();
+        while let Some(r) = vehicle_results.try_recv()? {
+            replies.extend(pending.on_vehicle_result(&r));
+        }
+        while let Some(r) = mission_results.try_recv()? {
+            replies.extend(pending.on_mission_result(&r));
+        }
+        replies.extend(pending.expired(now));
+        for r in &replies {
+            let q = waiting.remove(&r.sequence);
+            tracing::info!(
+                command = r.command.name(),
+                station = %r.station,
+                sequence = r.sequence,
+                outcome = ?r.outcome,
+                "ground command: {}",
+                r.reason
+            );
+            if let Some(q) = q {
+                reply_command(&q, r);
+            }
+            out.push(telemetry.on_command_reply(r, now));
         }
         while let Some(l) = links.try_recv()? {
             out.extend(telemetry.on_link(&l, now));
@@ -248,6 +296,48 @@ fn run(args: Args) -> anyhow::Result<()> {
         while let Ok(Some(q)) = g.queries.try_recv() {
             answer(&q, &telemetry)?;
         }
+        while let Ok(Some(q)) = g.commands.try_recv() {
+            let key = q.key_expr().as_str().to_owned();
+            // A wildcard query asks for everything; it is no command.
+            if key.contains('*') {
+                continue;
+            }
+            let station = station_of_query(q.parameters().as_str());
+            let command = match GroundCommand::of_key(&keys, &key) {
+                Ok(c) => c,
+                Err(why) => {
+                    tracing::warn!(%station, "ground command refused: {why}");
+                    let _ = q.reply_err(why).wait();
+                    continue;
+                }
+            };
+            if let Some(why) = command.refused_by(failsafe_action) {
+                let r = refused_at_once(command, &station, why);
+                tracing::warn!(command = command.name(), %station, "ground command refused: {}", r.reason);
+                reply_command(&q, &r);
+                let e = telemetry.on_command_reply(&r, now);
+                let _ = g.put(&e);
+                continue;
+            }
+            let sequence = pending.submit(command, &station, now);
+            tracing::info!(command = command.name(), %station, sequence, "ground command");
+            match command.on_bus() {
+                BusCommand::Mission(kind) => mission_commands.publish_copy(&MissionCommand {
+                    stamp_ns: now,
+                    sequence,
+                    kind,
+                    source: CommandSource::Ground,
+                })?,
+                BusCommand::Vehicle(kind) => vehicle_commands.publish_copy(&VehicleCommand {
+                    stamp_ns: now,
+                    sequence,
+                    kind,
+                    source: CommandSource::Ground,
+                    altitude_m: 0.0,
+                })?,
+            }
+            waiting.insert(sequence, q);
+        }
         if link_check.due(now)
             && let Some(up) = link.observe(g.reachable())
         {
@@ -270,6 +360,25 @@ fn run(args: Args) -> anyhow::Result<()> {
         "stopped"
     );
     Ok(())
+}
+
+/// How long a command waits for the planner's or the bridge's answer, s.
+const COMMAND_TIMEOUT_S: f64 = 5.0;
+
+/// Answers a command query with the reply's JSON (a reply that cannot be sent is logged:
+/// the station may have given up).
+fn reply_command(q: &zenoh::query::Query, r: &CommandReply) {
+    let json = serde_json::to_vec(r).expect("a reply serialises");
+    if let Err(e) = q
+        .reply(q.key_expr().clone(), json)
+        .encoding(Encoding::APPLICATION_JSON)
+        .wait()
+    {
+        tracing::warn!(
+            command = r.command.name(),
+            "the command's answer did not go out: {e}"
+        );
+    }
 }
 
 /// A late joiner's query: the newest sample of every key it names, and the events after
