@@ -8,7 +8,7 @@ cd "$(dirname "$0")/.."
 # Debian packages the build and the tests need: libclang for the v4l bindings, cmake
 # to build NCNN, faketime to fetch NCNN's source (see tools/build-ncnn.sh), and DejaVu
 # Sans for the text of the mission report (`sar report`).
-need_apt=(libclang-dev cmake faketime fonts-dejavu-core)
+need_apt=(libclang-dev cmake faketime fonts-dejavu-core tmux)
 
 if ! command -v cargo >/dev/null; then
     echo "setup: cargo is missing: install the Rust toolchain (rustup) first" >&2

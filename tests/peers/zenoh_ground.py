@@ -17,7 +17,8 @@ import zenoh
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--listen", required=True)
+    ap.add_argument("--listen", help="peer mode, listening here (the vehicle connects)")
+    ap.add_argument("--config", help="a Zenoh configuration file instead (a client of a router)")
     ap.add_argument("--vehicle", required=True)
     ap.add_argument("--station", default="ground1")
     ap.add_argument("--wait-events", type=int, default=0)
@@ -27,25 +28,46 @@ def main() -> None:
     ap.add_argument("--since", type=int, default=0)
     ap.add_argument("--heartbeat", type=int, default=1, help="0: send no heartbeat")
     ap.add_argument("--commands", default="", help="comma-separated: hold,resume,return_home,land")
+    ap.add_argument("--until-quiet", type=float, default=0.0,
+                    help="after the waits, go on listening until no sample came for this long (s)")
     a = ap.parse_args()
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps("peer"))
-    conf.insert_json5("listen/endpoints", json.dumps([a.listen]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+    if a.config:
+        conf = zenoh.Config.from_file(a.config)
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", json.dumps("peer"))
+        conf.insert_json5("listen/endpoints", json.dumps([a.listen]))
+        conf.insert_json5("scouting/multicast/enabled", "false")
     samples: dict[str, list] = {}
     encodings: dict[str, str] = {}
     arrivals: list = []  # events as they came, to see their order
     lock = threading.Lock()
 
+    sizes: dict[str, int] = {}
+    heads: dict[str, str] = {}
+    last_sample = [time.monotonic()]
+
     def on_sample(s: "zenoh.Sample") -> None:
         key = str(s.key_expr)
+        raw = s.payload.to_bytes()
         with lock:
-            samples.setdefault(key, []).append((time.monotonic(), s.payload.to_bytes().decode()))
+            last_sample[0] = time.monotonic()
+            sizes[key] = sizes.get(key, 0) + len(raw)
+            text = raw.decode() if str(s.encoding).startswith("application/json") else ""
+            if not text:
+                heads[key] = raw[:4].hex()
+            samples.setdefault(key, []).append((time.monotonic(), text))
             encodings[key] = str(s.encoding)
             if key.startswith(f"sar/{a.vehicle}/events/"):
                 arrivals.append(json.loads(s.payload.to_bytes().decode()))
 
-    with zenoh.open(conf) as session:
+    try:
+        session = zenoh.open(conf)
+    except Exception as e:  # refused at the handshake (no certificate, a wrong password)
+        print("ready", flush=True)
+        print(json.dumps({"open_error": str(e)}), flush=True)
+        return
+    with session:
         sub = session.declare_subscriber(f"sar/{a.vehicle}/**", on_sample)
         hb = session.declare_publisher(f"sar/ground/{a.station}/heartbeat")
         print("ready", flush=True)
@@ -71,6 +93,10 @@ def main() -> None:
             if a.heartbeat:
                 hb.put(json.dumps({"station": a.station}))
             time.sleep(0.2)
+        while a.until_quiet and time.monotonic() - last_sample[0] < a.until_quiet:
+            if a.heartbeat:
+                hb.put(json.dumps({"station": a.station}))
+            time.sleep(0.2)
         commands = []
         for name in [c for c in a.commands.split(",") if c]:
             answers = []
@@ -83,8 +109,10 @@ def main() -> None:
             commands.append({"name": name, "answers": answers})
         latest = {}
         for r in session.get(f"sar/{a.vehicle}/**", timeout=5.0, consolidation=zenoh.ConsolidationMode.NONE):
-            if r.ok is not None:
+            if r.ok is not None and str(r.ok.encoding).startswith("application/json"):
                 latest.setdefault(str(r.ok.key_expr), []).append(r.ok.payload.to_bytes().decode())
+            elif r.ok is not None:
+                latest.setdefault(str(r.ok.key_expr), []).append(json.dumps({"bytes": len(r.ok.payload.to_bytes())}))
         events = []
         # No consolidation: every reply, in the order it came (the order is the test's).
         for r in session.get(
@@ -109,6 +137,8 @@ def main() -> None:
                     "latest": {k: json.loads(v[-1]) for k, v in latest.items()},
                     "events_queried": events,
                     "commands": commands,
+                    "bytes": sizes,
+                    "heads": heads,
                 }
             ),
             flush=True,

@@ -294,6 +294,9 @@ pub struct SmallSim {
     pub config_edits: Vec<(String, String)>,
     /// Run the recorder too, into the run's scratch folder.
     pub record: bool,
+    /// Run the telemetry too, a Zenoh client of a ground station listening on this TCP
+    /// port of the loopback.
+    pub telemetry_port: Option<u16>,
 }
 
 /// What a `sar sim` run printed and how it ended.
@@ -377,6 +380,7 @@ impl SmallSim {
             restart: Vec::new(),
             config_edits: Vec::new(),
             record: false,
+            telemetry_port: None,
         }
     }
 
@@ -447,6 +451,14 @@ impl SmallSim {
                 &format!("dir = \"{}\"", dir.join("recordings").display()),
             );
             manifest += &service("recorder", "sar-recorder", &cfg);
+        }
+        if let Some(p) = self.telemetry_port {
+            edit_config(
+                &config,
+                "connect = [\"tcp/127.0.0.1:7447\"]",
+                &format!("connect = [\"tcp/127.0.0.1:{p}\"]"),
+            );
+            manifest += &service("telemetry", "sar-telemetry", &cfg);
         }
         let manifest_path = dir.join("sim.toml");
         std::fs::write(&manifest_path, manifest).unwrap();

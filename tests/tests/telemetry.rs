@@ -4,7 +4,7 @@
 //! the other.
 
 use sar_interfaces::Vector;
-use sar_interfaces::ipc::Bus;
+use sar_interfaces::ipc::{Bus, Publisher};
 use sar_interfaces::messages::*;
 use sar_system_tests::*;
 use std::time::Duration;
@@ -58,6 +58,20 @@ fn summary(mut g: Proc) -> serde_json::Value {
         .last()
         .unwrap_or_else(|| panic!("no summary from the ground"));
     serde_json::from_str(last).unwrap_or_else(|e| panic!("{e}: {last}"))
+}
+
+/// Answers `c` as the planner does when it pauses.
+fn planner_accepts(results: &Publisher<MissionCommandResult>, c: &MissionCommand) {
+    results
+        .publish_copy(&MissionCommandResult {
+            sequence: c.sequence,
+            kind: c.kind,
+            source: c.source,
+            accepted: true,
+            note: static_str("paused by an operator: holding"),
+            ..Default::default()
+        })
+        .unwrap();
 }
 
 fn roi_list(revision: u64, id: u32) -> RoiArray {
@@ -267,16 +281,7 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
     })
     .expect("the Hold reached the planner's topic");
     assert_eq!(hold.kind, MissionCommandKind::Pause);
-    mission_results
-        .publish_copy(&MissionCommandResult {
-            sequence: hold.sequence,
-            kind: hold.kind,
-            source: hold.source,
-            accepted: true,
-            note: static_str("paused by an operator: holding"),
-            ..Default::default()
-        })
-        .unwrap();
+    planner_accepts(&mission_results, &hold);
     let land = wait_for(&vehicle_commands, Duration::from_secs(30), |c| {
         c.source == CommandSource::Ground
     })
@@ -348,4 +353,347 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
         .map(|e| e["command"].as_str().unwrap())
         .collect();
     assert_eq!(commanded, vec!["hold", "land", "resume", "return_home"], "{s}");
+}
+
+/// A station that is a client of the ground router, configured by `config`.
+fn station(config: &std::path::Path, vehicle: &str, args: &[&str]) -> Proc {
+    let mut c = std::process::Command::new("python3");
+    c.arg(repo_root().join("tests/peers/zenoh_ground.py"))
+        .arg("--config")
+        .arg(config)
+        .args(["--vehicle", vehicle, "--timeout", "30"])
+        .args(args);
+    let p = Proc::spawn(c);
+    assert!(wait_line(&p.stdout, &["ready"], Duration::from_secs(60)).is_some());
+    p
+}
+
+/// The secured deployment `sar ground certs` writes: a router with mutual TLS, a password
+/// per identity and access control (`sar ground router`), the vehicle a client of it. A
+/// viewer watches the state but its Hold never reaches the vehicle (the router refuses it,
+/// and counts it); an operator's Hold is answered; a station with a wrong password gets
+/// nothing.
+#[test]
+fn over_tls_a_viewer_watches_an_operator_commands_and_a_stranger_gets_nothing() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let port = free_tcp_port();
+    let certs = dir.join("certs");
+    let made = std::process::Command::new(bin("sar-ground"))
+        .args(["certs", "--out"])
+        .arg(&certs)
+        .args(["--vehicles", "s1", "--router-names", "localhost"])
+        .args(["--endpoint", &format!("tls/localhost:{port}")])
+        .output()
+        .unwrap();
+    assert!(made.status.success(), "{}", String::from_utf8_lossy(&made.stderr));
+    for f in [
+        "ca.pem",
+        "router.pem",
+        "s1.pem",
+        "viewer.json5",
+        "operator.json5",
+        "router.json5",
+        "users.txt",
+    ] {
+        assert!(certs.join(f).exists(), "{f} not written");
+    }
+    let mut r = std::process::Command::new(bin("sar-ground"));
+    r.args(["router", "--config"]).arg(certs.join("router.json5"));
+    let router = Proc::spawn(r);
+    assert!(
+        router
+            .wait_stderr(&["router up"], Duration::from_secs(30))
+            .is_some()
+    );
+    let config = dir.join("vehicle.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[telemetry]\nvehicle_id = \"s1\"\nconnect = [\"tls/localhost:{port}\"]\nzenoh_config = \"{}\"\n",
+            certs.join("s1.json5").display()
+        ),
+    )
+    .unwrap();
+    let mut t = command("sar-telemetry", &ns);
+    t.arg("--config").arg(&config);
+    let t = Proc::spawn(t);
+    assert!(
+        t.wait_stderr(&["Zenoh session open"], Duration::from_secs(30))
+            .is_some()
+    );
+    // The vehicle's state, ten times a second while the stations come and go.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let publishing = {
+        let (stop, ns) = (stop.clone(), ns.clone());
+        std::thread::spawn(move || {
+            let bus = Bus::in_namespace("tls-state", &ns).unwrap();
+            let states = bus.publisher::<VehicleState>().unwrap();
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                states.publish_copy(&VehicleState::default()).unwrap();
+                bus.wait(Duration::from_millis(100));
+            }
+        })
+    };
+    let bus = Bus::in_namespace("tls-test", &ns).unwrap();
+    let mission_commands = bus.subscriber::<MissionCommand>().unwrap();
+    let mission_results = bus.publisher::<MissionCommandResult>().unwrap();
+
+    let viewer = summary(station(
+        &certs.join("viewer.json5"),
+        "s1",
+        &[
+            "--station",
+            "watcher",
+            "--wait-key",
+            "state",
+            "--commands",
+            "hold",
+        ],
+    ));
+    assert!(
+        viewer["counts"]["sar/s1/state"].as_u64().unwrap_or(0) >= 1,
+        "the viewer sees nothing: {viewer}"
+    );
+    assert_eq!(
+        viewer["commands"][0]["answers"],
+        serde_json::json!([]),
+        "a viewer's Hold was answered: {viewer}"
+    );
+    assert!(
+        mission_commands.try_recv().unwrap().is_none(),
+        "a viewer's Hold reached the planner"
+    );
+    assert!(
+        router
+            .saw_stderr(
+                &["access control refused", "sar/s1/cmd/hold"],
+                Duration::from_secs(10)
+            )
+            .is_some(),
+        "the router did not count the refusal"
+    );
+
+    let operator = station(
+        &certs.join("operator.json5"),
+        "s1",
+        &["--station", "ops", "--wait-key", "state", "--commands", "hold"],
+    );
+    let hold = wait_for(&mission_commands, Duration::from_secs(30), |c| {
+        c.source == CommandSource::Ground
+    })
+    .expect("the operator's Hold reached the planner's topic");
+    planner_accepts(&mission_results, &hold);
+    let operator = summary(operator);
+    assert_eq!(
+        operator["commands"][0]["answers"][0]["ok"]["outcome"], "accepted",
+        "{operator}"
+    );
+    assert_eq!(operator["commands"][0]["answers"][0]["ok"]["station"], "ops");
+
+    // The operator's files with another password: refused at the handshake.
+    let stranger = dir.join("stranger.json5");
+    let text = std::fs::read_to_string(certs.join("operator.json5")).unwrap();
+    let mut cfg: serde_json::Value = serde_json::from_str(&text).unwrap();
+    cfg["transport"]["auth"]["usrpwd"]["password"] = "guessed".into();
+    std::fs::write(&stranger, cfg.to_string()).unwrap();
+    let s = summary(station(
+        &stranger,
+        "s1",
+        &["--wait-key", "state", "--timeout", "5", "--commands", "hold"],
+    ));
+    let saw = s["counts"].as_object().map(|c| c.len()).unwrap_or(0);
+    assert!(s.get("open_error").is_some() || saw == 0, "a stranger saw {s}");
+    assert!(
+        s["commands"][0]["answers"]
+            .as_array()
+            .is_none_or(|a| a.is_empty()),
+        "{s}"
+    );
+    assert!(mission_commands.try_recv().unwrap().is_none());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    publishing.join().unwrap();
+}
+
+/// The text tmux shows of `session`'s screen now.
+fn screen(session: &str) -> String {
+    let out = std::process::Command::new("tmux")
+        .args(["capture-pane", "-p", "-t", session])
+        .output()
+        .expect("tmux (tools/setup.sh installs it)");
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// Polls the screen until every needle is on it.
+fn wait_screen(session: &str, needles: &[&str], timeout: Duration) -> Result<String, String> {
+    let end = std::time::Instant::now() + timeout;
+    loop {
+        let s = screen(session);
+        if needles.iter().all(|n| s.contains(n)) {
+            return Ok(s);
+        }
+        if std::time::Instant::now() > end {
+            return Err(s);
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
+struct Tmux(String);
+
+impl Drop for Tmux {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("tmux")
+            .args(["kill-session", "-t", &self.0])
+            .status();
+    }
+}
+
+/// `sar ground watch` in a real terminal (tmux): it shows the vehicle, its mode and its
+/// ROIs; `h` then `y` sends a Hold that reaches the planner's topic, and the answer is shown.
+#[test]
+fn the_terminal_ground_station_shows_the_vehicle_and_its_rois_and_sends_a_hold() {
+    let ns = namespace();
+    let port = free_tcp_port();
+    let name = format!("sar-{ns}");
+    let cmd = format!(
+        "{} watch --listen tcp/127.0.0.1:{port} --station tui",
+        bin("sar-ground").display()
+    );
+    let ok = std::process::Command::new("tmux")
+        .args(["new-session", "-d", "-s", &name, "-x", "160", "-y", "50", &cmd])
+        .status()
+        .expect("tmux (tools/setup.sh installs it)");
+    assert!(ok.success());
+    let _tmux = Tmux(name.clone());
+    wait_screen(&name, &["sar ground", "station tui"], Duration::from_secs(30))
+        .expect("the screen never came up");
+    let _t = telemetry(&ns, port, "t9", false);
+    let bus = Bus::in_namespace("tui-test", &ns).unwrap();
+    let ground_link = bus.subscriber::<GroundLink>().unwrap();
+    assert!(
+        wait_for(&ground_link, Duration::from_secs(30), |g| g.via
+            == GroundLinkVia::Zenoh
+            && g.last_heard_ns().is_some())
+        .is_some(),
+        "the station's heartbeat never reached the vehicle"
+    );
+    let states = bus.publisher::<VehicleState>().unwrap();
+    let rois = bus.publisher::<RoiArray>().unwrap();
+    let planner = bus.publisher::<PlannerStatus>().unwrap();
+    let mission_commands = bus.subscriber::<MissionCommand>().unwrap();
+    let mission_results = bus.publisher::<MissionCommandResult>().unwrap();
+    rois.publish_copy(&roi_list(1, 7)).unwrap();
+    planner
+        .publish_copy(&PlannerStatus {
+            mode: PlannerMode::Sweep,
+            ..Default::default()
+        })
+        .unwrap();
+    let seen = (0..300).find_map(|i| {
+        states
+            .publish_copy(&VehicleState {
+                battery_percent: 77.0,
+                armed: true,
+                position_ned: Ned::new(i as f64 * 0.1, 5.0, -40.0),
+                ..Default::default()
+            })
+            .unwrap();
+        bus.wait(Duration::from_millis(100));
+        let s = screen(&name);
+        (s.contains("t9") && s.contains("Sweep") && s.contains("ROI   7") && s.contains("battery 77 %"))
+            .then_some(s)
+    });
+    let seen = seen.unwrap_or_else(|| panic!("the vehicle never showed:\n{}", screen(&name)));
+    assert!(seen.contains("ROIs (1)"), "{seen}");
+    let keys = |k: &str| {
+        assert!(
+            std::process::Command::new("tmux")
+                .args(["send-keys", "-t", &name, k])
+                .status()
+                .unwrap()
+                .success()
+        );
+    };
+    keys("h");
+    wait_screen(&name, &["send HOLD to t9? y / n"], Duration::from_secs(10)).expect("no confirmation asked");
+    assert!(
+        mission_commands.try_recv().unwrap().is_none(),
+        "sent before the confirmation"
+    );
+    keys("y");
+    let hold = wait_for(&mission_commands, Duration::from_secs(20), |c| {
+        c.source == CommandSource::Ground
+    })
+    .expect("the Hold reached the planner's topic");
+    assert_eq!(hold.kind, MissionCommandKind::Pause);
+    planner_accepts(&mission_results, &hold);
+    wait_screen(
+        &name,
+        &["hold from tui: Accepted (paused by an operator: holding)"],
+        Duration::from_secs(20),
+    )
+    .unwrap_or_else(|s| panic!("the answer never showed:\n{s}"));
+    keys("q");
+}
+
+/// The whole small mission with the telemetry on: a ground station receives the state,
+/// the ROIs and a JPEG thumbnail of each confirmed ROI, the late joiner's query answers
+/// them, and the bytes the mission cost at the default rates are counted (README figure:
+/// `SAR_TEST_SHOW=1 cargo test --release -p sar-system-tests --test telemetry mission -- --nocapture`).
+#[test]
+fn a_ground_station_gets_state_rois_and_thumbnails_from_a_running_mission() {
+    let port = free_tcp_port();
+    let g = ground(
+        port,
+        "sar1",
+        &["--wait-key", "rois", "--until-quiet", "5", "--timeout", "600"],
+    );
+    let mut sim = SmallSim::new("ncnn");
+    sim.telemetry_port = Some(port);
+    let run = sim.run();
+    assert!(run.success, "{}\n{}", run.stdout, run.stderr);
+    let s = summary(g);
+    let counts = s["counts"].as_object().unwrap();
+    assert!(counts["sar/sar1/state"].as_u64().unwrap() > 10, "{s}");
+    assert!(
+        counts.contains_key("sar/sar1/rois") && counts.contains_key("sar/sar1/route"),
+        "{s}"
+    );
+    let thumbs: Vec<&String> = counts
+        .keys()
+        .filter(|k| k.starts_with("sar/sar1/thumb/"))
+        .collect();
+    let confirmed = s["events_live"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["kind"] == "roi_confirmed")
+        .count();
+    assert!(confirmed >= 1, "{s}");
+    assert_eq!(thumbs.len(), confirmed, "a thumbnail per confirmed ROI: {s}");
+    for k in &thumbs {
+        assert_eq!(s["encodings"][k.as_str()], "image/jpeg");
+        assert!(
+            s["heads"][k.as_str()].as_str().unwrap().starts_with("ffd8ff"),
+            "not a JPEG: {s}"
+        );
+    }
+    assert!(
+        counts.contains_key("sar/sar1/mission"),
+        "the mission's fence and home: {s}"
+    );
+    // Until it landed: the last mode change.
+    let mission_s = run.flight_modes().last().map_or(0.0, |(_, t)| *t);
+    let bytes: u64 = s["bytes"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|v| v.as_u64().unwrap())
+        .sum();
+    eprintln!(
+        "telemetry: {bytes} bytes over {mission_s:.0} s of mission = {:.2} kB/s; by key: {}",
+        bytes as f64 / 1000.0 / mission_s.max(1.0),
+        s["bytes"]
+    );
 }

@@ -172,6 +172,13 @@ enum Cmd {
         #[arg(short, long)]
         output: Option<PathBuf>,
     },
+    /// The ground station's side of the Zenoh link (`certs`, `router`); runs `sar-ground`
+    /// with the arguments that follow (`sar ground --help`).
+    #[command(disable_help_flag = true)]
+    Ground {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// Look into a recording (`info`), or make a whole file of one cut short (`recover`).
     Record {
         #[command(subcommand)]
@@ -384,6 +391,23 @@ fn main() {
                 )
             })?;
             anyhow::ensure!(status.success(), "sar-rerun {status}");
+            Ok(())
+        })(),
+        Cmd::Ground { args } => (|| {
+            let bin = sar_supervisor::run::resolve_binary("sar-ground");
+            let status = std::process::Command::new(&bin)
+                .args(&args)
+                .status()
+                .map_err(|e| {
+                    anyhow::anyhow!(
+                        "{}: {e} (built with `cargo build --release --workspace`?)",
+                        bin.display()
+                    )
+                })?;
+            // Its own message said what went wrong; pass its status on.
+            if !status.success() {
+                std::process::exit(status.code().unwrap_or(1));
+            }
             Ok(())
         })(),
         Cmd::Record { action } => match action {

@@ -17,6 +17,9 @@
 //! Invariant: pure (no Zenoh, no bus): messages in, what to send out; the newest of every
 //! key is kept for late joiners' queries, the JSON the same serde types as the bus.
 
+pub mod ground;
+pub mod thumbs;
+
 use sar_interfaces::Vector;
 use sar_interfaces::clock::Every;
 use sar_interfaces::messages::*;
@@ -36,8 +39,10 @@ pub enum Delivery {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outgoing {
     pub key: String,
+    /// JSON, or a JPEG when `jpeg` (a thumbnail).
     pub json: Vec<u8>,
     pub delivery: Delivery,
+    pub jpeg: bool,
 }
 
 /// The keys of one vehicle.
@@ -123,7 +128,7 @@ pub struct Telemetry {
     backlog: usize,
     next_seq: u64,
     /// The newest sample of every key, for late joiners' queries.
-    latest: BTreeMap<String, Vec<u8>>,
+    latest: BTreeMap<String, (Vec<u8>, bool)>,
 }
 
 fn json<T: Serialize>(m: &T) -> Vec<u8> {
@@ -157,8 +162,13 @@ impl Telemetry {
 
     fn out(&mut self, what: &str, json: Vec<u8>, delivery: Delivery) -> Outgoing {
         let key = self.keys.of(what);
-        self.latest.insert(key.clone(), json.clone());
-        Outgoing { key, json, delivery }
+        self.latest.insert(key.clone(), (json.clone(), false));
+        Outgoing {
+            key,
+            json,
+            delivery,
+            jpeg: false,
+        }
     }
 
     fn event(&mut self, at_ns: u64, kind: EventKind) -> Outgoing {
@@ -174,6 +184,7 @@ impl Telemetry {
             key: self.keys.event(e.seq),
             json: json(&e),
             delivery: Delivery::Reliable,
+            jpeg: false,
         };
         self.events.push_back(e);
         while self.events.len() > self.backlog {
@@ -279,6 +290,23 @@ impl Telemetry {
         self.status("health", h, false, now_ns)
     }
 
+    /// The mission's fixed facts (fence, home), once: kept for late joiners.
+    pub fn on_mission(&mut self, m: &ground::MissionInfo) -> Outgoing {
+        self.out("mission", json(m), Delivery::Reliable)
+    }
+
+    /// A confirmed ROI's thumbnail (JPEG): `thumb/<roi_id>`, kept for late joiners.
+    pub fn on_thumbnail(&mut self, roi_id: u32, jpeg: Vec<u8>) -> Outgoing {
+        let key = self.keys.of(&format!("thumb/{roi_id}"));
+        self.latest.insert(key.clone(), (jpeg.clone(), true));
+        Outgoing {
+            key,
+            json: jpeg,
+            delivery: Delivery::Reliable,
+            jpeg: true,
+        }
+    }
+
     /// A ground station's command ended: an event, so every station sees who commanded what.
     pub fn on_command_reply(&mut self, reply: &CommandReply, at_ns: u64) -> Outgoing {
         self.event(at_ns, EventKind::Command { reply: reply.clone() })
@@ -286,12 +314,14 @@ impl Telemetry {
 
     /// The newest sample sent under `key`, for a late joiner's query.
     pub fn latest(&self, key: &str) -> Option<&[u8]> {
-        self.latest.get(key).map(Vec::as_slice)
+        self.latest.get(key).map(|(b, _)| b.as_slice())
     }
 
-    /// Every key with a newest sample, and the sample.
-    pub fn all_latest(&self) -> impl Iterator<Item = (&str, &[u8])> {
-        self.latest.iter().map(|(k, v)| (k.as_str(), v.as_slice()))
+    /// Every key with a newest sample, the sample, and whether it is a JPEG.
+    pub fn all_latest(&self) -> impl Iterator<Item = (&str, &[u8], bool)> {
+        self.latest
+            .iter()
+            .map(|(k, (v, jpeg))| (k.as_str(), v.as_slice(), *jpeg))
     }
 
     /// The events after `seq` still kept, oldest first (never in [`Telemetry::latest`]).

@@ -96,6 +96,11 @@ impl Ground {
 
     fn put(&mut self, o: &Outgoing) -> anyhow::Result<()> {
         let reliable = o.delivery == Delivery::Reliable;
+        let encoding = if o.jpeg {
+            Encoding::IMAGE_JPEG
+        } else {
+            Encoding::APPLICATION_JSON
+        };
         let p = match self.publishers.entry((o.key.clone(), reliable)) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
             std::collections::hash_map::Entry::Vacant(e) => {
@@ -107,7 +112,7 @@ impl Ground {
                 let p = self
                     .session
                     .declare_publisher(o.key.clone())
-                    .encoding(Encoding::APPLICATION_JSON)
+                    .encoding(encoding)
                     .congestion_control(cc)
                     .priority(priority)
                     .wait()
@@ -166,6 +171,12 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut ground: Option<Ground> = None;
     let mut telemetry = Telemetry::new(&cfg.vehicle_id, &cfg);
     let keys = telemetry.keys().clone();
+    let scenario = config.scenario().map_err(anyhow::Error::msg)?;
+    let mission = telemetry.on_mission(&sar_telemetry::ground::MissionInfo {
+        fence: scenario.fence().vertices,
+        home: scenario.home,
+        scenario: scenario.name.clone(),
+    });
     let bus = Bus::new("telemetry")?;
     let states = bus.subscriber::<VehicleState>()?;
     let rois = bus.subscriber::<RoiArray>()?;
@@ -174,6 +185,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let links = bus.subscriber::<LinkReport>()?;
     let health = bus.subscriber::<SupervisorHealth>()?;
     let detections = bus.subscriber::<Detections>()?;
+    let frames = bus.frame_subscriber()?;
+    let mut thumbs =
+        sar_telemetry::thumbs::Thumbnails::new(scenario.camera.hfov_deg, scenario.camera.mount_pitch_deg);
+    let mut thumbed = std::collections::BTreeSet::new();
     let ground_out = bus.publisher::<GroundLink>()?;
     let vehicle_results = bus.subscriber::<CommandResult>()?;
     let mission_results = bus.subscriber::<MissionCommandResult>()?;
@@ -213,14 +228,35 @@ fn run(args: Args) -> anyhow::Result<()> {
             && let Ok(session) = opening.try_recv()
         {
             tracing::info!(zid = %session.zid(), "Zenoh session open");
-            ground = Some(Ground::declare(session, &keys)?);
+            let mut g = Ground::declare(session, &keys)?;
+            if let Err(e) = g.put(&mission) {
+                tracing::warn!("the mission's facts did not go out (a query still answers them): {e:#}");
+            }
+            ground = Some(g);
         }
         let mut out: Vec<Outgoing> = Vec::new();
+        while let Some(f) = frames.try_recv()? {
+            thumbs.on_frame(f.user_header(), f.payload());
+        }
         while let Some(s) = states.try_recv()? {
+            thumbs.on_state(&s);
             out.extend(telemetry.on_state(&s, now));
+        }
+        while let Some(d) = detections.try_recv()? {
+            thumbs.on_detections(&d);
+            out.extend(telemetry.on_detections(&d, now));
         }
         while let Some(r) = rois.try_recv()? {
             out.extend(telemetry.on_rois(&r));
+            // Until the frame that saw it is here (it may be seen again, later).
+            for roi in r.items.iter().filter(|r| r.state != RoiState::Tentative) {
+                if !thumbed.contains(&roi.id)
+                    && let Some(jpeg) = thumbs.of(roi)
+                {
+                    thumbed.insert(roi.id);
+                    out.push(telemetry.on_thumbnail(roi.id, jpeg));
+                }
+            }
         }
         while let Some(s) = statuses.try_recv()? {
             out.extend(telemetry.on_planner(&s, now));
@@ -257,9 +293,6 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         while let Some(h) = health.try_recv()? {
             out.extend(telemetry.on_health(&h, now));
-        }
-        while let Some(d) = detections.try_recv()? {
-            out.extend(telemetry.on_detections(&d, now));
         }
         let Some(g) = ground.as_mut() else {
             // No session yet: what matters is kept (the newest of every key, the events)
@@ -386,9 +419,13 @@ fn reply_command(q: &zenoh::query::Query, r: &CommandReply) {
 fn answer(q: &zenoh::query::Query, t: &Telemetry) -> anyhow::Result<()> {
     let asked = q.key_expr().clone();
     let key = |k: String| KeyExpr::try_from(k).map_err(|e| anyhow::anyhow!("a telemetry key: {e}"));
-    let reply = |k: KeyExpr<'static>, json: Vec<u8>| {
-        q.reply(k, json)
-            .encoding(Encoding::APPLICATION_JSON)
+    let reply = |k: KeyExpr<'static>, payload: Vec<u8>, jpeg: bool| {
+        q.reply(k, payload)
+            .encoding(if jpeg {
+                Encoding::IMAGE_JPEG
+            } else {
+                Encoding::APPLICATION_JSON
+            })
             .wait()
             .map_err(|e| anyhow::anyhow!("answering {asked}: {e}"))
     };
@@ -402,13 +439,13 @@ fn answer(q: &zenoh::query::Query, t: &Telemetry) -> anyhow::Result<()> {
     for e in t.events_after(since) {
         let k = key(t.keys().event(e.seq))?;
         if asked.intersects(&k) {
-            reply(k, serde_json::to_vec(e)?)?;
+            reply(k, serde_json::to_vec(e)?, false)?;
         }
     }
-    for (k, json) in t.all_latest() {
+    for (k, payload, jpeg) in t.all_latest() {
         let k = key(k.to_owned())?;
         if asked.intersects(&k) {
-            reply(k, json.to_vec())?;
+            reply(k, payload.to_vec(), jpeg)?;
         }
     }
     Ok(())
