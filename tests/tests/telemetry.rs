@@ -697,3 +697,89 @@ fn a_ground_station_gets_state_rois_and_thumbnails_from_a_running_mission() {
         s["bytes"]
     );
 }
+
+/// The radio out of range, as a router stopped: ROI confirmations made while it is down are
+/// kept, and a station that comes back through the restarted router asks for the events
+/// after the last it had and gets them, in order.
+#[test]
+fn a_link_cut_at_the_router_loses_no_roi_event_and_the_station_gets_them_in_order() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let port = free_tcp_port();
+    let router_cfg = dir.join("router.json5");
+    std::fs::write(
+        &router_cfg,
+        format!(
+            "{{mode: \"router\", listen: {{endpoints: [\"tcp/127.0.0.1:{port}\"]}}, scouting: {{multicast: {{enabled: false}}}}}}"
+        ),
+    )
+    .unwrap();
+    let station_cfg = dir.join("station.json5");
+    std::fs::write(
+        &station_cfg,
+        format!(
+            "{{mode: \"client\", connect: {{endpoints: [\"tcp/127.0.0.1:{port}\"]}}, scouting: {{multicast: {{enabled: false}}}}}}"
+        ),
+    )
+    .unwrap();
+    let router = || {
+        let mut r = std::process::Command::new(bin("sar-ground"));
+        r.args(["router", "--config"]).arg(&router_cfg);
+        let p = Proc::spawn(r);
+        assert!(p.wait_stderr(&["router up"], Duration::from_secs(30)).is_some());
+        p
+    };
+    let first = router();
+    let t = telemetry(&ns, port, "cut1", false);
+    assert!(
+        t.wait_stderr(&["Zenoh session open"], Duration::from_secs(30))
+            .is_some()
+    );
+    let bus = Bus::in_namespace("cut-test", &ns).unwrap();
+    let rois = bus.publisher::<RoiArray>().unwrap();
+    rois.publish_copy(&roi_list(1, 1)).unwrap();
+    // The first station has event 1.
+    let s1 = summary(station(&station_cfg, "cut1", &["--wait-queried", "1"]));
+    assert_eq!(s1["events_queried"][0]["seq"], 1, "{s1}");
+    drop(first);
+    assert!(
+        t.wait_stderr(&["ground unreachable"], Duration::from_secs(30))
+            .is_some(),
+        "the cut was not noticed"
+    );
+    // Three more ROIs confirmed while the ground is out of reach.
+    let mut list = roi_list(2, 1);
+    for (rev, id) in [(2u64, 2u32), (3, 3), (4, 4)] {
+        list.revision = rev;
+        list.stamp_ns = rev;
+        let mut r = list.items[0];
+        r.id = id;
+        list.items.push(r).unwrap();
+        rois.publish_copy(&list).unwrap();
+    }
+    let _second = router();
+    assert!(
+        t.wait_stderr(&["ground reachable"], Duration::from_secs(60))
+            .is_some(),
+        "the vehicle never reconnected"
+    );
+    let s2 = summary(station(
+        &station_cfg,
+        "cut1",
+        &["--since", "1", "--wait-queried", "3"],
+    ));
+    let seqs: Vec<u64> = s2["events_queried"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["seq"].as_u64().unwrap())
+        .collect();
+    assert_eq!(seqs, vec![2, 3, 4], "{s2}");
+    let ids: Vec<u64> = s2["events_queried"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["roi"]["id"].as_u64().unwrap())
+        .collect();
+    assert_eq!(ids, vec![2, 3, 4]);
+}
