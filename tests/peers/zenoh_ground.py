@@ -27,6 +27,7 @@ def main() -> None:
     ap.add_argument("--timeout", type=float, default=60.0)
     ap.add_argument("--since", type=int, default=0)
     ap.add_argument("--heartbeat", type=int, default=1, help="0: send no heartbeat")
+    ap.add_argument("--beat-s", type=float, default=0.2, help="the heartbeat's period (wall clock)")
     ap.add_argument("--commands", default="", help="comma-separated: hold,resume,return_home,land")
     ap.add_argument("--until-quiet", type=float, default=0.0,
                     help="after the waits, go on listening until no sample came for this long (s)")
@@ -92,7 +93,7 @@ def main() -> None:
         while time.monotonic() < end and not done():
             if a.heartbeat:
                 hb.put(json.dumps({"station": a.station}))
-            time.sleep(0.2)
+            time.sleep(a.beat_s)
         while a.until_quiet and time.monotonic() - last_sample[0] < a.until_quiet:
             if a.heartbeat:
                 hb.put(json.dumps({"station": a.station}))

@@ -783,3 +783,46 @@ fn a_link_cut_at_the_router_loses_no_roi_event_and_the_station_gets_them_in_orde
         .collect();
     assert_eq!(ids, vec![2, 3, 4]);
 }
+
+/// The ground link over Zenoh is the one the failsafe watches: in a small mission with no
+/// MAVLink ground station at all, a Zenoh station's heartbeat keeps the link up until the
+/// station goes (after the first ROI); then the failsafe holds for the link's loss and
+/// returns home 10 s later.
+#[test]
+fn the_zenoh_ground_heartbeat_stopping_triggers_the_link_loss_failsafe() {
+    let port = free_tcp_port();
+    // Beating every 50 ms of wall clock: the lock-step mission runs a few times faster than
+    // that, so the beats stay well inside the failsafe's 2.5 s of mission time.
+    let g = ground(
+        port,
+        "sar1",
+        &["--wait-events", "1", "--timeout", "600", "--beat-s", "0.05"],
+    );
+    let mut sim = SmallSim::new("ncnn");
+    sim.telemetry_port = Some(port);
+    // PX4's forwarded ground station is silent the whole flight: Zenoh is the only ground link.
+    sim.scenario_extra = "[[fault]]\nkind = \"ground_link_loss\"\nstart_s = 0.0\nend_s = 5000.0\n".into();
+    let run = sim.run();
+    let s = summary(g);
+    assert!(s["counts"]["sar/sar1/rois"].as_u64().unwrap_or(0) >= 1, "{s}");
+    let first_roi_s = s["events_live"][0]["at_ns"].as_f64().unwrap() / 1e9;
+    let events = run.failsafe_events();
+    let (hold, why) = run
+        .first("Hold")
+        .unwrap_or_else(|| panic!("no hold: {events:?}\n{}", run.stdout));
+    assert_eq!(why, "LinkLoss", "{events:?}");
+    assert!(
+        hold > first_roi_s,
+        "the link was lost at {hold} s, before the station went (after {first_roi_s} s): {events:?}"
+    );
+    let (rth, why) = run
+        .first("ReturnToLaunch")
+        .unwrap_or_else(|| panic!("no return: {events:?}"));
+    assert_eq!(why, "LinkLoss");
+    assert!(
+        (rth - hold - 10.0).abs() <= 0.5,
+        "return {:.2} s after the hold",
+        rth - hold
+    );
+    assert!(run.stdout.contains("result: ENDED SAFELY"), "{}", run.stdout);
+}
