@@ -952,24 +952,28 @@ impl SupervisorHealth {
 shm_enum! {
     /// An operator's word to the mission (`sar mission start|resume|pause`, or a ground
     /// command): only an explicit one starts or resumes it.
-    MissionCommandKind: "sar::MissionCommandKind.v1" {
+    MissionCommandKind: "sar::MissionCommandKind.v2" {
         /// Run the pre-flight checks and, if they pass, arm, take off and sweep.
         Start = 0,
         /// Take control back after PX4 or the pilot took it (or after a pause).
         Resume = 1,
         /// Stop sending setpoints and hold where it is.
         Pause = 2,
+        /// Visit `target` as an ROI (a place the people on the ground want looked at).
+        AddRoi = 3,
     } default Start
 }
 
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
-#[type_name("sar::MissionCommand.v1")]
+#[type_name("sar::MissionCommand.v2")]
 pub struct MissionCommand {
     pub stamp_ns: u64,
     pub sequence: u64,
     pub kind: MissionCommandKind,
     pub source: CommandSource,
+    /// For `AddRoi`: where, NED about home (down ignored).
+    pub target: Ned,
 }
 
 placement_via_default!(MissionCommand);
@@ -1121,7 +1125,7 @@ const _: () = {
     layout!(ServiceHealth, 64, 8);
     layout!(SupervisorHealth, 1552, 8);
     layout!(MissionCommandKind, 4, 4);
-    layout!(MissionCommand, 24, 8);
+    layout!(MissionCommand, 48, 8);
     layout!(MissionCommandResult, 560, 8);
     layout!(PlannerMode, 4, 4);
     layout!(PlannerStatus, 1104, 8);

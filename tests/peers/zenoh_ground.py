@@ -29,6 +29,7 @@ def main() -> None:
     ap.add_argument("--heartbeat", type=int, default=1, help="0: send no heartbeat")
     ap.add_argument("--beat-s", type=float, default=0.2, help="the heartbeat's period (wall clock)")
     ap.add_argument("--commands", default="", help="comma-separated: hold,resume,return_home,land")
+    ap.add_argument("--add-roi", default="", help="after the commands, add_roi with this JSON payload")
     ap.add_argument("--until-quiet", type=float, default=0.0,
                     help="after the waits, go on listening until no sample came for this long (s)")
     a = ap.parse_args()
@@ -99,9 +100,12 @@ def main() -> None:
                 hb.put(json.dumps({"station": a.station}))
             time.sleep(0.2)
         commands = []
-        for name in [c for c in a.commands.split(",") if c]:
+        asks = [(c, None) for c in a.commands.split(",") if c]
+        if a.add_roi:
+            asks.append(("add_roi", a.add_roi))
+        for name, payload in asks:
             answers = []
-            for r in session.get(f"sar/{a.vehicle}/cmd/{name}?station={a.station}", timeout=8.0):
+            for r in session.get(f"sar/{a.vehicle}/cmd/{name}?station={a.station}", timeout=8.0, payload=payload):
                 if r.ok is not None:
                     answers.append({"ok": json.loads(r.ok.payload.to_bytes().decode()),
                                     "encoding": str(r.ok.encoding)})

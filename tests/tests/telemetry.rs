@@ -263,6 +263,8 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
             "state",
             "--commands",
             "hold,land,resume,return_home",
+            "--add-roi",
+            r#"{"north": 120.5, "east": 40}"#,
         ],
     );
     let t = telemetry(&ns, port, "c1", false);
@@ -304,6 +306,23 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
             ..Default::default()
         })
         .unwrap();
+    // A place to look at goes to the planner even under the failsafe (it moves nothing now).
+    let add = wait_for(&mission_commands, Duration::from_secs(30), |c| {
+        c.source == CommandSource::Ground
+    })
+    .expect("the ROI to add reached the planner's topic");
+    assert_eq!(add.kind, MissionCommandKind::AddRoi);
+    assert_eq!((add.target.north, add.target.east), (120.5, 40.0));
+    mission_results
+        .publish_copy(&MissionCommandResult {
+            sequence: add.sequence,
+            kind: add.kind,
+            source: add.source,
+            accepted: true,
+            note: static_str("ROI 1000001 added at (120.5, 40.0) m: it is in the route"),
+            ..Default::default()
+        })
+        .unwrap();
     let s = summary(g);
     let answers: Vec<(String, String, String)> = s["commands"]
         .as_array()
@@ -326,6 +345,11 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
             expect("land", "accepted", "the autopilot accepted it"),
             expect("resume", "refused", "failsafe Land is in force"),
             expect("return_home", "refused", "failsafe Land is in force"),
+            expect(
+                "add_roi",
+                "accepted",
+                "ROI 1000001 added at (120.5, 40.0) m: it is in the route"
+            ),
         ],
         "{s}"
     );
@@ -333,7 +357,7 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
         assert_eq!(c["answers"][0]["ok"]["station"], "ops-tent");
         assert_eq!(c["answers"][0]["encoding"], "application/json");
     }
-    // Refused by the failsafe's priority: nothing more reached the bus.
+    // Refused by the failsafe's priority: nothing else reached the bus.
     assert!(mission_commands.try_recv().unwrap().is_none());
     assert!(vehicle_commands.try_recv().unwrap().is_none());
     assert!(
@@ -352,7 +376,11 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
         .filter(|e| e["kind"] == "command")
         .map(|e| e["command"].as_str().unwrap())
         .collect();
-    assert_eq!(commanded, vec!["hold", "land", "resume", "return_home"], "{s}");
+    assert_eq!(
+        commanded,
+        vec!["hold", "land", "resume", "return_home", "add_roi"],
+        "{s}"
+    );
 }
 
 /// A station that is a client of the ground router, configured by `config`.

@@ -6,7 +6,7 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use sar_interfaces::ipc::{Bus, config};
 use sar_interfaces::messages::{
-    CommandSource, FrameHeader, MissionCommand, MissionCommandKind, PlannerMode, PlannerStatus,
+    CommandSource, FrameHeader, MissionCommand, MissionCommandKind, MissionCommandResult, PlannerStatus,
     pixel_checksum,
 };
 use sar_interfaces::time::monotonic_ns;
@@ -246,10 +246,11 @@ fn publish_as<T: Message + Clone>(
 
 /// `sar mission start|resume|pause`: an operator's word to the planner, sent once the
 /// planner is heard (the topic keeps no history: a restarted planner must never act on
-/// an old `Start`), then the planner's mode is watched for the outcome.
+/// an old `Start`), then the planner's answer (`MissionCommandResult`) is the outcome.
 pub fn mission(kind: MissionCommandKind, wait_s: f64) -> anyhow::Result<()> {
     let bus = Bus::new("sar-mission")?;
     let statuses = bus.subscriber::<PlannerStatus>()?;
+    let results = bus.subscriber::<MissionCommandResult>()?;
     let commands = bus.publisher::<MissionCommand>()?;
     let deadline = Instant::now() + Duration::from_secs_f64(wait_s);
     let before = loop {
@@ -260,28 +261,27 @@ pub fn mission(kind: MissionCommandKind, wait_s: f64) -> anyhow::Result<()> {
             bail!("no planner status in {wait_s} s: is sar-planner running?");
         }
     };
+    // A sequence of its own: the time, so a second `sar mission` is not taken for this one.
+    let sequence = sar_interfaces::time::monotonic_ns();
     commands.publish_copy(&MissionCommand {
         stamp_ns: before.stamp_ns,
-        sequence: 1,
+        sequence,
         kind,
         source: CommandSource::Operator,
+        ..Default::default()
     })?;
     eprintln!("{kind:?} sent; the planner was {:?}", before.mode);
-    let wanted = |m: PlannerMode| match kind {
-        MissionCommandKind::Start => m != PlannerMode::Idle,
-        MissionCommandKind::Resume => m != PlannerMode::Paused,
-        MissionCommandKind::Pause => m == PlannerMode::Paused,
-    };
-    let deadline = Instant::now() + Duration::from_secs_f64(wait_s);
     while Instant::now() < deadline && bus.wait(Duration::ZERO) {
-        if let Some(s) = statuses.recv_timeout(Duration::from_millis(200))?
-            && wanted(s.mode)
+        if let Some(r) = results.recv_timeout(Duration::from_millis(200))?
+            && r.sequence == sequence
+            && r.source == CommandSource::Operator
         {
-            println!("planner: {:?}", s.mode);
-            return Ok(());
+            println!("planner: {}", r.note);
+            if r.accepted {
+                return Ok(());
+            }
+            bail!("the planner did not take the {kind:?}");
         }
     }
-    bail!(
-        "the planner did not take the {kind:?} within {wait_s} s (its log says why, e.g. the pre-flight checks that failed)"
-    )
+    bail!("no answer from the planner within {wait_s} s (is sar-planner running?)")
 }

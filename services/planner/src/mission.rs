@@ -53,6 +53,9 @@ pub struct Output {
     pub notes: Vec<String>,
 }
 
+/// ROIs added by the ground are numbered from here, far above the tracker's.
+pub const OPERATOR_ROI_BASE: u32 = 1_000_000;
+
 pub struct Mission {
     cfg: PlannerConfig,
     fence: Fence,
@@ -61,6 +64,8 @@ pub struct Mission {
     speed: f32,
     rois: BTreeMap<u32, Point2>,
     refused: BTreeSet<u32>,
+    /// ROIs the ground added so far (their ids from [`OPERATOR_ROI_BASE`]).
+    operator_rois: u32,
     pub progress: Progress,
     step: Step,
     vehicle: Option<VehicleState>,
@@ -129,6 +134,7 @@ impl Mission {
             speed: scenario.flight.speed_m_s as f32,
             rois: BTreeMap::new(),
             refused: BTreeSet::new(),
+            operator_rois: 0,
             progress,
             step,
             vehicle: None,
@@ -297,6 +303,33 @@ impl Mission {
                 }
                 None => (false, "resume ignored: not paused".to_string()),
             },
+            MissionCommandKind::AddRoi => {
+                let p = [c.target.north, c.target.east];
+                if !p.iter().all(|v| v.is_finite()) {
+                    (false, "ROI not added: its position is not finite".to_string())
+                } else if !self.fence.contains(p) {
+                    (
+                        false,
+                        format!(
+                            "ROI not added: ({:.1}, {:.1}) is outside the geofence by {:.1} m",
+                            p[0],
+                            p[1],
+                            self.fence.polygon.distance_to_boundary(p)
+                        ),
+                    )
+                } else {
+                    self.operator_rois += 1;
+                    let id = OPERATOR_ROI_BASE + self.operator_rois;
+                    self.rois.insert(id, p);
+                    (
+                        true,
+                        format!(
+                            "ROI {id} added at ({:.1}, {:.1}) m: it is in the route",
+                            p[0], p[1]
+                        ),
+                    )
+                }
+            }
             MissionCommandKind::Pause => {
                 if self.step == Step::Flying && self.paused.is_none() {
                     self.paused = Some("an operator paused".into());
@@ -1140,5 +1173,34 @@ mod tests {
         assert!(r.accepted && r.note.to_string().contains("passed"), "{r:?}");
         m.step();
         assert_eq!(m.step().command.map(|c| c.kind), Some(CommandKind::Arm));
+    }
+
+    #[test]
+    fn the_ground_adds_an_roi_inside_the_fence_and_one_outside_is_refused() {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, auto(), Progress::default());
+        let add = |m: &mut Mission, north: f64, east: f64| {
+            m.on_mission_command(&MissionCommand {
+                kind: MissionCommandKind::AddRoi,
+                source: CommandSource::Ground,
+                sequence: 7,
+                target: Ned::new(north, east, 0.0),
+                ..Default::default()
+            })
+        };
+        let r = add(&mut m, 100.0, 100.0);
+        assert!(r.accepted, "{r:?}");
+        assert_eq!((r.sequence, r.source), (7, CommandSource::Ground));
+        assert_eq!(
+            r.note.to_string(),
+            "ROI 1000001 added at (100.0, 100.0) m: it is in the route"
+        );
+        assert_eq!(m.status().pending_rois, 1);
+        let r = add(&mut m, 5000.0, 100.0);
+        assert!(!r.accepted);
+        assert!(r.note.to_string().contains("outside the geofence"), "{r:?}");
+        let r = add(&mut m, f64::NAN, 0.0);
+        assert!(!r.accepted);
+        assert_eq!(m.status().pending_rois, 1);
     }
 }

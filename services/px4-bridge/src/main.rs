@@ -290,6 +290,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                         sequence: mission_switches,
                         kind: MissionCommandKind::Start,
                         source: CommandSource::Operator,
+                        ..Default::default()
                     })?;
                 }
             }

@@ -590,6 +590,9 @@ pub enum GroundCommand {
     ReturnHome,
     /// PX4 lands where it is.
     Land,
+    /// The planner visits a place as an ROI: the query's payload is
+    /// `{"north": m, "east": m}` about home, or `{"lat": deg, "lon": deg}`.
+    AddRoi,
 }
 
 /// What a [`GroundCommand`] becomes on the bus.
@@ -602,11 +605,12 @@ pub enum BusCommand {
 }
 
 impl GroundCommand {
-    pub const ALL: [GroundCommand; 4] = [
+    pub const ALL: [GroundCommand; 5] = [
         GroundCommand::Hold,
         GroundCommand::Resume,
         GroundCommand::ReturnHome,
         GroundCommand::Land,
+        GroundCommand::AddRoi,
     ];
 
     pub fn name(self) -> &'static str {
@@ -615,6 +619,7 @@ impl GroundCommand {
             GroundCommand::Resume => "resume",
             GroundCommand::ReturnHome => "return_home",
             GroundCommand::Land => "land",
+            GroundCommand::AddRoi => "add_roi",
         }
     }
 
@@ -637,6 +642,7 @@ impl GroundCommand {
             GroundCommand::Resume => BusCommand::Mission(MissionCommandKind::Resume),
             GroundCommand::ReturnHome => BusCommand::Vehicle(CommandKind::ReturnToLaunch),
             GroundCommand::Land => BusCommand::Vehicle(CommandKind::Land),
+            GroundCommand::AddRoi => BusCommand::Mission(MissionCommandKind::AddRoi),
         }
     }
 
@@ -651,8 +657,47 @@ impl GroundCommand {
             GroundCommand::Resume => return None,
             GroundCommand::ReturnHome => CommandKind::ReturnToLaunch,
             GroundCommand::Land => CommandKind::Land,
+            // A place to look at later moves nothing now.
+            GroundCommand::AddRoi => return None,
         };
         failsafe.forbids(as_vehicle_command)
+    }
+}
+
+/// Where an `add_roi` query asks to look: `{"north": m, "east": m}` about home, or
+/// `{"lat": deg, "lon": deg}` (converted about `home`).
+pub fn roi_target(payload: &[u8], home: GeoPoint) -> Result<Ned, String> {
+    #[derive(Deserialize)]
+    #[serde(untagged, deny_unknown_fields)]
+    enum Target {
+        Local { north: f64, east: f64 },
+        Geo { lat: f64, lon: f64 },
+    }
+    let t: Target = serde_json::from_slice(payload).map_err(|_| {
+        format!(
+            "add_roi wants {{\"north\": m, \"east\": m}} or {{\"lat\": deg, \"lon\": deg}}, not `{}`",
+            String::from_utf8_lossy(&payload[..payload.len().min(80)])
+        )
+    })?;
+    let ned = match t {
+        Target::Local { north, east } => Ned::new(north, east, 0.0),
+        Target::Geo { lat, lon } => {
+            if !(lat.abs() <= 90.0 && lon.abs() <= 180.0) {
+                return Err(format!("add_roi: ({lat}, {lon}) is no latitude and longitude"));
+            }
+            let mut p = sar_interfaces::geo::LocalFrame::new(home).to_ned(&GeoPoint {
+                lat_deg: lat,
+                lon_deg: lon,
+                alt_m: home.alt_m,
+            });
+            p.down = 0.0;
+            p
+        }
+    };
+    if ned.north.is_finite() && ned.east.is_finite() {
+        Ok(ned)
+    } else {
+        Err("add_roi: the position is not finite".into())
     }
 }
 
@@ -864,9 +909,15 @@ mod command_tests {
         };
         assert_eq!(allowed(FailsafeAction::None), GroundCommand::ALL.to_vec());
         assert_eq!(allowed(FailsafeAction::Warn), GroundCommand::ALL.to_vec());
-        assert_eq!(allowed(FailsafeAction::Hold), vec![Hold, ReturnHome, Land]);
-        assert_eq!(allowed(FailsafeAction::ReturnToLaunch), vec![ReturnHome, Land]);
-        assert_eq!(allowed(FailsafeAction::Land), vec![Land]);
+        assert_eq!(
+            allowed(FailsafeAction::Hold),
+            vec![Hold, ReturnHome, Land, AddRoi]
+        );
+        assert_eq!(
+            allowed(FailsafeAction::ReturnToLaunch),
+            vec![ReturnHome, Land, AddRoi]
+        );
+        assert_eq!(allowed(FailsafeAction::Land), vec![Land, AddRoi]);
         assert_eq!(
             Hold.refused_by(FailsafeAction::Land).unwrap(),
             "failsafe Land is in force"
@@ -916,6 +967,31 @@ mod command_tests {
             (stale, CommandOutcomeOnGround::TimedOut)
         );
         assert_eq!(late[0].reason, "no answer from the bridge");
+    }
+
+    #[test]
+    fn an_roi_to_add_is_read_in_metres_or_degrees_and_anything_else_is_refused_with_the_form() {
+        let home = GeoPoint {
+            lat_deg: 47.0,
+            lon_deg: 8.0,
+            alt_m: 500.0,
+        };
+        assert_eq!(
+            roi_target(br#"{"north": 12.5, "east": -3}"#, home),
+            Ok(Ned::new(12.5, -3.0, 0.0))
+        );
+        let p = roi_target(br#"{"lat": 47.001, "lon": 8.0}"#, home).unwrap();
+        assert!((p.north - 111.2).abs() < 0.5 && p.east.abs() < 0.01, "{p:?}");
+        for bad in [
+            &b"{}"[..],
+            b"hold",
+            br#"{"north": 1}"#,
+            br#"{"lat": 95, "lon": 0}"#,
+        ] {
+            assert!(roi_target(bad, home).is_err(), "{}", String::from_utf8_lossy(bad));
+        }
+        assert!(roi_target(b"[1,2]", home).unwrap_err().contains("add_roi wants"));
+        assert_eq!(GroundCommand::AddRoi.refused_by(FailsafeAction::Land), None);
     }
 
     #[test]

@@ -13,7 +13,8 @@ use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::*;
 use sar_telemetry::{
     BusCommand, CommandReply, Delivery, GROUND_HEARTBEATS, GroundCommand, GroundStations, Keys, LinkCount,
-    Outgoing, PendingCommands, Telemetry, refused_at_once, since_of, station_of, station_of_query,
+    Outgoing, PendingCommands, Telemetry, refused_at_once, roi_target, since_of, station_of,
+    station_of_query,
 };
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -352,6 +353,20 @@ fn run(args: Args) -> anyhow::Result<()> {
                 let _ = g.put(&e);
                 continue;
             }
+            let target = if command == GroundCommand::AddRoi {
+                let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                match roi_target(&payload, scenario.home) {
+                    Ok(t) => t,
+                    Err(why) => {
+                        let r = refused_at_once(command, &station, why);
+                        tracing::warn!(command = command.name(), %station, "ground command refused: {}", r.reason);
+                        reply_command(&q, &r);
+                        continue;
+                    }
+                }
+            } else {
+                Ned::default()
+            };
             let sequence = pending.submit(command, &station, now);
             tracing::info!(command = command.name(), %station, sequence, "ground command");
             match command.on_bus() {
@@ -360,6 +375,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                     sequence,
                     kind,
                     source: CommandSource::Ground,
+                    target,
                 })?,
                 BusCommand::Vehicle(kind) => vehicle_commands.publish_copy(&VehicleCommand {
                     stamp_ns: now,
