@@ -614,6 +614,9 @@ pub struct LinkReport {
     /// Messages the bridge needs that never came although requested (bits over
     /// [`REQUESTED_STREAMS`]).
     pub streams_missing: u32,
+    /// Frames dropped because MAVLink 2 signing is on and they were not signed with the
+    /// key (or were replayed).
+    pub unsigned_frames: u64,
 }
 
 placement_via_default!(LinkReport);
@@ -1112,7 +1115,7 @@ const _: () = {
     layout!(VehicleCommand, 32, 8);
     layout!(CommandOutcome, 4, 4);
     layout!(CommandResult, 144, 8);
-    layout!(LinkReport, 136, 8);
+    layout!(LinkReport, 144, 8);
     layout!(AutopilotText, 232, 8);
     layout!(Px4ParamCheck, 4, 4);
     layout!(FailsafeAction, 4, 4);

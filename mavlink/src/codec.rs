@@ -3,10 +3,53 @@
 //! fatal.
 //!
 //! Invariant: `bytes_in == frame_bytes + garbage_bytes + pending` at all times, so a
-//! corrupt link shows up in the figures, not as a silent gap.
+//! corrupt link shows up in the figures, not as a silent gap. With MAVLink 2 signing set
+//! ([`Signing`]), a frame not signed with the key (or replayed) is counted in `unsigned`
+//! and never decoded, and every frame sent is signed.
 
 use mavlink::dialects::common::MavMessage;
 use mavlink::{MAVLinkMessageRaw, MAVLinkV2MessageRaw, MavHeader, MavlinkVersion, Message};
+use std::sync::Arc;
+
+/// A MAVLink 2 signing key (`signing_key_file`: 64 hex digits, PX4's 32-byte secret).
+#[derive(Clone)]
+pub struct Signing {
+    data: Arc<mavlink::SigningData>,
+}
+
+impl Signing {
+    /// Signs what we send on link `link_id`; accepts frames signed with `key` only, unless
+    /// `accept_unsigned` (while a fleet moves to signing).
+    pub fn new(key: [u8; 32], link_id: u8, accept_unsigned: bool) -> Self {
+        let config = mavlink::SigningConfig::new(key, link_id, true, accept_unsigned);
+        Self {
+            data: Arc::new(mavlink::SigningData::from_config(config)),
+        }
+    }
+
+    /// Reads a key file: 64 hex digits (whitespace around them ignored).
+    pub fn read_key(path: &std::path::Path) -> Result<[u8; 32], String> {
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let hex = text.trim();
+        if hex.len() != 64 || !hex.bytes().all(|b| b.is_ascii_hexdigit()) {
+            return Err(format!(
+                "{}: a signing key is 64 hex digits (32 bytes), e.g. from `head -c 32 /dev/urandom | xxd -p -c 64`",
+                path.display()
+            ));
+        }
+        let mut key = [0u8; 32];
+        for (i, k) in key.iter_mut().enumerate() {
+            *k = u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).expect("checked hex");
+        }
+        Ok(key)
+    }
+}
+
+impl std::fmt::Debug for Signing {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Signing(..)")
+    }
+}
 
 /// The largest MAVLink 2 frame (header, 255-byte payload, CRC, signature).
 const MAX_FRAME: usize = 280;
@@ -23,6 +66,9 @@ pub struct CodecStats {
     pub malformed_chunks: u64,
     /// Frames with a valid CRC whose payload the dialect could not decode.
     pub undecodable: u64,
+    /// Frames dropped because signing is on and they were not signed with the key (or
+    /// were a replay, or MAVLink 1).
+    pub unsigned: u64,
 }
 
 /// Splits received bytes into messages.
@@ -32,6 +78,7 @@ pub struct Decoder {
     stream: bool,
     pending: Vec<u8>,
     pub stats: CodecStats,
+    signing: Option<Signing>,
 }
 
 impl Decoder {
@@ -40,15 +87,21 @@ impl Decoder {
             stream: false,
             pending: Vec::new(),
             stats: CodecStats::default(),
+            signing: None,
         }
     }
 
     pub fn stream() -> Self {
         Self {
             stream: true,
-            pending: Vec::new(),
-            stats: CodecStats::default(),
+            ..Self::datagram()
         }
+    }
+
+    /// Only frames signed with this key are decoded.
+    pub fn with_signing(mut self, signing: Signing) -> Self {
+        self.signing = Some(signing);
+        self
     }
 
     /// Decodes everything complete in `chunk` (plus what an earlier chunk left pending).
@@ -67,6 +120,17 @@ impl Decoder {
                 last_frame = Some(raw_bytes(&raw).to_vec());
             }
             self.stats.frames += 1;
+            if let Some(s) = &self.signing {
+                let signed = match &raw {
+                    MAVLinkMessageRaw::V2(r) => s.data.verify_signature(r),
+                    // MAVLink 1 cannot be signed: taken only when unsigned frames are.
+                    MAVLinkMessageRaw::V1(_) => s.data.verify_signature(&MAVLinkV2MessageRaw::new()),
+                };
+                if !signed {
+                    self.stats.unsigned += 1;
+                    continue;
+                }
+            }
             let version = match raw {
                 MAVLinkMessageRaw::V1(_) => MavlinkVersion::V1,
                 MAVLinkMessageRaw::V2(_) => MavlinkVersion::V2,
@@ -144,6 +208,7 @@ pub struct Encoder {
     pub system_id: u8,
     pub component_id: u8,
     sequence: u8,
+    signing: Option<Signing>,
 }
 
 impl Encoder {
@@ -152,6 +217,27 @@ impl Encoder {
             system_id,
             component_id,
             sequence: 0,
+            signing: None,
+        }
+    }
+
+    /// Every frame is signed with this key.
+    pub fn with_signing(mut self, signing: Signing) -> Self {
+        self.signing = Some(signing);
+        self
+    }
+
+    /// `msg` with someone else's header (a ground station's frame relayed after checking
+    /// it), signed when this encoder signs.
+    pub fn relay(&self, header: MavHeader, msg: &MavMessage) -> Vec<u8> {
+        match &self.signing {
+            Some(s) => {
+                let mut raw = MAVLinkV2MessageRaw::new();
+                raw.serialize_message_for_signing(header, msg);
+                s.data.sign_message(&mut raw);
+                raw.raw_bytes().to_vec()
+            }
+            None => frame(header, msg),
         }
     }
 
@@ -162,7 +248,7 @@ impl Encoder {
             sequence: self.sequence,
         };
         self.sequence = self.sequence.wrapping_add(1);
-        frame(header, msg)
+        self.relay(header, msg)
     }
 }
 
@@ -219,6 +305,40 @@ mod tests {
             1,
             "the next frame still decodes"
         );
+    }
+
+    #[test]
+    fn with_signing_only_frames_signed_with_the_key_decode_and_a_replay_is_refused() {
+        let key = [7u8; 32];
+        let mut signed = Encoder::new(1, 1).with_signing(Signing::new(key, 0, false));
+        let mut other_key = Encoder::new(1, 1).with_signing(Signing::new([8u8; 32], 0, false));
+        let mut unsigned = Encoder::new(1, 1);
+        let mut dec = Decoder::datagram().with_signing(Signing::new(key, 0, false));
+        let good = heartbeat(&mut signed);
+        assert_eq!(dec.decode(&good).len(), 1);
+        assert!(dec.decode(&heartbeat(&mut unsigned)).is_empty());
+        assert!(dec.decode(&heartbeat(&mut other_key)).is_empty());
+        assert!(
+            dec.decode(&good).is_empty(),
+            "the same signed frame again is a replay"
+        );
+        assert_eq!(dec.decode(&heartbeat(&mut signed)).len(), 1);
+        let s = dec.stats;
+        assert_eq!((s.frames, s.unsigned, s.garbage_bytes), (5, 3, 0));
+        // Accepting unsigned frames (a fleet moving to signing) lets them through.
+        let mut lax = Decoder::datagram().with_signing(Signing::new(key, 0, true));
+        assert_eq!(lax.decode(&heartbeat(&mut unsigned)).len(), 1);
+    }
+
+    #[test]
+    fn a_signing_key_file_is_64_hex_digits() {
+        let dir = std::env::temp_dir().join(format!("sar-key-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("key");
+        std::fs::write(&p, format!("{}\n", "0a".repeat(32))).unwrap();
+        assert_eq!(Signing::read_key(&p), Ok([10u8; 32]));
+        std::fs::write(&p, "secret").unwrap();
+        assert!(Signing::read_key(&p).unwrap_err().contains("64 hex digits"));
     }
 
     #[test]

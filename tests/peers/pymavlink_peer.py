@@ -244,6 +244,13 @@ def silent_autopilot(port, seconds):
     """Heartbeats only, until asked: then each requested message at its requested rate."""
     conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
     ardupilot = os.environ.get("AUTOPILOT") == "ardupilot"
+    key = os.environ.get("SIGNING_KEY")
+    spoofer = None
+    if key:
+        # Signed both ways: what the bridge sends unsigned is rejected here too.
+        conn.setup_signing(bytes.fromhex(key), sign_outgoing=True)
+        spoofer = m2.MAVLink(None, srcSystem=1, srcComponent=1)
+    spoofs = 0
     autopilot = m2.MAV_AUTOPILOT_ARDUPILOTMEGA if ardupilot else m2.MAV_AUTOPILOT_PX4
     home = (47.397742, 8.545594, 488.0)
     custom = (PX4_LOITER << 24) | (PX4_AUTO << 16)
@@ -279,6 +286,12 @@ def silent_autopilot(port, seconds):
         if now >= next_hb:
             next_hb = now + 1.0
             heartbeats += 1
+            if spoofer is not None:
+                # An unsigned HOME_POSITION 5 km away from the autopilot's own socket (a
+                # shared radio): only signing tells it from the autopilot's.
+                fake = spoofer.home_position_encode(int(47.35e7), int(8.5e7), 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
+                conn.port.sendto(fake.pack(spoofer), conn.destination_addr)
+                spoofs += 1
             conn.mav.heartbeat_send(m2.MAV_TYPE_QUADROTOR, autopilot, m2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, custom,
                                     m2.MAV_STATE_STANDBY)
         t_ms = int((now - start) * 1000)
@@ -292,7 +305,7 @@ def silent_autopilot(port, seconds):
             if msg.param2 > 0:
                 streams[int(msg.param1)] = [msg.param2 / 1e6, now]
             conn.mav.command_ack_send(msg.command, m2.MAV_RESULT_ACCEPTED)
-    print(json.dumps({"requests": requests, "heartbeats": heartbeats}))
+    print(json.dumps({"requests": requests, "heartbeats": heartbeats, "spoofs": spoofs}))
     return 0
 
 

@@ -759,3 +759,62 @@ fn the_bridge_time_syncs_to_an_autopilot_clock_hours_away_and_drifting() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     drop((bridge, tracker));
 }
+
+/// MAVLink 2 signing on the autopilot link: a pymavlink autopilot that signs and takes
+/// only signed frames gets the bridge's (signed) stream requests and fills the state; an
+/// unsigned HOME_POSITION 5 km away sent from the autopilot's own socket is counted and
+/// dropped, home stays.
+#[test]
+fn with_signing_only_the_autopilots_signed_frames_count_and_the_bridges_are_signed() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let port = free_udp_port();
+    let key = "3f".repeat(32);
+    let key_file = dir.join("mavlink.key");
+    std::fs::write(&key_file, &key).unwrap();
+    let config = config_with_link(&dir, &format!("udpin:127.0.0.1:{port}"));
+    edit_config(
+        &config,
+        "# signing_key_file = \"/etc/sar/mavlink-signing.key\"",
+        &format!("signing_key_file = \"{}\"", key_file.display()),
+    );
+    let bus = Bus::in_namespace("signing-test", &ns).unwrap();
+    let state = bus.subscriber::<VehicleState>().unwrap();
+    let links = bus.subscriber::<LinkReport>().unwrap();
+    let mut bridge = command("sar-px4-bridge", &ns);
+    bridge.arg("--config").arg(&config);
+    let bridge = Proc::spawn(bridge);
+    assert!(
+        bridge
+            .wait_stderr(
+                &["MAVLink 2 signing on the autopilot link"],
+                Duration::from_secs(10)
+            )
+            .is_some()
+    );
+    let peer = python_with(
+        &["silent-autopilot", &port.to_string(), "10"],
+        &[("SIGNING_KEY", key)],
+    );
+    let filled = wait_for(&state, Duration::from_secs(20), |s| {
+        s.home_valid && s.gps_fix == GpsFix::Fix3d && s.position_geo.lat_deg > 47.3
+    })
+    .expect("the signed streams never came (were the requests signed?)");
+    assert!(
+        (filled.home.lat_deg - 47.397742).abs() < 1e-6,
+        "{:?}",
+        filled.home
+    );
+    let report =
+        wait_for(&links, Duration::from_secs(15), |r| r.unsigned_frames >= 3).expect("the spoofs counted");
+    assert_eq!(report.status, LinkStatus::Connected);
+    let last = wait_for(&state, Duration::from_secs(5), |_| true).unwrap();
+    assert!(
+        (last.home.lat_deg - 47.397742).abs() < 1e-6,
+        "home moved: {:?}",
+        last.home
+    );
+    let out = peer.wait_with_output().unwrap();
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(got["spoofs"].as_u64().unwrap() >= 3, "{got}");
+}

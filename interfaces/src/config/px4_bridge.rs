@@ -40,6 +40,12 @@ section! {
         /// parameter and mission writes, manual control; each logged). Off: it only reads
         /// (heartbeats, parameter and mission reads, message requests, log download).
         pub gcs_control: bool = false,
+        /// MAVLink 2 signing on the autopilot link: a file of 64 hex digits, the 32-byte key
+        /// PX4 was given (SETUP_SIGNING). Every frame sent is signed; frames not signed with
+        /// it are counted and dropped. Unset: no signing.
+        pub signing_key_file: Option<std::path::PathBuf> = None,
+        /// With signing, take unsigned frames too (while moving a fleet to signing).
+        pub signing_accept_unsigned: bool = false,
         /// Write the failsafe parameters of `[failsafe]` to PX4 at start (else only read
         /// them and report differences).
         pub set_failsafe_params: bool = false,

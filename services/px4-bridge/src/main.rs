@@ -11,7 +11,7 @@ use sar_interfaces::messages::{
     AutopilotText, CommandResult, CommandSource, FailsafeState, GroundLink, LinkReport, LockstepStage,
     MissionCommand, MissionCommandKind, Setpoint, VehicleCommand, VehicleState,
 };
-use sar_mavlink::codec::{Decoder, Encoder, frame};
+use sar_mavlink::codec::{Decoder, Encoder, Signing};
 use sar_mavlink::link::{Link, LinkAddress};
 use sar_px4_bridge::autopilot::{Admission, StreamRequests};
 use sar_px4_bridge::bridge::{Bridge, Report};
@@ -68,6 +68,18 @@ fn run(args: Args) -> anyhow::Result<()> {
         Decoder::datagram()
     };
     let mut encoder = Encoder::new(cfg.system_id, cfg.component_id);
+    if let Some(path) = &cfg.signing_key_file {
+        let key = Signing::read_key(path)
+            .map_err(anyhow::Error::msg)
+            .context("px4_bridge.signing_key_file")?;
+        let signing = Signing::new(key, 0, cfg.signing_accept_unsigned);
+        decoder = decoder.with_signing(signing.clone());
+        encoder = encoder.with_signing(signing);
+        tracing::info!(
+            accept_unsigned = cfg.signing_accept_unsigned,
+            "MAVLink 2 signing on the autopilot link"
+        );
+    }
     let mut gcs_decoder = Decoder::datagram();
 
     let bus = Bus::new("px4-bridge")?;
@@ -209,7 +221,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                             continue;
                         }
                     }
-                    link.send(&frame(header, &msg))?;
+                    link.send(&encoder.relay(header, &msg))?;
                     bridge.on_ground_message(&header, &msg, now);
                 }
             }
@@ -339,6 +351,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 foreign_frames: bridge.autopilot.foreign_frames,
                 gcs_refused,
                 streams_missing: bridge.streams_missing(),
+                unsigned_frames: s.unsigned,
             })?;
             next_link_report_ns = now + LINK_REPORT_PERIOD_NS;
         }
