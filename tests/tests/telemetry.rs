@@ -253,6 +253,7 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
     let failsafe = bus.publisher::<FailsafeState>().unwrap();
     let states = bus.publisher::<VehicleState>().unwrap();
     let ground_link = bus.subscriber::<GroundLink>().unwrap();
+    let texts = bus.publisher::<AutopilotText>().unwrap();
     let g = ground(
         port,
         "c1",
@@ -276,6 +277,14 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
         .is_some(),
         "the session never came up"
     );
+    // PX4's words reach the ground too.
+    texts
+        .publish_copy(&AutopilotText {
+            severity: 2,
+            text: static_str("Preflight Fail: vertical velocity unstable"),
+            ..Default::default()
+        })
+        .unwrap();
     // The station waits for a state before it commands.
     states.publish_copy(&VehicleState::default()).unwrap();
     let hold = wait_for(&mission_commands, Duration::from_secs(30), |c| {
@@ -357,6 +366,10 @@ fn ground_commands_are_answered_with_their_outcome_and_the_failsafe_keeps_priori
         assert_eq!(c["answers"][0]["ok"]["station"], "ops-tent");
         assert_eq!(c["answers"][0]["encoding"], "application/json");
     }
+    assert_eq!(
+        s["latest"]["sar/c1/statustext"]["text"], "Preflight Fail: vertical velocity unstable",
+        "{s}"
+    );
     // Refused by the failsafe's priority: nothing else reached the bus.
     assert!(mission_commands.try_recv().unwrap().is_none());
     assert!(vehicle_commands.try_recv().unwrap().is_none());

@@ -33,6 +33,8 @@ pub struct VehicleView {
     pub failsafe: Option<FailsafeState>,
     pub link: Option<LinkReport>,
     pub mission: Option<MissionInfo>,
+    /// The autopilot's newest words (STATUSTEXT).
+    pub autopilot_text: Option<AutopilotText>,
     /// Positions (north, east) in the order they came.
     pub track: VecDeque<[f64; 2]>,
     /// Newest last, as lines to show.
@@ -130,6 +132,7 @@ impl GroundView {
             "failsafe" => v.failsafe = Some(parse(payload)?),
             "link" => v.link = Some(parse(payload)?),
             "mission" => v.mission = Some(parse(payload)?),
+            "statustext" => v.autopilot_text = Some(parse(payload)?),
             w if w.starts_with("events/") => {
                 let e: Event = parse(payload)?;
                 let line = describe(&e);

@@ -3,7 +3,8 @@
 //!
 //! Keys are `sar/<vehicle_id>/…`: `state` (at most `state_hz`, newest wins), `detections`
 //! (at most `detections_hz`), `rois` and `route` (on every change), `planner`, `failsafe`,
-//! `link`, `health` (on change and at `status_hz`), and `events/<seq>`: ROIs confirmed
+//! `link`, `health` (on change and at `status_hz`), `statustext` (PX4's words, every one),
+//! and `events/<seq>`: ROIs confirmed
 //! and failsafe transitions, numbered from 1, kept (the last `event_backlog`) so a station
 //! that reconnects asks (`events/*?since=N`) for the ones after the last it has and gets
 //! them in order.
@@ -284,6 +285,11 @@ impl Telemetry {
         let changed = self.last_link != Some(l.status);
         self.last_link = Some(l.status);
         self.status("link", l, changed, now_ns)
+    }
+
+    /// What the autopilot said (STATUSTEXT: "Preflight Fail: ..."), every line, reliable.
+    pub fn on_autopilot_text(&mut self, t: &AutopilotText) -> Outgoing {
+        self.out("statustext", json(t), Delivery::Reliable)
     }
 
     pub fn on_health(&mut self, h: &SupervisorHealth, now_ns: u64) -> Option<Outgoing> {

@@ -185,6 +185,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let failsafe = bus.subscriber::<FailsafeState>()?;
     let links = bus.subscriber::<LinkReport>()?;
     let health = bus.subscriber::<SupervisorHealth>()?;
+    let texts = bus.subscriber::<AutopilotText>()?;
     let detections = bus.subscriber::<Detections>()?;
     let frames = bus.frame_subscriber()?;
     let mut thumbs =
@@ -212,7 +213,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut link_check = Every::hz(1.0);
     let mut link = LinkCount::default();
     let (mut sent, mut failed, mut unsent) = (0u64, 0u64, 0u64);
-    let inputs: [&dyn sar_interfaces::ipc::Wakeable; 9] = [
+    let inputs: [&dyn sar_interfaces::ipc::Wakeable; 10] = [
+        &texts,
         &states,
         &rois,
         &statuses,
@@ -294,6 +296,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         while let Some(h) = health.try_recv()? {
             out.extend(telemetry.on_health(&h, now));
+        }
+        while let Some(t) = texts.try_recv()? {
+            out.push(telemetry.on_autopilot_text(&t));
         }
         let Some(g) = ground.as_mut() else {
             // No session yet: what matters is kept (the newest of every key, the events)

@@ -246,7 +246,7 @@ fn draw(
         Layout::horizontal([Constraint::Percentage(40), Constraint::Percentage(60)]).areas(body);
     let [list_area, status_area, rois_area, events_area] = Layout::vertical([
         Constraint::Length(ids.len().clamp(1, 6) as u16 + 2),
-        Constraint::Length(7),
+        Constraint::Length(8),
         Constraint::Min(4),
         Constraint::Length(7),
     ])
