@@ -509,11 +509,20 @@ impl Mission {
         // A restarted planner finds the vehicle already flying offboard: carry on. Flying
         // in another mode, it was not ours to take: pause until an operator resumes.
         if matches!(self.step, Step::WaitReady) && v.armed && v.landed_state == LandedState::InAir {
-            if v.flight_mode == FlightMode::Offboard {
+            // The stack's own Hold (the failsafe saw the old planner go silent before this
+            // one's first step) is no pilot's choice either: carry on once it lets go.
+            let stacks_hold = v.flight_mode == FlightMode::Hold && self.stack_held(now);
+            if v.flight_mode == FlightMode::Offboard || stacks_hold {
                 out.notes.push(format!(
-                    "vehicle already flying offboard: resuming at sweep waypoint {}",
+                    "vehicle already flying {}: resuming at sweep waypoint {}",
+                    if stacks_hold {
+                        "in the stack's own Hold"
+                    } else {
+                        "offboard"
+                    },
                     self.progress.sweep_index
                 ));
+                self.resume_wanted |= stacks_hold;
             } else if !self.progress.returning {
                 self.paused = Some(format!("found the vehicle flying in {:?}", v.flight_mode));
                 out.notes.push(format!(
@@ -523,7 +532,7 @@ impl Mission {
             }
             if !self.progress.returning {
                 self.step = Step::Flying;
-                self.offboard_seen = v.flight_mode == FlightMode::Offboard;
+                self.offboard_seen = v.flight_mode == FlightMode::Offboard || stacks_hold;
             }
         }
         // Landed and disarmed mid-mission (the failsafe or the pilot brought it down):
@@ -585,6 +594,13 @@ impl Mission {
     }
 
     /// Whether the planner may drive the vehicle now; if not, what it does instead.
+    /// Whether the stack itself (the failsafe, the bridge's watchdog) held the vehicle
+    /// lately: a Hold that is no pilot's choice.
+    fn stack_held(&self, now: u64) -> bool {
+        self.stack_hold_ns
+            .is_some_and(|t| now.saturating_sub(t) <= STACK_HOLD_GRACE_NS)
+    }
+
     fn in_control(&mut self, v: &VehicleState, now: u64, out: &mut Output) -> bool {
         let can_send = self.awaiting.is_none() && now >= self.retry_at_ns;
         if self.pause_hold && can_send {
@@ -610,9 +626,7 @@ impl Mission {
             // No mode heard (a bridge that restarted): no one changed anything.
             return true;
         }
-        let stack_held = self
-            .stack_hold_ns
-            .is_some_and(|t| now.saturating_sub(t) <= STACK_HOLD_GRACE_NS);
+        let stack_held = self.stack_held(now);
         if self.offboard_seen && (self.resume_wanted || (stack_held && v.flight_mode == FlightMode::Hold)) {
             self.resume_wanted = true;
             // The failsafe's override just ended: the mode it left is its own, not a
@@ -1035,6 +1049,47 @@ mod tests {
         let kinds = commands_over(&mut m, 46, 3, FlightMode::Hold);
         assert!(m.status().mode != PlannerMode::Paused, "{:?}", m.status().mode);
         assert!(kinds.contains(&CommandKind::StartOffboard), "{kinds:?}");
+    }
+
+    #[test]
+    fn a_restarted_planner_whose_first_state_is_already_the_stacks_hold_takes_the_mission_back() {
+        // Slower to start than the failsafe's stale limit: the vehicle is in the failsafe's
+        // Hold at this planner's first step (seen in CI under load); a pilot's Hold is not.
+        for (stacks, expect_paused) in [(true, false), (false, true)] {
+            let s = Scenario::paper_default();
+            let mut m = Mission::new(&s, auto(), Progress::default());
+            if stacks {
+                m.on_result(&CommandResult {
+                    stamp_ns: 45_000_000_000,
+                    kind: CommandKind::Hold,
+                    source: CommandSource::Failsafe,
+                    outcome: CommandOutcome::Accepted,
+                    ..Default::default()
+                });
+            }
+            m.on_failsafe(&nominal(), 45_000_000_000);
+            m.on_vehicle(&vehicle(10.0, 10.0, FlightMode::Hold, 45_010_000_000));
+            let first = m.step();
+            assert_eq!(
+                first.notes.iter().any(|n| n.contains("resuming")),
+                !expect_paused,
+                "{:?}",
+                first.notes
+            );
+            let mut kinds: Vec<CommandKind> = first.command.map(|c| c.kind).into_iter().collect();
+            kinds.extend(commands_over(&mut m, 46, 3, FlightMode::Hold));
+            assert_eq!(
+                m.status().mode == PlannerMode::Paused,
+                expect_paused,
+                "{:?}",
+                m.status().mode
+            );
+            assert_eq!(
+                kinds.contains(&CommandKind::StartOffboard),
+                !expect_paused,
+                "{kinds:?}"
+            );
+        }
     }
 
     #[test]
