@@ -183,6 +183,11 @@ impl Mission {
             // before the next vehicle state shows them (a Hold of a few milliseconds).
             self.offboard_seen = false;
         }
+        if fs.action == FailsafeAction::Hold {
+            // The stack's own Hold, known from the failsafe's state (kept for a planner
+            // that subscribes late) even when the bridge's result of it came too early.
+            self.stack_hold_ns = Some(now_ns);
+        }
         self.overridden = overrides;
     }
 
@@ -1054,11 +1059,23 @@ mod tests {
     #[test]
     fn a_restarted_planner_whose_first_state_is_already_the_stacks_hold_takes_the_mission_back() {
         // Slower to start than the failsafe's stale limit: the vehicle is in the failsafe's
-        // Hold at this planner's first step (seen in CI under load); a pilot's Hold is not.
-        for (stacks, expect_paused) in [(true, false), (false, true)] {
+        // Hold at this planner's first step (seen in CI); a pilot's Hold is not. The stack's
+        // Hold is known from the bridge's result, or from the failsafe's own state.
+        for (stacks, via_failsafe_state, expect_paused) in
+            [(true, false, false), (true, true, false), (false, false, true)]
+        {
             let s = Scenario::paper_default();
             let mut m = Mission::new(&s, auto(), Progress::default());
-            if stacks {
+            if via_failsafe_state {
+                m.on_failsafe(
+                    &FailsafeState {
+                        action: FailsafeAction::Hold,
+                        reason: FailsafeReason::PlannerStale,
+                        ..Default::default()
+                    },
+                    44_900_000_000,
+                );
+            } else if stacks {
                 m.on_result(&CommandResult {
                     stamp_ns: 45_000_000_000,
                     kind: CommandKind::Hold,
