@@ -52,6 +52,13 @@ enum Command {
         /// Write `N x N` tiles of the frames at full resolution instead of whole frames.
         #[arg(long, value_name = "N")]
         crop: Option<u32>,
+        /// Vary the look (palette, sun, clothes), the pose and the camera (exposure,
+        /// noise, blur) per image: for training sets.
+        #[arg(long)]
+        varied: bool,
+        /// Write N frames of the test pattern with empty labels instead (negatives).
+        #[arg(long, value_name = "N", conflicts_with_all = ["crop", "varied", "world_seed"])]
+        pattern: Option<usize>,
     },
 }
 
@@ -64,6 +71,8 @@ fn main() {
         seed,
         world_seed,
         crop,
+        varied,
+        pattern,
     }) = &args.command
     {
         let result = SarConfig::load_or_default(args.config.as_deref())
@@ -73,15 +82,29 @@ fn main() {
                 if let Some(w) = world_seed {
                     scenario.seed = *w;
                 }
-                let (images, labels) = sar_camera::dataset::export(
-                    &scenario,
-                    out,
-                    *n,
-                    c.camera.width,
-                    c.camera.height,
-                    *seed,
-                    *crop,
-                )?;
+                if let Some(count) = pattern {
+                    let images = sar_camera::dataset::export_pattern(
+                        out,
+                        *count,
+                        c.camera.width,
+                        c.camera.height,
+                        *seed,
+                    )?;
+                    println!(
+                        "wrote {images} test-pattern images (no labels) to {}",
+                        out.display()
+                    );
+                    return Ok(());
+                }
+                let spec = sar_camera::dataset::DatasetSpec {
+                    n: *n,
+                    width: c.camera.width,
+                    height: c.camera.height,
+                    seed: *seed,
+                    crop: *crop,
+                    varied: *varied,
+                };
+                let (images, labels) = sar_camera::dataset::export(&scenario, out, &spec)?;
                 println!("wrote {images} images with {labels} labels to {}", out.display());
                 Ok(())
             });

@@ -86,6 +86,8 @@ struct TreeGrid {
     cols: usize,
     rows: usize,
     cells: Vec<Vec<u32>>,
+    /// How far beyond its radius a tree touches the ground (its shadow).
+    reach: f64,
 }
 
 impl TreeGrid {
@@ -117,6 +119,7 @@ impl TreeGrid {
             cols,
             rows,
             cells,
+            reach,
         }
     }
 
@@ -130,14 +133,64 @@ impl TreeGrid {
     }
 }
 
+/// How a world looks beyond its layout: ground and canopy colours, the sun, the clothes.
+/// `Look::default()` is what the simulator renders (its frames, and so the mission digests,
+/// depend on it); training sets draw a random one per image (`Look::random`) so the
+/// detector learns people rather than this renderer's palette.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Look {
+    /// Colour gains of the ground (grass, soil, rock, road) and of the canopies.
+    pub ground_gain: Rgb,
+    pub canopy_gain: Rgb,
+    /// Where shadows fall: (north, east) offset per metre of height (sun azimuth and
+    /// elevation), and how dark they are (1 = no shadow).
+    pub shadow: [f64; 2],
+    pub shadow_darkness: f32,
+    /// Clothes in any colour rather than the eight of the default palette.
+    pub random_clothes: bool,
+}
+
+impl Default for Look {
+    fn default() -> Self {
+        Self {
+            ground_gain: [1.0, 1.0, 1.0],
+            canopy_gain: [1.0, 1.0, 1.0],
+            shadow: [0.35, 0.25],
+            shadow_darkness: 0.55,
+            random_clothes: false,
+        }
+    }
+}
+
+impl Look {
+    /// A random look: dry, lush or muddy ground, any sun azimuth with elevations from
+    /// 20 to 75 degrees, light or deep shadows, clothes in any colour.
+    pub fn random(rng: &mut impl rand::Rng) -> Self {
+        let mut gain = |lo: f32, hi: f32| -> Rgb {
+            let base = rng.random_range(lo..hi);
+            [0, 1, 2].map(|_| base * rng.random_range(0.8f32..1.25))
+        };
+        let (ground_gain, canopy_gain) = (gain(0.7, 1.4), gain(0.6, 1.4));
+        let azimuth = rng.random_range(0.0..std::f64::consts::TAU);
+        let elevation = rng.random_range(20f64..75.0).to_radians();
+        let reach = 1.0 / elevation.tan();
+        Self {
+            ground_gain,
+            canopy_gain,
+            shadow: [reach * azimuth.cos(), reach * azimuth.sin()],
+            shadow_darkness: rng.random_range(0.35..0.85),
+            random_clothes: true,
+        }
+    }
+}
+
 pub struct World {
     seed: u64,
     trees: Vec<Tree>,
     grid: TreeGrid,
     roads: Vec<Road>,
     bodies: Vec<Body>,
-    /// Sun direction for shadows, (north, east) offset per metre of height.
-    shadow: [f64; 2],
+    look: Look,
 }
 
 const CLOTHES: [Rgb; 8] = [
@@ -153,6 +206,11 @@ const CLOTHES: [Rgb; 8] = [
 
 impl World {
     pub fn new(scenario: &Scenario) -> Self {
+        Self::with_look(scenario, Look::default())
+    }
+
+    /// The scenario's world (same trees, roads, victims) with another look.
+    pub fn with_look(scenario: &Scenario, look: Look) -> Self {
         let seed = scenario.seed.wrapping_mul(0x2545_F491_4F6C_DD1D);
         let (lo, hi) = scenario.fence().bounds();
         let pad = 60.0;
@@ -194,7 +252,14 @@ impl World {
             .into_iter()
             .enumerate()
             .map(|(k, v)| {
-                let pick = |salt| CLOTHES[(hash(k as i64, salt, seed) % CLOTHES.len() as u64) as usize];
+                let pick = |salt| {
+                    let h = hash(k as i64, salt, seed);
+                    if look.random_clothes {
+                        [unit(h), unit(h.rotate_left(21)), unit(h.rotate_left(42))]
+                    } else {
+                        CLOTHES[(h % CLOTHES.len() as u64) as usize]
+                    }
+                };
                 let tone = r(k as u64, 30) as f32;
                 Body {
                     v,
@@ -204,13 +269,13 @@ impl World {
                 }
             })
             .collect();
-        let shadow = [0.35, 0.25];
         // A canopy reaches its radius; its shadow 6 m further along the sun.
+        let shadow_reach = 6.0 * look.shadow[0].hypot(look.shadow[1]);
         let grid = TreeGrid::new(
             &trees,
             [lo[0] - pad, lo[1] - pad],
             [hi[0] + pad, hi[1] + pad],
-            4.0,
+            shadow_reach.max(4.0),
         );
         Self {
             seed,
@@ -218,7 +283,7 @@ impl World {
             grid,
             roads,
             bodies,
-            shadow,
+            look,
         }
     }
 
@@ -248,7 +313,8 @@ impl World {
             }
         }
         let k = 1.0 + detail * 0.25;
-        [c[0] * k, c[1] * k, c[2] * k]
+        let g = self.look.ground_gain;
+        [c[0] * k * g[0], c[1] * k * g[1], c[2] * k * g[2]]
     }
 
     /// Tree canopy (`Some(colour)`) or the darkening of its shadow at (n, e).
@@ -257,7 +323,7 @@ impl World {
         for &k in self.grid.at(n, e) {
             let t = &self.trees[k as usize];
             let (dn, de) = (n - t.n, e - t.e);
-            let reach = t.radius + 4.0;
+            let reach = t.radius + self.grid.reach;
             if dn.abs() > reach || de.abs() > reach {
                 continue;
             }
@@ -268,11 +334,12 @@ impl World {
                     [0.18, 0.38, 0.12],
                     noise(n, e, 0.5, self.seed ^ 8),
                 );
-                return (Some(leaf), 1.0);
+                let g = self.look.canopy_gain;
+                return (Some([leaf[0] * g[0], leaf[1] * g[1], leaf[2] * g[2]]), 1.0);
             }
-            let (sn, se) = (dn - self.shadow[0] * 6.0, de - self.shadow[1] * 6.0);
+            let (sn, se) = (dn - self.look.shadow[0] * 6.0, de - self.look.shadow[1] * 6.0);
             if sn.hypot(se) < t.radius {
-                shade = shade.min(0.55);
+                shade = shade.min(self.look.shadow_darkness);
             }
         }
         (None, shade)
@@ -282,7 +349,8 @@ impl World {
     fn body_at(&self, n: f64, e: f64) -> Option<(Rgb, bool)> {
         for b in &self.bodies {
             let (dn, de) = (n - b.v.position[0], e - b.v.position[1]);
-            if dn.abs() > 1.3 || de.abs() > 1.3 {
+            let reach = 1.3 + self.look.shadow[0].abs().max(self.look.shadow[1].abs());
+            if dn.abs() > reach || de.abs() > reach {
                 continue;
             }
             let (s, c) = b.v.heading_rad.sin_cos();
@@ -310,7 +378,7 @@ impl World {
                 if along.abs() <= 0.15 && across.abs() <= 0.28 {
                     return Some((b.top, false));
                 }
-                let (sn, se) = (dn - self.shadow[0] * 1.0, de - self.shadow[1] * 1.0);
+                let (sn, se) = (dn - self.look.shadow[0], de - self.look.shadow[1]);
                 if sn.hypot(se) <= 0.35 {
                     return Some(([0.0, 0.0, 0.0], true));
                 }
@@ -352,7 +420,10 @@ impl World {
         }
         let ground = self.ground(n, e);
         let c = match self.body_at(n, e) {
-            Some((_, true)) => [ground[0] * 0.5, ground[1] * 0.5, ground[2] * 0.5],
+            Some((_, true)) => {
+                let d = self.look.shadow_darkness - 0.05;
+                [ground[0] * d, ground[1] * d, ground[2] * d]
+            }
             Some((c, false)) => c,
             None => ground,
         };

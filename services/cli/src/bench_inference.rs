@@ -46,15 +46,15 @@ pub fn run(
             eprintln!("rendering {eval_frames} held-out frames (world seed {HELD_OUT_WORLD}) ...");
             let mut world = scenario.clone();
             world.seed = HELD_OUT_WORLD;
-            sar_camera::dataset::export(
-                &world,
-                &tmp,
-                eval_frames.max(1),
+            let spec = sar_camera::dataset::DatasetSpec {
+                n: eval_frames.max(1),
                 width,
                 height,
-                HELD_OUT_WORLD,
-                None,
-            )?;
+                seed: HELD_OUT_WORLD,
+                crop: None,
+                varied: false,
+            };
+            sar_camera::dataset::export(&world, &tmp, &spec)?;
             tmp.clone()
         }
     };
