@@ -134,6 +134,15 @@ impl Polygon {
             .fold(f64::INFINITY, f64::min)
     }
 
+    /// The point of the boundary nearest to `p`.
+    pub fn closest_boundary_point(&self, p: Point2) -> Point2 {
+        let v = &self.vertices;
+        (0..v.len())
+            .map(|i| closest_on_segment(p, v[i], v[(i + 1) % v.len()]))
+            .min_by(|a, b| dist2(*a, p).total_cmp(&dist2(*b, p)))
+            .unwrap_or(p)
+    }
+
     /// The axis-aligned bounding box: (min north, min east), (max north, max east).
     pub fn bounds(&self) -> (Point2, Point2) {
         let mut lo = [f64::INFINITY; 2];
@@ -148,17 +157,25 @@ impl Polygon {
     }
 }
 
+fn dist2(a: Point2, b: Point2) -> f64 {
+    (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
+}
+
+/// The point of the segment `a`–`b` nearest to `p`.
+pub fn closest_on_segment(p: Point2, a: Point2, b: Point2) -> Point2 {
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let len2 = dx * dx + dy * dy;
+    let t = if len2 > 0.0 {
+        (((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    [a[0] + t * dx, a[1] + t * dy]
+}
+
 /// Distance from `p` to the segment `a`–`b`.
 pub fn point_segment_distance(p: Point2, a: Point2, b: Point2) -> f64 {
-    let d = [b[0] - a[0], b[1] - a[1]];
-    let len2 = d[0] * d[0] + d[1] * d[1];
-    let t = if len2 == 0.0 {
-        0.0
-    } else {
-        (((p[0] - a[0]) * d[0] + (p[1] - a[1]) * d[1]) / len2).clamp(0.0, 1.0)
-    };
-    let q = [a[0] + t * d[0], a[1] + t * d[1]];
-    (p[0] - q[0]).hypot(p[1] - q[1])
+    dist2(p, closest_on_segment(p, a, b)).sqrt()
 }
 
 fn orient(a: Point2, b: Point2, c: Point2) -> f64 {

@@ -27,6 +27,26 @@ fn refused(ns: &str, args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stderr).into_owned()
 }
 
+/// Publishes `state` (the camera renders from it) until the detections of the frame
+/// captured at its stamp come back.
+fn detections_of(
+    states: &sar_interfaces::ipc::Publisher<VehicleState>,
+    detections: &sar_interfaces::ipc::Subscriber<Detections>,
+    state: &VehicleState,
+    what: &str,
+) -> Detections {
+    let end = Instant::now() + Duration::from_secs(30);
+    loop {
+        assert!(Instant::now() < end, "no detections for {what}");
+        states.publish_copy(state).unwrap();
+        if let Some(d) = detections.recv_timeout(Duration::from_millis(300)).unwrap()
+            && d.capture_time_ns == state.stamp_ns
+        {
+            return d.payload().clone();
+        }
+    }
+}
+
 #[test]
 fn the_inference_process_finds_victims_in_frames_rendered_by_the_camera_process() {
     let ns = namespace();
@@ -38,7 +58,8 @@ fn the_inference_process_finds_victims_in_frames_rendered_by_the_camera_process(
         format!(
             "[camera]\nsource = \"synthetic\"\nfps = 20\n[mission]\nscenario = \"{}\"\n[inference]\nmodel = \"{}\"\n",
             scenario_path.display(),
-            model_dir().join("model.ncnn.param").display()
+            // The export's directory, as Ultralytics users give it.
+            model_dir().display()
         ),
     )
     .unwrap();
@@ -93,16 +114,7 @@ fn the_inference_process_finds_victims_in_frames_rendered_by_the_camera_process(
             },
             ..Default::default()
         };
-        let end = Instant::now() + Duration::from_secs(20);
-        let found = loop {
-            assert!(Instant::now() < end, "no detections for the frame of pose {i}");
-            states.publish_copy(&state).unwrap();
-            if let Some(d) = detections.recv_timeout(Duration::from_millis(300)).unwrap()
-                && d.capture_time_ns == state.stamp_ns
-            {
-                break d.payload().clone();
-            }
-        };
+        let found = detections_of(&states, &detections, &state, &format!("the frame of pose {i}"));
         latencies_ms.push(found.timings.end_to_end_us as f64 / 1e3);
         let pose = Pose::from_state(&state);
         let truths: Vec<Truth> = victims
@@ -209,6 +221,99 @@ fn the_rust_decode_matches_ultralytics_on_the_same_frames() {
     );
 }
 
+/// A second detector, made by `tools/train-detector.sh` with other class names (a very
+/// small YOLOv8, `MODEL_YAML=tiny NAMES=casualty_prone,casualty_upright`), as the
+/// directory Ultralytics' export writes.
+fn other_model_dir() -> PathBuf {
+    repo_root().join("tests/fixtures/casualty_ncnn_model")
+}
+
+#[test]
+fn an_export_directory_and_a_detector_with_other_class_names_work() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let frames: Vec<PathBuf> = ["000000.png", "000006.png"]
+        .iter()
+        .map(|f| repo_root().join("tests/fixtures/ultralytics").join(f))
+        .collect();
+    let detect = |model: &Path| -> serde_json::Value {
+        let out = command("sar", &ns)
+            .current_dir(repo_root())
+            .args(["detect", "--json", "--model"])
+            .arg(model)
+            .args(&frames)
+            .output()
+            .unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        serde_json::from_slice(&out.stdout).unwrap()
+    };
+    // The directory and its param file are the same model.
+    let by_dir = detect(&model_dir());
+    assert_eq!(by_dir, detect(&model_dir().join("model.ncnn.param")));
+    assert!(!by_dir["images"][0]["detections"].as_array().unwrap().is_empty());
+
+    // The other detector: `sar detect` names its classes from its own metadata.
+    let other = detect(&other_model_dir());
+    for image in other["images"].as_array().unwrap() {
+        for d in image["detections"].as_array().unwrap() {
+            let class = d["class"].as_str().unwrap();
+            assert!(class.starts_with("casualty_"), "{class}");
+        }
+    }
+    // The service refuses it while the config names people it does not have ...
+    let err = refused(&ns, &["--model", other_model_dir().to_str().unwrap()]);
+    assert!(
+        err.contains("inference.person_classes: `person_lying` is not a class of")
+            && err.contains("casualty_prone, casualty_upright"),
+        "{err}"
+    );
+    // ... and runs it once they are its names: detections reach the bus numbered by
+    // person_classes.
+    let config = dir.join("casualty.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[camera]\nsource = \"synthetic\"\nfps = 20\n[inference]\nmodel = \"{}\"\nperson_classes = [\"casualty_upright\", \"casualty_prone\"]\n[tracker]\ncentre_contact_classes = [\"casualty_prone\", \"casualty_upright\"]\n",
+            other_model_dir().display()
+        ),
+    )
+    .unwrap();
+    let check = command("sar", &ns)
+        .args(["config", "check"])
+        .arg(&config)
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let bus = sar_interfaces::ipc::Bus::in_namespace("inference-test", &ns).unwrap();
+    let states = bus.publisher::<VehicleState>().unwrap();
+    let detections = bus.subscriber::<Detections>().unwrap();
+    let mut camera = command("sar-camera", &ns);
+    camera.arg("--config").arg(&config);
+    let _camera = Proc::spawn(camera);
+    let mut inference = command("sar-inference", &ns);
+    inference.arg("--config").arg(&config).current_dir(repo_root());
+    let inference = Proc::spawn(inference);
+    let loaded = inference
+        .wait_stderr(&["detector loaded"], Duration::from_secs(30))
+        .expect("the inference service did not start with the other detector");
+    assert!(loaded.contains("casualty_prone"), "{loaded}");
+    let state = VehicleState {
+        stamp_ns: 7_000_000_000,
+        position_ned: Ned::new(20.0, 30.0, -40.0),
+        attitude: Quaternion {
+            w: 1.0,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let found = detections_of(&states, &detections, &state, "the other detector's frame");
+    assert!(found.items.iter().all(|d| d.class_id < 2), "{:?}", found.items);
+}
+
 fn broken_copy(dir: &Path, edit: impl FnOnce(&Path)) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     for f in ["model.ncnn.param", "model.ncnn.bin", "metadata.yaml"] {
@@ -272,7 +377,7 @@ fn broken_or_mismatched_models_are_refused_at_start_with_the_reason() {
     let param = broken_copy(&dir.join("classes"), |d| {
         std::fs::write(
             d.join("metadata.yaml"),
-            "imgsz: [640, 640]\nnames:\n  0: a\n  1: b\n  2: c\n",
+            "imgsz: [640, 640]\nnames:\n  0: person_lying\n  1: person_standing\n  2: c\n",
         )
         .unwrap();
     });

@@ -7,9 +7,10 @@ use std::path::PathBuf;
 section! {
     /// `[inference]`: the detector.
     pub struct InferenceConfig {
-        /// The NCNN param file.
-        pub model: PathBuf = PathBuf::from("models/yolov8n-sar/model.ncnn.param"),
-        /// The weights; unset: `model.ncnn.bin` beside the param file.
+        /// The export: its directory (what `yolo export format=ncnn` writes, e.g.
+        /// `yolov8n_ncnn_model/`) or its NCNN param file.
+        pub model: PathBuf = PathBuf::from("models/yolov8n-sar"),
+        /// The weights; unset: the `.bin` beside the param file.
         pub weights: Option<PathBuf> = None,
         /// Ultralytics' metadata (imgsz, names); unset: `metadata.yaml` beside the param
         /// file, when present.
@@ -22,6 +23,10 @@ section! {
         pub imgsz: Option<u32> = None,
         /// Class names in id order; unset: from the metadata.
         pub class_names: Option<Vec<String>> = None,
+        /// The model's classes that are a person to look for, by name. Only these reach
+        /// the tracker, numbered in this order (the bus's class ids); a detector trained
+        /// elsewhere with other names or more classes needs only this line changed.
+        pub person_classes: Vec<String> = vec!["person_lying".into(), "person_standing".into()],
         /// NCNN threads.
         pub threads: u32 = 2,
         /// Boxes scoring below this are dropped before NMS.
@@ -59,6 +64,20 @@ pub fn check_imgsz(sz: u32) -> Result<(), String> {
 
 impl Section for InferenceConfig {
     fn validate(&self) -> Result<(), (String, String)> {
+        if self.person_classes.is_empty() {
+            return Err((
+                "person_classes".into(),
+                "name at least one of the model's classes".into(),
+            ));
+        }
+        if let Some(dup) = self
+            .person_classes
+            .iter()
+            .enumerate()
+            .find(|(i, n)| self.person_classes[..*i].contains(n))
+        {
+            return Err(("person_classes".into(), format!("`{}` is named twice", dup.1)));
+        }
         if !(1..=64).contains(&self.threads) {
             return Err((
                 "threads".into(),

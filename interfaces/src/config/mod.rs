@@ -138,6 +138,21 @@ impl SarConfig {
             s.validate()
                 .map_err(|(field, message)| (format!("{name}.{field}"), message))?;
         }
+        // The tracker names classes the detector publishes.
+        if let Some(unknown) = self
+            .tracker
+            .centre_contact_classes
+            .iter()
+            .find(|n| !self.inference.person_classes.contains(n))
+        {
+            return Err((
+                "tracker.centre_contact_classes".into(),
+                format!(
+                    "`{unknown}` is not one of inference.person_classes ({})",
+                    self.inference.person_classes.join(", ")
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -250,6 +265,23 @@ mod tests {
         assert_eq!(c.inference.imgsz, Some(320));
         let moved = c.inference.with_model("other/m.param".into());
         assert_eq!((moved.weights, moved.metadata), (None, None));
+    }
+
+    #[test]
+    fn person_classes_are_names_and_the_tracker_names_only_those() {
+        let c = parse("[inference]\nperson_classes = [\"casualty\", \"hiker\"]\n[tracker]\ncentre_contact_classes = [\"hiker\"]\n").unwrap();
+        assert_eq!(c.tracker.centre_contact_ids(&c.inference.person_classes), [1]);
+        let e = parse("[inference]\nperson_classes = [\"casualty\"]\n").unwrap_err();
+        assert_eq!(e.field(), Some("tracker.centre_contact_classes"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("`person_lying` is not one of inference.person_classes (casualty)"),
+            "{e}"
+        );
+        for bad in ["[]", "[\"a\", \"a\"]"] {
+            let e = parse(&format!("[inference]\nperson_classes = {bad}\n")).unwrap_err();
+            assert_eq!(e.field(), Some("inference.person_classes"), "{e}");
+        }
     }
 
     #[test]

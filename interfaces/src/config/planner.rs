@@ -26,6 +26,11 @@ section! {
         pub acceptance_radius_m: f64 = 2.0,
         /// Sweep legs stop this far short of the fence, m.
         pub fence_margin_m: f64 = 2.0,
+        /// An ROI at most this far outside the fence (a victim at the boundary, placed
+        /// outside by a metre of localisation error) is flown to at the nearest point
+        /// `fence_margin_m` inside it, where the camera still sees it; farther ones are
+        /// refused. m; 0 refuses every ROI outside.
+        pub roi_fence_tolerance_m: f64 = 5.0,
         /// Arm, take off and start the sweep by itself once the vehicle is ready: for the
         /// simulation only. On the vehicle the mission starts on an operator's
         /// `sar mission start`, after the pre-flight checks pass.
@@ -54,6 +59,9 @@ impl Section for PlannerConfig {
         positive("command_timeout_s", self.command_timeout_s)?;
         if !(self.fence_margin_m >= 0.0 && self.fence_margin_m < 50.0) {
             return Err(("fence_margin_m".into(), "use 0 to 50 m".into()));
+        }
+        if !(self.roi_fence_tolerance_m >= 0.0 && self.roi_fence_tolerance_m <= 30.0) {
+            return Err(("roi_fence_tolerance_m".into(), "use 0 to 30 m".into()));
         }
         Ok(())
     }

@@ -18,11 +18,12 @@ section! {
         pub min_separation_m: f64 = 4.0,
         /// Detections below this score are ignored.
         pub min_score: f32 = 0.25,
-        /// Classes whose ground contact is the box centre: anyone seen from above (a
-        /// downward camera sees a standing person's head and shoulders over the feet) and
-        /// people lying down. Other classes touch the ground at the box's bottom centre, as
-        /// a standing person does for a forward-looking camera.
-        pub centre_contact_class_ids: Vec<u32> = vec![0, 1],
+        /// Classes (names from `inference.person_classes`) whose ground contact is the box
+        /// centre: anyone seen from above (a downward camera sees a standing person's head
+        /// and shoulders over the feet) and people lying down. Other classes touch the
+        /// ground at the box's bottom centre, as a standing person does for a
+        /// forward-looking camera.
+        pub centre_contact_classes: Vec<String> = vec!["person_lying".into(), "person_standing".into()],
         /// Pixel noise of a box's contact point, px.
         pub pixel_sigma: f64 = 3.0,
         /// Attitude error (roll and pitch), degrees.
@@ -38,6 +39,18 @@ section! {
         pub tentative_expiry_s: f64 = 5.0,
         /// Where the tracker journals its confirmed ROIs; unset: `$SAR_STATE_DIR/tracker.json`.
         pub journal_path: Option<PathBuf> = None,
+    }
+}
+
+impl TrackerConfig {
+    /// The bus class ids (indices in `person_classes`) of `centre_contact_classes`.
+    pub fn centre_contact_ids(&self, person_classes: &[String]) -> Vec<u32> {
+        person_classes
+            .iter()
+            .enumerate()
+            .filter(|(_, n)| self.centre_contact_classes.contains(n))
+            .map(|(i, _)| i as u32)
+            .collect()
     }
 }
 

@@ -25,10 +25,13 @@ pub fn detect(
     images: &[PathBuf],
     json: bool,
 ) -> anyhow::Result<()> {
-    let cfg = match model {
+    let mut cfg = match model {
         Some(m) => cfg.clone().with_model(m.to_owned()),
         None => cfg.clone(),
     };
+    // Every class is reported here, people or not: a user checks a model of their own
+    // before naming its person classes in the config.
+    cfg.person_classes.clear();
     let mut detector = sar_inference::load(&cfg)?;
     let mut results = Vec::new();
     for path in images {

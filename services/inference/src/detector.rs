@@ -6,6 +6,7 @@ use crate::decode::{self, Candidate, Labels};
 use crate::model::ModelSpec;
 use crate::ncnn::{Mat, Net};
 use crate::preprocess::{InputTensor, Placement, letterbox};
+use sar_interfaces::messages::Detection;
 use std::ffi::CString;
 use std::time::Instant;
 
@@ -171,6 +172,17 @@ impl Detector {
             preprocess_us: us(t0, t1),
             forward_us: us(t1, t2),
             postprocess_us: us(t2, t3),
+        })
+    }
+
+    /// The detections that are people (`inference.person_classes`) as the bus carries them:
+    /// class id renumbered to the index in that list. Other classes are left out.
+    pub fn people<'a>(&'a self, found: &'a [Candidate]) -> impl Iterator<Item = Detection> + 'a {
+        found.iter().filter_map(|c| {
+            self.spec.person_class(c.class_id).map(|class_id| Detection {
+                class_id,
+                ..Detection::from(c)
+            })
         })
     }
 

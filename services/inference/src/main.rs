@@ -9,7 +9,7 @@ use sar_interfaces::Vector;
 use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::{Bus, FrameSample};
-use sar_interfaces::messages::{Detection, Detections, InferenceTimings, LockstepStage, PixelFormat};
+use sar_interfaces::messages::{Detections, InferenceTimings, LockstepStage, PixelFormat};
 use sar_interfaces::time::monotonic_ns;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -52,6 +52,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         model = %detector.spec.param.display(),
         imgsz = detector.spec.imgsz,
         classes = ?detector.spec.class_names,
+        people = ?cfg.person_classes,
         threads = cfg.threads,
         ncnn = %sar_inference::ncnn::version(),
         "detector loaded"
@@ -114,9 +115,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         processed,
         skipped,
         refused,
+        not_people,
         ..
     } = tally;
-    tracing::info!(processed, skipped, refused, "stopped");
+    tracing::info!(processed, skipped, refused, not_people, "stopped");
     Ok(())
 }
 
@@ -126,6 +128,8 @@ struct Tally {
     processed: u64,
     skipped: u64,
     refused: u64,
+    /// Detections of classes that are not in `inference.person_classes`, left out.
+    not_people: u64,
     last_seq: Option<u64>,
     forward_ms: Vec<f64>,
     last_report: Option<Instant>,
@@ -172,9 +176,10 @@ impl Tally {
             },
             ..Default::default()
         };
-        for c in &found.detections {
-            let _ = d.items.push(Detection::from(c));
+        for det in detector.people(&found.detections) {
+            let _ = d.items.push(det);
         }
+        self.not_people += (found.detections.len() - d.items.len()) as u64;
         self.processed += 1;
         self.forward_ms.push(found.forward_us / 1e3);
         let last = *self.last_report.get_or_insert_with(Instant::now);

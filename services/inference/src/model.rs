@@ -1,6 +1,8 @@
-//! Which model to load and how to read it: the param/bin pair, blob names, input size
-//! and class names, from `[inference]` and the export's `metadata.yaml` (config wins).
-//! Every missing or inconsistent piece is refused here with the field and path named.
+//! Which model to load and how to read it: the param/bin pair (given as the export's
+//! directory, as Ultralytics users pass it, or as the param file), blob names, input size,
+//! class names and which of them are people, from `[inference]` and the export's
+//! `metadata.yaml` (config wins). Every missing or inconsistent piece is refused here
+//! with the field and path named.
 
 use sar_interfaces::config::{InferenceConfig, check_imgsz};
 use serde::Deserialize;
@@ -16,6 +18,20 @@ pub struct ModelSpec {
     pub output_blob: String,
     pub imgsz: u32,
     pub class_names: Vec<String>,
+    /// The model's class id of each of `inference.person_classes`, in that order: the bus
+    /// class id of a detection is its index here.
+    pub person_class_ids: Vec<u32>,
+}
+
+impl ModelSpec {
+    /// The bus class id of a model class: its index in `person_classes`, or `None` for a
+    /// class that is not a person to look for.
+    pub fn person_class(&self, model_class: u32) -> Option<u32> {
+        self.person_class_ids
+            .iter()
+            .position(|&c| c == model_class)
+            .map(|i| i as u32)
+    }
 }
 
 /// The part of Ultralytics' `metadata.yaml` we read.
@@ -39,12 +55,64 @@ pub enum ModelError {
     NoClassNames(PathBuf),
     #[error("inference.imgsz: the metadata says {0:?}; only square inputs are supported")]
     NotSquare(Vec<u32>),
+    #[error(
+        "inference.model: {dir}: {found} (an NCNN export directory, as `yolo export format=ncnn` writes it, holds model.ncnn.param, model.ncnn.bin and metadata.yaml)"
+    )]
+    ExportDir { dir: PathBuf, found: String },
+    #[error("inference.person_classes: `{name}` is not a class of {model} (its classes: {classes})")]
+    UnknownClass {
+        name: String,
+        model: PathBuf,
+        classes: String,
+    },
+}
+
+/// The param file of an export given as its directory: `model.ncnn.param`, else the one
+/// `.param` file there.
+fn param_in_dir(dir: &Path) -> Result<PathBuf, ModelError> {
+    let standard = dir.join("model.ncnn.param");
+    if standard.is_file() {
+        return Ok(standard);
+    }
+    let listing = std::fs::read_dir(dir).map_err(|e| ModelError::ExportDir {
+        dir: dir.to_owned(),
+        found: e.to_string(),
+    })?;
+    let mut params: Vec<PathBuf> = listing
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "param") && p.is_file())
+        .collect();
+    params.sort();
+    match params.len() {
+        1 => Ok(params.remove(0)),
+        0 => Err(ModelError::ExportDir {
+            dir: dir.to_owned(),
+            found: "no .param file in it".into(),
+        }),
+        _ => Err(ModelError::ExportDir {
+            dir: dir.to_owned(),
+            found: format!(
+                "{} .param files and no model.ncnn.param: name one ({})",
+                params.len(),
+                params
+                    .iter()
+                    .filter_map(|p| p.file_name())
+                    .map(|n| n.to_string_lossy())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ),
+        }),
+    }
 }
 
 impl ModelSpec {
     /// Resolves the config against the files on disk.
     pub fn resolve(cfg: &InferenceConfig) -> Result<ModelSpec, ModelError> {
-        let param = cfg.model.clone();
+        let param = if cfg.model.is_dir() {
+            param_in_dir(&cfg.model)?
+        } else {
+            cfg.model.clone()
+        };
         if !param.is_file() {
             return Err(ModelError::MissingParam(param));
         }
@@ -104,6 +172,28 @@ impl ModelSpec {
             }
             (None, None) => return Err(ModelError::NoClassNames(param)),
         };
+        // None named (`sar detect`, which reports every class): all of them.
+        let every: Vec<String>;
+        let people = if cfg.person_classes.is_empty() {
+            every = class_names.clone();
+            &every
+        } else {
+            &cfg.person_classes
+        };
+        let person_class_ids = people
+            .iter()
+            .map(|name| {
+                class_names
+                    .iter()
+                    .position(|c| c == name)
+                    .map(|i| i as u32)
+                    .ok_or_else(|| ModelError::UnknownClass {
+                        name: name.clone(),
+                        model: param.clone(),
+                        classes: class_names.join(", "),
+                    })
+            })
+            .collect::<Result<Vec<u32>, ModelError>>()?;
         Ok(ModelSpec {
             param,
             weights,
@@ -111,6 +201,7 @@ impl ModelSpec {
             output_blob: cfg.output_blob.clone(),
             imgsz,
             class_names,
+            person_class_ids,
         })
     }
 }
@@ -154,10 +245,64 @@ mod tests {
         let spec = ModelSpec::resolve(&InferenceConfig {
             imgsz: Some(416),
             class_names: Some(vec!["victim".into()]),
+            person_classes: vec!["victim".into()],
             ..cfg(&dir)
         })
         .unwrap();
         assert_eq!((spec.imgsz, spec.class_names.len()), (416, 1));
+    }
+
+    #[test]
+    fn an_export_directory_is_a_model_and_people_are_classes_by_name() {
+        let dir = export_dir(
+            "dir",
+            Some("imgsz: [640, 640]\nnames:\n  0: vehicle\n  1: casualty\n  2: dog\n"),
+        );
+        let c = InferenceConfig {
+            model: dir.clone(),
+            person_classes: vec!["casualty".into()],
+            ..InferenceConfig::default()
+        };
+        let spec = ModelSpec::resolve(&c).unwrap();
+        assert_eq!(spec.param, dir.join("model.ncnn.param"));
+        assert_eq!(spec.person_class_ids, [1]);
+        assert_eq!(
+            (spec.person_class(1), spec.person_class(0), spec.person_class(2)),
+            (Some(0), None, None)
+        );
+        // The default names are not this model's: refused with its classes listed.
+        let e = ModelSpec::resolve(&InferenceConfig {
+            model: dir.clone(),
+            ..InferenceConfig::default()
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("inference.person_classes: `person_lying`") && e.contains("vehicle, casualty, dog"),
+            "{e}"
+        );
+        // Another name for the param file is found when it is the only one.
+        std::fs::rename(dir.join("model.ncnn.param"), dir.join("best.param")).unwrap();
+        std::fs::rename(dir.join("model.ncnn.bin"), dir.join("best.bin")).unwrap();
+        assert_eq!(ModelSpec::resolve(&c).unwrap().weights, dir.join("best.bin"));
+        std::fs::write(dir.join("other.param"), "7767517\n").unwrap();
+        let e = ModelSpec::resolve(&c).unwrap_err().to_string();
+        assert!(
+            e.contains("2 .param files") && e.contains("best.param, other.param"),
+            "{e}"
+        );
+        let empty = export_dir("empty-dir", None);
+        std::fs::remove_file(empty.join("model.ncnn.param")).unwrap();
+        let e = ModelSpec::resolve(&InferenceConfig {
+            model: empty,
+            ..InferenceConfig::default()
+        })
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("inference.model:") && e.contains("no .param file"),
+            "{e}"
+        );
     }
 
     #[test]

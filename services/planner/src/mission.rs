@@ -364,23 +364,51 @@ impl Mission {
             {
                 continue;
             }
-            if !self.fence.contains(p) {
-                self.refused.insert(r.id);
-                notes.push(format!(
-                    "refusing ROI {} at ({:.1}, {:.1}): outside the geofence by {:.1} m",
-                    r.id,
-                    p[0],
-                    p[1],
-                    self.fence.polygon.distance_to_boundary(p)
-                ));
-                continue;
-            }
+            let p = if self.fence.contains(p) {
+                p
+            } else {
+                let off = self.fence.polygon.distance_to_boundary(p);
+                match self
+                    .inside_near(p)
+                    .filter(|_| off <= self.cfg.roi_fence_tolerance_m)
+                {
+                    Some(q) => {
+                        notes.push(format!(
+                            "ROI {} at ({:.1}, {:.1}) is {off:.1} m outside the geofence: flown to ({:.1}, {:.1}) inside it",
+                            r.id, p[0], p[1], q[0], q[1]
+                        ));
+                        q
+                    }
+                    None => {
+                        self.refused.insert(r.id);
+                        notes.push(format!(
+                            "refusing ROI {} at ({:.1}, {:.1}): outside the geofence by {off:.1} m",
+                            r.id, p[0], p[1]
+                        ));
+                        continue;
+                    }
+                }
+            };
             if r.state == RoiState::Visited {
                 self.progress.serviced.insert(r.id);
             }
             self.rois.insert(r.id, p);
         }
         notes
+    }
+
+    /// For a point outside the fence: the nearest boundary point moved `fence_margin_m`
+    /// (at least 0.5 m) inside, if that is inside (not at a corner that turns away).
+    fn inside_near(&self, p: Point2) -> Option<Point2> {
+        let q = self.fence.polygon.closest_boundary_point(p);
+        let (dn, de) = (q[0] - p[0], q[1] - p[1]);
+        let d = dn.hypot(de);
+        if d <= 0.0 {
+            return None;
+        }
+        let step = self.cfg.fence_margin_m.max(0.5);
+        let inside = [q[0] + dn / d * step, q[1] + de / d * step];
+        self.fence.contains(inside).then_some(inside)
     }
 
     pub fn on_result(&mut self, r: &CommandResult) -> Vec<String> {
@@ -857,6 +885,30 @@ mod tests {
             }
         }
         sps
+    }
+
+    #[test]
+    fn an_roi_just_outside_the_fence_is_flown_to_from_inside_it() {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, auto(), Progress::default());
+        // The fence's south edge is north = 0: a victim on it, placed a metre outside.
+        let notes = m.on_rois(&rois(&[(1, -1.2, 300.0), (2, -6.0, 200.0)]));
+        assert!(
+            notes[0].contains("ROI 1") && notes[0].contains("flown to (2.0, 300.0)"),
+            "{notes:?}"
+        );
+        assert!(notes[1].contains("refusing ROI 2"), "{notes:?}");
+        let sps = fly(&mut m, 400);
+        let service: Vec<&Setpoint> = sps
+            .iter()
+            .filter(|s| s.purpose == SetpointPurpose::ServiceRoi)
+            .collect();
+        assert!(service.iter().all(|s| s.roi_id == 1), "{service:?}");
+        let p = service.first().expect("ROI 1 serviced").position;
+        assert!(
+            s.fence().contains([p.north, p.east]) && (p.north - 2.0).abs() < 1e-9,
+            "{p:?}"
+        );
     }
 
     #[test]

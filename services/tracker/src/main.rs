@@ -38,6 +38,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         .unwrap_or_else(|| state_dir().join("tracker.json"));
     let mut pipeline = Pipeline::new(
         config.tracker.clone(),
+        &config.inference.person_classes,
         scenario.camera.hfov_deg,
         scenario.camera.mount_pitch_deg,
     );

@@ -19,6 +19,8 @@ use std::collections::VecDeque;
 
 pub struct Pipeline {
     cfg: TrackerConfig,
+    /// Bus class ids whose ground contact is the box centre.
+    centre_contact: Vec<u32>,
     hfov_deg: f64,
     mount_pitch_deg: f64,
     camera: Option<(u32, u32, Camera)>,
@@ -40,9 +42,12 @@ pub struct Pipeline {
 const MAX_WAITING: usize = 32;
 
 impl Pipeline {
-    pub fn new(cfg: TrackerConfig, hfov_deg: f64, mount_pitch_deg: f64) -> Self {
+    /// `person_classes`: the detector's `inference.person_classes`, whose order numbers
+    /// the classes on the bus.
+    pub fn new(cfg: TrackerConfig, person_classes: &[String], hfov_deg: f64, mount_pitch_deg: f64) -> Self {
         Self {
             tracker: Tracker::new(cfg.clone()),
+            centre_contact: cfg.centre_contact_ids(person_classes),
             cfg,
             hfov_deg,
             mount_pitch_deg,
@@ -128,7 +133,7 @@ impl Pipeline {
         for det in d.items.iter().filter(|det| det.score >= self.cfg.min_score) {
             let b = det.bbox;
             let u = ((b.x1 + b.x2) / 2.0) as f64;
-            let v = if self.cfg.centre_contact_class_ids.contains(&det.class_id) {
+            let v = if self.centre_contact.contains(&det.class_id) {
                 (b.y1 + b.y2) as f64 / 2.0
             } else {
                 b.y2 as f64
@@ -222,6 +227,7 @@ mod tests {
     use super::*;
     use crate::projection::Pose as OpticsPose;
     use nalgebra::{UnitQuaternion, Vector3};
+    use sar_interfaces::config::InferenceConfig;
     use sar_interfaces::messages::{BoundingBox, Detection, Quaternion};
     use sar_interfaces::optics::victim_box;
     use sar_interfaces::scenario::Victim;
@@ -280,7 +286,12 @@ mod tests {
             });
             d
         };
-        let mut p = Pipeline::new(TrackerConfig::default(), 69.0, -90.0);
+        let mut p = Pipeline::new(
+            TrackerConfig::default(),
+            &InferenceConfig::default().person_classes,
+            69.0,
+            -90.0,
+        );
         assert!(p.on_vehicle_state(&before).is_empty());
         assert!(
             p.on_detections(&frame(0)).is_empty(),

@@ -33,7 +33,12 @@ struct ExpectedRoi {
 #[test]
 fn golden_recording_gives_every_victim_once_within_3_m_rms_and_no_ghost() {
     let (h, entries) = load();
-    let mut p = Pipeline::new(TrackerConfig::default(), h.hfov_deg, h.mount_pitch_deg);
+    let mut p = Pipeline::new(
+        TrackerConfig::default(),
+        &sar_interfaces::config::InferenceConfig::default().person_classes,
+        h.hfov_deg,
+        h.mount_pitch_deg,
+    );
     let false_positives: usize = entries
         .iter()
         .filter_map(|e| match e {
