@@ -255,3 +255,59 @@ fn a_damaged_or_old_progress_file_never_stops_the_planner() {
     );
     assert!(p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some());
 }
+
+/// `sar bench mission` in lock-step: the paper's case and two generated scenarios, each
+/// router against its perfect-perception oracle and the omniscient bound.
+#[test]
+fn the_mission_benchmark_compares_routers_with_the_oracle_and_the_bound() {
+    let out = command("sar", &namespace())
+        .current_dir(repo_root())
+        .args([
+            "bench",
+            "mission",
+            "--runs",
+            "2",
+            "--routers",
+            "lig,ours",
+            "--json",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let paper = &v["paper"];
+    assert_eq!(paper["victims"], 25);
+    let bound = paper["omniscient_bound_s"].as_f64().unwrap();
+    for (run, oracle) in paper["runs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(paper["oracles"].as_array().unwrap())
+    {
+        assert_eq!(oracle["found"], oracle["victims"], "{oracle}");
+        assert_eq!(oracle["visited"], oracle["victims"], "{oracle}");
+        let t = run["mission_s"].as_f64().unwrap();
+        assert!(
+            t > 2.0 * bound,
+            "no searching vehicle comes near the bound: {t} vs {bound}"
+        );
+        assert!(run["found"].as_u64() <= run["seeable"].as_u64(), "{run}");
+        assert!(run["localisation_mean_m"].as_f64().unwrap() < 3.0, "{run}");
+        if run["router"] == "ours" {
+            let to_oracle = t / oracle["mission_s"].as_f64().unwrap();
+            assert!(
+                (to_oracle - 1.0).abs() <= 0.02,
+                "ours is {to_oracle} of the oracle's mission time"
+            );
+            assert_eq!(run["visited"], run["found"], "{run}");
+        }
+    }
+    let spread = v["spread"].as_array().unwrap();
+    assert_eq!(spread.len(), 2);
+    assert!(
+        spread
+            .iter()
+            .all(|s| s["scenarios"] == 2 && s["found"].as_u64() > Some(15)),
+        "{spread:?}"
+    );
+}

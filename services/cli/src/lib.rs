@@ -4,6 +4,7 @@
 
 pub mod bench_inference;
 pub mod bench_ipc;
+pub mod bench_mission;
 pub mod bench_planner;
 pub mod detect;
 pub mod introspect;

@@ -2,7 +2,7 @@
 //! `up` in `sar-supervisor`, `sim` in `sar-sim`, the rest in this crate's `lib.rs`.
 
 use clap::{Parser, Subcommand};
-use sar_cli::{bench_inference, bench_ipc, bench_planner, detect, introspect, record, replay};
+use sar_cli::{bench_inference, bench_ipc, bench_mission, bench_planner, detect, introspect, record, replay};
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::messages::MissionCommandKind;
 use sar_sim as sim;
@@ -92,7 +92,8 @@ enum Cmd {
     },
     /// Run the detector on image files (PNG/JPEG) and print the boxes.
     Detect {
-        /// A YOLOv8 NCNN export's param file (default: `inference.model` of the config).
+        /// A YOLOv8 NCNN export: its directory (`yolo export format=ncnn` writes one) or
+        /// its param file (default: `inference.model` of the config).
         #[arg(long)]
         model: Option<PathBuf>,
         #[arg(long)]
@@ -249,6 +250,19 @@ enum BenchCmd {
         /// One instance from a JSON file: {"start":[x,y],"points":[[x,y],...]}.
         #[arg(long)]
         instance: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Mission effectiveness per router: victims found and visited, localisation, mission
+    /// time and time from sighting to visit, against a perfect-perception oracle and the
+    /// omniscient bound; the paper's case, then generated scenarios.
+    Mission {
+        /// Generated scenarios after the paper's case.
+        #[arg(long, default_value_t = 20)]
+        runs: usize,
+        /// Routers to fly, comma-separated (nn, lig, ours).
+        #[arg(long, default_value = "lig,ours")]
+        routers: String,
         #[arg(long)]
         json: bool,
     },
@@ -489,6 +503,9 @@ fn main() {
                     json,
                 },
         } => bench_planner::run(seeds, json, instance.as_deref()),
+        Cmd::Bench {
+            which: BenchCmd::Mission { runs, routers, json },
+        } => bench_mission::parse_routers(&routers).and_then(|r| bench_mission::run(runs, &r, json)),
         Cmd::Bench {
             which:
                 BenchCmd::IpcPeer {

@@ -55,7 +55,7 @@ fn mean(v: &[f64]) -> f64 {
     }
 }
 
-fn router_name(r: RouterKind) -> &'static str {
+pub fn router_name(r: RouterKind) -> &'static str {
     match r {
         RouterKind::Nn => "nn",
         RouterKind::Lig => "lig",

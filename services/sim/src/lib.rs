@@ -4,10 +4,11 @@
 //! asked, verifies frames ([`frames`]) and scores the ROIs against the scenario's victims
 //! (`sar_interfaces::score`, the scoring the tracker tests share). In lock-step it is the
 //! conductor ([`conductor`]) that moves simulated time; [`replay`] conducts a recording's
-//! inputs through live services the same way.
+//! inputs through live services the same way; [`effectiveness`] is `sar bench mission`.
 
 pub mod conductor;
 pub mod digest;
+pub mod effectiveness;
 pub mod frames;
 pub mod replay;
 mod run;
