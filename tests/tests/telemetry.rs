@@ -565,18 +565,71 @@ fn screen(session: &str) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
-/// Polls the screen until every needle is on it.
-fn wait_screen(session: &str, needles: &[&str], timeout: Duration) -> Result<String, String> {
-    let end = std::time::Instant::now() + timeout;
-    loop {
-        let s = screen(session);
-        if needles.iter().all(|n| s.contains(n)) {
-            return Ok(s);
+/// A tmux pane's output as a readiness signal: tmux copies everything the program writes
+/// into a FIFO (`pipe-pane`), a thread reads it, and every chunk is a redraw after which
+/// the screen is worth capturing again. No polling on a timer.
+struct ScreenWatch {
+    session: String,
+    redraws: std::sync::mpsc::Receiver<()>,
+}
+
+impl ScreenWatch {
+    fn new(session: &str, dir: &std::path::Path) -> Self {
+        let fifo = dir.join("pane.fifo");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        // SAFETY: a plain path, created once.
+        assert_eq!(
+            unsafe { libc::mkfifo(c.as_ptr(), 0o600) },
+            0,
+            "mkfifo {}",
+            fifo.display()
+        );
+        let (tx, redraws) = std::sync::mpsc::channel();
+        let path = fifo.clone();
+        std::thread::spawn(move || {
+            use std::io::Read;
+            // Opening blocks until tmux opens the other end.
+            let Ok(mut f) = std::fs::File::open(&path) else {
+                return;
+            };
+            let mut buf = [0u8; 4096];
+            while matches!(f.read(&mut buf), Ok(n) if n > 0) {
+                if tx.send(()).is_err() {
+                    return;
+                }
+            }
+        });
+        let ok = std::process::Command::new("tmux")
+            .args([
+                "pipe-pane",
+                "-O",
+                "-t",
+                session,
+                &format!("cat >> {}", fifo.display()),
+            ])
+            .status()
+            .unwrap();
+        assert!(ok.success());
+        Self {
+            session: session.to_string(),
+            redraws,
         }
-        if std::time::Instant::now() > end {
-            return Err(s);
+    }
+
+    /// Waits until every needle is on the screen, checking after each redraw.
+    fn wait(&self, needles: &[&str], timeout: Duration) -> Result<String, String> {
+        let end = std::time::Instant::now() + timeout;
+        loop {
+            let s = screen(&self.session);
+            if needles.iter().all(|n| s.contains(n)) {
+                return Ok(s);
+            }
+            let left = end.saturating_duration_since(std::time::Instant::now());
+            match self.redraws.recv_timeout(left) {
+                Ok(()) => while self.redraws.try_recv().is_ok() {},
+                Err(_) => return Err(screen(&self.session)),
+            }
         }
-        std::thread::sleep(Duration::from_millis(200));
     }
 }
 
@@ -607,7 +660,9 @@ fn the_terminal_ground_station_shows_the_vehicle_and_its_rois_and_sends_a_hold()
         .expect("tmux (tools/setup.sh installs it)");
     assert!(ok.success());
     let _tmux = Tmux(name.clone());
-    wait_screen(&name, &["sar ground", "station tui"], Duration::from_secs(30))
+    let watch = ScreenWatch::new(&name, &scratch(&ns));
+    watch
+        .wait(&["sar ground", "station tui"], Duration::from_secs(30))
         .expect("the screen never came up");
     let _t = telemetry(&ns, port, "t9", false);
     let bus = Bus::in_namespace("tui-test", &ns).unwrap();
@@ -631,6 +686,9 @@ fn the_terminal_ground_station_shows_the_vehicle_and_its_rois_and_sends_a_hold()
             ..Default::default()
         })
         .unwrap();
+    // The vehicle's state at 10 Hz, as the bridge publishes it; the screen is checked
+    // after each redraw.
+    let shown = ["t9", "Sweep", "ROI   7", "battery 77 %"];
     let seen = (0..300).find_map(|i| {
         states
             .publish_copy(&VehicleState {
@@ -640,10 +698,7 @@ fn the_terminal_ground_station_shows_the_vehicle_and_its_rois_and_sends_a_hold()
                 ..Default::default()
             })
             .unwrap();
-        bus.wait(Duration::from_millis(100));
-        let s = screen(&name);
-        (s.contains("t9") && s.contains("Sweep") && s.contains("ROI   7") && s.contains("battery 77 %"))
-            .then_some(s)
+        watch.wait(&shown, Duration::from_millis(100)).ok()
     });
     let seen = seen.unwrap_or_else(|| panic!("the vehicle never showed:\n{}", screen(&name)));
     assert!(seen.contains("ROIs (1)"), "{seen}");
@@ -657,7 +712,9 @@ fn the_terminal_ground_station_shows_the_vehicle_and_its_rois_and_sends_a_hold()
         );
     };
     keys("h");
-    wait_screen(&name, &["send HOLD to t9? y / n"], Duration::from_secs(10)).expect("no confirmation asked");
+    watch
+        .wait(&["send HOLD to t9? y / n"], Duration::from_secs(10))
+        .expect("no confirmation asked");
     assert!(
         mission_commands.try_recv().unwrap().is_none(),
         "sent before the confirmation"
@@ -669,12 +726,12 @@ fn the_terminal_ground_station_shows_the_vehicle_and_its_rois_and_sends_a_hold()
     .expect("the Hold reached the planner's topic");
     assert_eq!(hold.kind, MissionCommandKind::Pause);
     planner_accepts(&mission_results, &hold);
-    wait_screen(
-        &name,
-        &["hold from tui: Accepted (paused by an operator: holding)"],
-        Duration::from_secs(20),
-    )
-    .unwrap_or_else(|s| panic!("the answer never showed:\n{s}"));
+    watch
+        .wait(
+            &["hold from tui: Accepted (paused by an operator: holding)"],
+            Duration::from_secs(20),
+        )
+        .unwrap_or_else(|s| panic!("the answer never showed:\n{s}"));
     keys("q");
 }
 
