@@ -31,8 +31,8 @@ with tempfile.TemporaryDirectory() as tmp:
     shutil.copytree(model_dir, ncnn_dir)
     from ultralytics import YOLO
     import ultralytics
-    meta = (model_dir / "metadata.yaml").read_text()
-    imgsz = 640 if "- 640" in meta else 320
+    import yaml
+    imgsz = yaml.safe_load((model_dir / "metadata.yaml").read_text())["imgsz"]  # [h, w]
     model = YOLO(str(ncnn_dir), task="detect")
     # The frames with the most boxes (both classes if any), six of them.
     results = [(img, model.predict(str(img), imgsz=imgsz, conf=0.25, iou=0.45, verbose=False)[0])

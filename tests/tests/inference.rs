@@ -387,7 +387,15 @@ fn broken_or_mismatched_models_are_refused_at_start_with_the_reason() {
 
 #[test]
 fn the_inference_benchmark_reports_raw_and_service_times_and_the_evaluation() {
-    let out = command("sar", &namespace())
+    let ns = namespace();
+    let negatives = scratch(&ns).join("negatives");
+    std::fs::create_dir_all(&negatives).unwrap();
+    // The camera's test pattern: no person in it.
+    let pattern = sar_camera::TestPattern::new(640, 480);
+    let mut px = vec![0u8; 640 * 480 * 3];
+    pattern.fill(1234, &mut px);
+    image_png(&negatives.join("pattern.png"), 640, 480, &px);
+    let out = command("sar", &ns)
         .current_dir(repo_root())
         .args([
             "bench",
@@ -397,18 +405,41 @@ fn the_inference_benchmark_reports_raw_and_service_times_and_the_evaluation() {
             "10",
             "--eval-frames",
             "8",
+            "--ncnn-options",
         ])
+        .args([
+            "--compare",
+            "models/yolov8n-sar",
+            "--compare",
+            "tests/fixtures/casualty_ncnn_model",
+        ])
+        .arg("--negatives-dir")
+        .arg(&negatives)
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let runs = v["runs"].as_array().unwrap();
+    let rows: Vec<(String, u64)> = runs
+        .iter()
+        .map(|r| {
+            (
+                r["options"].as_str().unwrap().to_string(),
+                r["threads"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    // Both models at 1 and 2 threads, and the first one's NCNN options each switched off.
     assert_eq!(
-        runs.iter()
-            .map(|r| r["threads"].as_u64().unwrap())
+        rows.iter()
+            .filter(|(o, _)| o == "defaults")
+            .map(|r| r.1)
             .collect::<Vec<_>>(),
-        [1, 2]
+        [1, 2, 1, 2]
     );
+    for off in ["packing off", "winograd off", "sgemm off"] {
+        assert_eq!(rows.iter().filter(|(o, _)| o == off).count(), 1, "{rows:?}");
+    }
     for r in runs {
         assert_eq!(
             r["frames"].as_u64(),
@@ -416,12 +447,30 @@ fn the_inference_benchmark_reports_raw_and_service_times_and_the_evaluation() {
             "every frame asked for was timed: {r}"
         );
         assert!(r["raw_median_ms"].as_f64().unwrap() > 0.0, "{r}");
+        assert!(r["fps"].as_f64().unwrap() > 0.0, "{r}");
     }
     // The evaluation ran the committed model on held-out rendered frames with victims in
     // them: a broken decode, letterbox or matching gives an mAP near 0, the model about
-    // 0.86 (model card); eight frames leave room either way.
-    assert_eq!(v["eval"]["frames"].as_u64(), Some(8));
-    assert!(v["eval"]["truths"].as_u64().unwrap() >= 4, "{v}");
-    let map50 = v["eval"]["map50"].as_f64().unwrap();
+    // 0.9 (model card); eight frames leave room either way. The tiny detector is far worse.
+    let models = v["models"].as_array().unwrap();
+    assert_eq!(models.len(), 2);
+    let ours = &models[0];
+    assert_eq!(ours["eval"]["frames"].as_u64(), Some(8));
+    assert!(ours["eval"]["truths"].as_u64().unwrap() >= 4, "{v}");
+    let map50 = ours["eval"]["map50"].as_f64().unwrap();
     assert!(map50 > 0.5, "mAP50 {map50} on held-out frames: {v}");
+    assert!(models[1]["eval"]["map50"].as_f64().unwrap() < map50, "{v}");
+    assert_eq!(ours["negatives"]["images"].as_u64(), Some(1), "{v}");
+    assert!(
+        ours["negatives"]["false_positives_per_image"].as_f64().is_some(),
+        "{v}"
+    );
+}
+
+fn image_png(path: &Path, w: u32, h: u32, rgb: &[u8]) {
+    let file = std::fs::File::create(path).unwrap();
+    let mut enc = png::Encoder::new(std::io::BufWriter::new(file), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.write_header().unwrap().write_image_data(rgb).unwrap();
 }

@@ -29,6 +29,15 @@ section! {
         pub person_classes: Vec<String> = vec!["person_lying".into(), "person_standing".into()],
         /// NCNN threads.
         pub threads: u32 = 2,
+        /// NCNN's packed (SIMD-width) layout of blobs; off only to measure it.
+        pub ncnn_packing: bool = true,
+        /// NCNN's Winograd convolution (3x3 kernels, fewer multiplies, more memory).
+        pub ncnn_winograd: bool = true,
+        /// NCNN's im2col + GEMM convolution.
+        pub ncnn_sgemm: bool = true,
+        /// fp16 storage and arithmetic where the CPU has it (ARMv8.2, the Pi 5): faster,
+        /// boxes and scores a little off the fp32 ones; x86 ignores it.
+        pub ncnn_fp16: bool = true,
         /// Boxes scoring below this are dropped before NMS.
         pub score_threshold: f32 = 0.25,
         /// NMS overlap (IoU) above which the weaker box of a class is dropped.

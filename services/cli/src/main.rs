@@ -282,6 +282,16 @@ enum BenchCmd {
         /// Evaluate on this YOLO-format set (images/, labels/) instead.
         #[arg(long)]
         eval_dir: Option<PathBuf>,
+        /// Compare these exports (directories or param files; repeatable) instead of the
+        /// configured one: other input sizes, an INT8 export.
+        #[arg(long = "compare", value_name = "MODEL")]
+        compare: Vec<PathBuf>,
+        /// Images with no person seen from above: false positives an image on them.
+        #[arg(long)]
+        negatives_dir: Option<PathBuf>,
+        /// Also time NCNN's packing, Winograd and GEMM convolution switched off.
+        #[arg(long)]
+        ncnn_options: bool,
         #[arg(long)]
         json: bool,
     },
@@ -458,6 +468,9 @@ fn main() {
                     frames,
                     eval_frames,
                     eval_dir,
+                    compare,
+                    negatives_dir,
+                    ncnn_options,
                     json,
                 },
         } => SarConfig::load_or_default(config.as_deref())
@@ -467,15 +480,16 @@ fn main() {
                     c.inference = c.inference.with_model(m);
                 }
                 let scenario = c.scenario().map_err(anyhow::Error::msg)?;
-                bench_inference::run(
-                    &c.inference,
-                    &scenario,
-                    (c.camera.width, c.camera.height),
+                let b = bench_inference::BenchInference {
                     frames,
                     eval_frames,
-                    eval_dir.as_deref(),
+                    eval_dir: eval_dir.as_deref(),
+                    models: &compare,
+                    negatives_dir: negatives_dir.as_deref(),
+                    options: ncnn_options,
                     json,
-                )
+                };
+                bench_inference::run(&c.inference, &scenario, (c.camera.width, c.camera.height), &b)
             }),
         Cmd::Config {
             action: ConfigCmd::Check { file },

@@ -4,8 +4,8 @@
 
 use crate::decode::{self, Candidate, Labels};
 use crate::model::ModelSpec;
-use crate::ncnn::{Mat, Net};
-use crate::preprocess::{InputTensor, Placement, letterbox};
+use crate::ncnn::{Mat, Net, NetOptions};
+use crate::preprocess::{InputTensor, Placement, letterbox_into};
 use sar_interfaces::messages::Detection;
 use std::ffi::CString;
 use std::time::Instant;
@@ -56,11 +56,11 @@ impl Detector {
     /// whose output must have the head's shape for the configured class count.
     pub fn load(
         spec: ModelSpec,
-        threads: u32,
+        options: &NetOptions,
         score_threshold: f32,
         nms_iou: f32,
     ) -> anyhow::Result<Detector> {
-        let net = Net::load(&spec.param, &spec.weights, threads)?;
+        let net = Net::load(&spec.param, &spec.weights, options)?;
         net.check_blobs(&spec.input_blob, &spec.output_blob)?;
         let mut detector = Detector {
             input: CString::new(spec.input_blob.as_str())?,
@@ -75,10 +75,10 @@ impl Detector {
             },
             tensor: InputTensor::default(),
         };
-        let size = detector.spec.imgsz;
-        let probe = vec![114u8; (size * size * 3) as usize];
+        let (w, h) = (detector.spec.input_w, detector.spec.input_h);
+        let probe = vec![114u8; (w * h * 3) as usize];
         let mut tensor = InputTensor::default();
-        detector.preprocess(&mut tensor, &probe, size, size, size * 3)?;
+        detector.preprocess(&mut tensor, &probe, w, h, w * 3)?;
         let out = detector.forward(&tensor)?;
         let (_, rows, anchors) = out.as_2d(&detector.spec.output_blob)?;
         let classes = detector.spec.class_names.len();
@@ -96,7 +96,7 @@ impl Detector {
     }
 
     pub fn placement(&self, width: u32, height: u32) -> Placement {
-        letterbox(width, height, self.spec.imgsz)
+        letterbox_into(width, height, self.spec.input_w, self.spec.input_h)
     }
 
     /// Fills `tensor` with the network input for an RGB8 frame (refused with the reason

@@ -17,5 +17,5 @@ pub use model::ModelSpec;
 /// Loads the detector `[inference]` describes, with every failure naming its field or file.
 pub fn load(cfg: &sar_interfaces::config::InferenceConfig) -> anyhow::Result<Detector> {
     let spec = ModelSpec::resolve(cfg)?;
-    Detector::load(spec, cfg.threads, cfg.score_threshold, cfg.nms_iou)
+    Detector::load(spec, &ncnn::NetOptions::of(cfg), cfg.score_threshold, cfg.nms_iou)
 }

@@ -50,7 +50,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut detector = sar_inference::load(&cfg)?;
     tracing::info!(
         model = %detector.spec.param.display(),
-        imgsz = detector.spec.imgsz,
+        input = format!("{}x{}", detector.spec.input_w, detector.spec.input_h),
         classes = ?detector.spec.class_names,
         people = ?cfg.person_classes,
         threads = cfg.threads,

@@ -16,7 +16,10 @@ pub struct ModelSpec {
     pub weights: PathBuf,
     pub input_blob: String,
     pub output_blob: String,
-    pub imgsz: u32,
+    /// Network input, px: square (`imgsz`) or, for an export made with
+    /// `imgsz=[h, w]`, the rectangle its metadata gives.
+    pub input_w: u32,
+    pub input_h: u32,
     pub class_names: Vec<String>,
     /// The model's class id of each of `inference.person_classes`, in that order: the bus
     /// class id of a detection is its index here.
@@ -53,8 +56,8 @@ pub enum ModelError {
     Metadata { path: PathBuf, message: String },
     #[error("inference.class_names: none given and no metadata.yaml beside {0} to read them from")]
     NoClassNames(PathBuf),
-    #[error("inference.imgsz: the metadata says {0:?}; only square inputs are supported")]
-    NotSquare(Vec<u32>),
+    #[error("inference.metadata: imgsz {0:?}: give one size or [height, width]")]
+    BadImgsz(Vec<u32>),
     #[error(
         "inference.model: {dir}: {found} (an NCNN export directory, as `yolo export format=ncnn` writes it, holds model.ncnn.param, model.ncnn.bin and metadata.yaml)"
     )]
@@ -141,18 +144,21 @@ impl ModelSpec {
         } else {
             None
         };
-        let imgsz = match (cfg.imgsz, meta.as_ref().and_then(|m| m.imgsz.clone())) {
-            (Some(s), _) => s,
-            (None, Some(v)) if v.len() == 2 && v[0] == v[1] => v[0],
-            (None, Some(v)) if v.len() == 1 => v[0],
-            (None, Some(v)) => return Err(ModelError::NotSquare(v)),
-            (None, None) => 640,
+        // Ultralytics writes imgsz as [height, width].
+        let (input_w, input_h) = match (cfg.imgsz, meta.as_ref().and_then(|m| m.imgsz.clone())) {
+            (Some(s), _) => (s, s),
+            (None, Some(v)) if v.len() == 2 => (v[1], v[0]),
+            (None, Some(v)) if v.len() == 1 => (v[0], v[0]),
+            (None, Some(v)) => return Err(ModelError::BadImgsz(v)),
+            (None, None) => (640, 640),
         };
         // The same range as `[inference] imgsz`, wherever the size came from.
-        check_imgsz(imgsz).map_err(|message| ModelError::Metadata {
-            path: meta_path.clone(),
-            message: format!("imgsz {message}"),
-        })?;
+        for side in [input_w, input_h] {
+            check_imgsz(side).map_err(|message| ModelError::Metadata {
+                path: meta_path.clone(),
+                message: format!("imgsz {message}"),
+            })?;
+        }
         let class_names = match (&cfg.class_names, meta.as_ref().and_then(|m| m.names.clone())) {
             (Some(n), _) => n.clone(),
             (None, Some(names)) => {
@@ -199,7 +205,8 @@ impl ModelSpec {
             weights,
             input_blob: cfg.input_blob.clone(),
             output_blob: cfg.output_blob.clone(),
-            imgsz,
+            input_w,
+            input_h,
             class_names,
             person_class_ids,
         })
@@ -238,7 +245,7 @@ mod tests {
             ),
         );
         let spec = ModelSpec::resolve(&cfg(&dir)).unwrap();
-        assert_eq!(spec.imgsz, 320);
+        assert_eq!((spec.input_w, spec.input_h), (320, 320));
         assert_eq!(spec.class_names, ["person_lying", "person_standing"]);
         assert_eq!(spec.weights, dir.join("model.ncnn.bin"));
         // The config wins over the metadata.
@@ -249,7 +256,18 @@ mod tests {
             ..cfg(&dir)
         })
         .unwrap();
-        assert_eq!((spec.imgsz, spec.class_names.len()), (416, 1));
+        assert_eq!(
+            (spec.input_w, spec.input_h, spec.class_names.len()),
+            (416, 416, 1)
+        );
+        // A rectangular export: Ultralytics' [height, width].
+        std::fs::write(
+            dir.join("metadata.yaml"),
+            "imgsz: [480, 640]\nnames: {0: person_lying, 1: person_standing}\n",
+        )
+        .unwrap();
+        let spec = ModelSpec::resolve(&cfg(&dir)).unwrap();
+        assert_eq!((spec.input_w, spec.input_h), (640, 480));
     }
 
     #[test]
@@ -324,9 +342,9 @@ mod tests {
         std::fs::write(dir.join("model.ncnn.bin"), [0u8; 4]).unwrap();
         let e = ModelSpec::resolve(&cfg(&dir)).unwrap_err().to_string();
         assert!(e.starts_with("inference.class_names:"), "{e}");
-        std::fs::write(dir.join("metadata.yaml"), "imgsz: [320, 256]\nnames: {0: a}\n").unwrap();
+        std::fs::write(dir.join("metadata.yaml"), "imgsz: [320, 256, 3]\nnames: {0: a}\n").unwrap();
         let e = ModelSpec::resolve(&cfg(&dir)).unwrap_err().to_string();
-        assert!(e.contains("square"), "{e}");
+        assert!(e.contains("[height, width]"), "{e}");
         for bad in ["[0, 0]", "[300, 300]", "[100000]", "[31, 31]"] {
             std::fs::write(
                 dir.join("metadata.yaml"),

@@ -25,6 +25,12 @@ unsafe extern "C" {
     fn ncnn_net_get_option(net: NetPtr) -> OptionPtr;
     fn ncnn_option_set_num_threads(opt: OptionPtr, n: c_int);
     fn ncnn_option_set_use_vulkan_compute(opt: OptionPtr, enable: c_int);
+    fn ncnn_option_set_use_packing_layout(opt: OptionPtr, enable: c_int);
+    fn ncnn_option_set_use_winograd_convolution(opt: OptionPtr, enable: c_int);
+    fn ncnn_option_set_use_sgemm_convolution(opt: OptionPtr, enable: c_int);
+    fn ncnn_option_set_use_fp16_packed(opt: OptionPtr, enable: c_int);
+    fn ncnn_option_set_use_fp16_storage(opt: OptionPtr, enable: c_int);
+    fn ncnn_option_set_use_fp16_arithmetic(opt: OptionPtr, enable: c_int);
     fn ncnn_net_load_param(net: NetPtr, path: *const c_char) -> c_int;
     fn ncnn_net_load_model(net: NetPtr, path: *const c_char) -> c_int;
     fn ncnn_net_get_input_count(net: NetPtr) -> c_int;
@@ -109,9 +115,31 @@ pub struct Net {
 unsafe impl Send for Net {}
 unsafe impl Sync for Net {}
 
+/// NCNN's run options we expose (`[inference] threads`, `ncnn_*`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct NetOptions {
+    pub threads: u32,
+    pub packing: bool,
+    pub winograd: bool,
+    pub sgemm: bool,
+    pub fp16: bool,
+}
+
+impl NetOptions {
+    pub fn of(cfg: &sar_interfaces::config::InferenceConfig) -> Self {
+        Self {
+            threads: cfg.threads,
+            packing: cfg.ncnn_packing,
+            winograd: cfg.ncnn_winograd,
+            sgemm: cfg.ncnn_sgemm,
+            fp16: cfg.ncnn_fp16,
+        }
+    }
+}
+
 impl Net {
-    /// Loads `param` and `weights` with `threads` CPU threads.
-    pub fn load(param: &Path, weights: &Path, threads: u32) -> Result<Net, NcnnError> {
+    /// Loads `param` and `weights` with the options given.
+    pub fn load(param: &Path, weights: &Path, o: &NetOptions) -> Result<Net, NcnnError> {
         let (p, w) = (c_path(param)?, c_path(weights)?);
         // SAFETY: a fresh net; its option is set before loading, as NCNN requires.
         let ptr = unsafe { ncnn_net_create() };
@@ -122,8 +150,18 @@ impl Net {
         };
         unsafe {
             let opt = ncnn_net_get_option(ptr);
-            ncnn_option_set_num_threads(opt, threads.max(1) as c_int);
+            ncnn_option_set_num_threads(opt, o.threads.max(1) as c_int);
             ncnn_option_set_use_vulkan_compute(opt, 0);
+            ncnn_option_set_use_packing_layout(opt, o.packing as c_int);
+            ncnn_option_set_use_winograd_convolution(opt, o.winograd as c_int);
+            ncnn_option_set_use_sgemm_convolution(opt, o.sgemm as c_int);
+            for set in [
+                ncnn_option_set_use_fp16_packed,
+                ncnn_option_set_use_fp16_storage,
+                ncnn_option_set_use_fp16_arithmetic,
+            ] {
+                set(opt, o.fp16 as c_int);
+            }
             if ncnn_net_load_param(ptr, p.as_ptr()) != 0 {
                 return Err(NcnnError::Param {
                     path: param.display().to_string(),
@@ -212,8 +250,8 @@ impl<'a> Mat<'a> {
         // ownership of external data and does not write an input blob.
         let ptr = unsafe {
             ncnn_mat_create_external_3d(
-                t.size as c_int,
-                t.size as c_int,
+                t.width as c_int,
+                t.height as c_int,
                 3,
                 t.data.as_ptr() as *mut c_void,
                 std::ptr::null_mut(),

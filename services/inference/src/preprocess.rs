@@ -1,13 +1,15 @@
-//! Frame to network input, Ultralytics' way: scale to fit the square input keeping the
+//! Frame to network input, Ultralytics' way: scale to fit the input keeping the
 //! aspect ratio (bilinear, half-pixel centres as OpenCV's INTER_LINEAR), centre it, pad
 //! with grey 114, scale to 0..1, planar RGB. One pass into a buffer that lives across
 //! frames, laid out as an NCNN 3-D Mat (channel stride aligned to 16 bytes), so NCNN reads
 //! it in place: no allocation and no copy per frame.
 
-/// Where a `width x height` frame goes in the square input.
+/// Where a `width x height` frame goes in the `input_w x input_h` input (square, as
+/// Ultralytics exports by default, or the frame's own shape: `imgsz=[480, 640]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Placement {
-    pub size: u32,
+    pub input_w: u32,
+    pub input_h: u32,
     pub resized_w: u32,
     pub resized_h: u32,
     pub top: u32,
@@ -19,13 +21,19 @@ pub struct Placement {
 /// Scaled to fit, centred, the rest padded (Ultralytics rounds the split of an odd
 /// padding this same way).
 pub fn letterbox(width: u32, height: u32, size: u32) -> Placement {
-    let r = (size as f64 / width as f64).min(size as f64 / height as f64);
-    let resized_w = ((width as f64 * r).round() as u32).clamp(1, size);
-    let resized_h = ((height as f64 * r).round() as u32).clamp(1, size);
-    let dw = (size - resized_w) as f64 / 2.0;
-    let dh = (size - resized_h) as f64 / 2.0;
+    letterbox_into(width, height, size, size)
+}
+
+/// The same into an input of any shape.
+pub fn letterbox_into(width: u32, height: u32, input_w: u32, input_h: u32) -> Placement {
+    let r = (input_w as f64 / width as f64).min(input_h as f64 / height as f64);
+    let resized_w = ((width as f64 * r).round() as u32).clamp(1, input_w);
+    let resized_h = ((height as f64 * r).round() as u32).clamp(1, input_h);
+    let dw = (input_w - resized_w) as f64 / 2.0;
+    let dh = (input_h - resized_h) as f64 / 2.0;
     Placement {
-        size,
+        input_w,
+        input_h,
         resized_w,
         resized_h,
         top: (dh - 0.1).round() as u32,
@@ -35,11 +43,12 @@ pub fn letterbox(width: u32, height: u32, size: u32) -> Placement {
     }
 }
 
-/// A planar float tensor of 3 channels, `size x size`, channel stride `cstep` floats.
+/// A planar float tensor of 3 channels, `width x height`, channel stride `cstep` floats.
 #[derive(Debug, Default)]
 pub struct InputTensor {
     pub data: Vec<f32>,
-    pub size: usize,
+    pub width: usize,
+    pub height: usize,
     pub cstep: usize,
 }
 
@@ -83,12 +92,12 @@ impl InputTensor {
     ) -> Result<(), String> {
         check_frame(rgb.len(), width, height, stride)?;
         let (w, h, stride) = (width as usize, height as usize, stride as usize);
-        let size = at.size as usize;
+        let (size, rows) = (at.input_w as usize, at.input_h as usize);
         // NCNN aligns each channel to 16 bytes.
-        let cstep = (size * size).div_ceil(4) * 4;
-        if self.size != size || self.data.len() != cstep * 3 {
+        let cstep = (size * rows).div_ceil(4) * 4;
+        if (self.width, self.height) != (size, rows) || self.data.len() != cstep * 3 {
             self.data = vec![PAD; cstep * 3];
-            self.size = size;
+            (self.width, self.height) = (size, rows);
             self.cstep = cstep;
         }
         let (rw, rh) = (at.resized_w as usize, at.resized_h as usize);
@@ -96,7 +105,7 @@ impl InputTensor {
         for plane in self.data.chunks_exact_mut(cstep) {
             // Padding rows and columns (the image region is overwritten below).
             plane[..top * size].fill(PAD);
-            plane[(top + rh) * size..size * size].fill(PAD);
+            plane[(top + rh) * size..size * rows].fill(PAD);
             for y in top..top + rh {
                 plane[y * size..y * size + left].fill(PAD);
                 plane[y * size + left + rw..(y + 1) * size].fill(PAD);
@@ -150,7 +159,7 @@ impl InputTensor {
 
     /// The value of channel `c` at (x, y) of the input.
     pub fn at(&self, c: usize, x: usize, y: usize) -> f32 {
-        self.data[c * self.cstep + y * self.size + x]
+        self.data[c * self.cstep + y * self.width + x]
     }
 }
 
@@ -214,6 +223,27 @@ mod tests {
             }
         }
         px
+    }
+
+    #[test]
+    fn a_rectangular_input_of_the_frames_shape_takes_it_unpadded() {
+        let p = letterbox_into(640, 480, 640, 480);
+        assert_eq!((p.resized_w, p.resized_h, p.top, p.left), (640, 480, 0, 0));
+        let p = letterbox_into(640, 480, 512, 384);
+        assert_eq!((p.resized_w, p.resized_h, p.top, p.bottom), (512, 384, 0, 0));
+        let (w, h) = (16, 12);
+        let px = frame(w, h, w * 3);
+        let mut t = InputTensor::default();
+        t.fill(
+            &px,
+            w as u32,
+            h as u32,
+            (w * 3) as u32,
+            &letterbox_into(16, 12, 16, 12),
+        )
+        .unwrap();
+        assert_eq!((t.width, t.height, t.cstep), (16, 12, 192));
+        assert!((t.at(0, 15, 11) - (15.0 * 7.0) / 255.0).abs() < 1e-6);
     }
 
     #[test]
