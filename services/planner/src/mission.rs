@@ -1088,18 +1088,23 @@ mod tests {
         assert!(kinds.contains(&CommandKind::StartOffboard), "{kinds:?}");
     }
 
-    #[test]
-    fn a_restarted_planner_that_finds_the_stacks_hold_takes_the_mission_back() {
-        let s = Scenario::paper_default();
-        let mut m = Mission::new(&s, auto(), Progress::default());
-        // The bridge held with the failsafe's authority before this planner's first step.
-        m.on_result(&CommandResult {
+    /// The bridge's result of the failsafe's Hold, at 45 s.
+    fn failsafe_hold_accepted() -> CommandResult {
+        CommandResult {
             stamp_ns: 45_000_000_000,
             kind: CommandKind::Hold,
             source: CommandSource::Failsafe,
             outcome: CommandOutcome::Accepted,
             ..Default::default()
-        });
+        }
+    }
+
+    #[test]
+    fn a_restarted_planner_that_finds_the_stacks_hold_takes_the_mission_back() {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, auto(), Progress::default());
+        // The bridge held with the failsafe's authority before this planner's first step.
+        m.on_result(&failsafe_hold_accepted());
         m.on_failsafe(&nominal(), 45_000_000_000);
         m.on_vehicle(&vehicle(10.0, 10.0, FlightMode::Offboard, 45_010_000_000));
         m.step();
@@ -1128,13 +1133,7 @@ mod tests {
                     44_900_000_000,
                 );
             } else if stacks {
-                m.on_result(&CommandResult {
-                    stamp_ns: 45_000_000_000,
-                    kind: CommandKind::Hold,
-                    source: CommandSource::Failsafe,
-                    outcome: CommandOutcome::Accepted,
-                    ..Default::default()
-                });
+                m.on_result(&failsafe_hold_accepted());
             }
             m.on_failsafe(&nominal(), 45_000_000_000);
             m.on_vehicle(&vehicle(10.0, 10.0, FlightMode::Hold, 45_010_000_000));
