@@ -37,26 +37,7 @@ enum Cmd {
     },
     /// The ground station in a terminal: every vehicle heard, the selected one's map,
     /// status, ROIs and events; keys send commands (with a confirmation).
-    Watch {
-        /// A Zenoh configuration (a client of the router: what `certs` wrote for a station).
-        #[arg(long)]
-        config: Option<PathBuf>,
-        /// Listen here in peer mode (a LAN, or a vehicle that connects to this station).
-        #[arg(long)]
-        listen: Vec<String>,
-        /// Connect here (a router, or a vehicle listening).
-        #[arg(long)]
-        connect: Vec<String>,
-        /// This station's name: its heartbeat key and the name its commands are logged with.
-        #[arg(long, default_value = "ground")]
-        station: String,
-        /// Print every sample as a JSON line instead of drawing (for scripts).
-        #[arg(long)]
-        json: bool,
-        /// With `--json`: stop after this many samples.
-        #[arg(long, default_value_t = 0)]
-        count: u64,
-    },
+    Watch(watch::Options),
     /// Run the ground station's Zenoh router (the configuration `certs` wrote, or any
     /// zenohd-style JSON5 file).
     Router {
@@ -93,26 +74,12 @@ fn main() {
             })
         }
         Cmd::Router { config } => router::run(&config),
-        Cmd::Watch {
-            config,
-            listen,
-            connect,
-            station,
-            json,
-            count,
-        } => {
+        Cmd::Watch(options) => {
             // The screen is the terminal's: logs go only where RUST_LOG asks.
-            if json || std::env::var_os("RUST_LOG").is_some() {
+            if options.json || std::env::var_os("RUST_LOG").is_some() {
                 sar_interfaces::logging::init("ground");
             }
-            watch::run(watch::Options {
-                config,
-                listen,
-                connect,
-                station,
-                json,
-                count,
-            })
+            watch::run(options)
         }
     };
     if let Err(e) = result {

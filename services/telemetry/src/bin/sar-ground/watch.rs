@@ -19,13 +19,27 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// `sar ground watch`: the ground station in a terminal: every vehicle heard, the
+/// selected one's map, status, ROIs and events; keys send commands (with a confirmation).
+#[derive(clap::Args)]
 pub struct Options {
+    /// A Zenoh configuration (a client of the router: what `certs` wrote for a station).
+    #[arg(long)]
     pub config: Option<std::path::PathBuf>,
+    /// Listen here in peer mode (a LAN, or a vehicle that connects to this station).
+    #[arg(long)]
     pub listen: Vec<String>,
+    /// Connect here (a router, or a vehicle listening).
+    #[arg(long)]
     pub connect: Vec<String>,
+    /// This station's name: its heartbeat key and the name its commands are logged with.
+    #[arg(long, default_value = "ground")]
     pub station: String,
+    /// Print every sample as a JSON line instead of drawing (for scripts).
+    #[arg(long)]
     pub json: bool,
-    /// `--json`: stop after this many samples (0: never).
+    /// With `--json`: stop after this many samples (0: never).
+    #[arg(long, default_value_t = 0)]
     pub count: u64,
 }
 
