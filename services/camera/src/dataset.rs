@@ -15,8 +15,9 @@
 //!
 //! Layout (Ultralytics): `DIR/images/NNNNNN.png`, `DIR/labels/NNNNNN.txt` with one
 //! `class cx cy w h` line (normalised) per victim in view (in a tile: at least half of
-//! its box, clipped) and not hidden under a tree (`World::visible_fraction`), and
-//! `DIR/data.yaml`.
+//! its box, clipped) and not hidden under a tree (`World::visible_fraction`),
+//! `DIR/meta/NNNNNN.txt` with `altitude_m visible_fraction` for each label line (the
+//! evaluation's per-condition recall; Ultralytics reads only labels/), and `DIR/data.yaml`.
 
 use crate::world::{Look, MIN_VISIBLE, World};
 use nalgebra::{UnitQuaternion, Vector3};
@@ -59,6 +60,7 @@ pub fn export(scenario: &Scenario, dir: &Path, spec: &DatasetSpec) -> anyhow::Re
     }
     std::fs::create_dir_all(dir.join("images"))?;
     std::fs::create_dir_all(dir.join("labels"))?;
+    std::fs::create_dir_all(dir.join("meta"))?;
     let plain = World::new(scenario);
     let cam = Camera::new(
         width,
@@ -68,10 +70,7 @@ pub fn export(scenario: &Scenario, dir: &Path, spec: &DatasetSpec) -> anyhow::Re
     );
     let victims = scenario.victims();
     // A victim hidden under a canopy is no label: nothing in the image shows it.
-    let visible: Vec<bool> = victims
-        .iter()
-        .map(|v| plain.visible_fraction(v) >= MIN_VISIBLE)
-        .collect();
+    let visible: Vec<f64> = victims.iter().map(|v| plain.visible_fraction(v)).collect();
     let (lo, hi) = scenario.fence().bounds();
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut pixels = vec![0u8; (width * height * 3) as usize];
@@ -107,18 +106,18 @@ pub fn export(scenario: &Scenario, dir: &Path, spec: &DatasetSpec) -> anyhow::Re
         } else {
             plain.render(&cam, &pose, &mut pixels);
         }
-        let boxes: Vec<(BoundingBox, u32)> = victims
+        let boxes: Vec<(BoundingBox, u32, f64)> = victims
             .iter()
             .zip(&visible)
-            .filter(|(_, seen)| **seen)
-            .filter_map(|(v, _)| victim_box(&cam, &pose, v))
+            .filter(|(_, seen)| **seen >= MIN_VISIBLE)
+            .filter_map(|(v, f)| victim_box(&cam, &pose, v).map(|(b, c)| (b, c, *f)))
             .collect();
         let (x0, y0, w, h) = match crop {
             None => (0, 0, width, height),
             Some(c) => {
                 // Around a victim in view (anywhere inside the tile) most of the time.
                 let (x, y) = match boxes.get(rng.random_range(0..boxes.len().max(1))) {
-                    Some((b, _)) if rng.random_bool(0.8) => {
+                    Some((b, _, _)) if rng.random_bool(0.8) => {
                         let (x_hi, y_hi) = (b.x1.floor() as i64, b.y1.floor() as i64);
                         let x_lo = (b.x2.ceil() as i64 - c as i64).min(x_hi);
                         let y_lo = (b.y2.ceil() as i64 - c as i64).min(y_hi);
@@ -147,7 +146,10 @@ pub fn export(scenario: &Scenario, dir: &Path, spec: &DatasetSpec) -> anyhow::Re
             .collect();
         write_png(&dir.join("images").join(format!("{name}.png")), w, h, &tile)?;
         let mut labels = std::fs::File::create(dir.join("labels").join(format!("{name}.txt")))?;
-        for (b, class) in &boxes {
+        // Beside each label line: the altitude and how much of the victim shows, for the
+        // evaluation's per-condition recall (Ultralytics reads only labels/).
+        let mut meta = std::fs::File::create(dir.join("meta").join(format!("{name}.txt")))?;
+        for (b, class, fraction) in &boxes {
             let (x1, x2) = ((b.x1 - x0 as f32).max(0.0), (b.x2 - x0 as f32).min(w as f32));
             let (y1, y2) = ((b.y1 - y0 as f32).max(0.0), (b.y2 - y0 as f32).min(h as f32));
             let visible = (x2 - x1).max(0.0) * (y2 - y1).max(0.0);
@@ -163,6 +165,7 @@ pub fn export(scenario: &Scenario, dir: &Path, spec: &DatasetSpec) -> anyhow::Re
                 (x2 - x1) / w,
                 (y2 - y1) / h
             )?;
+            writeln!(meta, "{altitude:.1} {fraction:.3}")?;
             labels_total += 1;
         }
         if (i + 1) % 50 == 0 {

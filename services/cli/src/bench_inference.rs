@@ -8,7 +8,7 @@
 //! images with no person seen from above (`--negatives-dir`).
 
 use sar_inference::Decoding;
-use sar_inference::eval::{Evaluation, Summary, dataset_images, read_labels};
+use sar_inference::eval::{Evaluation, Summary, dataset_images, read_conditions, read_labels};
 use sar_inference::preprocess::InputTensor;
 use sar_interfaces::config::InferenceConfig;
 use sar_interfaces::stats::LatencyStats;
@@ -129,6 +129,7 @@ fn timed(
 /// compares with the training metrics. One forward pass serves both.
 fn quality(
     cfg: &InferenceConfig,
+    dir: &Path,
     images: &[(PathBuf, PathBuf)],
     negatives: Option<&Path>,
 ) -> anyhow::Result<ModelQuality> {
@@ -142,7 +143,12 @@ fn quality(
         detector.preprocess(&mut tensor, &img.pixels, img.width, img.height, img.width * 3)?;
         let out = detector.forward(&tensor)?;
         let truths = read_labels(label_path, img.width, img.height)?;
-        at_threshold.add(&detector.postprocess(&out, img.width, img.height)?, &truths);
+        let tags = read_conditions(dir, label_path)?;
+        at_threshold.add_tagged(
+            &detector.postprocess(&out, img.width, img.height)?,
+            &truths,
+            &tags,
+        );
         curve.add(
             &detector.postprocess_with(&out, img.width, img.height, &Decoding::VALIDATION)?,
             &truths,
@@ -282,7 +288,7 @@ pub fn run(
             images.len(),
             dir.display()
         );
-        qualities.push(quality(m, &images, b.negatives_dir)?);
+        qualities.push(quality(m, &dir, &images, b.negatives_dir)?);
     }
     if b.eval_dir.is_none() {
         let _ = std::fs::remove_dir_all(&tmp);
@@ -352,6 +358,27 @@ pub fn run(
                 ))
                 .unwrap_or_else(|| "-".into())
         );
+    }
+    for q in &qualities {
+        let e = &q.eval;
+        println!(
+            "\n{} ({}): victims found by a box of either class, by condition:",
+            q.model, q.input
+        );
+        for (tag, found, n) in &e.recall_by_condition {
+            println!(
+                "  {tag:<24} {found:>4} / {n:<4} {:.3}",
+                *found as f64 / (*n).max(1) as f64
+            );
+        }
+        println!(
+            "  confusion at score {:.2} (rows: truth; columns: class found, then missed):",
+            cfg.score_threshold
+        );
+        for (c, row) in e.confusion.iter().enumerate() {
+            println!("    class {c}: {row:?}");
+        }
+        println!("    boxes on no victim, per class: {:?}", e.background);
     }
     Ok(())
 }

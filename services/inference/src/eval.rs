@@ -104,10 +104,60 @@ pub fn dataset_images(dir: &Path) -> anyhow::Result<Vec<(PathBuf, PathBuf)>> {
     Ok(out)
 }
 
+/// Reads the conditions `sar-camera dataset` writes beside a label file
+/// (`meta/NNNNNN.txt`: `altitude_m visible_fraction` per label line), as tags for
+/// per-condition recall: the altitude band and whether the victim is partly under a
+/// canopy. A set without them (not rendered here) has none.
+pub fn read_conditions(dir: &Path, label: &Path) -> anyhow::Result<Vec<Vec<String>>> {
+    let Some(stem) = label.file_stem() else {
+        return Ok(Vec::new());
+    };
+    let path = dir.join("meta").join(stem).with_extension("txt");
+    let text = match std::fs::read_to_string(&path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => anyhow::bail!("{}: {e}", path.display()),
+    };
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, line)| {
+            let f: Vec<f64> = line
+                .split_whitespace()
+                .map(str::parse)
+                .collect::<Result<_, _>>()
+                .map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 1))?;
+            anyhow::ensure!(
+                f.len() == 2,
+                "{}:{}: want `altitude_m visible_fraction`",
+                path.display(),
+                i + 1
+            );
+            let band = match f[0] {
+                a if a < 35.0 => "altitude 25-35 m",
+                a if a < 45.0 => "altitude 35-45 m",
+                _ => "altitude 45-60 m",
+            };
+            let cover = if f[1] >= 0.999 {
+                "in the open"
+            } else {
+                "partly under a canopy"
+            };
+            Ok(vec![band.to_string(), cover.to_string()])
+        })
+        .collect()
+}
+
 /// Accumulates matched detections over a set.
 #[derive(Debug, Default)]
 pub struct Evaluation {
     classes: usize,
+    /// `confusion[truth class][detected class]` at the operating threshold, the last
+    /// column a missed truth; `background[class]` detections that match no truth.
+    confusion: Vec<Vec<usize>>,
+    background: Vec<usize>,
+    /// Per condition tag: (victims found by a box of any class, victims).
+    by_condition: std::collections::BTreeMap<String, (usize, usize)>,
     /// (class, score, true positive) of every detection.
     scored: Vec<(u32, f32, bool)>,
     truths_per_class: Vec<usize>,
@@ -130,6 +180,12 @@ pub struct Summary {
     pub false_positives_per_frame: f64,
     pub map50: f64,
     pub ap50_per_class: Vec<f64>,
+    /// Rows: the truth's class; columns: the class of the box that found it at the
+    /// operating threshold, then "missed". `background`: boxes that found no victim.
+    pub confusion: Vec<Vec<usize>>,
+    pub background: Vec<usize>,
+    /// Recall (any class) per condition: (tag, found, victims).
+    pub recall_by_condition: Vec<(String, usize, usize)>,
 }
 
 impl Evaluation {
@@ -139,6 +195,8 @@ impl Evaluation {
         Evaluation {
             classes,
             truths_per_class: vec![0; classes],
+            confusion: vec![vec![0; classes + 1]; classes],
+            background: vec![0; classes],
             score_threshold,
             ..Default::default()
         }
@@ -146,6 +204,11 @@ impl Evaluation {
 
     /// Adds one frame: matches its detections to its ground truth.
     pub fn add(&mut self, detections: &[Candidate], truths: &[Truth]) {
+        self.add_tagged(detections, truths, &[]);
+    }
+
+    /// The same, with each truth's condition tags (`read_conditions`; empty: none).
+    pub fn add_tagged(&mut self, detections: &[Candidate], truths: &[Truth], tags: &[Vec<String>]) {
         self.frames += 1;
         for t in truths {
             if (t.class_id as usize) < self.classes {
@@ -157,10 +220,32 @@ impl Evaluation {
             .filter(|d| d.score >= self.score_threshold)
             .copied()
             .collect();
-        self.found_any_class += match_truths(&confident, truths, false)
-            .iter()
-            .filter(|h| **h)
-            .count();
+        let pairs = match_pairs(&confident, truths, false);
+        self.found_any_class += pairs.iter().filter(|p| p.is_some()).count();
+        let mut order_conf: Vec<&Candidate> = confident.iter().collect();
+        order_conf.sort_by(|a, b| b.score.total_cmp(&a.score));
+        let mut found_by = vec![None; truths.len()];
+        for (d, p) in order_conf.iter().zip(&pairs) {
+            match p {
+                Some(t) => found_by[*t] = Some(d.class_id),
+                None if (d.class_id as usize) < self.classes => self.background[d.class_id as usize] += 1,
+                None => {}
+            }
+        }
+        for (i, t) in truths.iter().enumerate() {
+            if (t.class_id as usize) < self.classes {
+                let col = found_by[i]
+                    .map(|c| c as usize)
+                    .filter(|&c| c < self.classes)
+                    .unwrap_or(self.classes);
+                self.confusion[t.class_id as usize][col] += 1;
+            }
+            for tag in tags.get(i).into_iter().flatten() {
+                let e = self.by_condition.entry(tag.clone()).or_default();
+                e.0 += found_by[i].is_some() as usize;
+                e.1 += 1;
+            }
+        }
         let mut order = detections.to_vec();
         order.sort_by(|a, b| b.score.total_cmp(&a.score));
         let hits = match_truths(&order, truths, true);
@@ -202,14 +287,30 @@ impl Evaluation {
                 ap.iter().sum::<f64>() / ap.len() as f64
             },
             ap50_per_class: ap,
+            confusion: self.confusion.clone(),
+            background: self.background.clone(),
+            recall_by_condition: self
+                .by_condition
+                .iter()
+                .map(|(k, (f, n))| (k.clone(), *f, *n))
+                .collect(),
         }
     }
 }
 
-/// Greedy matching, best score first: each detection takes the unmatched truth it overlaps
-/// most at IoU >= 0.5 (of its own class if `same_class`). Returns a hit flag per detection
-/// in score order, best first (a stable sort: equal scores keep their order).
+/// Greedy matching as [`match_pairs`]; a hit flag per detection in score order.
 fn match_truths(detections: &[Candidate], truths: &[Truth], same_class: bool) -> Vec<bool> {
+    match_pairs(detections, truths, same_class)
+        .iter()
+        .map(Option::is_some)
+        .collect()
+}
+
+/// Greedy matching, best score first: each detection takes the unmatched truth it overlaps
+/// most at IoU >= 0.5 (of its own class if `same_class`). Returns the truth index each
+/// detection took, in score order, best first (a stable sort: equal scores keep their
+/// order).
+fn match_pairs(detections: &[Candidate], truths: &[Truth], same_class: bool) -> Vec<Option<usize>> {
     let mut order: Vec<&Candidate> = detections.iter().collect();
     order.sort_by(|a, b| b.score.total_cmp(&a.score));
     let mut taken = vec![false; truths.len()];
@@ -226,7 +327,7 @@ fn match_truths(detections: &[Candidate], truths: &[Truth], same_class: bool) ->
             if let Some((i, _)) = best {
                 taken[i] = true;
             }
-            best.is_some()
+            best.map(|(i, _)| i)
         })
         .collect()
 }
@@ -331,6 +432,29 @@ mod tests {
             s.ap50_per_class
         );
         assert_eq!(s.ap50_per_class[1], 0.0);
+    }
+
+    #[test]
+    fn the_confusion_matrix_and_per_condition_recall_count_each_victim_once() {
+        let mut e = Evaluation::new(2, 0.5);
+        let tags = |t: &[&str]| t.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        // A lying victim found as standing, a standing one missed, a box on nothing.
+        e.add_tagged(
+            &[det(0.0, 1, 0.9), det(200.0, 0, 0.8)],
+            &[truth(0.0, 0), truth(100.0, 1)],
+            &[tags(&["low", "open"]), tags(&["low", "canopy"])],
+        );
+        let s = e.summary();
+        assert_eq!(s.confusion, vec![vec![0, 1, 0], vec![0, 0, 1]]);
+        assert_eq!(s.background, vec![1, 0]);
+        assert_eq!(
+            s.recall_by_condition,
+            vec![
+                ("canopy".into(), 0, 1),
+                ("low".into(), 1, 2),
+                ("open".into(), 1, 1)
+            ]
+        );
     }
 
     #[test]
