@@ -29,7 +29,9 @@ section! {
         /// An ROI at most this far outside the fence (a victim at the boundary, placed
         /// outside by a metre of localisation error) is flown to at the nearest point
         /// `fence_margin_m` inside it, where the camera still sees it; farther ones are
-        /// refused. m; 0 refuses every ROI outside.
+        /// refused. m; 0 refuses every ROI outside. (ROIs inside but closer to the fence
+        /// than `fence_margin_m` are flown to at `fence_margin_m` inside too: the
+        /// failsafe's stopping prediction on the approach would reach past the fence.)
         pub roi_fence_tolerance_m: f64 = 5.0,
         /// Arm, take off and start the sweep by itself once the vehicle is ready: for the
         /// simulation only. On the vehicle the mission starts on an operator's

@@ -364,29 +364,31 @@ impl Mission {
             {
                 continue;
             }
-            let p = if self.fence.contains(p) {
-                p
-            } else {
-                let off = self.fence.polygon.distance_to_boundary(p);
-                match self
-                    .inside_near(p)
-                    .filter(|_| off <= self.cfg.roi_fence_tolerance_m)
-                {
-                    Some(q) => {
-                        notes.push(format!(
-                            "ROI {} at ({:.1}, {:.1}) is {off:.1} m outside the geofence: flown to ({:.1}, {:.1}) inside it",
-                            r.id, p[0], p[1], q[0], q[1]
-                        ));
-                        q
-                    }
-                    None => {
-                        self.refused.insert(r.id);
-                        notes.push(format!(
-                            "refusing ROI {} at ({:.1}, {:.1}): outside the geofence by {off:.1} m",
-                            r.id, p[0], p[1]
-                        ));
-                        continue;
-                    }
+            let p = match self.service_point(p) {
+                Some(q) if q == p => p,
+                Some(q) => {
+                    notes.push(format!(
+                        "ROI {} at ({:.1}, {:.1}) is {} the geofence: flown to ({:.1}, {:.1}), {:.1} m inside it",
+                        r.id,
+                        p[0],
+                        p[1],
+                        if self.fence.contains(p) { "close inside" } else { "just outside" },
+                        q[0],
+                        q[1],
+                        self.cfg.fence_margin_m
+                    ));
+                    q
+                }
+                None => {
+                    self.refused.insert(r.id);
+                    notes.push(format!(
+                        "refusing ROI {} at ({:.1}, {:.1}): outside the geofence by {:.1} m",
+                        r.id,
+                        p[0],
+                        p[1],
+                        self.fence.polygon.distance_to_boundary(p)
+                    ));
+                    continue;
                 }
             };
             if r.state == RoiState::Visited {
@@ -397,18 +399,33 @@ impl Mission {
         notes
     }
 
-    /// For a point outside the fence: the nearest boundary point moved `fence_margin_m`
-    /// (at least 0.5 m) inside, if that is inside (not at a corner that turns away).
-    fn inside_near(&self, p: Point2) -> Option<Point2> {
-        let q = self.fence.polygon.closest_boundary_point(p);
-        let (dn, de) = (q[0] - p[0], q[1] - p[1]);
-        let d = dn.hypot(de);
-        if d <= 0.0 {
+    /// Where to fly for an ROI at `p`: `p` itself when it is at least `fence_margin_m`
+    /// inside the fence, as the sweep keeps (closer, the failsafe's stopping prediction
+    /// on the approach would reach past the fence); else the nearest boundary point moved
+    /// `fence_margin_m` inside, for ROIs inside or up to `roi_fence_tolerance_m` outside.
+    /// `None`: refused.
+    fn service_point(&self, p: Point2) -> Option<Point2> {
+        let inside = self.fence.contains(p);
+        let off = self.fence.polygon.distance_to_boundary(p);
+        let margin = self.cfg.fence_margin_m;
+        if inside && off >= margin {
+            return Some(p);
+        }
+        if !inside && off > self.cfg.roi_fence_tolerance_m {
             return None;
         }
-        let step = self.cfg.fence_margin_m.max(0.5);
-        let inside = [q[0] + dn / d * step, q[1] + de / d * step];
-        self.fence.contains(inside).then_some(inside)
+        let q = self.fence.polygon.closest_boundary_point(p);
+        let (dn, de) = if inside {
+            (p[0] - q[0], p[1] - q[1])
+        } else {
+            (q[0] - p[0], q[1] - p[1])
+        };
+        let d = dn.hypot(de);
+        let moved = (d > 1e-9).then(|| [q[0] + dn / d * margin, q[1] + de / d * margin]);
+        match moved.filter(|m| self.fence.contains(*m)) {
+            Some(m) => Some(m),
+            None => inside.then_some(p),
+        }
     }
 
     pub fn on_result(&mut self, r: &CommandResult) -> Vec<String> {
