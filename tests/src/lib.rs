@@ -187,6 +187,50 @@ pub fn field(line: &str, key: &str) -> Option<String> {
     )
 }
 
+/// When a log line was written: the time of day of its leading tracing timestamp
+/// (`2026-12-15T20:31:28.579940Z`). Two processes' lines compared this way measure what
+/// the services did, not when this test's reader thread got round to the line.
+pub fn logged_at(line: &str) -> Duration {
+    let clock = line
+        .split_whitespace()
+        .next()
+        .and_then(|stamp| stamp.split_once('T'))
+        .map(|(_, t)| t.trim_end_matches('Z'))
+        .unwrap_or_else(|| panic!("no tracing timestamp at the start of {line:?}"));
+    let mut parts = clock.split(':');
+    let mut next = |what: &str| -> f64 {
+        parts
+            .next()
+            .and_then(|p| p.parse().ok())
+            .unwrap_or_else(|| panic!("no {what} in the timestamp of {line:?}"))
+    };
+    let (h, m, s) = (next("hours"), next("minutes"), next("seconds"));
+    Duration::from_secs_f64(h * 3600.0 + m * 60.0 + s)
+}
+
+/// `later - earlier` of two [`logged_at`] times, across midnight too.
+pub fn logged_between(earlier: &str, later: &str) -> Duration {
+    since_time_of_day(logged_at(earlier), logged_at(later))
+}
+
+/// The UTC time of day now, on the clock tracing stamps log lines with.
+pub fn time_of_day() -> Duration {
+    let since_epoch = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .expect("the clock is after 1970");
+    Duration::from_nanos((since_epoch.as_nanos() % 86_400_000_000_000) as u64)
+}
+
+/// `later - earlier` of two times of day, across midnight too.
+pub fn since_time_of_day(earlier: Duration, later: Duration) -> Duration {
+    const DAY: Duration = Duration::from_secs(86_400);
+    if later >= earlier {
+        later - earlier
+    } else {
+        later + DAY - earlier
+    }
+}
+
 /// A UDP port on 127.0.0.1 that was free a moment ago.
 pub fn free_udp_port() -> u16 {
     std::net::UdpSocket::bind("127.0.0.1:0")

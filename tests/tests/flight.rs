@@ -196,36 +196,44 @@ fn a_link_drop_is_reported_within_the_heartbeat_timeout_and_so_is_recovery() {
         .sim
         .wait_stderr(&["fault: MAVLink link down"], Duration::from_secs(10))
         .expect("the fault happened");
-    let down_at = Instant::now();
-    // Judged on the 1 Hz heartbeats: `link_timeout_s` (3 s) after the last one.
-    let lost = f.wait_state("reported lost", Duration::from_secs(6), |s| {
+    let lost = f.wait_state("reported lost", Duration::from_secs(10), |s| {
         s.link == LinkStatus::Lost
     });
-    let detect = down_at.elapsed();
-    assert!(
-        detect >= Duration::from_secs(2) && detect < Duration::from_millis(4500),
-        "loss reported after {detect:?} ({down})"
-    );
     assert_eq!(lost.link, LinkStatus::Lost);
+    let lost_line = f
+        .bridge
+        .wait_stderr(&["link to the autopilot lost"], Duration::from_secs(5))
+        .expect("the bridge logs the loss");
+    // Judged on the 1 Hz heartbeats: `link_timeout_s` (3 s) after the last one, which came
+    // at most one period (and a timer tick) before the fault. Measured between the two
+    // services' own log stamps, so a slow reader in this test cannot shift it.
+    let detect = logged_between(&down, &lost_line);
+    assert!(
+        detect >= Duration::from_millis(1950) && detect < Duration::from_millis(4500),
+        "loss reported {detect:?} after the fault ({down} / {lost_line})"
+    );
 
-    f.sim
-        .wait_stderr(&["fault: MAVLink link back up"], Duration::from_secs(10))
+    let up = f
+        .sim
+        .wait_stderr(&["fault: MAVLink link back up"], Duration::from_secs(15))
         .expect("the link came back");
-    let up_at = Instant::now();
-    f.wait_state("reported recovered", Duration::from_secs(3), |s| {
+    f.wait_state("reported recovered", Duration::from_secs(5), |s| {
         s.link == LinkStatus::Connected
     });
-    assert!(up_at.elapsed() < Duration::from_millis(1500));
+    let recovered = f
+        .bridge
+        .wait_stderr(&["link to the autopilot recovered"], Duration::from_secs(5))
+        .expect("the bridge logs the recovery");
+    let regain = logged_between(&up, &recovered);
+    assert!(
+        regain < Duration::from_millis(1500),
+        "recovery reported {regain:?} after the link came back ({up} / {recovered})"
+    );
     let report = wait_for(&links, Duration::from_secs(3), |r| {
         r.losses >= 1 && r.status == LinkStatus::Connected
     })
     .expect("a link report counting the loss");
     assert_eq!(report.losses, 1);
-    assert!(
-        f.bridge
-            .wait_stderr(&["link to the autopilot lost"], Duration::from_secs(1))
-            .is_some()
-    );
 }
 
 fn python(args: &[&str]) -> std::process::Child {

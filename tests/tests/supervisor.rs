@@ -2,7 +2,7 @@
 //! giving up, and a clean stop that leaves nothing behind.
 
 use sar_system_tests::*;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 fn manifest(dir: &std::path::Path, body: &str) -> std::path::PathBuf {
     let path = dir.join("launch.toml");
@@ -43,12 +43,14 @@ fn sigkilled_child_is_restarted_within_a_second_and_sigterm_stops_everything() {
         .unwrap();
     assert!(ok.status.success(), "{}", String::from_utf8_lossy(&ok.stderr));
 
-    let killed_at = Instant::now();
+    let killed_at = time_of_day();
     unsafe { libc::kill(pid, libc::SIGKILL) };
     let restarted = up
         .wait_stderr(&["restarted", "service=camera"], Duration::from_secs(5))
         .expect("restart");
-    let restart_delay = killed_at.elapsed();
+    // From the kill to the supervisor's own stamp on the restart: how fast this test's
+    // reader gets to the line does not count.
+    let restart_delay = since_time_of_day(killed_at, logged_at(&restarted));
     assert!(
         restart_delay < Duration::from_secs(1),
         "restart took {restart_delay:?}"
