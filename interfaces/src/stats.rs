@@ -1,5 +1,6 @@
 //! Summary statistics of measured samples (latencies), shared by the benchmarks and the
-//! mission summary so every figure the project prints is computed the same way.
+//! mission summary so every figure the project prints is computed the same way; and the
+//! one Gaussian draw the simulations share (its stream of draws is part of golden files).
 
 /// Latency statistics of a set of samples, in microseconds.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -30,6 +31,14 @@ impl LatencyStats {
             mean_us: v.iter().sum::<f64>() / v.len() as f64,
         })
     }
+}
+
+/// A standard normal sample (Box-Muller, cosine branch), from exactly two uniform draws of
+/// `rng`. The synthetic detector's golden file depends on this stream, so the draws (and
+/// their order) must not change; `rand_distr`'s ziggurat would be faster but another stream.
+pub fn standard_normal(rng: &mut impl rand::Rng) -> f64 {
+    let (u1, u2): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 #[cfg(test)]

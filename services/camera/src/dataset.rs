@@ -251,14 +251,12 @@ impl CameraEffects {
     }
 }
 
-/// A zero-mean Gaussian sample (Box-Muller) of standard deviation `sigma`.
+/// A zero-mean Gaussian sample of standard deviation `sigma` (no draw for none).
 fn gaussian(rng: &mut impl Rng, sigma: f32) -> f32 {
     if sigma <= 0.0 {
         return 0.0;
     }
-    let u1: f32 = rng.random_range(f32::EPSILON..1.0);
-    let u2: f32 = rng.random_range(0.0..1.0);
-    sigma * (-2.0 * u1.ln()).sqrt() * (std::f32::consts::TAU * u2).cos()
+    sigma * sar_interfaces::stats::standard_normal(rng) as f32
 }
 
 /// Averages each pixel over `taps` (offsets, clamped at the edges).

@@ -133,7 +133,7 @@ fn quality(
     images: &[(PathBuf, PathBuf)],
     negatives: Option<&Path>,
 ) -> anyhow::Result<ModelQuality> {
-    let detector = sar_inference::load(cfg)?;
+    let mut detector = sar_inference::load(cfg)?;
     let classes = detector.spec.class_names.len();
     let mut at_threshold = Evaluation::new(classes, cfg.score_threshold);
     let mut curve = Evaluation::new(classes, cfg.score_threshold);
@@ -181,10 +181,9 @@ fn quality(
                 dir.display()
             );
             let mut per_image = Vec::new();
-            let mut d = sar_inference::load(cfg)?;
             for f in &files {
                 let img = sar_inference::image::load_rgb(f)?;
-                let n = d
+                let n = detector
                     .detect(&img.pixels, img.width, img.height, img.width * 3)?
                     .detections
                     .len();

@@ -49,9 +49,7 @@ impl SyntheticDetector {
     }
 
     fn gauss(&mut self) -> f64 {
-        // Box-Muller.
-        let (u1, u2): (f64, f64) = (self.rng.random_range(1e-12..1.0), self.rng.random_range(0.0..1.0));
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+        sar_interfaces::stats::standard_normal(&mut self.rng)
     }
 
     /// Detections for a frame captured at `capture_time_ns` from `pose`.
