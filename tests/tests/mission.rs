@@ -285,6 +285,8 @@ fn the_mission_benchmark_compares_routers_with_the_oracle_and_the_bound() {
         .zip(paper["oracles"].as_array().unwrap())
     {
         assert_eq!(oracle["found"], oracle["victims"], "{oracle}");
+        // The failsafe's rules ran on every step and never took the vehicle away.
+        assert!(run["failsafe"].is_null() && oracle["failsafe"].is_null(), "{run}");
         assert_eq!(oracle["visited"], oracle["victims"], "{oracle}");
         let t = run["mission_s"].as_f64().unwrap();
         assert!(
@@ -307,7 +309,7 @@ fn the_mission_benchmark_compares_routers_with_the_oracle_and_the_bound() {
     assert!(
         spread
             .iter()
-            .all(|s| s["scenarios"] == 2 && s["found"].as_u64() > Some(15)),
+            .all(|s| s["scenarios"] == 2 && s["found"].as_u64() > Some(15) && s["failsafe_ended"] == 0),
         "{spread:?}"
     );
 }

@@ -29,6 +29,8 @@ struct Spread {
     found: usize,
     visited: usize,
     ghosts: usize,
+    /// Missions a failsafe action ended early.
+    failsafe_ended: usize,
     localisation_mean_m: f64,
     localisation_max_m: f64,
     mission_mean_s: f64,
@@ -58,6 +60,7 @@ fn spread(results: &[ScenarioResult], k: usize) -> Spread {
         found: sum(|r| r.found),
         visited: sum(|r| r.visited),
         ghosts: sum(|r| r.ghosts),
+        failsafe_ended: sum(|r| usize::from(r.failsafe.is_some())),
         localisation_mean_m: mean(&loc_mean),
         localisation_max_m: max(&loc_max),
         mission_mean_s: mean(&runs.iter().map(|r| r.mission_s).collect::<Vec<_>>()),
@@ -117,6 +120,16 @@ fn print_case(r: &ScenarioResult) {
             to_bound
         );
     }
+    for (run, name) in r
+        .runs
+        .iter()
+        .map(|x| (x, x.router.clone()))
+        .chain(r.oracles.iter().map(|x| (x, format!("{}*", x.router))))
+    {
+        if let Some(f) = &run.failsafe {
+            println!("{name}: ended by the failsafe: {f}");
+        }
+    }
     println!(
         "* the oracle: the same sweep and router, every victim known exactly once in the camera's footprint; \
          omniscient bound {:.0} s (home, every victim, home, at cruise speed)",
@@ -164,11 +177,12 @@ pub fn run(runs: usize, routers: &[RouterKind], json: bool) -> anyhow::Result<()
             "\nSpread over {runs} generated scenarios (10-50 victims, rectangles and L-shapes, 200-500 m x 300-700 m):"
         );
         println!(
-            "{:<8} {:>16} {:>8} {:>6} {:>16} {:>10} {:>16} {:>17} {:>8}",
+            "{:<8} {:>16} {:>8} {:>6} {:>9} {:>16} {:>10} {:>16} {:>17} {:>8}",
             "router",
             "found/seen(all)",
             "visited",
             "ghost",
+            "failsafe",
             "loc. err mean/max",
             "mission",
             "wait mean/max",
@@ -177,13 +191,14 @@ pub fn run(runs: usize, routers: &[RouterKind], json: bool) -> anyhow::Result<()
         );
         for s in &spreads {
             println!(
-                "{:<8} {:>6}/{:<4}({:>4}) {:>8} {:>6} {:>8.2}/{:<5.2} m {:>8.0} s {:>7.0}/{:<5.0} s {:>8.4}/{:<8.4} {:>8.2}",
+                "{:<8} {:>6}/{:<4}({:>4}) {:>8} {:>6} {:>9} {:>8.2}/{:<5.2} m {:>8.0} s {:>7.0}/{:<5.0} s {:>8.4}/{:<8.4} {:>8.2}",
                 s.router,
                 s.found,
                 s.seeable,
                 s.victims,
                 s.visited,
                 s.ghosts,
+                s.failsafe_ended,
                 s.localisation_mean_m,
                 s.localisation_max_m,
                 s.mission_mean_s,

@@ -96,6 +96,34 @@ fn intervals(rot: &[Point2], v: f64) -> Vec<(f64, f64)> {
     us.chunks_exact(2).map(|c| (c[0], c[1])).collect()
 }
 
+/// The parts two sorted lists of disjoint intervals share; an end of `a` that `b` matches
+/// to rounding is kept as `a` has it (a rectangle's rows stay exactly as without `b`).
+fn intersect(a: &[(f64, f64)], b: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    const ROUNDING: f64 = 1e-9;
+    let (mut i, mut j, mut out) = (0, 0, Vec::new());
+    while i < a.len() && j < b.len() {
+        let lo = if a[i].0 >= b[j].0 - ROUNDING {
+            a[i].0
+        } else {
+            b[j].0
+        };
+        let hi = if a[i].1 <= b[j].1 + ROUNDING {
+            a[i].1
+        } else {
+            b[j].1
+        };
+        if hi > lo {
+            out.push((lo, hi));
+        }
+        if a[i].1 < b[j].1 {
+            i += 1;
+        } else {
+            j += 1;
+        }
+    }
+    out
+}
+
 /// The sweep of `fence`, starting at the end nearest `start`.
 pub fn lawn_mower(fence: &Fence, params: &CoverageParams, start: Point2) -> LawnMower {
     let angle = params
@@ -110,11 +138,18 @@ pub fn lawn_mower(fence: &Fence, params: &CoverageParams, start: Point2) -> Lawn
     let spacing = params.spacing_m();
     let lines = (((vmax - vmin) / spacing).ceil() as usize).max(1);
     let step = (vmax - vmin) / lines as f64;
+    // A row is kept `margin_m` from sides across it (the ends) and from sides along it: it
+    // runs only where the scan lines `margin_m` either side of it are inside too (a row
+    // passing a notch's edge would otherwise skim the fence line).
+    let across = params.margin_m.min(step / 2.0 - 1e-6).max(0.0);
     let mut rows: Vec<Vec<(f64, f64)>> = (0..lines)
         .map(|k| {
             let v = vmin + (k as f64 + 0.5) * step;
-            intervals(&rot, v)
+            let here = intervals(&rot, v);
+            let near = intersect(&intervals(&rot, v - across), &intervals(&rot, v + across));
+            intersect(&here, &near)
                 .into_iter()
+                .filter(|(u0, u1)| u1 > u0)
                 .map(|(u0, u1)| {
                     let m = params.margin_m.min((u1 - u0) / 2.0);
                     (u0 + m, u1 - m)
@@ -211,7 +246,13 @@ pub fn lawn_mower(fence: &Fence, params: &CoverageParams, start: Point2) -> Lawn
             [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]
         }));
     }
-    add_spurs(fence, &mut waypoints, &exposed, spacing / 2.0 + params.margin_m);
+    add_spurs(
+        fence,
+        &mut waypoints,
+        &exposed,
+        spacing / 2.0 + params.margin_m,
+        params.margin_m,
+    );
     LawnMower {
         waypoints,
         legs,
@@ -222,8 +263,9 @@ pub fn lawn_mower(fence: &Fence, params: &CoverageParams, start: Point2) -> Lawn
 
 /// A part of the fence that sticks out between two sweep lines (a skewed tip, a slanted
 /// side between two leg ends) can be farther than half a spacing from every leg; fly out
-/// to it and back from the nearest point of the path, so it is seen too.
-fn add_spurs(fence: &Fence, waypoints: &mut Vec<Point2>, exposed: &[Point2], reach: f64) {
+/// toward it and back from the nearest point of the path, so it is seen too. The spur ends
+/// `margin` short of the fence (the camera sees that far), never on the fence line.
+fn add_spurs(fence: &Fence, waypoints: &mut Vec<Point2>, exposed: &[Point2], reach: f64, margin: f64) {
     use sar_interfaces::geo::point_segment_distance;
     for &corner in exposed {
         let nearest = waypoints
@@ -244,9 +286,27 @@ fn add_spurs(fence: &Fence, waypoints: &mut Vec<Point2>, exposed: &[Point2], rea
             0.0
         };
         let q = [a[0] + t * ab[0], a[1] + t * ab[1]];
-        if fence.visible(q, corner) {
-            waypoints.splice(i + 1..i + 1, [q, corner, q]);
+        let back = (q[0] - corner[0]).hypot(q[1] - corner[1]);
+        if back <= margin || !fence.visible(q, corner) {
+            continue;
         }
+        let at = |s: f64| {
+            [
+                corner[0] + s * (q[0] - corner[0]),
+                corner[1] + s * (q[1] - corner[1]),
+            ]
+        };
+        let clear = |s: f64| fence.polygon.distance_to_boundary(at(s)) >= margin;
+        // `margin` back along the spur, or further where it meets the fence slanted.
+        let (mut lo, mut hi) = (margin / back, 1.0);
+        if !clear(lo) {
+            for _ in 0..40 {
+                let mid = 0.5 * (lo + hi);
+                if clear(mid) { hi = mid } else { lo = mid }
+            }
+            lo = hi;
+        }
+        waypoints.splice(i + 1..i + 1, [q, at(lo), q]);
     }
 }
 
@@ -266,11 +326,34 @@ mod tests {
     }
 
     fn check(poly: Polygon, margin: f64) -> LawnMower {
-        let fence = Fence::new(poly.clone());
+        let fence = Fence::with_clearance(poly.clone(), margin);
         let lm = lawn_mower(&fence, &params(margin), [0.0, 0.0]);
         assert!(!lm.waypoints.is_empty());
         for p in &lm.waypoints {
             assert!(fence.contains(*p), "waypoint {p:?} outside");
+        }
+        // In a fence whose sides all run along or across the legs, nothing of the path
+        // comes nearer the fence line than the margin (a slanted side takes a leg's end
+        // `margin` along the leg, less square to the side).
+        let square = (0..poly.vertices.len()).all(|i| {
+            let (a, b) = (poly.vertices[i], poly.vertices[(i + 1) % poly.vertices.len()]);
+            (a[0] - b[0]).abs() < 1e-9 || (a[1] - b[1]).abs() < 1e-9
+        });
+        if square {
+            for w in lm.waypoints.windows(2) {
+                for k in 0..=20 {
+                    let t = k as f64 / 20.0;
+                    let p = [
+                        w[0][0] + t * (w[1][0] - w[0][0]),
+                        w[0][1] + t * (w[1][1] - w[0][1]),
+                    ];
+                    assert!(
+                        poly.distance_to_boundary(p) >= margin - 1e-6,
+                        "{p:?} on {w:?} is {:.2} m from the fence (margin {margin})",
+                        poly.distance_to_boundary(p)
+                    );
+                }
+            }
         }
         for w in lm.waypoints.windows(2) {
             assert!(fence.visible(w[0], w[1]), "segment {w:?} leaves the fence");
@@ -359,8 +442,9 @@ mod tests {
             [250.0, 100.0],
             [250.0, 0.0],
         ]);
-        let lm = check(u, 0.0);
+        let lm = check(u.clone(), 0.0);
         assert!(lm.legs.len() > 6);
+        check(u, 3.0);
         let ell = Polygon::new(vec![
             [0.0, 0.0],
             [0.0, 400.0],
@@ -370,5 +454,16 @@ mod tests {
             [400.0, 0.0],
         ]);
         check(ell, 2.0);
+        // The benchmark's L (`sar bench mission`, generated 1): its notch's edges fell
+        // between two rows, and a spur flew to the fence line itself.
+        let generated = Polygon::new(vec![
+            [-20.0, -20.0],
+            [246.0, -20.0],
+            [246.0, 299.5],
+            [113.0, 299.5],
+            [113.0, 619.0],
+            [-20.0, 619.0],
+        ]);
+        check(generated, 2.0);
     }
 }

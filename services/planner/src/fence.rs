@@ -4,7 +4,12 @@
 //! shortest path inside the polygon bends only at reflex vertices (a classic result), so
 //! we precompute all-pairs shortest paths over the reflex vertices' visibility graph and
 //! join the two end points to the vertices they see. Invariant: every path returned lies
-//! inside the fence (boundary included) and no shorter path inside it exists.
+//! inside the fence (boundary included) and no shorter path inside it exists, among those
+//! that round each reflex corner at the fence's clearance (none: through the corner).
+//!
+//! A path through the corner itself puts the vehicle on the fence line, where a metre of
+//! GNSS error is a breach: the planner builds its fence with its `fence_margin_m` as the
+//! clearance, so bends sit that far from both sides of the corner.
 
 use sar_interfaces::geo::{Point2, Polygon, segments_cross};
 
@@ -17,7 +22,10 @@ pub struct Fence {
     pub polygon: Polygon,
     convex: bool,
     /// Reflex vertices: the only places a shortest path inside the polygon bends.
+    corners: Vec<Point2>,
+    /// Where paths bend: each corner, moved `clearance` inside both its sides.
     nodes: Vec<Point2>,
+    clearance: f64,
     /// All-pairs shortest distance between nodes, inside the polygon.
     node_dist: Vec<Vec<f64>>,
     /// Next hop for path reconstruction.
@@ -25,23 +33,55 @@ pub struct Fence {
 }
 
 impl Fence {
+    /// Paths bend at the reflex corners themselves.
     pub fn new(polygon: Polygon) -> Self {
+        Self::with_clearance(polygon, 0.0)
+    }
+
+    /// Paths bend `clearance_m` inside both sides of each reflex corner (at the corner
+    /// itself where the notch is too narrow for that).
+    pub fn with_clearance(polygon: Polygon, clearance_m: f64) -> Self {
         let v = &polygon.vertices;
         let n = v.len();
         let orientation = polygon.area().signum();
-        let reflex: Vec<Point2> = (0..n)
+        // The inward unit normal of the side from a to b.
+        let inward = |a: Point2, b: Point2| {
+            let l = dist(a, b).max(1e-12);
+            [-orientation * (b[1] - a[1]) / l, orientation * (b[0] - a[0]) / l]
+        };
+        let reflex: Vec<usize> = (0..n)
             .filter(|&i| {
                 let (a, b, c) = (v[(i + n - 1) % n], v[i], v[(i + 1) % n]);
                 let cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
                 cross * orientation < -1e-9
             })
-            .map(|i| v[i])
             .collect();
-        let convex = reflex.is_empty();
+        let corners: Vec<Point2> = reflex.iter().map(|&i| v[i]).collect();
+        let nodes: Vec<Point2> = reflex
+            .iter()
+            .map(|&i| {
+                let (a, b, c) = (v[(i + n - 1) % n], v[i], v[(i + 1) % n]);
+                let (n1, n2) = (inward(a, b), inward(b, c));
+                // The point `clearance_m` from both sides' lines: p·n1 = p·n2 = clearance.
+                let k = clearance_m / (1.0 + n1[0] * n2[0] + n1[1] * n2[1]).max(0.1);
+                let p = [b[0] + k * (n1[0] + n2[0]), b[1] + k * (n1[1] + n2[1])];
+                if clearance_m > 0.0
+                    && polygon.contains(p)
+                    && polygon.distance_to_boundary(p) >= 0.99 * clearance_m
+                {
+                    p
+                } else {
+                    b
+                }
+            })
+            .collect();
+        let convex = corners.is_empty();
         let mut fence = Fence {
             polygon,
             convex,
-            nodes: reflex,
+            corners,
+            nodes,
+            clearance: clearance_m.max(0.0),
             node_dist: vec![],
             next: vec![],
         };
@@ -52,7 +92,7 @@ impl Fence {
             d[i][i] = 0.0;
             next[i][i] = i;
             for j in 0..k {
-                if i != j && fence.visible(fence.nodes[i], fence.nodes[j]) {
+                if i != j && fence.clear_view(fence.nodes[i], fence.nodes[j]) {
                     d[i][j] = dist(fence.nodes[i], fence.nodes[j]);
                     next[i][j] = j;
                 }
@@ -98,21 +138,35 @@ impl Fence {
         })
     }
 
+    /// Whether the segment a–b is a path: inside the fence and, in its course, no nearer
+    /// a reflex corner than the clearance (or than where it starts or ends).
+    fn clear_view(&self, a: Point2, b: Point2) -> bool {
+        self.visible(a, b)
+            && self.corners.iter().all(|&c| {
+                let d = sar_interfaces::geo::point_segment_distance(c, a, b);
+                d >= 0.99 * self.clearance.min(dist(a, c)).min(dist(b, c))
+            })
+    }
+
     /// Length of the shortest path from a to b inside the fence (both inside).
     pub fn distance(&self, a: Point2, b: Point2) -> f64 {
-        if self.convex || self.visible(a, b) {
+        if self.convex || self.clear_view(a, b) {
             return dist(a, b);
         }
-        self.via_nodes(a, b).map(|(d, _, _)| d).unwrap_or(f64::INFINITY)
+        match self.via_nodes(a, b) {
+            Some((d, _, _)) => d,
+            None if self.visible(a, b) => dist(a, b),
+            None => f64::INFINITY,
+        }
     }
 
     fn via_nodes(&self, a: Point2, b: Point2) -> Option<(f64, usize, usize)> {
         let from_a: Vec<(usize, f64)> = (0..self.nodes.len())
-            .filter(|&i| self.visible(a, self.nodes[i]))
+            .filter(|&i| self.clear_view(a, self.nodes[i]))
             .map(|i| (i, dist(a, self.nodes[i])))
             .collect();
         let to_b: Vec<(usize, f64)> = (0..self.nodes.len())
-            .filter(|&j| self.visible(self.nodes[j], b))
+            .filter(|&j| self.clear_view(self.nodes[j], b))
             .map(|j| (j, dist(self.nodes[j], b)))
             .collect();
         let mut best: Option<(f64, usize, usize)> = None;
@@ -129,7 +183,7 @@ impl Fence {
 
     /// The shortest path from a to b inside the fence, end points included.
     pub fn path(&self, a: Point2, b: Point2) -> Vec<Point2> {
-        if self.convex || self.visible(a, b) {
+        if self.convex || self.clear_view(a, b) {
             return vec![a, b];
         }
         let Some((_, i, j)) = self.via_nodes(a, b) else {
@@ -188,5 +242,23 @@ mod tests {
         for w in p.windows(2) {
             assert!(f.visible(w[0], w[1]));
         }
+    }
+
+    #[test]
+    fn with_a_clearance_the_path_rounds_the_corner_that_far_inside() {
+        let f = Fence::with_clearance(ell(), 1.0);
+        let (a, b) = ([9.0, 2.0], [2.0, 9.0]);
+        let p = f.path(a, b);
+        assert_eq!(p.len(), 3, "{p:?}");
+        // One metre inside both sides of the notch's corner (5, 5).
+        assert!(dist(p[1], [4.0, 4.0]) < 1e-9, "{p:?}");
+        assert!((f.polygon.distance_to_boundary(p[1]) - 2f64.sqrt()).abs() < 1e-9);
+        assert!(f.distance(a, b) > Fence::new(ell()).distance(a, b));
+        for w in p.windows(2) {
+            assert!(f.visible(w[0], w[1]));
+        }
+        // A clearance the notch has no room for falls back to the corner.
+        let tight = Fence::with_clearance(ell(), 6.0);
+        assert_eq!(tight.path(a, b)[1], [5.0, 5.0]);
     }
 }

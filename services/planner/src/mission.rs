@@ -113,7 +113,7 @@ const STACK_HOLD_GRACE_NS: u64 = 2_000_000_000;
 
 impl Mission {
     pub fn new(scenario: &Scenario, cfg: PlannerConfig, progress: Progress) -> Self {
-        let fence = Fence::new(scenario.fence());
+        let fence = Fence::with_clearance(scenario.fence(), cfg.fence_margin_m);
         let params = CoverageParams {
             altitude_m: scenario.flight.altitude_m,
             hfov_deg: scenario.camera.hfov_deg,
@@ -492,7 +492,26 @@ impl Mission {
         }
     }
 
-    fn setpoint(&self, p: Point2, purpose: SetpointPurpose, roi_id: u32, now: u64) -> Setpoint {
+    /// Where to fly now to reach `target` inside the fence: straight there when the way is
+    /// clear, else the first bend of the fence's path (a reflex corner, at the fence's
+    /// clearance) not already reached. A straight line to an ROI or back to the sweep
+    /// would cut across a concave fence's notch.
+    fn toward(&self, target: Point2) -> Point2 {
+        const BEND_REACHED_M: f64 = 0.5;
+        let Some(v) = self.vehicle.filter(|_| !self.fence.is_convex()) else {
+            return target;
+        };
+        let pos = [v.position_ned.north, v.position_ned.east];
+        self.fence
+            .path(pos, target)
+            .into_iter()
+            .skip(1)
+            .find(|p| (p[0] - pos[0]).hypot(p[1] - pos[1]) > BEND_REACHED_M)
+            .unwrap_or(target)
+    }
+
+    fn setpoint(&self, target: Point2, purpose: SetpointPurpose, roi_id: u32, now: u64) -> Setpoint {
+        let p = self.toward(target);
         // Face the way we fly (a forward-pitched camera looks ahead); keep the heading
         // when already there.
         let yaw = self.vehicle.map(|v| {
@@ -902,6 +921,53 @@ mod tests {
             }
         }
         sps
+    }
+
+    #[test]
+    fn in_a_concave_fence_every_leg_to_an_roi_and_back_stays_inside_and_off_the_corner() {
+        let mut s = Scenario::paper_default();
+        // `sar bench mission`'s generated 7: the north-east quarter cut out. Flown straight,
+        // the way from the east arm to a victim in the north arm crosses the notch.
+        let ell = vec![
+            [-20.0, -20.0],
+            [219.0, -20.0],
+            [219.0, 160.0],
+            [99.5, 160.0],
+            [99.5, 340.0],
+            [-20.0, 340.0],
+        ];
+        s.geofence.polygon = Some(ell.clone());
+        s.geofence.latlon = None;
+        let mut m = Mission::new(&s, auto(), Progress::default());
+        let mut sps = fly(&mut m, 300);
+        // The vehicle is in the east arm by now; a victim appears in the north arm.
+        assert!(m.on_rois(&rois(&[(1, 200.0, 40.0), (2, 60.0, 330.0)])).is_empty());
+        let last = sps.last().unwrap().position;
+        let mut pos = [last.north, last.east];
+        for t in 300..3000u64 {
+            m.on_vehicle(&vehicle(pos[0], pos[1], FlightMode::Offboard, t * 1_000_000));
+            if let Some(sp) = m.step().setpoint {
+                pos = [sp.position.north, sp.position.east];
+                sps.push(sp);
+            }
+        }
+        assert_eq!(m.progress.serviced, BTreeSet::from([1, 2]));
+        assert!(m.progress.sweep_done);
+        let poly = sar_interfaces::geo::Polygon::new(ell);
+        let plain = Fence::new(poly.clone());
+        let corner = [99.5, 160.0];
+        for w in sps.windows(2) {
+            let (a, b) = (
+                [w[0].position.north, w[0].position.east],
+                [w[1].position.north, w[1].position.east],
+            );
+            assert!(plain.visible(a, b), "{a:?} -> {b:?} leaves the fence");
+            let d = sar_interfaces::geo::point_segment_distance(corner, a, b);
+            assert!(
+                d >= 1.99,
+                "{a:?} -> {b:?} passes {d:.2} m from the notch's corner"
+            );
+        }
     }
 
     #[test]

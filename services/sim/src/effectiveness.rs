@@ -16,13 +16,15 @@
 use nalgebra::{Quaternion as NaQuaternion, UnitQuaternion};
 use rand::{Rng, SeedableRng};
 use sar_camera::world::{MIN_VISIBLE, World};
+use sar_failsafe::Failsafe;
 use sar_interfaces::Vector;
-use sar_interfaces::config::{InferenceConfig, PlannerConfig, RouterKind, TrackerConfig};
+use sar_interfaces::config::{FailsafePolicy, InferenceConfig, PlannerConfig, RouterKind, TrackerConfig};
 use sar_interfaces::geo::Point2;
 use sar_interfaces::messages::*;
 use sar_interfaces::optics::{Camera, Pose, victim_box};
 use sar_interfaces::scenario::{Scenario, Victim};
 use sar_interfaces::score::{MATCH_RADIUS_M, score};
+use sar_interfaces::stats::standard_normal;
 use sar_planner::bench::router_name;
 use sar_planner::fence::Fence;
 use sar_planner::mission::{Mission, Progress};
@@ -53,20 +55,15 @@ impl Wander {
         Self {
             sigma,
             tau_s,
-            value: sigma * gauss(rng),
+            value: sigma * standard_normal(rng),
         }
     }
 
     fn step(&mut self, dt: f64, rng: &mut impl Rng) -> f64 {
-        self.value +=
-            -self.value * dt / self.tau_s + self.sigma * (2.0 * dt / self.tau_s).sqrt() * gauss(rng);
+        self.value += -self.value * dt / self.tau_s
+            + self.sigma * (2.0 * dt / self.tau_s).sqrt() * standard_normal(rng);
         self.value
     }
-}
-
-fn gauss(rng: &mut impl Rng) -> f64 {
-    let (u1, u2): (f64, f64) = (rng.random_range(1e-12..1.0), rng.random_range(0.0..1.0));
-    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 /// The vehicle state as the estimator reports it: position and attitude errors.
@@ -156,6 +153,9 @@ pub struct MissionOutcome {
     /// From a victim's first time in the camera's view to the vehicle over its ROI, s.
     pub wait_mean_s: Option<f64>,
     pub wait_max_s: Option<f64>,
+    /// The failsafe's action that took the vehicle from the planner and so ended the
+    /// mission early (`sar-failsafe`'s rules run on every step, as in the air), if any.
+    pub failsafe: Option<String>,
 }
 
 /// Flies one mission of `scenario` with `router`.
@@ -209,7 +209,11 @@ pub fn fly(
     let mut in_flight: Option<Detections> = None;
     let mut setpoint: Option<Setpoint> = None;
     let mut serviced_seen = 0usize;
+    // Serviced ROIs already matched to a victim (the status lists every one, each time).
+    let mut credited = std::collections::BTreeSet::new();
     let mut estimator = Estimator::new(detector_seed ^ 0xE57);
+    let mut failsafe = Failsafe::new(FailsafePolicy::default(), scenario.fence());
+    let mut failsafe_action = None;
     let dt = STEP_NS as f64 / 1e9;
     let mut now = 0u64;
     let mission_ns = loop {
@@ -282,9 +286,13 @@ pub fn fly(
                 pipeline.on_planner(&status);
             }
             for id in status.serviced_roi_ids.iter() {
+                if credited.contains(id) {
+                    continue;
+                }
                 let Some(roi) = known.items.iter().find(|r| r.id == *id) else {
                     continue;
                 };
+                credited.insert(*id);
                 if let Some(i) = nearest_victim(&victims, roi) {
                     visited_at[i].get_or_insert(now);
                 }
@@ -295,6 +303,24 @@ pub fn fly(
         }
         if let Some(sp) = out.setpoint {
             setpoint = Some(sp);
+            failsafe.on_setpoint(now);
+        }
+        // The ground link, camera and detector are up throughout: what the failsafe can
+        // object to here is the route itself (the fence and its stopping prediction).
+        failsafe.on_vehicle(&state);
+        failsafe.on_ground_heartbeat(now);
+        failsafe.on_planner_status(&status, now);
+        failsafe.on_detections(now);
+        let decision = failsafe.update(now);
+        if decision.action.overrides_planner() {
+            failsafe_action = Some(format!(
+                "{:?} at {:.0} s ({:?}: {})",
+                decision.action,
+                now as f64 / 1e9,
+                decision.reason,
+                failsafe.detail()
+            ));
+            break now;
         }
         body.step(
             dt,
@@ -332,6 +358,7 @@ pub fn fly(
         duplicated: s.duplicated(),
         visited: visited_at.iter().filter(|v| v.is_some()).count(),
         ghosts: s.ghosts.len(),
+        failsafe: failsafe_action,
         localisation_mean_m: mean(&errors),
         localisation_max_m: errors.iter().copied().reduce(f64::max),
         mission_s: mission_ns as f64 / 1e9,
