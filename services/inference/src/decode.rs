@@ -93,6 +93,10 @@ pub fn decode(
     let (cx, cy, w, h) = (row(0), row(1), row(2), row(3));
     let mut out = Vec::new();
     for a in 0..anchors {
+        // A damaged model's NaN or infinite box is no detection.
+        if ![cx[a], cy[a], w[a], h[a]].iter().all(|v| v.is_finite()) {
+            continue;
+        }
         let boxed = |class_id: usize, score: f32| Candidate {
             x1: cx[a] - w[a] / 2.0,
             y1: cy[a] - h[a] / 2.0,
@@ -101,7 +105,9 @@ pub fn decode(
             class_id: class_id as u32,
             score,
         };
-        let scores = (0..classes).map(|c| (c, output[(4 + c) * anchors + a]));
+        let scores = (0..classes)
+            .map(|c| (c, output[(4 + c) * anchors + a]))
+            .filter(|(_, s)| s.is_finite());
         match labels {
             Labels::Best => {
                 let (c, s) = scores.fold((0, f32::MIN), |b, x| if x.1 > b.1 { x } else { b });

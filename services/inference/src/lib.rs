@@ -9,6 +9,7 @@ pub mod eval;
 pub mod image;
 pub mod model;
 pub mod ncnn;
+pub mod param;
 pub mod preprocess;
 
 pub use detector::{Decoding, Detector, FrameDetections};

@@ -32,6 +32,8 @@ unsafe extern "C" {
     fn ncnn_option_set_use_fp16_storage(opt: OptionPtr, enable: c_int);
     fn ncnn_option_set_use_fp16_arithmetic(opt: OptionPtr, enable: c_int);
     fn ncnn_net_load_param(net: NetPtr, path: *const c_char) -> c_int;
+    fn ncnn_layer_create_by_type(kind: *const c_char) -> *mut c_void;
+    fn ncnn_layer_destroy(layer: *mut c_void);
     fn ncnn_net_load_model(net: NetPtr, path: *const c_char) -> c_int;
     fn ncnn_net_get_input_count(net: NetPtr) -> c_int;
     fn ncnn_net_get_output_count(net: NetPtr) -> c_int;
@@ -74,6 +76,18 @@ pub enum NcnnError {
     Param { path: String },
     #[error("{path}: weights do not fit the param file (too short or another model's)")]
     Weights { path: String },
+    #[error("{path}: not an NCNN param file we can load: {reason}")]
+    CheckedParam {
+        path: String,
+        reason: crate::param::ModelFileError,
+    },
+    #[error("{path}: weights do not fit the param file: {reason}")]
+    CheckedWeights {
+        path: String,
+        reason: crate::param::ModelFileError,
+    },
+    #[error("{path}: {message}")]
+    Read { path: String, message: String },
     #[error("{path}: path is not valid UTF-8 without NUL bytes")]
     Path { path: String },
     #[error("no {kind} blob `{name}` in the model; it has {available:?}")]
@@ -137,10 +151,50 @@ impl NetOptions {
     }
 }
 
+/// Whether this NCNN build has a layer type (the layer list `tools/build-ncnn.sh` keeps).
+pub fn has_layer(kind: &str) -> bool {
+    let Ok(kind) = CString::new(kind) else {
+        return false;
+    };
+    // SAFETY: NCNN returns a fresh layer (or NULL), which is destroyed at once.
+    unsafe {
+        let layer = ncnn_layer_create_by_type(kind.as_ptr());
+        if layer.is_null() {
+            return false;
+        }
+        ncnn_layer_destroy(layer);
+    }
+    true
+}
+
+/// Our check of the pair (`crate::param`) before NCNN's loader reads it.
+fn check_files(param: &Path, weights: &Path) -> Result<(), NcnnError> {
+    let read = |p: &Path| {
+        std::fs::read(p).map_err(|e| NcnnError::Read {
+            path: p.display().to_string(),
+            message: e.to_string(),
+        })
+    };
+    let (text, bin) = (read(param)?, read(weights)?);
+    match crate::param::check(&text, &bin, &has_layer) {
+        Ok(_) => Ok(()),
+        Err(reason @ crate::param::ModelFileError::Param { .. }) => Err(NcnnError::CheckedParam {
+            path: param.display().to_string(),
+            reason,
+        }),
+        Err(reason) => Err(NcnnError::CheckedWeights {
+            path: weights.display().to_string(),
+            reason,
+        }),
+    }
+}
+
 impl Net {
-    /// Loads `param` and `weights` with the options given.
+    /// Loads `param` and `weights` with the options given, once `crate::param` has found
+    /// nothing wrong with them.
     pub fn load(param: &Path, weights: &Path, o: &NetOptions) -> Result<Net, NcnnError> {
         let (p, w) = (c_path(param)?, c_path(weights)?);
+        check_files(param, weights)?;
         // SAFETY: a fresh net; its option is set before loading, as NCNN requires.
         let ptr = unsafe { ncnn_net_create() };
         let mut net = Net {
