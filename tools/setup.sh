@@ -46,4 +46,16 @@ fi
 # NCNN, built from its PyPI source distribution into .ncnn/ (static, CPU only).
 ./tools/build-ncnn.sh
 
+# The fuzz pass (tools/fuzz.sh): cargo-fuzz (pinned) on the nightly toolchain, which
+# libFuzzer and the sanitizers need. The machine image carries a nightly; rustup adds one
+# where it does not.
+if ! rustup run nightly rustc --version >/dev/null 2>&1; then
+    echo "setup: installing the nightly toolchain (for the fuzz pass)"
+    rustup toolchain install nightly --profile minimal
+fi
+if [ "$(cargo fuzz --version 2>/dev/null)" != "cargo-fuzz 0.13.2" ]; then
+    echo "setup: installing cargo-fuzz 0.13.2 (a few minutes)"
+    cargo install --quiet --locked cargo-fuzz --version 0.13.2
+fi
+
 echo "setup: ready"

@@ -117,13 +117,12 @@ pub fn load<T: DeserializeOwned>(path: &Path, mission: &str) -> Result<Restored<
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Restored::Fresh),
         Err(e) => return Err(format!("{}: cannot read: {e}", path.display())),
     };
-    match serde_json::from_slice::<Tagged<T>>(&bytes) {
-        Ok(t) if t.mission_id == mission => Ok(Restored::Resumed(t.state)),
-        Ok(t) => {
+    match decode::<T>(&bytes, mission) {
+        Ok(Ok(state)) => Ok(Restored::Resumed(state)),
+        Ok(Err(other)) => {
             let why = format!(
-                "{}: state of mission {}, not of this mission {mission}: not resumed",
+                "{}: state of mission {other}, not of this mission {mission}: not resumed",
                 path.display(),
-                t.mission_id
             );
             tracing::warn!("{why}");
             Ok(Restored::Discarded(why))
@@ -143,6 +142,17 @@ pub fn load<T: DeserializeOwned>(path: &Path, mission: &str) -> Result<Restored<
             Ok(Restored::Discarded(why))
         }
     }
+}
+
+/// A saved state's bytes: `Ok(state)` if it is this `mission`'s, `Err(its mission)` if
+/// another's; the outer error says why the bytes are no saved state.
+pub fn decode<T: DeserializeOwned>(bytes: &[u8], mission: &str) -> Result<Result<T, String>, String> {
+    let t = serde_json::from_slice::<Tagged<T>>(bytes).map_err(|e| e.to_string())?;
+    Ok(if t.mission_id == mission {
+        Ok(t.state)
+    } else {
+        Err(t.mission_id)
+    })
 }
 
 /// Writes `value` as this `mission`'s state at `path`, atomically and durably.

@@ -98,6 +98,11 @@ impl Decoder {
         }
     }
 
+    /// Bytes kept for the next chunk (a stream's frame split across reads).
+    pub fn pending_bytes(&self) -> usize {
+        self.pending.len()
+    }
+
     /// Only frames signed with this key are decoded.
     pub fn with_signing(mut self, signing: Signing) -> Self {
         self.signing = Some(signing);

@@ -12,20 +12,39 @@ pub struct RgbImage {
 
 pub fn load_rgb(path: &Path) -> anyhow::Result<RgbImage> {
     let bytes = std::fs::read(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-    let image = if bytes.starts_with(b"\x89PNG") {
-        decode_png(&bytes)
+    decode_rgb(&bytes).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
+
+/// A PNG or JPEG file's bytes (told apart by content) as RGB8.
+pub fn decode_rgb(bytes: &[u8]) -> anyhow::Result<RgbImage> {
+    if bytes.starts_with(b"\x89PNG") {
+        decode_png(bytes)
     } else if bytes.starts_with(&[0xFF, 0xD8]) {
-        decode_jpeg(&bytes)
+        decode_jpeg(bytes)
     } else {
         Err(anyhow::anyhow!("not a PNG or JPEG file"))
-    };
-    image.map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+    }
+}
+
+/// The largest image taken, px: any camera's frame, and far below what a header that lies
+/// about its size would make us allocate.
+pub const MAX_PIXELS: u64 = 40_000_000;
+
+fn check_size(kind: &str, w: u64, h: u64) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        w > 0 && h > 0 && w * h <= MAX_PIXELS,
+        "{kind} says it is {w} x {h} px: not an image this tool takes (at most {} megapixels)",
+        MAX_PIXELS / 1_000_000
+    );
+    Ok(())
 }
 
 fn decode_png(bytes: &[u8]) -> anyhow::Result<RgbImage> {
     let mut decoder = png::Decoder::new(std::io::Cursor::new(bytes));
     decoder.set_transformations(png::Transformations::EXPAND | png::Transformations::STRIP_16);
     let mut reader = decoder.read_info()?;
+    let header = reader.info();
+    check_size("PNG", header.width as u64, header.height as u64)?;
     let mut buf = vec![0; reader.output_buffer_size()];
     let info = reader.next_frame(&mut buf)?;
     let (w, h) = (info.width, info.height);
@@ -55,6 +74,11 @@ fn decode_jpeg(bytes: &[u8]) -> anyhow::Result<RgbImage> {
     use zune_jpeg::zune_core::options::DecoderOptions;
     let options = DecoderOptions::default().jpeg_set_out_colorspace(ColorSpace::RGB);
     let mut dec = zune_jpeg::JpegDecoder::new_with_options(bytes, options);
+    dec.decode_headers().map_err(|e| anyhow::anyhow!("JPEG: {e:?}"))?;
+    let (w, h) = dec
+        .dimensions()
+        .ok_or_else(|| anyhow::anyhow!("JPEG: no image header"))?;
+    check_size("JPEG", w as u64, h as u64)?;
     let pixels = dec.decode().map_err(|e| anyhow::anyhow!("JPEG: {e:?}"))?;
     let info = dec
         .info()
@@ -69,6 +93,43 @@ fn decode_jpeg(bytes: &[u8]) -> anyhow::Result<RgbImage> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Inputs the fuzzer (`tools/fuzz.sh`) found to crash or exhaust memory, kept as they
+    /// were found: each is refused, none allocates what its header claims.
+    #[test]
+    fn images_the_fuzzer_broke_us_with_are_refused() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/image_files");
+        let mut n = 0;
+        for f in std::fs::read_dir(&dir).unwrap() {
+            let path = f.unwrap().path();
+            // Refused: by the size check, or by the CRCs a fuzzing build does not check.
+            assert!(
+                decode_rgb(&std::fs::read(&path).unwrap()).is_err(),
+                "{}",
+                path.display()
+            );
+            n += 1;
+        }
+        assert!(n >= 2);
+    }
+
+    #[test]
+    fn a_png_whose_header_claims_a_huge_image_is_refused_before_any_allocation() {
+        // A real 2 x 1 PNG whose header (CRC and all) is rewritten to claim 100000 x 100000.
+        let mut bytes = Vec::new();
+        {
+            let mut enc = png::Encoder::new(&mut bytes, 2, 1);
+            enc.set_color(png::ColorType::Rgb);
+            enc.write_header().unwrap().write_image_data(&[0; 6]).unwrap();
+        }
+        // Signature (8), IHDR length (4), "IHDR" (4), width, height, ..., CRC over type + data.
+        bytes[16..20].copy_from_slice(&100_000u32.to_be_bytes());
+        bytes[20..24].copy_from_slice(&100_000u32.to_be_bytes());
+        let crc = crc32fast::hash(&bytes[12..29]);
+        bytes[29..33].copy_from_slice(&crc.to_be_bytes());
+        let e = decode_rgb(&bytes).err().expect("refused").to_string();
+        assert!(e.contains("100000 x 100000") && e.contains("megapixels"), "{e}");
+    }
 
     #[test]
     fn png_of_every_colour_type_becomes_rgb() {

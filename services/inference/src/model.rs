@@ -39,9 +39,16 @@ impl ModelSpec {
 
 /// The part of Ultralytics' `metadata.yaml` we read.
 #[derive(Debug, Deserialize)]
-struct Metadata {
-    imgsz: Option<Vec<u32>>,
-    names: Option<BTreeMap<u32, String>>,
+pub struct Metadata {
+    pub imgsz: Option<Vec<u32>>,
+    pub names: Option<BTreeMap<u32, String>>,
+}
+
+impl Metadata {
+    /// `metadata.yaml`'s text; the YAML error if it is not one.
+    pub fn parse(text: &str) -> Result<Metadata, String> {
+        serde_yaml_ng::from_str(text).map_err(|e| e.to_string())
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -130,12 +137,10 @@ impl ModelSpec {
                 path: meta_path.clone(),
                 message: e.to_string(),
             })?;
-            Some(
-                serde_yaml_ng::from_str::<Metadata>(&text).map_err(|e| ModelError::Metadata {
-                    path: meta_path.clone(),
-                    message: e.to_string(),
-                })?,
-            )
+            Some(Metadata::parse(&text).map_err(|message| ModelError::Metadata {
+                path: meta_path.clone(),
+                message,
+            })?)
         } else if cfg.metadata.is_some() {
             return Err(ModelError::Metadata {
                 path: meta_path,

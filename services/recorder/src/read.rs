@@ -6,7 +6,6 @@
 
 use crate::foxglove_view::{CAMERA_JPEG, CAMERA_RAW};
 use anyhow::Context;
-use mcap::read::{MessageStream, Options};
 use mcap::records::Record;
 use sar_interfaces::messages::{FrameHeader, PixelFormat};
 use sar_interfaces::topics;
@@ -59,20 +58,145 @@ impl Scan {
     }
 }
 
+/// The longest record (or chunk, compressed or not) a recording may hold: the recorder
+/// writes 4 MiB chunks. The reader allocates what a record's header says before reading
+/// it, so a damaged header would otherwise ask for exabytes and abort the process.
+pub const MAX_RECORD_BYTES: usize = 256 << 20;
+
+/// Whether the length-prefixed fields of a Schema, Channel or Metadata record fit in it
+/// (the MCAP specification's layouts). The mcap crate allocates what a string's or map's
+/// prefix says before reading it, so a damaged prefix would ask for up to 4 GiB.
+fn fields_fit(opcode: u8, body: &[u8]) -> bool {
+    use mcap::records::op;
+    let mut at = 0usize;
+    let mut skip = |n: usize| -> bool {
+        at = at.saturating_add(n);
+        at <= body.len()
+    };
+    let mut prefixed = |at: &mut usize| -> Option<usize> {
+        let len = u32::from_le_bytes(body.get(*at..*at + 4)?.try_into().ok()?) as usize;
+        *at = at.checked_add(4 + len).filter(|&e| e <= body.len())?;
+        Some(len)
+    };
+    let map_fits = |at: &mut usize, prefixed: &mut dyn FnMut(&mut usize) -> Option<usize>| -> bool {
+        let Some(len) = body
+            .get(*at..*at + 4)
+            .and_then(|b| b.try_into().ok())
+            .map(|b| u32::from_le_bytes(b) as usize)
+        else {
+            return false;
+        };
+        let end = *at + 4 + len;
+        if end > body.len() {
+            return false;
+        }
+        *at += 4;
+        while *at < end {
+            if prefixed(at).is_none() || prefixed(at).is_none() || *at > end {
+                return false;
+            }
+        }
+        true
+    };
+    match opcode {
+        op::SCHEMA => {
+            skip(2) && {
+                let mut a = at;
+                prefixed(&mut a).is_some() && prefixed(&mut a).is_some() && prefixed(&mut a).is_some()
+            }
+        }
+        op::CHANNEL => {
+            skip(4) && {
+                let mut a = at;
+                prefixed(&mut a).is_some() && prefixed(&mut a).is_some() && map_fits(&mut a, &mut prefixed)
+            }
+        }
+        op::METADATA => {
+            let mut a = 0;
+            prefixed(&mut a).is_some() && map_fits(&mut a, &mut prefixed)
+        }
+        _ => true,
+    }
+}
+
+/// Reads `bytes` record by record (chunks unpacked), handing each record we use to `take`;
+/// the damage that stopped it, if any. Every record is length-checked against
+/// [`MAX_RECORD_BYTES`] and its fields against the record before the mcap crate parses it.
+fn each_record(
+    bytes: &[u8],
+    mut take: impl FnMut(Record<'_>) -> Result<(), mcap::McapError>,
+) -> Option<String> {
+    use mcap::records::op;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    if !bytes.starts_with(mcap::MAGIC) {
+        return Some("not an MCAP file: no MCAP magic at its start".into());
+    }
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_end_magic(true)
+            .with_record_length_limit(MAX_RECORD_BYTES),
+    );
+    let mut rest = bytes;
+    while let Some(event) = reader.next_event() {
+        match event {
+            Ok(LinearReadEvent::ReadRequest(need)) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            Ok(LinearReadEvent::Record { opcode, data }) => {
+                if opcode == op::DATA_END {
+                    return None;
+                }
+                if !matches!(opcode, op::SCHEMA | op::CHANNEL | op::MESSAGE | op::METADATA) {
+                    continue;
+                }
+                if !fields_fit(opcode, data) {
+                    return Some(format!(
+                        "a record (opcode {opcode:02x}) holds a field longer than the record (the file is damaged from there)"
+                    ));
+                }
+                if let Err(e) = mcap::parse_record(opcode, data).and_then(&mut take) {
+                    return Some(damage(e));
+                }
+            }
+            Err(e) => return Some(damage(e)),
+        }
+    }
+    None
+}
+
 /// Every message of `bytes` in file order, up to the first damage, and the damage.
 pub fn messages(bytes: &[u8]) -> (Vec<mcap::Message<'static>>, Option<String>) {
     let mut out = Vec::new();
-    let stream = match MessageStream::new_with_options(bytes, Options::IgnoreEndMagic.into()) {
-        Ok(s) => s,
-        Err(e) => return (out, Some(format!("not an MCAP file: {e}"))),
-    };
-    for m in stream {
-        match m {
-            Ok(m) => out.push(m),
-            Err(e) => return (out, Some(damage(e))),
+    let mut channels = mcap::read::ChannelAccumulator::default();
+    let damage = each_record(bytes, |record| {
+        match record {
+            Record::Schema { header, data } => {
+                channels.add_schema(header, std::borrow::Cow::Owned(data.into_owned()))?
+            }
+            Record::Channel(c) => channels.add_channel(c)?,
+            Record::Message { header, data } => {
+                let channel = channels
+                    .get(header.channel_id)
+                    .ok_or(mcap::McapError::UnknownChannel(
+                        header.sequence,
+                        header.channel_id,
+                    ))?;
+                out.push(mcap::Message {
+                    channel,
+                    sequence: header.sequence,
+                    log_time: header.log_time,
+                    publish_time: header.publish_time,
+                    data: std::borrow::Cow::Owned(data.into_owned()),
+                });
+            }
+            _ => {}
         }
-    }
-    (out, None)
+        Ok(())
+    });
+    (out, damage)
 }
 
 fn damage(e: mcap::McapError) -> String {
@@ -86,17 +210,17 @@ fn damage(e: mcap::McapError) -> String {
 
 /// The metadata records of `bytes` (read linearly, so a cut file has them too).
 pub fn metadata(bytes: &[u8]) -> BTreeMap<String, String> {
-    let Ok(reader) = mcap::read::LinearReader::new_with_options(bytes, Options::IgnoreEndMagic.into()) else {
-        return BTreeMap::new();
-    };
-    for r in reader {
-        match r {
-            Ok(Record::Metadata(m)) if m.name == "sar" => return m.metadata,
-            Ok(_) => {}
-            Err(_) => break,
+    let mut found = None;
+    each_record(bytes, |record| {
+        if let Record::Metadata(m) = record
+            && m.name == "sar"
+            && found.is_none()
+        {
+            found = Some(m.metadata);
         }
-    }
-    BTreeMap::new()
+        Ok(())
+    });
+    found.unwrap_or_default()
 }
 
 /// Reads `bytes` as far as it goes.
@@ -286,6 +410,22 @@ pub fn frame_pixels(
 
 #[cfg(test)]
 mod tests {
+    /// Recordings the fuzzer (`tools/fuzz.sh`) found to make the mcap crate allocate
+    /// exabytes (a chunk header's uncompressed size): read up to the damage instead.
+    #[test]
+    fn recordings_the_fuzzer_broke_us_with_are_read_up_to_the_damage() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/recording");
+        let mut n = 0;
+        for f in std::fs::read_dir(&dir).unwrap() {
+            let path = f.unwrap().path();
+            let (_, damage) = messages(&std::fs::read(&path).unwrap());
+            let damage = damage.unwrap_or_else(|| panic!("{}: no damage reported", path.display()));
+            assert!(!damage.is_empty(), "{}", path.display());
+            n += 1;
+        }
+        assert!(n >= 2);
+    }
+
     use super::*;
     use crate::{Recording, RunInfo, temporary_path};
 

@@ -1,0 +1,9 @@
+//! A PNG or JPEG file as `sar detect` decodes it: an error, or RGB8 of the size it says.
+#![no_main]
+use libfuzzer_sys::fuzz_target;
+
+fuzz_target!(|data: &[u8]| {
+    if let Ok(img) = sar_inference::image::decode_rgb(data) {
+        assert_eq!(img.pixels.len(), img.width as usize * img.height as usize * 3);
+    }
+});
