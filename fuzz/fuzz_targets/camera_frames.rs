@@ -4,6 +4,7 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
+    sar_fuzz::let_caught_panics_be();
     if data.len() < 4 {
         return;
     }

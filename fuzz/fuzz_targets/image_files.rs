@@ -3,6 +3,7 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
+    sar_fuzz::let_caught_panics_be();
     if let Ok(img) = sar_inference::image::decode_rgb(data) {
         assert_eq!(img.pixels.len(), img.width as usize * img.height as usize * 3);
     }

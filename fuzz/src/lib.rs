@@ -49,3 +49,12 @@ pub fn chunks(data: &[u8]) -> Vec<&[u8]> {
     }
     out
 }
+
+/// For targets whose code under test catches a dependency's panic (zune-jpeg 0.4 asserts on
+/// some malformed JPEGs; the camera and `sar detect` turn that into an error): libFuzzer's
+/// hook would abort before the catch, so this replaces it with a silent one. A panic that
+/// nothing catches still unwinds into libfuzzer-sys, which aborts and reports it.
+pub fn let_caught_panics_be() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| std::panic::set_hook(Box::new(|_| {})));
+}

@@ -1,6 +1,6 @@
-description: Ultralytics YOLOv8n model trained on /tmp/sar-train2/data/sar.yaml
+description: Ultralytics YOLOv8n model trained on /tmp/tr2/data/sar.yaml
 author: Ultralytics
-date: '2026-12-15T19:05:57.200477+00:00'
+date: '2026-12-15T21:54:22.585699+00:00'
 version: 8.4.190
 license: AGPL-3.0 License (https://ultralytics.com/license)
 docs: https://docs.ultralytics.com

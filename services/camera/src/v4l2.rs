@@ -74,7 +74,11 @@ pub fn mjpeg_to_rgb(jpeg: &[u8], width: usize, height: usize, out: &mut [u8]) ->
             width * height * 3
         ));
     }
-    dec.decode_into(out).map_err(|e| format!("MJPEG frame: {e:?}"))
+    // zune-jpeg 0.4 asserts on some malformed frames instead of returning an error; a
+    // damaged frame from a flaky USB link must cost that frame, not the camera process.
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| dec.decode_into(out)))
+        .map_err(|_| "MJPEG frame: malformed (the JPEG decoder gave up on it)".to_string())?
+        .map_err(|e| format!("MJPEG frame: {e:?}"))
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -301,6 +305,20 @@ mod tests {
                 .unwrap_err()
                 .contains("even width")
         );
+    }
+
+    #[test]
+    fn mjpeg_frames_the_fuzzer_broke_us_with_are_refused() {
+        // fuzz/regressions/camera_frames: [width code][height code][stride pad][kind] + frame.
+        let dir =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/camera_frames");
+        for f in std::fs::read_dir(&dir).unwrap() {
+            let data = std::fs::read(f.unwrap().path()).unwrap();
+            let (w, h) = (1 + data[0] as usize % 64 * 2, 1 + data[1] as usize % 48);
+            let w = w + w % 2;
+            let mut out = vec![0u8; w * h * 3];
+            assert!(mjpeg_to_rgb(&data[4..], w, h, &mut out).is_err());
+        }
     }
 
     #[test]

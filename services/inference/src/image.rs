@@ -79,7 +79,10 @@ fn decode_jpeg(bytes: &[u8]) -> anyhow::Result<RgbImage> {
         .dimensions()
         .ok_or_else(|| anyhow::anyhow!("JPEG: no image header"))?;
     check_size("JPEG", w as u64, h as u64)?;
-    let pixels = dec.decode().map_err(|e| anyhow::anyhow!("JPEG: {e:?}"))?;
+    // zune-jpeg 0.4 asserts on some malformed files instead of returning an error.
+    let pixels = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| dec.decode()))
+        .map_err(|_| anyhow::anyhow!("JPEG: malformed (the decoder gave up on it)"))?
+        .map_err(|e| anyhow::anyhow!("JPEG: {e:?}"))?;
     let info = dec
         .info()
         .ok_or_else(|| anyhow::anyhow!("JPEG: no image header"))?;
