@@ -3,6 +3,15 @@
 # source distribution on PyPI, fetched by name through pip. Idempotent: does nothing when
 # .ncnn/ already holds this version.
 #
+#   tools/build-ncnn.sh                                   # for this machine, into .ncnn/
+#   tools/build-ncnn.sh --target aarch64-unknown-linux-gnu  # for the Pi 5, into
+#                                                         # .ncnn-aarch64-unknown-linux-gnu/
+#
+# The aarch64 build uses Debian's cross compiler (g++-aarch64-linux-gnu). Its baseline is
+# armv8-a, so the library also runs on a Pi 4; NCNN's ARM82 options (on by default) add
+# armv8.2-a kernels (fp16 storage and arithmetic, dot product) that it picks at run time
+# on a CPU that has them, as the Pi 5's Cortex-A76 does.
+#
 # Why this way: Debian has no ncnn package, nothing may be fetched from outside the package
 # registries, and the PyPI sdist carries NCNN's full C++ source. Its setup.py stamps the
 # current date into the version, so pip refuses the download unless the clock says the
@@ -11,7 +20,26 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 version=20261020
-prefix="$PWD/.ncnn"
+target=""
+case "${1:-}" in
+    --target) target="${2:?--target needs a Rust target triple}" ;;
+    "") ;;
+    *) echo "usage: tools/build-ncnn.sh [--target aarch64-unknown-linux-gnu]" >&2; exit 2 ;;
+esac
+cross_flags=()
+case "$target" in
+    "") prefix="$PWD/.ncnn" ;;
+    aarch64-unknown-linux-gnu)
+        prefix="$PWD/.ncnn-$target"
+        command -v aarch64-linux-gnu-g++ >/dev/null \
+            || { echo "ncnn: aarch64-linux-gnu-g++ is missing (apt install g++-aarch64-linux-gnu)" >&2; exit 1; }
+        cross_flags=(-DCMAKE_SYSTEM_NAME=Linux -DCMAKE_SYSTEM_PROCESSOR=aarch64
+            -DCMAKE_C_COMPILER=aarch64-linux-gnu-gcc -DCMAKE_CXX_COMPILER=aarch64-linux-gnu-g++
+            -DCMAKE_FIND_ROOT_PATH=/usr/aarch64-linux-gnu -DCMAKE_FIND_ROOT_PATH_MODE_PROGRAM=NEVER
+            -DCMAKE_FIND_ROOT_PATH_MODE_LIBRARY=ONLY -DCMAKE_FIND_ROOT_PATH_MODE_INCLUDE=ONLY)
+        ;;
+    *) echo "ncnn: no cross build set up for $target (only aarch64-unknown-linux-gnu)" >&2; exit 2 ;;
+esac
 stamp="$prefix/.built-$version"
 [ -f "$stamp" ] && { echo "ncnn: $version already built in $prefix"; exit 0; }
 
@@ -35,8 +63,8 @@ for name in $(sed -n 's/^ncnn_add_layer(\([A-Za-z0-9_]*\).*/\1/p' "$src/src/CMak
 done
 
 jobs="$(nproc)"
-echo "ncnn: building with $jobs jobs (a few minutes)"
-cmake -S "$src" -B "$work/build" -DCMAKE_BUILD_TYPE=Release -DCMAKE_INSTALL_PREFIX="$prefix" \
+echo "ncnn: building ${target:-for this machine} with $jobs jobs (a few minutes)"
+cmake -S "$src" -B "$work/build" "${cross_flags[@]}" -DCMAKE_BUILD_TYPE=Release -DCMAKE_INSTALL_PREFIX="$prefix" \
     -DNCNN_VERSION="$version" -DNCNN_SHARED_LIB=OFF -DNCNN_VULKAN=OFF -DNCNN_BUILD_TOOLS=OFF \
     -DNCNN_BUILD_EXAMPLES=OFF -DNCNN_BUILD_BENCHMARK=OFF -DNCNN_BUILD_TESTS=OFF -DNCNN_PYTHON=OFF \
     -DNCNN_INT8=OFF -DNCNN_BF16=OFF -DNCNN_PIXEL_DRAWING=OFF -DNCNN_PIXEL_ROTATE=OFF \

@@ -7,8 +7,13 @@ cd "$(dirname "$0")/.."
 
 # Debian packages the build and the tests need: libclang for the v4l bindings, cmake
 # to build NCNN, faketime to fetch NCNN's source (see tools/build-ncnn.sh), and DejaVu
-# Sans for the text of the mission report (`sar report`).
+# Sans for the text of the mission report (`sar report`); on an x86-64 machine, for the Pi
+# build (tools/build-pi.sh), the aarch64 cross compiler and sysroot, and qemu-user to run
+# its tests.
 need_apt=(libclang-dev cmake faketime fonts-dejavu-core tmux)
+cross_host=false
+[ "$(uname -m)" = x86_64 ] && cross_host=true
+$cross_host && need_apt+=(gcc-aarch64-linux-gnu g++-aarch64-linux-gnu libc6-dev-arm64-cross qemu-user)
 
 if ! command -v cargo >/dev/null; then
     echo "setup: cargo is missing: install the Rust toolchain (rustup) first" >&2
@@ -43,6 +48,12 @@ if ((${#missing_py[@]})); then
     python3 -m pip install --quiet --disable-pip-version-check "${missing_py[@]}"
 fi
 
+# The Rust standard library for the Pi 5 (rustup fetches it by name).
+if $cross_host && ! rustup target list --installed | grep -qx aarch64-unknown-linux-gnu; then
+    echo "setup: adding the Rust target aarch64-unknown-linux-gnu (for tools/build-pi.sh)"
+    rustup target add aarch64-unknown-linux-gnu
+fi
+
 # NCNN, built from its PyPI source distribution into .ncnn/ (static, CPU only).
 ./tools/build-ncnn.sh
 
@@ -56,6 +67,12 @@ fi
 if [ "$(cargo fuzz --version 2>/dev/null)" != "cargo-fuzz 0.13.2" ]; then
     echo "setup: installing cargo-fuzz 0.13.2 (a few minutes)"
     cargo install --quiet --locked cargo-fuzz --version 0.13.2
+fi
+
+# The Debian packages (tools/package.sh): cargo-deb (pinned).
+if [ "$(cargo deb --version 2>/dev/null)" != "cargo-deb 3.8.0" ]; then
+    echo "setup: installing cargo-deb 3.8.0 (a few minutes)"
+    cargo install --quiet --locked cargo-deb --version 3.8.0
 fi
 
 echo "setup: ready"

@@ -1,5 +1,6 @@
-//! A V4L2 buffer as the camera converts it: YUYV (with a row stride) and MJPEG, at a size
-//! the first bytes choose. An error or a full RGB frame, never a panic.
+//! A camera buffer as the camera service converts it: V4L2's YUYV (with a row stride) and
+//! MJPEG, and the libcamera app's I420, at a size the first bytes choose. An error or a
+//! full RGB frame, never a panic.
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 
@@ -13,9 +14,10 @@ fuzz_target!(|data: &[u8]| {
     let stride = w * 2 + data[2] as usize % 8;
     let body = &data[4..];
     let mut out = vec![0u8; w * h * 3];
-    if data[3] % 2 == 0 {
-        let _ = sar_camera::v4l2::yuyv_to_rgb(body, w, h, stride, &mut out);
-    } else {
-        let _ = sar_camera::v4l2::mjpeg_to_rgb(body, w, h, &mut out);
+    // Odd kinds stay MJPEG, as the seeds and regressions were written.
+    match data[3] % 4 {
+        0 => drop(sar_camera::v4l2::yuyv_to_rgb(body, w, h, stride, &mut out)),
+        2 => drop(sar_camera::yuv::i420_to_rgb(body, w, h, &mut out)),
+        _ => drop(sar_camera::v4l2::mjpeg_to_rgb(body, w, h, &mut out)),
     }
 });

@@ -111,3 +111,36 @@ fn a_missing_v4l_camera_is_reported_and_retried_until_stopped() {
         .expect("stops on SIGTERM while waiting");
     assert!(status.success());
 }
+
+#[test]
+fn the_checker_refuses_a_config_whose_scenario_or_model_is_missing() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let check = |body: &str| {
+        let path = dir.join("check.toml");
+        std::fs::write(&path, body).unwrap();
+        let out = command("sar", &ns)
+            .current_dir(repo_root())
+            .args(["config", "check"])
+            .arg(&path)
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+        (out.status.success(), said)
+    };
+    let (ok, said) = check("[inference]\nmodel = \"models/no-such-model\"\n");
+    assert!(
+        !ok && said.contains("inference.model") && said.contains("no-such-model"),
+        "{said}"
+    );
+    let (ok, said) = check("[mission]\nscenario = \"deploy/scenarios/nowhere.toml\"\n");
+    assert!(
+        !ok && said.contains("mission.scenario") && said.contains("nowhere.toml"),
+        "{said}"
+    );
+    let (ok, said) = check("");
+    assert!(
+        ok && said.contains("OK") && said.contains("models/yolov8n-sar"),
+        "{said}"
+    );
+}

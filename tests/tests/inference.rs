@@ -3,6 +3,7 @@
 //! the same frame, and clear refusals of broken model files.
 
 use sar_camera::world::{MIN_VISIBLE, World};
+use sar_inference::agreement::{Agreement, DetectOutput};
 use sar_inference::decode::Candidate;
 use sar_inference::eval::{Evaluation, Truth};
 use sar_interfaces::messages::{Detections, Ned, Quaternion, VehicleState};
@@ -149,14 +150,9 @@ fn the_inference_process_finds_victims_in_frames_rendered_by_the_camera_process(
 #[test]
 fn the_rust_decode_matches_ultralytics_on_the_same_frames() {
     let fixture_dir = repo_root().join("tests/fixtures/ultralytics");
-    let expected: serde_json::Value =
+    let theirs: DetectOutput =
         serde_json::from_str(&std::fs::read_to_string(fixture_dir.join("expected.json")).unwrap()).unwrap();
-    let images: Vec<PathBuf> = expected["images"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|i| fixture_dir.join(i["path"].as_str().unwrap()))
-        .collect();
+    let images: Vec<PathBuf> = theirs.images.iter().map(|i| fixture_dir.join(&i.path)).collect();
     let out = command("sar", &namespace())
         .current_dir(repo_root())
         .args(["detect", "--json", "--model"])
@@ -165,59 +161,18 @@ fn the_rust_decode_matches_ultralytics_on_the_same_frames() {
         .output()
         .unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let ours: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    let boxes = |v: &serde_json::Value| -> Vec<(String, f64, Vec<f64>)> {
-        v["detections"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|d| {
-                (
-                    d["class"].as_str().unwrap().to_string(),
-                    d["score"].as_f64().unwrap(),
-                    d["box"]
-                        .as_array()
-                        .unwrap()
-                        .iter()
-                        .map(|x| x.as_f64().unwrap())
-                        .collect(),
-                )
-            })
-            .collect()
-    };
-    let mut compared = 0;
-    for (theirs, ours) in expected["images"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .zip(ours["images"].as_array().unwrap())
-    {
-        let (t, o) = (boxes(theirs), boxes(ours));
-        // Boxes near the score threshold may fall either side of it: compare the confident ones.
-        let confident = |v: &[(String, f64, Vec<f64>)]| v.iter().filter(|d| d.1 >= 0.35).count();
-        assert_eq!(confident(&t), confident(&o), "{theirs}\nours: {ours}");
-        for (class, score, b) in t.iter().filter(|d| d.1 >= 0.35) {
-            let m = o
-                .iter()
-                .filter(|d| &d.0 == class)
-                .min_by(|a, c| {
-                    let dist = |x: &Vec<f64>| x.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
-                    dist(&a.2).total_cmp(&dist(&c.2))
-                })
-                .unwrap_or_else(|| panic!("no {class} box of ours for Ultralytics' {b:?}"));
-            let worst = m.2.iter().zip(b).map(|(p, q)| (p - q).abs()).fold(0.0, f64::max);
-            assert!(worst <= 2.0, "box {:?} vs Ultralytics {b:?} ({class})", m.2);
-            assert!(
-                (m.1 - score).abs() <= 0.05,
-                "score {} vs Ultralytics {score}",
-                m.1
-            );
-            compared += 1;
-        }
+    let ours: DetectOutput = serde_json::from_slice(&out.stdout).unwrap();
+    let mut agreement = Agreement::default();
+    for (t, o) in theirs.images.iter().zip(&ours.images) {
+        agreement
+            .add(&t.detections, &o.detections, 0.35)
+            .unwrap_or_else(|e| panic!("{}: {e}", t.path));
     }
+    assert!(agreement.within(2.0, 0.05), "against Ultralytics: {agreement:?}");
     assert!(
-        compared >= 3,
-        "the fixture holds too few confident boxes to compare ({compared})"
+        agreement.compared >= 3,
+        "the fixture holds too few confident boxes to compare ({})",
+        agreement.compared
     );
 }
 
@@ -279,6 +234,7 @@ fn an_export_directory_and_a_detector_with_other_class_names_work() {
     )
     .unwrap();
     let check = command("sar", &ns)
+        .current_dir(repo_root())
         .args(["config", "check"])
         .arg(&config)
         .output()

@@ -294,3 +294,72 @@ fn the_synthetic_camera_renders_from_the_vehicle_pose_across_processes() {
         "the frame is the world seen from that pose"
     );
 }
+
+/// A Pi camera module through libcamera: the camera service runs the configured app (here
+/// a stand-in for `rpicam-vid`, `tests/peers/fake_rpicam_vid.py`) with the size and rate
+/// substituted, converts its I420 frames, and starts it again when it ends.
+#[test]
+fn a_libcamera_app_streams_frames_and_is_started_again_when_it_ends() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let config = dir.join("libcamera.toml");
+    let fake = repo_root().join("tests/peers/fake_rpicam_vid.py");
+    std::fs::write(
+        &config,
+        format!(
+            "[camera]\nsource = \"libcamera\"\nwidth = 64\nheight = 48\nfps = 30\nlibcamera_command = [\"python3\", \"{}\", \"{{width}}\", \"{{height}}\", \"{{fps}}\"]\n",
+            fake.display()
+        ),
+    )
+    .unwrap();
+    let mut echo = command("sar", &ns);
+    echo.args(["echo", "frames", "--json", "--count", "8", "--timeout", "30"]);
+    let mut echo = Proc::spawn(echo);
+    assert!(
+        echo.wait_stderr(&["subscribed"], Duration::from_secs(20))
+            .is_some()
+    );
+    let mut camera = command("sar-camera", &ns);
+    camera.arg("--config").arg(&config);
+    let camera = Proc::spawn(camera);
+    let lines = echo.collect_stdout(Duration::from_secs(40));
+    assert_eq!(lines.len(), 8, "{lines:?}");
+    // Every frame is one of the app's five greys, converted exactly.
+    let greys: Vec<u32> = (0..5u8)
+        .map(|n| {
+            let px = sar_camera::yuv::bt601(16 + 20 * n, 128, 128);
+            pixel_checksum(&px.repeat(64 * 48))
+        })
+        .collect();
+    let shades: Vec<usize> = lines
+        .iter()
+        .map(|line| {
+            let v: serde_json::Value = serde_json::from_str(line).unwrap();
+            assert_eq!(
+                (v["header"]["width"].as_u64(), v["header"]["height"].as_u64()),
+                (Some(64), Some(48))
+            );
+            assert_eq!(v["header"]["origin"], "camera", "{v}");
+            let sum = v["checksum"].as_u64().unwrap() as u32;
+            greys
+                .iter()
+                .position(|g| *g == sum)
+                .unwrap_or_else(|| panic!("a frame no app wrote: {v}"))
+        })
+        .collect();
+    // Within one run of the app the greys only rise (a subscriber that falls behind may
+    // miss some: iceoryx2 drops the oldest); a fall is the app started again.
+    assert!(
+        shades.windows(2).all(|w| w[1] != w[0]),
+        "a frame repeated: {shades:?}"
+    );
+    assert!(
+        shades.windows(2).any(|w| w[1] < w[0]),
+        "the app was not started again: {shades:?}"
+    );
+    assert!(
+        camera
+            .wait_stderr(&["reopening the camera"], Duration::from_secs(5))
+            .is_some()
+    );
+}

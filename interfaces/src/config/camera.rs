@@ -13,15 +13,17 @@ pub enum FrameSourceKind {
     Pattern,
     /// Rendered from the vehicle's pose over the scenario's world (`[mission] scenario`).
     Synthetic,
-    /// A V4L2 device (`camera.device`): USB UVC cameras, Pi CSI cameras via libcamera's
-    /// V4L2 compatibility. MJPEG or YUYV, converted to RGB8.
+    /// A V4L2 device (`camera.device`): USB UVC cameras. MJPEG or YUYV, converted to RGB8.
     V4l,
+    /// A Pi camera module (CSI) through libcamera: `camera.libcamera_command` (by default
+    /// Raspberry Pi OS's `rpicam-vid`) streams I420 to the service, converted to RGB8.
+    Libcamera,
 }
 
 section! {
     /// `[camera]`: the camera service.
     pub struct CameraConfig {
-        /// Frame source: `pattern`, `synthetic` or `v4l`.
+        /// Frame source: `pattern`, `synthetic`, `v4l` or `libcamera`.
         pub source: FrameSourceKind = FrameSourceKind::Pattern,
         /// Frame width in pixels.
         pub width: u32 = 640,
@@ -33,6 +35,14 @@ section! {
         pub camera_id: u32 = 0,
         /// V4L2 device for `source = "v4l"`.
         pub device: String = "/dev/video0".into(),
+        /// The libcamera app for `source = "libcamera"`, writing raw I420 frames to its
+        /// stdout; `{width}`, `{height}` and `{fps}` are replaced by the values above.
+        pub libcamera_command: Vec<String> = [
+            "rpicam-vid", "--nopreview", "--timeout", "0", "--codec", "yuv420", "--width", "{width}",
+            "--height", "{height}", "--framerate", "{fps}", "--flush", "--output", "-",
+        ]
+        .map(String::from)
+        .into(),
     }
 }
 
@@ -44,6 +54,12 @@ impl Section for CameraConfig {
             return Err((
                 "fps".into(),
                 format!("{} is out of range: use more than 0 and at most 240", self.fps),
+            ));
+        }
+        if self.source == FrameSourceKind::Libcamera && self.libcamera_command.is_empty() {
+            return Err((
+                "libcamera_command".into(),
+                "is empty: give the libcamera app and its arguments, e.g. [\"rpicam-vid\", ...]".into(),
             ));
         }
         Ok(())

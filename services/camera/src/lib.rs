@@ -5,8 +5,10 @@
 //! never copied on their way to subscribers.
 
 pub mod dataset;
+pub mod libcamera;
 pub mod v4l2;
 pub mod world;
+pub mod yuv;
 
 use sar_interfaces::messages::PixelFormat;
 use sar_interfaces::optics::{Camera, Pose};

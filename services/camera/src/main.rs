@@ -128,7 +128,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             "pattern" => FrameSourceKind::Pattern,
             "synthetic" => FrameSourceKind::Synthetic,
             "v4l" => FrameSourceKind::V4l,
-            other => anyhow::bail!("--source `{other}`: use pattern, synthetic or v4l"),
+            "libcamera" => FrameSourceKind::Libcamera,
+            other => anyhow::bail!("--source `{other}`: use pattern, synthetic, v4l or libcamera"),
         };
     }
     let fps = args.fps.unwrap_or(cam.fps);
@@ -142,7 +143,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             synthetic = Some(bus.subscriber::<VehicleState>()?);
             Box::new(SyntheticCamera::new(&scenario, cam.width, cam.height))
         }
-        FrameSourceKind::V4l => match open_v4l(&bus, &cam, fps) {
+        FrameSourceKind::V4l | FrameSourceKind::Libcamera => match open_camera(&bus, &cam, fps) {
             Some(c) => c,
             None => return Ok(()),
         },
@@ -154,7 +155,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let origin = match cam.source {
         FrameSourceKind::Pattern => FrameOrigin::TestPattern,
         FrameSourceKind::Synthetic => FrameOrigin::Rendered,
-        FrameSourceKind::V4l => FrameOrigin::Camera,
+        FrameSourceKind::V4l | FrameSourceKind::Libcamera => FrameOrigin::Camera,
     };
     let header_for = |source: &dyn FrameSource, sequence: u64, capture_time_ns: u64| FrameHeader {
         sequence,
@@ -233,12 +234,15 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             Ok::<(), anyhow::Error>(())
         })? {
-            if cam.source != FrameSourceKind::V4l {
+            if !matches!(cam.source, FrameSourceKind::V4l | FrameSourceKind::Libcamera) {
                 return Err(e);
             }
-            // Unplugged or stalled: say so and reopen until it is back (or we are stopped).
-            tracing::warn!("{e:#}; reopening {}", cam.device);
-            match open_v4l(&bus, &cam, fps) {
+            // Unplugged, stalled or its app ended: say so and reopen until it is back (or
+            // we are stopped).
+            tracing::warn!("{e:#}; reopening the camera");
+            // A libcamera app holds the sensor: the old one must end before a new one starts.
+            drop(source);
+            match open_camera(&bus, &cam, fps) {
                 Some(c) => source = c,
                 None => break,
             }
@@ -270,14 +274,28 @@ fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Opens the V4L2 device, retrying every 2 s with a clear message while it is missing.
-/// `None` once a stop signal arrives.
-fn open_v4l(bus: &Bus, cam: &sar_interfaces::config::CameraConfig, fps: f64) -> Option<Box<dyn FrameSource>> {
+/// Opens the real camera (the V4L2 device, or the libcamera app), retrying every 2 s with
+/// a clear message while it is missing. `None` once a stop signal arrives.
+fn open_camera(
+    bus: &Bus,
+    cam: &sar_interfaces::config::CameraConfig,
+    fps: f64,
+) -> Option<Box<dyn FrameSource>> {
     loop {
-        match sar_camera::v4l2::V4lCamera::open(&cam.device, cam.width, cam.height, fps) {
+        let opened: Result<Box<dyn FrameSource>, String> = match cam.source {
+            FrameSourceKind::Libcamera => {
+                let command =
+                    sar_camera::libcamera::command_line(&cam.libcamera_command, cam.width, cam.height, fps);
+                sar_camera::libcamera::LibcameraCamera::spawn(&command, cam.width, cam.height)
+                    .map(|c| Box::new(c) as Box<dyn FrameSource>)
+            }
+            _ => sar_camera::v4l2::V4lCamera::open(&cam.device, cam.width, cam.height, fps)
+                .map(|c| Box::new(c) as Box<dyn FrameSource>),
+        };
+        match opened {
             Ok(c) => {
-                tracing::info!(device = %cam.device, "camera opened");
-                return Some(Box::new(c));
+                tracing::info!(device = %cam.device, source = ?cam.source, "camera opened");
+                return Some(c);
             }
             Err(e) => {
                 tracing::warn!("cannot open the camera: {e}; retrying in 2 s");

@@ -6,6 +6,7 @@
 //! a missing or unplugged device is an error the camera service reports and retries.
 
 use crate::FrameSource;
+use crate::yuv::bt601;
 use std::time::Duration;
 use v4l::buffer::Type;
 use v4l::io::traits::CaptureStream;
@@ -38,18 +39,12 @@ pub fn yuyv_to_rgb(
             width * height * 3
         ));
     }
-    let clip = |v: i32| (v.clamp(0, 255 << 8) >> 8) as u8;
     for y in 0..height {
         let row = &src[y * stride..y * stride + width * 2];
         let dst = &mut out[y * width * 3..(y + 1) * width * 3];
         for (quad, px) in row.chunks_exact(4).zip(dst.chunks_exact_mut(6)) {
-            let (u, v) = (quad[1] as i32 - 128, quad[3] as i32 - 128);
-            for (k, yy) in [quad[0], quad[2]].into_iter().enumerate() {
-                let c = 298 * (yy as i32 - 16) + 128;
-                px[k * 3] = clip(c + 409 * v);
-                px[k * 3 + 1] = clip(c - 100 * u - 208 * v);
-                px[k * 3 + 2] = clip(c + 516 * u);
-            }
+            px[..3].copy_from_slice(&bt601(quad[0], quad[1], quad[3]));
+            px[3..].copy_from_slice(&bt601(quad[2], quad[1], quad[3]));
         }
     }
     Ok(())
@@ -202,7 +197,7 @@ impl FrameSource for V4lCamera {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     #[test]
@@ -227,6 +222,7 @@ mod tests {
 
     /// RGB to YUYV with the BT.601 video-range forward transform, as a camera does.
     fn rgb_to_yuyv(rgb: &[u8], width: usize, height: usize) -> Vec<u8> {
+        use crate::yuv::tests::to_yuv;
         let mut out = Vec::with_capacity(width * height * 2);
         for y in 0..height {
             for x in (0..width).step_by(2) {
@@ -235,17 +231,23 @@ mod tests {
                     (rgb[i] as f64, rgb[i + 1] as f64, rgb[i + 2] as f64)
                 };
                 let ((r0, g0, b0), (r1, g1, b1)) = (px(0), px(1));
-                let luma = |r: f64, g: f64, b: f64| (16.0 + 0.257 * r + 0.504 * g + 0.098 * b).round() as u8;
-                let (r, g, b) = ((r0 + r1) / 2.0, (g0 + g1) / 2.0, (b0 + b1) / 2.0);
-                let u = (128.0 - 0.148 * r - 0.291 * g + 0.439 * b).round() as u8;
-                let v = (128.0 + 0.439 * r - 0.368 * g - 0.071 * b).round() as u8;
-                out.extend_from_slice(&[luma(r0, g0, b0), u, luma(r1, g1, b1), v]);
+                let (_, u, v) = to_yuv((r0 + r1) / 2.0, (g0 + g1) / 2.0, (b0 + b1) / 2.0);
+                out.extend_from_slice(&[to_yuv(r0, g0, b0).0, u, to_yuv(r1, g1, b1).0, v]);
             }
         }
         out
     }
 
-    fn test_image(width: usize, height: usize) -> Vec<u8> {
+    /// The largest difference of one colour channel between two images.
+    pub(crate) fn worst_channel_error(a: &[u8], b: &[u8]) -> i32 {
+        a.iter()
+            .zip(b)
+            .map(|(p, q)| (*p as i32 - *q as i32).abs())
+            .max()
+            .unwrap_or(0)
+    }
+
+    pub(crate) fn test_image(width: usize, height: usize) -> Vec<u8> {
         // Smooth colour ramps (chroma is shared by pixel pairs, so no single-pixel detail).
         (0..width * height)
             .flat_map(|i| {
@@ -266,12 +268,7 @@ mod tests {
         let yuyv = rgb_to_yuyv(&rgb, w, h);
         let mut out = vec![0u8; w * h * 3];
         yuyv_to_rgb(&yuyv, w, h, w * 2, &mut out).unwrap();
-        let worst = rgb
-            .iter()
-            .zip(&out)
-            .map(|(a, b)| (*a as i32 - *b as i32).abs())
-            .max()
-            .unwrap();
+        let worst = worst_channel_error(&rgb, &out);
         assert!(worst <= 6, "worst channel error {worst}");
         // Pure colours land where they should: white, black, red.
         let mut px = [0u8; 6];

@@ -1,23 +1,9 @@
 //! `sar detect`: the service's detection path on image files, for users checking a model
 //! of their own. Boxes are in pixels of the original image; `--json` prints one object.
 
+use sar_inference::agreement::ImageBoxes;
 use sar_interfaces::config::InferenceConfig;
-use serde::Serialize;
 use std::path::{Path, PathBuf};
-
-#[derive(Serialize)]
-struct ImageResult {
-    path: String,
-    detections: Vec<Found>,
-}
-
-#[derive(Serialize)]
-struct Found {
-    class: String,
-    score: f32,
-    #[serde(rename = "box")]
-    bbox: [f32; 4],
-}
 
 pub fn detect(
     cfg: &InferenceConfig,
@@ -61,17 +47,9 @@ pub fn detect(
                 );
             }
         }
-        results.push(ImageResult {
+        results.push(ImageBoxes {
             path: path.display().to_string(),
-            detections: found
-                .detections
-                .iter()
-                .map(|d| Found {
-                    class: detector.class_name(d.class_id).to_string(),
-                    score: d.score,
-                    bbox: [d.x1, d.y1, d.x2, d.y2],
-                })
-                .collect(),
+            detections: detector.labelled(&found.detections),
         });
     }
     if json {

@@ -1,13 +1,14 @@
 //! `sar`: the user's entry point to the SAR stack. Each subcommand lives in a library:
 //! `up` in `sar-supervisor`, `sim` in `sar-sim`, the rest in this crate's `lib.rs`.
 
+use anyhow::Context;
 use clap::{Parser, Subcommand};
 use sar_cli::{bench_inference, bench_ipc, bench_mission, bench_planner, detect, introspect, record, replay};
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::messages::MissionCommandKind;
 use sar_sim as sim;
 use sar_supervisor::up::{self, MissionStart};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 #[derive(Parser)]
@@ -222,9 +223,28 @@ enum RecordCmd {
     },
 }
 
+fn check_config(file: &Path) -> anyhow::Result<()> {
+    let c = SarConfig::load(file)?;
+    let scenario = c.scenario().map_err(anyhow::Error::msg)?;
+    let model = sar_inference::ModelSpec::resolve(&c.inference).context("inference.model")?;
+    println!(
+        "{}: OK (mission {}: \"{}\"; detector {}: {} classes, input {}x{})",
+        file.display(),
+        c.mission.scenario.display(),
+        scenario.name,
+        model.param.display(),
+        model.class_names.len(),
+        model.input_w,
+        model.input_h
+    );
+    Ok(())
+}
+
 #[derive(Subcommand)]
 enum ConfigCmd {
-    /// Load FILE as the services would and report the first problem.
+    /// Load FILE as the services would and report the first problem: the config itself,
+    /// then the files it names (the mission's scenario, the detector's model), which are
+    /// looked for from the current directory, as the services do.
     Check { file: PathBuf },
     /// Print every setting with its default value.
     Defaults,
@@ -493,9 +513,7 @@ fn main() {
             }),
         Cmd::Config {
             action: ConfigCmd::Check { file },
-        } => SarConfig::load(&file)
-            .map(|_| println!("{}: OK", file.display()))
-            .map_err(Into::into),
+        } => check_config(&file),
         Cmd::Config {
             action: ConfigCmd::Defaults,
         } => {

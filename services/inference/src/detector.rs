@@ -186,6 +186,18 @@ impl Detector {
         })
     }
 
+    /// Boxes with their class names, as `sar detect --json` prints them.
+    pub fn labelled(&self, found: &[Candidate]) -> Vec<crate::agreement::LabelledBox> {
+        found
+            .iter()
+            .map(|d| crate::agreement::LabelledBox {
+                class: self.class_name(d.class_id).to_string(),
+                score: d.score,
+                bbox: [d.x1, d.y1, d.x2, d.y2],
+            })
+            .collect()
+    }
+
     pub fn class_name(&self, id: u32) -> &str {
         self.spec
             .class_names

@@ -3,6 +3,7 @@
 //! only wires frames in and detections out. Invariant: boxes leave this crate in pixels
 //! of the original frame, whatever the network's input size.
 
+pub mod agreement;
 pub mod decode;
 pub mod detector;
 pub mod eval;
