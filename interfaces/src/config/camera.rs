@@ -20,6 +20,14 @@ pub enum FrameSourceKind {
     Libcamera,
 }
 
+impl FrameSourceKind {
+    /// A real camera (V4L2 or libcamera): it can be unplugged or stall, and is opened
+    /// again; the others are generated and cannot fail that way.
+    pub fn is_camera(self) -> bool {
+        matches!(self, FrameSourceKind::V4l | FrameSourceKind::Libcamera)
+    }
+}
+
 section! {
     /// `[camera]`: the camera service.
     pub struct CameraConfig {

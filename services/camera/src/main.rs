@@ -143,7 +143,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             synthetic = Some(bus.subscriber::<VehicleState>()?);
             Box::new(SyntheticCamera::new(&scenario, cam.width, cam.height))
         }
-        FrameSourceKind::V4l | FrameSourceKind::Libcamera => match open_camera(&bus, &cam, fps) {
+        _ => match open_camera(&bus, &cam, fps) {
             Some(c) => c,
             None => return Ok(()),
         },
@@ -155,7 +155,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let origin = match cam.source {
         FrameSourceKind::Pattern => FrameOrigin::TestPattern,
         FrameSourceKind::Synthetic => FrameOrigin::Rendered,
-        FrameSourceKind::V4l | FrameSourceKind::Libcamera => FrameOrigin::Camera,
+        _ => FrameOrigin::Camera,
     };
     let header_for = |source: &dyn FrameSource, sequence: u64, capture_time_ns: u64| FrameHeader {
         sequence,
@@ -234,7 +234,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             }
             Ok::<(), anyhow::Error>(())
         })? {
-            if !matches!(cam.source, FrameSourceKind::V4l | FrameSourceKind::Libcamera) {
+            if !cam.source.is_camera() {
                 return Err(e);
             }
             // Unplugged, stalled or its app ended: say so and reopen until it is back (or
@@ -282,19 +282,24 @@ fn open_camera(
     fps: f64,
 ) -> Option<Box<dyn FrameSource>> {
     loop {
-        let opened: Result<Box<dyn FrameSource>, String> = match cam.source {
+        // What the camera is to its user: the app's command line, or the device.
+        let (opened, what): (Result<Box<dyn FrameSource>, String>, String) = match cam.source {
             FrameSourceKind::Libcamera => {
                 let command =
                     sar_camera::libcamera::command_line(&cam.libcamera_command, cam.width, cam.height, fps);
-                sar_camera::libcamera::LibcameraCamera::spawn(&command, cam.width, cam.height)
-                    .map(|c| Box::new(c) as Box<dyn FrameSource>)
+                let opened = sar_camera::libcamera::LibcameraCamera::spawn(&command, cam.width, cam.height)
+                    .map(|c| Box::new(c) as Box<dyn FrameSource>);
+                (opened, command.join(" "))
             }
-            _ => sar_camera::v4l2::V4lCamera::open(&cam.device, cam.width, cam.height, fps)
-                .map(|c| Box::new(c) as Box<dyn FrameSource>),
+            _ => (
+                sar_camera::v4l2::V4lCamera::open(&cam.device, cam.width, cam.height, fps)
+                    .map(|c| Box::new(c) as Box<dyn FrameSource>),
+                cam.device.clone(),
+            ),
         };
         match opened {
             Ok(c) => {
-                tracing::info!(device = %cam.device, source = ?cam.source, "camera opened");
+                tracing::info!(camera = %what, source = ?cam.source, "camera opened");
                 return Some(c);
             }
             Err(e) => {
