@@ -106,6 +106,10 @@ impl GroundView {
         if let Err(why) = self.apply(vehicle, what, payload, now_s) {
             self.malformed += 1;
             self.last_malformed = Some(format!("{key}: {why}"));
+            // Garbage is no vehicle: one never heard right is not shown.
+            if self.vehicles.get(vehicle).is_some_and(|v| v.samples == 0) {
+                self.vehicles.remove(vehicle);
+            }
         }
     }
 
@@ -197,5 +201,8 @@ mod tests {
         assert_eq!(g.vehicles.len(), 2, "the ground's own keys are no vehicle");
         assert_eq!(g.malformed, 1);
         assert!(g.last_malformed.as_deref().unwrap().starts_with("sar/a/state"));
+        g.on_sample("sar/ghost/state", b"[]", 5.0);
+        assert_eq!(g.malformed, 2);
+        assert!(!g.vehicles.contains_key("ghost"), "garbage made a vehicle");
     }
 }

@@ -872,6 +872,69 @@ pub fn station_of_query(parameters: &str) -> String {
         .unwrap_or_else(|| "unnamed".to_string())
 }
 
+/// What the vehicle makes of one command query (key, parameters, payload: all of them the
+/// ground's bytes), before anything goes on the bus.
+#[derive(Debug, Clone, PartialEq)]
+pub enum CommandQuery {
+    /// A wildcard query asks for everything: it is no command, and gets no answer.
+    NotACommand,
+    /// No such command: an error reply naming the commands there are.
+    Unknown { station: String, why: String },
+    /// Refused before it went out. `by_failsafe`: the failsafe's priority (also an event
+    /// for every station), else a payload that is no place.
+    Refused { reply: CommandReply, by_failsafe: bool },
+    /// To the bus: the command and, for `add_roi`, where (NED about home, finite).
+    Accepted {
+        command: GroundCommand,
+        station: String,
+        target: Ned,
+    },
+}
+
+/// Decodes a command query: the exact key first (no wildcard), then the failsafe's priority
+/// over the command, then the payload of an `add_roi`.
+pub fn decide_command(
+    keys: &Keys,
+    key: &str,
+    parameters: &str,
+    payload: &[u8],
+    home: GeoPoint,
+    failsafe: FailsafeAction,
+) -> CommandQuery {
+    if key.contains('*') {
+        return CommandQuery::NotACommand;
+    }
+    let station = station_of_query(parameters);
+    let command = match GroundCommand::of_key(keys, key) {
+        Ok(c) => c,
+        Err(why) => return CommandQuery::Unknown { station, why },
+    };
+    if let Some(why) = command.refused_by(failsafe) {
+        return CommandQuery::Refused {
+            reply: refused_at_once(command, &station, why),
+            by_failsafe: true,
+        };
+    }
+    let target = if command == GroundCommand::AddRoi {
+        match roi_target(payload, home) {
+            Ok(t) => t,
+            Err(why) => {
+                return CommandQuery::Refused {
+                    reply: refused_at_once(command, &station, why),
+                    by_failsafe: false,
+                };
+            }
+        }
+    } else {
+        Ned::default()
+    };
+    CommandQuery::Accepted {
+        command,
+        station,
+        target,
+    }
+}
+
 #[cfg(test)]
 mod command_tests {
     use super::*;
@@ -998,6 +1061,67 @@ mod command_tests {
         }
         assert!(roi_target(b"[1,2]", home).unwrap_err().contains("add_roi wants"));
         assert_eq!(GroundCommand::AddRoi.refused_by(FailsafeAction::Land), None);
+    }
+
+    #[test]
+    fn a_command_query_is_decided_key_first_then_the_failsafe_then_its_payload() {
+        let k = Keys::new("sar1");
+        let home = GeoPoint::default();
+        let decide = |key: &str, payload: &[u8], failsafe| {
+            decide_command(&k, key, "station=g1", payload, home, failsafe)
+        };
+        assert_eq!(
+            decide("sar/sar1/cmd/*", b"", FailsafeAction::None),
+            CommandQuery::NotACommand
+        );
+        let CommandQuery::Unknown { station, why } = decide("sar/sar1/cmd/jump", b"", FailsafeAction::None)
+        else {
+            panic!("an unknown command is not refused as one");
+        };
+        assert_eq!(station, "g1");
+        assert!(why.contains("no command `jump`"), "{why}");
+        // The failsafe is asked before the payload is read: a Land in force refuses a hold
+        // whatever it carries.
+        let CommandQuery::Refused { reply, by_failsafe } =
+            decide("sar/sar1/cmd/hold", b"\xff", FailsafeAction::Land)
+        else {
+            panic!("a hold under a Land went through");
+        };
+        assert!(by_failsafe);
+        assert_eq!(
+            (reply.command, reply.station.as_str()),
+            (GroundCommand::Hold, "g1")
+        );
+        let CommandQuery::Refused { reply, by_failsafe } =
+            decide("sar/sar1/cmd/add_roi", br#"{"north": "x"}"#, FailsafeAction::None)
+        else {
+            panic!("a bad place went through");
+        };
+        assert!(
+            !by_failsafe && reply.reason.contains("add_roi wants"),
+            "{}",
+            reply.reason
+        );
+        assert_eq!(
+            decide(
+                "sar/sar1/cmd/add_roi",
+                br#"{"north": 4, "east": 5}"#,
+                FailsafeAction::Warn
+            ),
+            CommandQuery::Accepted {
+                command: GroundCommand::AddRoi,
+                station: "g1".into(),
+                target: Ned::new(4.0, 5.0, 0.0),
+            }
+        );
+        // Other commands carry no payload that matters.
+        assert!(matches!(
+            decide("sar/sar1/cmd/land", b"junk", FailsafeAction::None),
+            CommandQuery::Accepted {
+                command: GroundCommand::Land,
+                ..
+            }
+        ));
     }
 
     #[test]

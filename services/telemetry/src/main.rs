@@ -12,9 +12,8 @@ use sar_interfaces::config::{SarConfig, TelemetryConfig};
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::*;
 use sar_telemetry::{
-    BusCommand, CommandReply, Delivery, GROUND_HEARTBEATS, GroundCommand, GroundStations, Keys, LinkCount,
-    Outgoing, PendingCommands, Telemetry, refused_at_once, roi_target, since_of, station_of,
-    station_of_query,
+    BusCommand, CommandQuery, CommandReply, Delivery, GROUND_HEARTBEATS, GroundStations, Keys, LinkCount,
+    Outgoing, PendingCommands, Telemetry, decide_command, since_of, station_of,
 };
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -336,41 +335,35 @@ fn run(args: Args) -> anyhow::Result<()> {
             answer(&q, &telemetry)?;
         }
         while let Ok(Some(q)) = g.commands.try_recv() {
-            let key = q.key_expr().as_str().to_owned();
-            // A wildcard query asks for everything; it is no command.
-            if key.contains('*') {
-                continue;
-            }
-            let station = station_of_query(q.parameters().as_str());
-            let command = match GroundCommand::of_key(&keys, &key) {
-                Ok(c) => c,
-                Err(why) => {
+            let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+            let (command, station, target) = match decide_command(
+                &keys,
+                q.key_expr().as_str(),
+                q.parameters().as_str(),
+                &payload,
+                scenario.home,
+                failsafe_action,
+            ) {
+                CommandQuery::NotACommand => continue,
+                CommandQuery::Unknown { station, why } => {
                     tracing::warn!(%station, "ground command refused: {why}");
                     let _ = q.reply_err(why).wait();
                     continue;
                 }
-            };
-            if let Some(why) = command.refused_by(failsafe_action) {
-                let r = refused_at_once(command, &station, why);
-                tracing::warn!(command = command.name(), %station, "ground command refused: {}", r.reason);
-                reply_command(&q, &r);
-                let e = telemetry.on_command_reply(&r, now);
-                let _ = g.put(&e);
-                continue;
-            }
-            let target = if command == GroundCommand::AddRoi {
-                let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
-                match roi_target(&payload, scenario.home) {
-                    Ok(t) => t,
-                    Err(why) => {
-                        let r = refused_at_once(command, &station, why);
-                        tracing::warn!(command = command.name(), %station, "ground command refused: {}", r.reason);
-                        reply_command(&q, &r);
-                        continue;
+                CommandQuery::Refused { reply, by_failsafe } => {
+                    tracing::warn!(command = reply.command.name(), station = %reply.station, "ground command refused: {}", reply.reason);
+                    reply_command(&q, &reply);
+                    if by_failsafe {
+                        let e = telemetry.on_command_reply(&reply, now);
+                        let _ = g.put(&e);
                     }
+                    continue;
                 }
-            } else {
-                Ned::default()
+                CommandQuery::Accepted {
+                    command,
+                    station,
+                    target,
+                } => (command, station, target),
             };
             let sequence = pending.submit(command, &station, now);
             tracing::info!(command = command.name(), %station, sequence, "ground command");
