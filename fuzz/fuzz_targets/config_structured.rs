@@ -60,7 +60,11 @@ fuzz_target!(|data: &[u8]| {
     let Ok(edits) = Vec::<Edit>::arbitrary(&mut u) else {
         return;
     };
-    let mut doc: Table = SHIPPED.parse().expect("the shipped config parses");
+    // Parsed once: the edits, the config's own parse and its scenario are what is fuzzed.
+    static DOC: std::sync::OnceLock<Table> = std::sync::OnceLock::new();
+    let mut doc = DOC
+        .get_or_init(|| SHIPPED.parse().expect("the shipped config parses"))
+        .clone();
     for edit in edits.into_iter().take(16) {
         match edit {
             Edit::Replace { section, key, leaf } => {

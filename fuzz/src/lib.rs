@@ -58,3 +58,18 @@ pub fn let_caught_panics_be() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| std::panic::set_hook(Box::new(|_| {})));
 }
+
+/// A model as one input: `[param length: 2 bytes][param][metadata length: 1 byte][metadata][bin]`,
+/// split into (param, metadata, bin), whatever the bytes.
+pub fn model_parts(data: &[u8]) -> Option<(&[u8], &[u8], &[u8])> {
+    if data.len() < 3 {
+        return None;
+    }
+    let n = (u16::from_le_bytes([data[0], data[1]]) as usize).min(data.len() - 2);
+    let (param, rest) = data[2..].split_at(n);
+    let (meta, bin) = match rest.split_first() {
+        Some((&m, rest)) => rest.split_at((m as usize).min(rest.len())),
+        None => (&[][..], &[][..]),
+    };
+    Some((param, meta, bin))
+}
