@@ -6,10 +6,13 @@
 # the C compilers, bindgen's sysroot and the qemu runner are set in .cargo/config.toml.
 #
 #   tools/build-pi.sh            # every binary, into target/aarch64-unknown-linux-gnu/release/
+#   tools/build-pi.sh --test     # CI: the same at opt-level 1 (the `emulated` profile, into
+#                                # …/emulated/), and the tests under emulation
 #
 # Every crate but sar-rerun, which converts recordings to Rerun files for viewing on the
-# ground (not a vehicle service): Rerun's SDK alone costs about half of a cold build.
-#   tools/build-pi.sh --test     # and the tests under emulation
+# ground (not a vehicle service), and the system tests, which spawn whole stacks with Python
+# peers and run natively only (they use sar-rerun too): Rerun's SDK alone costs about half
+# of a cold build.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -29,20 +32,24 @@ rustup target list --installed | grep -qx "$target" \
 
 ./tools/build-ncnn.sh --target "$target"
 
+# The vehicle's crates.
+crates=(--workspace --exclude sar-rerun --exclude sar-system-tests)
+profile=release
+$test && profile=emulated
 start=$SECONDS
-echo "build-pi: building every binary for $target (all but sar-rerun)"
-cargo build --release --workspace --exclude sar-rerun --locked --target "$target"
+echo "build-pi: building every binary for $target (profile $profile; all but sar-rerun and the system tests)"
+cargo build --profile "$profile" "${crates[@]}" --locked --target "$target"
 echo "build-pi: built in $((SECONDS - start)) s"
-file target/"$target"/release/sar 2>/dev/null | sed 's/^/build-pi: /' || true
+file "${CARGO_TARGET_DIR:-target}/$target/$profile/sar" 2>/dev/null | sed 's/^/build-pi: /' || true
 
 if $test; then
     start=$SECONDS
     # Unit tests of every crate (the pure logic, no processes), then the detector on the
-    # Ultralytics fixture frames against the stored x86-64 run. The system tests spawn
-    # whole stacks with Python peers: they run natively only.
+    # Ultralytics fixture frames against the stored x86-64 run. Both with the same crates,
+    # so that cargo resolves the same features and builds nothing twice.
     echo "build-pi: unit tests under qemu-aarch64"
-    cargo test --release --workspace --exclude sar-rerun --locked --target "$target" --lib --bins --no-fail-fast
+    cargo test --profile "$profile" "${crates[@]}" --locked --target "$target" --lib --bins --no-fail-fast
     echo "build-pi: the detector on the fixture frames under qemu-aarch64"
-    cargo test --release --locked --target "$target" -p sar-inference --test across_cpus -- --nocapture
+    cargo test --profile "$profile" "${crates[@]}" --locked --target "$target" --test across_cpus -- --nocapture
     echo "build-pi: tests under emulation passed in $((SECONDS - start)) s"
 fi

@@ -4,7 +4,8 @@
 #
 #   tools/package.sh                                   # x86-64 (after cargo build --release)
 #   tools/package.sh --target aarch64-unknown-linux-gnu  # arm64, for the Pi (after tools/build-pi.sh)
-#   tools/package.sh --check   # both (after tools/build-pi.sh too); checks the arm64 one's
+#   tools/package.sh --check   # both (after tools/build-pi.sh --test, whose opt-level 1
+#                              # binaries the arm64 one is made of); checks the arm64 one's
 #                              # contents, and installs the x86-64 one here with dpkg -i,
 #                              # checks it and removes it (root or sudo; CI does this)
 set -euo pipefail
@@ -37,8 +38,9 @@ done
 ! grep -q '"deploy/' "$stage/launch.toml" || die "the installed launch.toml still names deploy/: update tools/package.sh"
 
 # The package for a target ("" for this machine's), made from binaries already built.
+# $2: the cargo profile the binaries were built with (default release).
 make_deb() {
-    local args=(-p sar-cli --no-build --output target/debian/ "${fast[@]}") deb
+    local args=(-p sar-cli --no-build --output target/debian/ --profile "${2:-release}" "${fast[@]}") deb
     # Cross-built for the vehicle: the base package; for this machine: the `ground`
     # variant, which adds sar-rerun (services/cli/Cargo.toml).
     if [ -n "$1" ]; then args+=(--target "$1"); else args+=(--variant ground); fi
@@ -58,7 +60,9 @@ fi
 [ -z "$target" ] || die "--check makes both packages: no --target with it"
 
 # The Pi's package: its architecture, and every binary, the unit, the config and the model in it.
-arm="$(make_deb aarch64-unknown-linux-gnu)"
+# Its binaries are the emulated profile's (tools/build-pi.sh --test): the same code as the
+# release build, compiled at opt-level 1 to keep CI short.
+arm="$(make_deb aarch64-unknown-linux-gnu emulated)"
 [ "$(dpkg-deb --field "$arm" Architecture)" = arm64 ] || die "$arm: not an arm64 package"
 contents="$(dpkg-deb --contents "$arm")"
 for f in $(sed -n 's|^ *\["target/release/\([^"]*\)".*|usr/bin/\1|p' services/cli/Cargo.toml) \
