@@ -378,9 +378,27 @@ fn reads(layer: &Layer) -> Result<Option<Vec<(i64, bool)>>, ModelFileError> {
             0 => vec![],
             n => vec![(n, false)],
         },
+        "Reshape" => {
+            // NCNN takes -233 (absent), -1 (inferred), 0 (the input's) or a size, and makes
+            // a Mat of any other negative size, which its copy then reads with a negative
+            // length (fuzz/regressions/model_load: `0=-2` crashed the detector's warm-up).
+            for id in [0, 1, 11, 2] {
+                let d = l.get(id, -233)?;
+                if d < -1 && d != -233 {
+                    return Err(param_err(
+                        l.line,
+                        format!(
+                            "layer `{}`: reshape to {d} along parameter {id} is no size",
+                            l.name
+                        ),
+                    ));
+                }
+            }
+            vec![]
+        }
         "Input" | "Pooling" | "Swish" | "Sigmoid" | "ReLU" | "Split" | "Concat" | "Slice" | "Crop"
-        | "Interp" | "Reshape" | "Permute" | "Flatten" | "Softmax" | "BinaryOp" | "UnaryOp" | "Eltwise"
-        | "Noop" | "Cast" | "Packing" => vec![],
+        | "Interp" | "Permute" | "Flatten" | "Softmax" | "BinaryOp" | "UnaryOp" | "Eltwise" | "Noop"
+        | "Cast" | "Packing" => vec![],
         _ => return Ok(None),
     };
     Ok(Some(r))
@@ -581,6 +599,32 @@ mod tests {
                 .to_string()
                 .contains("not text")
         );
+    }
+
+    #[test]
+    fn a_reshape_to_a_negative_size_is_refused_and_the_fuzzers_find_is_one() {
+        let p = |dims: &str| format!("7767517\n2 2\nInput in0 0 1 in0\nReshape flat 1 1 in0 out0 {dims}\n");
+        for good in ["0=-1 1=6", "0=8400 1=16 2=4", "0=0 1=-1", ""] {
+            assert!(check(p(good).as_bytes(), &[], &any).is_ok(), "{good}");
+        }
+        for bad in ["0=-2 1=6", "1=-7", "11=-234"] {
+            let e = check(p(bad).as_bytes(), &[], &any).unwrap_err().to_string();
+            assert!(e.contains("is no size"), "{bad}: {e}");
+        }
+        // What the fuzzer found (fuzz/regressions/model_load), in the input layout of
+        // fuzz/src/lib.rs: [param length: 2][param][metadata length: 1][metadata][bin].
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/model_load");
+        let mut seen = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let data = std::fs::read(entry.unwrap().path()).unwrap();
+            let n = (u16::from_le_bytes([data[0], data[1]]) as usize).min(data.len() - 2);
+            let (param, rest) = data[2..].split_at(n);
+            let bin = &rest[1 + rest[0] as usize..];
+            let e = check(param, bin, &any).unwrap_err().to_string();
+            assert!(e.contains("is no size"), "{e}");
+            seen += 1;
+        }
+        assert!(seen > 0, "no regression inputs in {}", dir.display());
     }
 
     #[test]
