@@ -24,7 +24,11 @@
 # $OUT/weights.pt: training resumes across sessions that way; default: none, train from
 # MODEL_YAML), MODEL_YAML (yolov8n.yaml; `tiny` for a very small one), NAMES (class names for the classes 0 and 1,
 # default person_lying,person_standing: a detector with other names uses the same data),
-# NEGATIVES (photo tiles, 300).
+# NEGATIVES (photo tiles, 300). For a fine-tuning stage on top of INIT_WEIGHTS: RENDER_SEED
+# (0; added to every training tile's seed, so a stage sees new images of the same worlds),
+# OPTIMIZER (auto: Ultralytics picks AdamW at about 0.0017 for runs this short, ignoring
+# LR0), LR0 (0.01, used with an explicit OPTIMIZER), WARMUP (3 epochs), CLOSE_MOSAIC (the
+# last 10 epochs without mosaic).
 # Needs: pip install ultralytics onnx onnxslim pnnx scikit-image (CPU is enough; nothing
 # is fetched from a hub).
 set -euo pipefail
@@ -32,6 +36,7 @@ cd "$(dirname "$0")/.."
 out="${1:-models/yolov8n-sar}"
 epochs="${EPOCHS:-30}"; tile="${TILE:-320}"; imgsz="${IMGSZ:-640}"; per_world="${PER_WORLD:-140}"; init="${INIT_WEIGHTS:-}"
 model_yaml="${MODEL_YAML:-yolov8n.yaml}"; names="${NAMES:-person_lying,person_standing}"; negatives="${NEGATIVES:-300}"
+render_seed="${RENDER_SEED:-0}"
 work="${WORKDIR:-/tmp/sar-train}"
 export YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False YOLO_CONFIG_DIR="$work/yolo-config"
 mkdir -p "$work" "$YOLO_CONFIG_DIR"
@@ -45,10 +50,10 @@ varied_n=$(( per_world * 5 / 7 )); plain_n=$(( per_world - varied_n ))
 rm -rf "$work/data"
 for w in "${train_worlds[@]}"; do
     echo "rendering world $w: $varied_n varied and $plain_n plain tiles"
-    "$cam" dataset --out "$work/data/train-$w" --n "$varied_n" --seed "$w" --world-seed "$w" --crop "$tile" --varied >/dev/null
-    "$cam" dataset --out "$work/data/train-$w-plain" --n "$plain_n" --seed "$((w + 5000))" --world-seed "$w" --crop "$tile" >/dev/null
+    "$cam" dataset --out "$work/data/train-$w" --n "$varied_n" --seed "$((w + render_seed))" --world-seed "$w" --crop "$tile" --varied >/dev/null
+    "$cam" dataset --out "$work/data/train-$w-plain" --n "$plain_n" --seed "$((w + 5000 + render_seed))" --world-seed "$w" --crop "$tile" >/dev/null
 done
-"$cam" dataset --out "$work/data/train-pattern" --pattern 60 --seed 11 >/dev/null
+"$cam" dataset --out "$work/data/train-pattern" --pattern 60 --seed "$((11 + render_seed))" >/dev/null
 "$cam" dataset --out "$work/data/val" --n 80 --seed 201 --world-seed 201 --crop "$tile" >/dev/null
 "$cam" dataset --out "$work/data/test" --n 80 --seed 301 --world-seed 301 >/dev/null
 "$cam" dataset --out "$work/data/negatives-test" --pattern 20 --seed 99 >/dev/null
@@ -121,7 +126,10 @@ t0 = time.time()
 model = YOLO(init or model_yaml)
 model.train(data=str(data), epochs=epochs, imgsz=tile, batch=16, amp=False, plots=False,
             workers=0, device="cpu", project=str(work / "runs"), name="train", exist_ok=True,
-            pretrained=bool(init), seed=0, deterministic=True, verbose=False)
+            pretrained=bool(init), seed=0, deterministic=True, verbose=False,
+            optimizer=os.environ.get("OPTIMIZER", "auto"), lr0=float(os.environ.get("LR0", "0.01")),
+            warmup_epochs=float(os.environ.get("WARMUP", "3")),
+            close_mosaic=int(os.environ.get("CLOSE_MOSAIC", "10")))
 train_s = time.time() - t0
 best = work / "runs" / "train" / "weights" / "best.pt"
 model = YOLO(str(best))
@@ -147,7 +155,10 @@ shutil.copy(best, out / "weights.pt")
     "train_worlds": [int(w) for w in worlds], "init_weights": init or model_yaml, "val_world": 201, "test_world": 301,
     "names": names, "train_images": sum(1 for _ in (work / "data").glob("train-*/images/*.png")),
     "train_negatives": sum(1 for _ in (work / "data").glob("train-p*/images/*.png")),
-    "train_seconds": round(train_s), "metrics": metrics}, indent=2) + "\n")
+    "train_seconds": round(train_s), "render_seed": int(os.environ.get("RENDER_SEED", "0")),
+    "optimizer": os.environ.get("OPTIMIZER", "auto"), "lr0": os.environ.get("LR0", "0.01"),
+    "warmup_epochs": os.environ.get("WARMUP", "3"), "close_mosaic": os.environ.get("CLOSE_MOSAIC", "10"),
+    "metrics": metrics}, indent=2) + "\n")
 print(json.dumps(metrics, indent=2))
 PY
 echo "model written to $out (see $out/metrics.json; update $out/MODEL_CARD.md)"
