@@ -3,7 +3,7 @@
 # the seed corpora in fuzz/seeds/, and prints executions, executions per second and the
 # outcome per target. A crash, a hang (10 s on one input) or a sanitizer finding fails the
 # run; the input that did it is kept in fuzz/artifacts/TARGET/ (make it a regression test
-# in the normal suite, see fuzz/README.md).
+# in the normal suite, as fuzz/regressions/ are).
 #
 #   tools/fuzz.sh [--seconds N | --runs N] [TARGET...]
 #

@@ -8,7 +8,7 @@ use sar_px4_bridge::telemetry::TelemetryTracker;
 fuzz_target!(|data: &[u8]| {
     let mut decoder = Decoder::datagram();
     let mut telemetry = TelemetryTracker::new(1, 1, 3.0, 1_000_000_000);
-    for (k, datagram) in sar_fuzz::chunks(data).into_iter().enumerate() {
+    for (k, datagram) in sar_fuzz_inputs::chunks(data).into_iter().enumerate() {
         for (header, msg) in decoder.decode(datagram) {
             if sar_px4_bridge::telemetry::implausible(&msg).is_err() {
                 continue;

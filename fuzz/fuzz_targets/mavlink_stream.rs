@@ -10,7 +10,7 @@ fuzz_target!(|data: &[u8]| {
     let mut decoder = Decoder::stream();
     let mut telemetry = TelemetryTracker::new(1, 1, 3.0, 1_000_000_000);
     let mut now = 0u64;
-    for chunk in sar_fuzz::chunks(data) {
+    for chunk in sar_fuzz_inputs::chunks(data) {
         now += 10_000_000;
         for (header, msg) in decoder.decode(chunk) {
             if sar_px4_bridge::telemetry::implausible(&msg).is_err() {

@@ -5,7 +5,7 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    let Some((param, meta, bin)) = sar_fuzz::model_parts(data) else {
+    let Some((param, meta, bin)) = sar_fuzz_inputs::model_parts(data) else {
         return;
     };
     if let Ok(shape) = sar_inference::param::check(param, bin, &sar_inference::ncnn::has_layer) {

@@ -19,8 +19,15 @@ fn model_dir() -> &'static PathBuf {
     })
 }
 
+/// The frame every model that loads is run on: 64x48 RGB, made once.
+const FRAME: (u32, u32) = (64, 48);
+fn frame() -> &'static [u8] {
+    static FRAME_BYTES: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    FRAME_BYTES.get_or_init(|| (0..FRAME.0 * FRAME.1 * 3).map(|i| (i % 251) as u8).collect())
+}
+
 fuzz_target!(|data: &[u8]| {
-    let Some((param, meta, bin)) = sar_fuzz::model_parts(data) else {
+    let Some((param, meta, bin)) = sar_fuzz_inputs::model_parts(data) else {
         return;
     };
     let dir = model_dir();
@@ -34,8 +41,7 @@ fuzz_target!(|data: &[u8]| {
         ..Default::default()
     };
     if let Ok(mut detector) = sar_inference::load(&cfg) {
-        let (w, h) = (64u32, 48u32);
-        let frame: Vec<u8> = (0..w * h * 3).map(|i| (i % 251) as u8).collect();
-        let _ = detector.detect(&frame, w, h, w * 3);
+        let (w, h) = FRAME;
+        let _ = detector.detect(frame(), w, h, w * 3);
     }
 });

@@ -306,15 +306,15 @@ pub(crate) mod tests {
 
     #[test]
     fn mjpeg_frames_the_fuzzer_broke_us_with_are_refused() {
-        // fuzz/regressions/camera_frames: [width code][height code][stride pad][kind] + frame.
+        // fuzz/regressions/camera_frames, read as the target reads them.
         let dir =
             std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/camera_frames");
         for f in std::fs::read_dir(&dir).unwrap() {
             let data = std::fs::read(f.unwrap().path()).unwrap();
-            let (w, h) = (1 + data[0] as usize % 64 * 2, 1 + data[1] as usize % 48);
-            let w = w + w % 2;
-            let mut out = vec![0u8; w * h * 3];
-            assert!(mjpeg_to_rgb(&data[4..], w, h, &mut out).is_err());
+            let c = sar_fuzz_inputs::camera_case(&data).unwrap();
+            assert_eq!(c.encoding, sar_fuzz_inputs::CameraEncoding::Mjpeg);
+            let mut out = vec![0u8; c.width * c.height * 3];
+            assert!(mjpeg_to_rgb(c.buffer, c.width, c.height, &mut out).is_err());
         }
     }
 

@@ -611,15 +611,12 @@ mod tests {
             let e = check(p(bad).as_bytes(), &[], &any).unwrap_err().to_string();
             assert!(e.contains("is no size"), "{bad}: {e}");
         }
-        // What the fuzzer found (fuzz/regressions/model_load), in the input layout of
-        // fuzz/src/lib.rs: [param length: 2][param][metadata length: 1][metadata][bin].
+        // What the fuzzer found (fuzz/regressions/model_load), split as the target splits it.
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/regressions/model_load");
         let mut seen = 0;
         for entry in std::fs::read_dir(&dir).unwrap() {
             let data = std::fs::read(entry.unwrap().path()).unwrap();
-            let n = (u16::from_le_bytes([data[0], data[1]]) as usize).min(data.len() - 2);
-            let (param, rest) = data[2..].split_at(n);
-            let bin = &rest[1 + rest[0] as usize..];
+            let (param, _, bin) = sar_fuzz_inputs::model_parts(&data).unwrap();
             let e = check(param, bin, &any).unwrap_err().to_string();
             assert!(e.contains("is no size"), "{e}");
             seen += 1;

@@ -335,7 +335,8 @@ fn run(args: Args) -> anyhow::Result<()> {
             answer(&q, &telemetry)?;
         }
         while let Ok(Some(q)) = g.commands.try_recv() {
-            let payload = q.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+            // Borrowed where Zenoh holds the payload in one piece: no copy per query.
+            let payload = q.payload().map(|p| p.to_bytes()).unwrap_or_default();
             let (command, station, target) = match decide_command(
                 &keys,
                 q.key_expr().as_str(),
