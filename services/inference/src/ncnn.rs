@@ -168,6 +168,11 @@ pub fn has_layer(kind: &str) -> bool {
 }
 
 /// Our check of the pair (`crate::param`) before NCNN's loader reads it.
+///
+/// NCNN then reads the files again, on purpose: its loader from memory
+/// (`ncnn_net_load_model_memory`) takes no length and trusts the param's sizes, so a layer
+/// whose reads our check cannot bound would read past the buffer, while its loader from a
+/// file stops at the end. The second read is once per start (12 MB).
 fn check_files(param: &Path, weights: &Path) -> Result<(), NcnnError> {
     let read = |p: &Path| {
         std::fs::read(p).map_err(|e| NcnnError::Read {

@@ -365,8 +365,8 @@ impl Mission {
                 continue;
             }
             let p = match self.service_point(p) {
-                Some(q) if q == p => p,
-                Some(q) => {
+                Ok(q) if q == p => p,
+                Ok(q) => {
                     notes.push(format!(
                         "ROI {} at ({:.1}, {:.1}) is {} the geofence: flown to ({:.1}, {:.1}), {:.1} m inside it",
                         r.id,
@@ -379,14 +379,11 @@ impl Mission {
                     ));
                     q
                 }
-                None => {
+                Err(outside_m) => {
                     self.refused.insert(r.id);
                     notes.push(format!(
-                        "refusing ROI {} at ({:.1}, {:.1}): outside the geofence by {:.1} m",
-                        r.id,
-                        p[0],
-                        p[1],
-                        self.fence.polygon.distance_to_boundary(p)
+                        "refusing ROI {} at ({:.1}, {:.1}): outside the geofence by {outside_m:.1} m",
+                        r.id, p[0], p[1]
                     ));
                     continue;
                 }
@@ -403,16 +400,16 @@ impl Mission {
     /// inside the fence, as the sweep keeps (closer, the failsafe's stopping prediction
     /// on the approach would reach past the fence); else the nearest boundary point moved
     /// `fence_margin_m` inside, for ROIs inside or up to `roi_fence_tolerance_m` outside.
-    /// `None`: refused.
-    fn service_point(&self, p: Point2) -> Option<Point2> {
+    /// `Err`: refused, with how far outside the fence `p` is.
+    fn service_point(&self, p: Point2) -> Result<Point2, f64> {
         let inside = self.fence.contains(p);
         let off = self.fence.polygon.distance_to_boundary(p);
         let margin = self.cfg.fence_margin_m;
         if inside && off >= margin {
-            return Some(p);
+            return Ok(p);
         }
         if !inside && off > self.cfg.roi_fence_tolerance_m {
-            return None;
+            return Err(off);
         }
         let q = self.fence.polygon.closest_boundary_point(p);
         let (dn, de) = if inside {
@@ -423,8 +420,9 @@ impl Mission {
         let d = dn.hypot(de);
         let moved = (d > 1e-9).then(|| [q[0] + dn / d * margin, q[1] + de / d * margin]);
         match moved.filter(|m| self.fence.contains(*m)) {
-            Some(m) => Some(m),
-            None => inside.then_some(p),
+            Some(m) => Ok(m),
+            None if inside => Ok(p),
+            None => Err(off),
         }
     }
 
@@ -980,7 +978,10 @@ mod tests {
             notes[0].contains("ROI 1") && notes[0].contains("flown to (2.0, 300.0)"),
             "{notes:?}"
         );
-        assert!(notes[1].contains("refusing ROI 2"), "{notes:?}");
+        assert!(
+            notes[1].contains("refusing ROI 2") && notes[1].contains("outside the geofence by 6.0 m"),
+            "{notes:?}"
+        );
         let sps = fly(&mut m, 400);
         let service: Vec<&Setpoint> = sps
             .iter()

@@ -68,54 +68,67 @@ pub const MAX_RECORD_BYTES: usize = 256 << 20;
 /// prefix says before reading it, so a damaged prefix would ask for up to 4 GiB.
 fn fields_fit(opcode: u8, body: &[u8]) -> bool {
     use mcap::records::op;
-    let mut at = 0usize;
-    let mut skip = |n: usize| -> bool {
-        at = at.saturating_add(n);
-        at <= body.len()
-    };
-    let mut prefixed = |at: &mut usize| -> Option<usize> {
-        let len = u32::from_le_bytes(body.get(*at..*at + 4)?.try_into().ok()?) as usize;
-        *at = at.checked_add(4 + len).filter(|&e| e <= body.len())?;
-        Some(len)
-    };
-    let map_fits = |at: &mut usize, prefixed: &mut dyn FnMut(&mut usize) -> Option<usize>| -> bool {
-        let Some(len) = body
-            .get(*at..*at + 4)
-            .and_then(|b| b.try_into().ok())
-            .map(|b| u32::from_le_bytes(b) as usize)
-        else {
-            return false;
-        };
-        let end = *at + 4 + len;
-        if end > body.len() {
-            return false;
-        }
-        *at += 4;
-        while *at < end {
-            if prefixed(at).is_none() || prefixed(at).is_none() || *at > end {
-                return false;
+    let fits = |f: &mut Fields| -> Option<()> {
+        match opcode {
+            // id: u16, name, encoding, data.
+            op::SCHEMA => {
+                f.skip(2)?;
+                f.prefixed()?;
+                f.prefixed()?;
+                f.prefixed()
             }
+            // id: u16, schema id: u16, topic, message encoding, metadata.
+            op::CHANNEL => {
+                f.skip(4)?;
+                f.prefixed()?;
+                f.prefixed()?;
+                f.map()
+            }
+            // name, metadata.
+            op::METADATA => {
+                f.prefixed()?;
+                f.map()
+            }
+            _ => Some(()),
         }
-        true
     };
-    match opcode {
-        op::SCHEMA => {
-            skip(2) && {
-                let mut a = at;
-                prefixed(&mut a).is_some() && prefixed(&mut a).is_some() && prefixed(&mut a).is_some()
-            }
+    fits(&mut Fields { body, at: 0 }).is_some()
+}
+
+/// A cursor over a record's body that never moves past its end: each step is `None` where
+/// the field would not fit.
+struct Fields<'a> {
+    body: &'a [u8],
+    at: usize,
+}
+
+impl Fields<'_> {
+    fn skip(&mut self, n: usize) -> Option<()> {
+        self.at = self.at.checked_add(n).filter(|&end| end <= self.body.len())?;
+        Some(())
+    }
+
+    fn length(&mut self) -> Option<usize> {
+        let bytes = self.body.get(self.at..self.at.checked_add(4)?)?;
+        self.at += 4;
+        Some(u32::from_le_bytes(bytes.try_into().ok()?) as usize)
+    }
+
+    /// A string or byte array: its u32 length, then its bytes.
+    fn prefixed(&mut self) -> Option<()> {
+        let n = self.length()?;
+        self.skip(n)
+    }
+
+    /// A map of strings: its u32 length in bytes, then key and value pairs that end there.
+    fn map(&mut self) -> Option<()> {
+        let n = self.length()?;
+        let end = self.at.checked_add(n).filter(|&end| end <= self.body.len())?;
+        while self.at < end {
+            self.prefixed()?;
+            self.prefixed()?;
         }
-        op::CHANNEL => {
-            skip(4) && {
-                let mut a = at;
-                prefixed(&mut a).is_some() && prefixed(&mut a).is_some() && map_fits(&mut a, &mut prefixed)
-            }
-        }
-        op::METADATA => {
-            let mut a = 0;
-            prefixed(&mut a).is_some() && map_fits(&mut a, &mut prefixed)
-        }
-        _ => true,
+        (self.at == end).then_some(())
     }
 }
 
@@ -428,6 +441,33 @@ mod tests {
 
     use super::*;
     use crate::{Recording, RunInfo, temporary_path};
+
+    #[test]
+    fn a_records_fields_fit_only_when_every_length_prefix_ends_inside_it() {
+        use mcap::records::op;
+        let string = |s: &str| [&(s.len() as u32).to_le_bytes()[..], s.as_bytes()].concat();
+        let pairs = [string("k"), string("value")].concat();
+        let map = [&(pairs.len() as u32).to_le_bytes()[..], &pairs].concat();
+        let channel = [&[1, 0, 2, 0][..], &string("/rois"), &string("json"), &map].concat();
+        assert!(fields_fit(op::CHANNEL, &channel));
+        // Cut anywhere, or a map that claims one byte more than its pairs: refused.
+        for cut in 0..channel.len() {
+            assert!(!fields_fit(op::CHANNEL, &channel[..cut]), "cut at {cut}");
+        }
+        let mut long_map = channel.clone();
+        let at = channel.len() - map.len();
+        long_map[at..at + 4].copy_from_slice(&(pairs.len() as u32 + 1).to_le_bytes());
+        long_map.push(0);
+        assert!(!fields_fit(op::CHANNEL, &long_map));
+        let schema = [&[1, 0][..], &string("Roi"), &string("jsonschema"), &string("{}")].concat();
+        assert!(fields_fit(op::SCHEMA, &schema));
+        assert!(!fields_fit(op::SCHEMA, &schema[..schema.len() - 1]));
+        let metadata = [string("run"), map.clone()].concat();
+        assert!(fields_fit(op::METADATA, &metadata));
+        let mut huge = metadata.clone();
+        huge[..4].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert!(!fields_fit(op::METADATA, &huge));
+    }
 
     #[test]
     fn what_was_flushed_survives_a_cut_and_a_closed_file_is_complete() {
