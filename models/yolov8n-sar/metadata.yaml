@@ -1,6 +1,6 @@
 description: Ultralytics YOLOv8n model trained on /tmp/sar-train/data/sar.yaml
 author: Ultralytics
-date: '2026-12-13T22:30:40.028024+00:00'
+date: '2026-12-17T23:27:20.286761+00:00'
 version: 8.4.190
 license: AGPL-3.0 License (https://ultralytics.com/license)
 docs: https://docs.ultralytics.com
@@ -9,7 +9,7 @@ task: detect
 head: Detect
 batch: 1
 imgsz:
-- 640
+- 480
 - 640
 names:
   0: person_lying

@@ -633,11 +633,7 @@ mod tests {
     #[test]
     fn the_committed_models_pass_and_read_their_whole_bin() {
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-        for dir in [
-            "models/yolov8n-sar",
-            "models/yolov8n-sar-varied",
-            "tests/fixtures/casualty_ncnn_model",
-        ] {
+        for dir in ["models/yolov8n-sar", "tests/fixtures/casualty_ncnn_model"] {
             let d = root.join(dir);
             let p = std::fs::read(d.join("model.ncnn.param")).unwrap();
             let b = std::fs::read(d.join("model.ncnn.bin")).unwrap();

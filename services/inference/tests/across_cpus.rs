@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 /// The frames compared: a forward pass costs about 25 s under qemu-user, and these three
 /// hold six of the fixture's nine confident boxes (two each). The x86 system test
 /// compares all six frames with Ultralytics.
-const FRAMES: [&str; 3] = ["000006.png", "000015.png", "000019.png"];
+const FRAMES: [&str; 3] = ["000006.png", "000019.png", "000027.png"];
 /// Boxes below this score may fall either side of the 0.25 cut-off on another CPU.
 const CONFIDENT: f32 = 0.35;
 /// Against Ultralytics (its NCNN on x86-64, PyTorch-side pre- and post-processing).
