@@ -29,7 +29,7 @@
 # OPTIMIZER (auto: Ultralytics picks AdamW at about 0.0017 for runs this short, ignoring
 # LR0), LR0 (0.01, used with an explicit OPTIMIZER), WARMUP (3 epochs), CLOSE_MOSAIC (the
 # last 10 epochs without mosaic).
-# Needs: pip install ultralytics onnx onnxslim pnnx scikit-image (CPU is enough; nothing
+# Needs: pip install ultralytics onnx onnxslim pnnx ncnn scikit-image (ncnn: its export step; CPU is enough; nothing
 # is fetched from a hub).
 set -euo pipefail
 cd "$(dirname "$0")/.."
