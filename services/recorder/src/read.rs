@@ -103,15 +103,20 @@ struct Fields<'a> {
 }
 
 impl Fields<'_> {
+    /// Where `n` more bytes would end, if they fit.
+    fn end_after(&self, n: usize) -> Option<usize> {
+        self.at.checked_add(n).filter(|&end| end <= self.body.len())
+    }
+
     fn skip(&mut self, n: usize) -> Option<()> {
-        self.at = self.at.checked_add(n).filter(|&end| end <= self.body.len())?;
+        self.at = self.end_after(n)?;
         Some(())
     }
 
     fn length(&mut self) -> Option<usize> {
-        let bytes = self.body.get(self.at..self.at.checked_add(4)?)?;
+        let bytes: [u8; 4] = self.body[self.at..self.end_after(4)?].try_into().ok()?;
         self.at += 4;
-        Some(u32::from_le_bytes(bytes.try_into().ok()?) as usize)
+        Some(u32::from_le_bytes(bytes) as usize)
     }
 
     /// A string or byte array: its u32 length, then its bytes.
@@ -123,7 +128,7 @@ impl Fields<'_> {
     /// A map of strings: its u32 length in bytes, then key and value pairs that end there.
     fn map(&mut self) -> Option<()> {
         let n = self.length()?;
-        let end = self.at.checked_add(n).filter(|&end| end <= self.body.len())?;
+        let end = self.end_after(n)?;
         while self.at < end {
             self.prefixed()?;
             self.prefixed()?;
