@@ -58,9 +58,9 @@ done
 "$cam" dataset --out "$work/data/test" --n 80 --seed 301 --world-seed 301 >/dev/null
 "$cam" dataset --out "$work/data/negatives-test" --pattern 20 --seed 99 >/dev/null
 
-python3 - "$work" "$out" "$epochs" "$tile" "$imgsz" "$init" "$model_yaml" "$names" "$negatives" "${train_worlds[@]}" <<'PY'
+python3 - "$work" "$out" "$epochs" "$tile" "$imgsz" "$init" "$model_yaml" "$names" "$negatives" "$render_seed" "${train_worlds[@]}" <<'PY'
 import json, shutil, sys, time, pathlib, random, os
-work, out, epochs, tile, imgsz, init, model_yaml, names, negatives, *worlds = sys.argv[1:]
+work, out, epochs, tile, imgsz, init, model_yaml, names, negatives, render_seed, *worlds = sys.argv[1:]
 work, out, epochs, tile, imgsz = pathlib.Path(work), pathlib.Path(out), int(epochs), int(tile), int(imgsz)
 names = dict(enumerate(names.split(",")))
 assert len(names) == 2, "NAMES: two class names, for lying and standing people"
@@ -122,14 +122,15 @@ if model_yaml == "tiny":
     cfg["scales"] = {"n": [0.33, 0.0625, 1024]}
     model_yaml = str(work / "yolov8n-tiny.yaml")
     YAML.save(model_yaml, cfg)
+# The fine-tuning knobs, read once: passed to the training and written into metrics.json.
+schedule = {"optimizer": os.environ.get("OPTIMIZER", "auto"), "lr0": float(os.environ.get("LR0", "0.01")),
+            "warmup_epochs": float(os.environ.get("WARMUP", "3")),
+            "close_mosaic": int(os.environ.get("CLOSE_MOSAIC", "10"))}
 t0 = time.time()
 model = YOLO(init or model_yaml)
 model.train(data=str(data), epochs=epochs, imgsz=tile, batch=16, amp=False, plots=False,
             workers=0, device="cpu", project=str(work / "runs"), name="train", exist_ok=True,
-            pretrained=bool(init), seed=0, deterministic=True, verbose=False,
-            optimizer=os.environ.get("OPTIMIZER", "auto"), lr0=float(os.environ.get("LR0", "0.01")),
-            warmup_epochs=float(os.environ.get("WARMUP", "3")),
-            close_mosaic=int(os.environ.get("CLOSE_MOSAIC", "10")))
+            pretrained=bool(init), seed=0, deterministic=True, verbose=False, **schedule)
 train_s = time.time() - t0
 best = work / "runs" / "train" / "weights" / "best.pt"
 model = YOLO(str(best))
@@ -155,9 +156,7 @@ shutil.copy(best, out / "weights.pt")
     "train_worlds": [int(w) for w in worlds], "init_weights": init or model_yaml, "val_world": 201, "test_world": 301,
     "names": names, "train_images": sum(1 for _ in (work / "data").glob("train-*/images/*.png")),
     "train_negatives": sum(1 for _ in (work / "data").glob("train-p*/images/*.png")),
-    "train_seconds": round(train_s), "render_seed": int(os.environ.get("RENDER_SEED", "0")),
-    "optimizer": os.environ.get("OPTIMIZER", "auto"), "lr0": os.environ.get("LR0", "0.01"),
-    "warmup_epochs": os.environ.get("WARMUP", "3"), "close_mosaic": os.environ.get("CLOSE_MOSAIC", "10"),
+    "train_seconds": round(train_s), "render_seed": int(render_seed), **schedule,
     "metrics": metrics}, indent=2) + "\n")
 print(json.dumps(metrics, indent=2))
 PY
