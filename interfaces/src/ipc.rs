@@ -143,6 +143,11 @@ impl Bus {
     /// their wake-ups (drain them with `try_recv` next: a sample published after the
     /// wake-up was consumed wakes the next wait). `false` once SIGINT or SIGTERM arrived.
     pub fn wait_any(&self, topics: &[&dyn Wakeable], timeout: Duration) -> Result<bool, IpcError> {
+        if topics.is_empty() {
+            // Nothing to wake on (a service that polls, like the recorder free-running):
+            // a plain sleep. iceoryx2 refuses a wait set with nothing attached.
+            return Ok(self.wait(timeout));
+        }
         if let [topic] = topics {
             // One topic (every lock-step turn): its listener waits by itself, without a
             // wait set built and torn down per call.
