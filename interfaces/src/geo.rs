@@ -162,6 +162,17 @@ fn dist2(a: Point2, b: Point2) -> f64 {
 }
 
 /// The point of the segment `a`–`b` nearest to `p`.
+/// The distance between two places over the Earth's surface (haversine on WGS84's mean
+/// radius), m: what "how far is PX4's home from the mission's" means at any range.
+pub fn surface_distance_m(a: &GeoPoint, b: &GeoPoint) -> f64 {
+    const R: f64 = 6_371_008.8;
+    let (la, lb) = (a.lat_deg.to_radians(), b.lat_deg.to_radians());
+    let dlat = lb - la;
+    let dlon = (b.lon_deg - a.lon_deg).to_radians();
+    let h = (dlat / 2.0).sin().powi(2) + la.cos() * lb.cos() * (dlon / 2.0).sin().powi(2);
+    2.0 * R * h.sqrt().min(1.0).asin()
+}
+
 pub fn closest_on_segment(p: Point2, a: Point2, b: Point2) -> Point2 {
     let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
     let len2 = dx * dx + dy * dy;
@@ -211,6 +222,21 @@ mod tests {
         lon_deg: 8.545594,
         alt_m: 488.0,
     };
+
+    #[test]
+    fn the_surface_distance_is_the_local_frames_near_and_the_great_circle_far() {
+        let near = LocalFrame::new(HOME).to_geo(&Ned::new(30.0, 40.0, 0.0));
+        // A sphere against the ellipsoid: within half a percent.
+        assert!((surface_distance_m(&HOME, &near) - 50.0).abs() < 0.25);
+        // Zurich to Montreal (PX4 SIH's default place): about 6,000 km.
+        let montreal = GeoPoint {
+            lat_deg: 45.467,
+            lon_deg: -73.758,
+            alt_m: 30.0,
+        };
+        let d = surface_distance_m(&HOME, &montreal);
+        assert!((5.95e6..6.05e6).contains(&d), "{d}");
+    }
 
     #[test]
     fn round_trip_is_exact_far_from_home() {

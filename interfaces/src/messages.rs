@@ -352,7 +352,8 @@ shm_enum! {
 }
 
 shm_enum! {
-    /// GNSS fix quality (MAVLink's GPS_FIX_TYPE, folded).
+    /// GNSS fix quality (MAVLink's GPS_FIX_TYPE, folded); `Unknown` until the autopilot
+    /// has said (a bridge restarted in flight hears PX4's state before its GPS message).
     GpsFix: "sar::GpsFix.v1" {
         NoFix = 0,
         Fix2d = 1,
@@ -360,7 +361,20 @@ shm_enum! {
         Dgps = 3,
         RtkFloat = 4,
         RtkFixed = 5,
-    } default NoFix
+        Unknown = 6,
+    } default Unknown
+}
+
+impl GpsFix {
+    /// A 3-D fix or better: what flying needs.
+    pub fn is_3d(self) -> bool {
+        !matches!(self, GpsFix::NoFix | GpsFix::Fix2d | GpsFix::Unknown)
+    }
+
+    /// Known to be no 3-D fix (not merely not reported yet).
+    pub fn is_lost(self) -> bool {
+        matches!(self, GpsFix::NoFix | GpsFix::Fix2d)
+    }
 }
 
 shm_enum! {
@@ -538,13 +552,14 @@ placement_via_default!(CommandResult);
 /// PX4's own failsafe parameters the bridge checks against `[failsafe]` (PX4 is the
 /// backstop when the companion dies), in the order of the bits of
 /// [`LinkReport::px4_params_bad`].
-pub const PX4_FAILSAFE_PARAMS: [&str; 6] = [
+pub const PX4_FAILSAFE_PARAMS: [&str; 7] = [
     "GF_ACTION",
     "NAV_DLL_ACT",
     "COM_DL_LOSS_T",
     "BAT_LOW_THR",
     "BAT_CRIT_THR",
     "COM_OF_LOSS_T",
+    "COM_OBL_RC_ACT",
 ];
 
 /// The names of the parameters set in a [`LinkReport::px4_params_bad`] mask.
@@ -602,6 +617,10 @@ pub struct LinkReport {
     /// [`PX4_FAILSAFE_PARAMS`]) name those that differ or never answered.
     pub px4_params: Px4ParamCheck,
     pub px4_params_bad: u32,
+    /// Times the time sync replaced a converged estimate (the autopilot's clock jumped or
+    /// turned); 0 in steady state, however the clock drifts.
+    #[serde(default)]
+    pub clock_resets: u32,
     /// Datagrams dropped because they came from an address other than the autopilot's
     /// (or the ground station's, on the forward).
     pub foreign_datagrams: u64,
@@ -790,11 +809,14 @@ shm_enum! {
         GpsLoss = 9,
         /// The bridge's own fail-closed rules (no failsafe heartbeat, stale setpoints).
         BridgeWatchdog = 10,
+        /// The stack does not hear the vehicle: no state from the bridge (is it running?)
+        /// or the bridge lost PX4; PX4's offboard-loss action (COM_OBL_RC_ACT) flies it.
+        VehicleUnheard = 11,
     } default None
 }
 
 impl FailsafeReason {
-    pub const ALL: [FailsafeReason; 11] = [
+    pub const ALL: [FailsafeReason; 12] = [
         FailsafeReason::None,
         FailsafeReason::Geofence,
         FailsafeReason::LinkLoss,
@@ -806,6 +828,7 @@ impl FailsafeReason {
         FailsafeReason::PerceptionLoss,
         FailsafeReason::GpsLoss,
         FailsafeReason::BridgeWatchdog,
+        FailsafeReason::VehicleUnheard,
     ];
 
     pub fn bit(self) -> u32 {

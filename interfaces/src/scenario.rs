@@ -34,6 +34,8 @@ pub struct Scenario {
     #[serde(default)]
     pub autopilot_clock: AutopilotClock,
     #[serde(default)]
+    pub autopilot: AutopilotModel,
+    #[serde(default)]
     pub ground_station: GroundStation,
 }
 
@@ -59,8 +61,12 @@ impl Default for GroundStation {
 pub struct AutopilotClock {
     /// The autopilot's boot clock at simulated time 0, s. Default 42.
     pub boot_offset_s: f64,
-    /// How much faster the autopilot's crystal runs, parts per million. Default 0.
+    /// How much faster the autopilot's clock runs, parts per million (PX4 SITL's SIH ran
+    /// about -10,000 on a busy machine: its loop sleeps after its own work). Default 0.
     pub drift_ppm: f64,
+    /// How far the rate wanders about `drift_ppm`, ppm (SIH's rate moves with the load):
+    /// two slow swings, of 37 s and 113 s. Default 0.
+    pub wander_ppm: f64,
 }
 
 impl Default for AutopilotClock {
@@ -68,14 +74,50 @@ impl Default for AutopilotClock {
         Self {
             boot_offset_s: 42.0,
             drift_ppm: 0.0,
+            wander_ppm: 0.0,
         }
     }
 }
 
 impl AutopilotClock {
-    /// The boot clock, ns, at simulated time `t` s.
+    /// The boot clock, ns, at simulated time `t` s: the integral of the rate
+    /// `1 + (drift + wander (sin(2 pi t / 37) + sin(2 pi t / 113)) / 2) 1e-6`.
     pub fn boot_ns(&self, t: f64) -> u64 {
-        ((self.boot_offset_s + t * (1.0 + self.drift_ppm * 1e-6)) * 1e9).max(0.0) as u64
+        use std::f64::consts::TAU;
+        let swing = |period: f64| period / TAU * (1.0 - (TAU * t / period).cos());
+        let wander = self.wander_ppm * 0.5 * (swing(37.0) + swing(113.0));
+        ((self.boot_offset_s + t + (self.drift_ppm * t + wander) * 1e-6) * 1e9).max(0.0) as u64
+    }
+}
+
+/// What the simulated autopilot is like beyond its clock: where it stands, how its
+/// position estimate wanders at rest, when GNSS starts, and the parameters an operator
+/// set on it before this flight (PX4's defaults otherwise).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AutopilotModel {
+    /// Where the vehicle stands before take-off (PX4 sets home there when it arms), when it
+    /// is not the mission's home: a vehicle on the wrong field, a SITL at its default place.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub vehicle_home: Option<GeoPoint>,
+    /// How far PX4's position estimate wanders on the ground, m (GNSS at rest: about
+    /// ±0.7 m on PX4 SITL). Default 0.7.
+    pub gnss_wander_m: f64,
+    /// Seconds after boot before PX4 reports GNSS at all (no GPS message, no home, until
+    /// the receiver has a fix). Default 2.
+    pub gnss_start_s: f64,
+    /// PX4 parameters as an operator left them (name = value), over PX4's defaults.
+    pub params: std::collections::BTreeMap<String, f64>,
+}
+
+impl Default for AutopilotModel {
+    fn default() -> Self {
+        Self {
+            vehicle_home: None,
+            gnss_wander_m: 0.7,
+            gnss_start_s: 2.0,
+            params: Default::default(),
+        }
     }
 }
 
@@ -212,6 +254,10 @@ pub enum Fault {
     /// scenario with one has a bound radio (PX4 reports `RC_CHANNELS` from the start,
     /// sticks centred, switches low).
     RcSwitch { at_s: f64, channel: u8, pwm: u16 },
+    /// An operator sets PX4 parameter `name` to `value` from a ground station over PX4's
+    /// radio at `at_s` (PX4 tells the companion's link only now and then: see the
+    /// simulated vehicle's parameter server).
+    ParamSet { at_s: f64, name: String, value: f64 },
 }
 
 impl Fault {
@@ -240,7 +286,8 @@ impl Fault {
             Fault::BatteryDrain { .. }
             | Fault::ModeSwitch { .. }
             | Fault::ProcessKill { .. }
-            | Fault::RcSwitch { .. } => None,
+            | Fault::RcSwitch { .. }
+            | Fault::ParamSet { .. } => None,
         }
     }
 }
@@ -356,6 +403,31 @@ impl Scenario {
                     "victims.at[{i}]: ({}, {}) is outside the fence",
                     p[0], p[1]
                 ));
+            }
+        }
+        let a = &self.autopilot;
+        if !(a.gnss_wander_m.is_finite() && (0.0..=10.0).contains(&a.gnss_wander_m)) {
+            return Err(format!(
+                "autopilot.gnss_wander_m: {} is out of range (0..10)",
+                a.gnss_wander_m
+            ));
+        }
+        if !(a.gnss_start_s.is_finite() && (0.0..=600.0).contains(&a.gnss_start_s)) {
+            return Err(format!(
+                "autopilot.gnss_start_s: {} is out of range (0..600)",
+                a.gnss_start_s
+            ));
+        }
+        if let Some((name, v)) = a.params.iter().find(|(_, v)| !v.is_finite()) {
+            return Err(format!("autopilot.params.{name}: {v} is not a number"));
+        }
+        let c = &self.autopilot_clock;
+        for (name, v, max) in [
+            ("autopilot_clock.drift_ppm", c.drift_ppm, 50_000.0),
+            ("autopilot_clock.wander_ppm", c.wander_ppm, 50_000.0),
+        ] {
+            if !(v.is_finite() && v.abs() <= max) {
+                return Err(format!("{name}: {v} is out of range (-{max}..{max})"));
             }
         }
         for (i, fault) in self.faults.iter().enumerate() {

@@ -102,6 +102,24 @@ impl ParamValue {
             ParamValue::Float(f) => f as f64,
         }
     }
+
+    /// `v` as a value of this one's type (an integer parameter stays an integer).
+    pub fn with_value(self, v: f64) -> Self {
+        match self {
+            ParamValue::Int(_) => ParamValue::Int(v as i32),
+            ParamValue::Float(_) => ParamValue::Float(v as f32),
+        }
+    }
+
+    /// Whether `ty` on the wire is this parameter's type (PX4 ignores a PARAM_SET whose
+    /// type is not the parameter's: "param types mismatch").
+    pub fn wire_type_matches(self, ty: MavParamType) -> bool {
+        matches!(
+            (self, ty),
+            (ParamValue::Int(_), MavParamType::MAV_PARAM_TYPE_INT32)
+                | (ParamValue::Float(_), MavParamType::MAV_PARAM_TYPE_REAL32)
+        )
+    }
 }
 
 impl std::fmt::Display for ParamValue {

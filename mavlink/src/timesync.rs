@@ -5,26 +5,44 @@
 //! The exchange (PX4 `Timesync.cpp`, MAVROS, MAVSDK): we send `tc1 = 0, ts1 = our time`;
 //! the autopilot answers `tc1 = its time, ts1 = ours echoed`; with the round trip `rtt =
 //! now - ts1`, its clock read `tc1` half a round trip ago. The autopilot also asks us, and
-//! we answer the same way. Samples whose round trip is above `max_rtt_ns` (PX4: 10 ms)
-//! are rejected; so is a sample far from the current estimate, unless several in a row
-//! agree (the autopilot rebooted: start again). The offset is tracked as a line over time
-//! (least squares over the recent accepted samples), so a boot clock that drifts (a
-//! crystal 50 ppm off is 180 ms an hour) is followed, not lagged.
+//! we answer the same way. Samples whose round trip is above `max_rtt_ns` (PX4: 10 ms) are
+//! not used.
 //!
-//! Invariant: `to_mission` only answers once `synced` (enough agreeing samples); until
-//! then the caller stamps by arrival and says so.
+//! The autopilot's clock may run up to [`MAX_DRIFT`] fast or slow and its rate may wander
+//! (PX4 SITL's SIH clock runs about 1 % slow on a busy machine, faster or slower with the
+//! load): the offset is a line fitted over the last seconds of samples, and a sample is
+//! taken when it lies within a gate of the line's prediction that widens with the time
+//! since the last sample (half its round trip, plus what the rate may have wandered). A
+//! sample outside is set aside; once [`RESET_AFTER`] set-aside samples in a row agree with
+//! each other on a line of their own, that line replaces the old one at once (the
+//! autopilot rebooted, or its clock jumped): the estimate is never without an answer for
+//! a clock that merely drifts, and a re-acquisition is counted in `resets`.
+//!
+//! Invariant: `to_mission` answers only once `synced` (enough agreeing samples spread over
+//! at least a second); until then the caller stamps by arrival and says so.
 
 use mavlink::dialects::common::TIMESYNC_DATA;
 use std::collections::VecDeque;
 
+/// The fastest or slowest autopilot clock acquired, as a fraction (3 %: above the ±2 %
+/// the stack promises to hold).
+pub const MAX_DRIFT: f64 = 0.03;
 /// Agreeing samples before the estimate is trusted.
 const SYNCED_AFTER: usize = 5;
-/// Samples the drift line is fitted over.
-const WINDOW: usize = 32;
-/// A sample this far from the line is an outlier...
-const OUTLIER_NS: f64 = 5e6;
-/// ...unless this many in a row say so: then the autopilot's clock jumped (a reboot).
-const RESET_AFTER: u32 = 5;
+/// Samples the line is fitted over: at most this many, at most this old, so it follows a
+/// wandering rate.
+const WINDOW: usize = 24;
+const WINDOW_NS: f64 = 10e9;
+/// A sample this near the prediction agrees with it (measurement noise: an autopilot
+/// answering from a loop that runs every few milliseconds), ns...
+const GATE_NS: f64 = 5e6;
+/// ...widened by how much the rate may change between samples (a fraction of the time
+/// since the newest one).
+const WANDER: f64 = 0.005;
+/// Set-aside samples that agree among themselves this many times in a row take over.
+pub const RESET_AFTER: usize = 5;
+/// Below this spread of sample times the slope is noise, ns.
+const MIN_SPAN_NS: f64 = 1e9;
 
 /// The state of the estimate, for the link report.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -38,16 +56,62 @@ pub struct SyncStatus {
     pub drift_ppm: f64,
     pub accepted: u64,
     pub rejected: u64,
+    /// Times a synced estimate was replaced by a line of set-aside samples.
+    pub resets: u32,
+}
+
+/// offset(t) = a + b (t - t0), times in ns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Line {
+    a: f64,
+    b: f64,
+    t0: f64,
+}
+
+impl Line {
+    fn at(&self, t: f64) -> f64 {
+        self.a + self.b * (t - self.t0)
+    }
+
+    /// Least squares over `samples` (t, offset); flat until they span [`MIN_SPAN_NS`].
+    fn fit<'a>(samples: impl Iterator<Item = &'a (f64, f64)> + Clone) -> Option<Line> {
+        let n = samples.clone().count() as f64;
+        let first = samples.clone().next()?.0;
+        let (st, so) = samples
+            .clone()
+            .fold((0.0, 0.0), |(st, so), (t, o)| (st + (t - first), so + o));
+        let (mt, mo) = (st / n, so / n);
+        let (sxx, sxy) = samples.clone().fold((0.0, 0.0), |(sxx, sxy), (t, o)| {
+            let dt = t - first - mt;
+            (sxx + dt * dt, sxy + dt * (o - mo))
+        });
+        let span = samples.clone().map(|s| s.0).fold(f64::MIN, f64::max) - first;
+        let b = if span >= MIN_SPAN_NS && sxx > 0.0 {
+            (sxy / sxx).clamp(-MAX_DRIFT, MAX_DRIFT)
+        } else {
+            0.0
+        };
+        Some(Line {
+            a: mo,
+            b,
+            t0: first + mt,
+        })
+    }
+
+    /// Whether every sample lies within the gate of the line.
+    fn agrees(&self, samples: &[(f64, f64)]) -> bool {
+        samples.iter().all(|(t, o)| (o - self.at(*t)).abs() <= GATE_NS)
+    }
 }
 
 #[derive(Debug, Clone)]
 pub struct TimeSync {
     max_rtt_ns: u64,
-    /// (mission time of the sample, offset) of accepted samples.
+    /// (mission time of the sample, offset) of accepted samples, oldest first.
     samples: VecDeque<(f64, f64)>,
-    outliers_in_a_row: u32,
-    /// The fitted line: offset(t) = a + b (t - t_ref).
-    line: Option<(f64, f64, f64)>,
+    /// Samples outside the gate, in a row.
+    set_aside: Vec<(f64, f64)>,
+    line: Option<Line>,
     pub status: SyncStatus,
 }
 
@@ -56,7 +120,7 @@ impl TimeSync {
         Self {
             max_rtt_ns,
             samples: VecDeque::new(),
-            outliers_in_a_row: 0,
+            set_aside: Vec::new(),
             line: None,
             status: SyncStatus::default(),
         }
@@ -94,59 +158,67 @@ impl TimeSync {
         None
     }
 
+    /// How far a sample at `t` may lie from the prediction: the noise, half its round
+    /// trip (the legs may be uneven), and the wander since the newest sample (before a
+    /// slope is known, the largest drift).
+    fn gate(&self, t: f64, rtt: u64) -> f64 {
+        let since = self.samples.back().map_or(0.0, |(tn, _)| (t - tn).max(0.0));
+        let rate = if self.span() >= MIN_SPAN_NS {
+            WANDER
+        } else {
+            MAX_DRIFT
+        };
+        GATE_NS + rtt as f64 / 2.0 + rate * since
+    }
+
     fn add_sample(&mut self, t: f64, offset: f64, rtt: u64) {
-        if let Some(predicted) = self.predict(t)
-            && (offset - predicted).abs() > OUTLIER_NS
+        if let Some(line) = self.line
+            && (offset - line.at(t)).abs() > self.gate(t, rtt)
         {
-            self.outliers_in_a_row += 1;
-            if self.outliers_in_a_row < RESET_AFTER {
+            self.set_aside.push((t, offset));
+            if self.set_aside.len() > RESET_AFTER {
+                self.set_aside.remove(0);
+            }
+            let agreeing = self.set_aside.len() == RESET_AFTER
+                && Line::fit(self.set_aside.iter()).is_some_and(|l| l.agrees(&self.set_aside));
+            if !agreeing {
                 self.status.rejected += 1;
                 return;
             }
-            // The autopilot's clock jumped: what we knew is of another boot.
-            self.samples.clear();
-            self.line = None;
+            // The set-aside samples agree on a line of their own: the autopilot's clock
+            // jumped (a reboot) or turned; what we knew is of the old one.
+            if self.status.synced {
+                self.status.resets += 1;
+            }
+            self.samples = self.set_aside.drain(..).collect();
+        } else {
+            self.set_aside.clear();
+            self.samples.push_back((t, offset));
         }
-        self.outliers_in_a_row = 0;
-        self.samples.push_back((t, offset));
-        if self.samples.len() > WINDOW {
+        while self.samples.len() > WINDOW
+            || self
+                .samples
+                .front()
+                .is_some_and(|(t0, _)| t - t0 > WINDOW_NS && self.samples.len() > SYNCED_AFTER)
+        {
             self.samples.pop_front();
         }
-        self.fit();
+        self.line = Line::fit(self.samples.iter());
         self.status.accepted += 1;
         self.status.rtt_ns = rtt;
-        self.status.synced = self.samples.len() >= SYNCED_AFTER;
-        if let Some(p) = self.predict(t) {
-            self.status.offset_ns = p.round() as i64;
+        self.status.synced = self.samples.len() >= SYNCED_AFTER && self.span() >= MIN_SPAN_NS;
+        if let Some(l) = self.line {
+            self.status.offset_ns = l.at(t).round() as i64;
+            self.status.drift_ppm = l.b * 1e6;
         }
-        self.status.drift_ppm = self.line.map(|(_, b, _)| b * 1e6).unwrap_or(0.0);
     }
 
-    /// Least squares over the window (times relative to the first, for precision); a flat
-    /// line until there are enough samples spread in time to see a slope.
-    fn fit(&mut self) {
-        let n = self.samples.len() as f64;
-        let t_ref = self.samples[0].0;
-        let (st, so) = self
-            .samples
-            .iter()
-            .fold((0.0, 0.0), |(st, so), (t, o)| (st + (t - t_ref), so + o));
-        let (mt, mo) = (st / n, so / n);
-        let (sxx, sxy) = self.samples.iter().fold((0.0, 0.0), |(sxx, sxy), (t, o)| {
-            let dt = t - t_ref - mt;
-            (sxx + dt * dt, sxy + dt * (o - mo))
-        });
-        // Below a second of spread the slope is noise.
-        let slope = if self.samples.len() >= SYNCED_AFTER && sxx > 1e18 {
-            sxy / sxx
-        } else {
-            0.0
-        };
-        self.line = Some((mo, slope, t_ref + mt));
-    }
-
-    fn predict(&self, t: f64) -> Option<f64> {
-        self.line.map(|(a, b, t0)| a + b * (t - t0))
+    /// The time the accepted samples spread over, ns.
+    fn span(&self) -> f64 {
+        match (self.samples.front(), self.samples.back()) {
+            (Some(f), Some(b)) => b.0 - f.0,
+            _ => 0.0,
+        }
     }
 
     /// An autopilot time (boot clock, ns) on the mission clock, once synced.
@@ -156,7 +228,7 @@ impl TimeSync {
         }
         // offset(t) = boot - t, evaluated where boot = autopilot_ns (one fixed-point step
         // is exact to far below a nanosecond for any real drift).
-        let (a, b, t0) = self.line?;
+        let Line { a, b, t0 } = self.line?;
         let t = (autopilot_ns as f64 - a + b * t0) / (1.0 + b);
         (t >= 0.0).then_some(t.round() as u64)
     }
@@ -222,6 +294,76 @@ mod tests {
         }
         let t = 22 * s;
         let got = ts.to_mission(boot(t, -11e9, 0.0) as u64).unwrap() as i64;
+        assert!((got - t as i64).abs() < 1_000_000, "{got}");
+    }
+
+    /// Syncs for `seconds` at 2 Hz against the simulated vehicle's clock model (drift and a
+    /// wandering rate), with uneven legs up to 8 ms; returns the estimate, when it synced,
+    /// whether it ever lost the sync after, and the worst mapping error after a minute, ns.
+    fn follow(clock: sar_interfaces::scenario::AutopilotClock, seconds: u64) -> (TimeSync, f64, bool, f64) {
+        let mut ts = TimeSync::new(10_000_000);
+        let (mut synced_at, mut lost, mut worst) = (None, false, 0.0f64);
+        let step = 500_000_000u64;
+        for k in 1..=seconds * 2 {
+            let t = k * step;
+            let out = 100_000 + (k * 7919 % 7_900_000);
+            let back = 100_000 + (k * 104_729 % 1_000_000);
+            let reply = TIMESYNC_DATA {
+                tc1: clock.boot_ns((t + out) as f64 / 1e9) as i64,
+                ts1: t as i64,
+            };
+            assert!(ts.on_message(&reply, t + out + back).is_none());
+            match (ts.status.synced, synced_at) {
+                (true, None) => synced_at = Some(t as f64 / 1e9),
+                (false, Some(_)) => lost = true,
+                _ => {}
+            }
+            if t > 60_000_000_000 {
+                let got = ts.to_mission(clock.boot_ns(t as f64 / 1e9)).unwrap() as f64;
+                worst = worst.max((got - t as f64).abs());
+            }
+        }
+        (ts, synced_at.unwrap_or(f64::INFINITY), lost, worst)
+    }
+
+    #[test]
+    fn a_clock_drifting_two_percent_with_a_wandering_rate_is_acquired_and_held_without_a_reset() {
+        use sar_interfaces::scenario::AutopilotClock;
+        for drift_ppm in [-20_000.0, -10_000.0, 10_000.0, 20_000.0] {
+            let clock = AutopilotClock {
+                boot_offset_s: 42.0,
+                drift_ppm,
+                wander_ppm: 2_000.0,
+            };
+            let (ts, synced_at, lost, worst) = follow(clock, 600);
+            assert!(synced_at <= 5.0, "{drift_ppm} ppm: synced at {synced_at} s");
+            assert!(!lost, "{drift_ppm} ppm: lost the sync after acquiring it");
+            assert_eq!(ts.status.resets, 0, "{drift_ppm} ppm: {:?}", ts.status);
+            assert!(worst < 5e6, "{drift_ppm} ppm: {worst} ns off");
+            assert!(
+                (ts.status.drift_ppm - drift_ppm).abs() < 3_000.0,
+                "{drift_ppm} ppm: {:?}",
+                ts.status
+            );
+            assert!(ts.status.rejected < 20, "{drift_ppm} ppm: {:?}", ts.status);
+        }
+    }
+
+    #[test]
+    fn a_clock_that_jumps_is_taken_over_by_the_new_line_without_a_gap() {
+        let mut ts = TimeSync::new(10_000_000);
+        let s = 1_000_000_000u64;
+        for k in 1..=10 {
+            exchange(&mut ts, k * s, 500_000, 500_000, 5e9, 10_000.0);
+        }
+        assert!(ts.status.synced);
+        for k in 11..=20 {
+            exchange(&mut ts, k * s, 500_000, 500_000, 900e9, 10_000.0);
+            assert!(ts.status.synced, "synced throughout, at {k} s");
+        }
+        assert_eq!(ts.status.resets, 1);
+        let t = 20 * s;
+        let got = ts.to_mission(boot(t, 900e9, 10_000.0) as u64).unwrap() as i64;
         assert!((got - t as i64).abs() < 1_000_000, "{got}");
     }
 

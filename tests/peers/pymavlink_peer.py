@@ -51,6 +51,7 @@ def decode_sim(port, seconds):
         m = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=1)
         if m is not None and m.get_srcSystem() == 1:
             hb = m
+    hb_at = time.time()
     if hb is None:
         fail(summary, "no HEARTBEAT within 10 s")
         print(json.dumps(summary))
@@ -76,7 +77,12 @@ def decode_sim(port, seconds):
     if conn.flightmode not in ("LOITER", "AUTO_LOITER", "HOLD"):
         fail(summary, f"pymavlink reads the mode as {conn.flightmode}")
 
-    # Rates over a window of the stream.
+    # PX4 sends no GNSS (GPS_RAW_INT, positions, home) before its receiver has a fix: a
+    # moment after its first heartbeat. Rates over a window of the stream from then on.
+    gnss = conn.recv_match(type="GPS_RAW_INT", blocking=True, timeout=10)
+    if gnss is None:
+        fail(summary, "no GPS_RAW_INT within 10 s of the heartbeat")
+    summary["gnss_after_heartbeat_s"] = time.time() - hb_at
     start = time.time()
     counts = {}
     while time.time() - start < seconds:

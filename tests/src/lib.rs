@@ -399,6 +399,49 @@ impl SimRun {
             .map(|(t, _, r)| (t, r))
     }
 
+    /// The summary line that starts with `prefix` (after its indent), without the prefix.
+    pub fn line(&self, prefix: &str) -> Option<&str> {
+        self.stdout
+            .lines()
+            .find_map(|l| l.trim_start().strip_prefix(prefix))
+    }
+
+    /// The sweep's speed in offboard: (median, max), m/s.
+    pub fn sweep_speed(&self) -> (f64, f64) {
+        let l = self
+            .line("sweep speed (offboard): median ")
+            .unwrap_or_else(|| panic!("no sweep speed: {}", self.stdout));
+        let (median, rest) = l.split_once(" m/s, max ").unwrap();
+        (
+            median.parse().unwrap(),
+            rest.trim_end_matches(" m/s").parse().unwrap(),
+        )
+    }
+
+    /// The bridge's time sync at the end: (synced, drift ppm, resets after converging).
+    pub fn time_sync(&self) -> (bool, f64, u32) {
+        let l = self
+            .line("time sync: ")
+            .unwrap_or_else(|| panic!("no time sync line: {}", self.stdout));
+        let parts: Vec<&str> = l.split(", ").collect();
+        let drift = parts[1].trim_start_matches("drift ").trim_end_matches(" ppm");
+        let resets = parts[2].split_whitespace().next().unwrap();
+        (
+            parts[0] == "synced",
+            drift.parse().unwrap(),
+            resets.parse().unwrap(),
+        )
+    }
+
+    /// How many texts PX4 said that reached the bus, and the summary's quote of the first.
+    pub fn autopilot_texts(&self) -> (usize, String) {
+        let l = self
+            .line("autopilot texts: ")
+            .unwrap_or_else(|| panic!("no autopilot texts line: {}", self.stdout));
+        let (n, quoted) = l.split_once(": ").unwrap_or((l, ""));
+        (n.parse().unwrap(), quoted.to_string())
+    }
+
     /// The summary's final position: distance from home, m, and whether disarmed.
     pub fn final_position(&self) -> (f64, bool) {
         let line = self

@@ -81,10 +81,11 @@ fn battery_warns_at_twenty_and_lands_where_it_is_at_fifteen() {
 
 #[test]
 fn a_predicted_fence_breach_returns_home_before_the_fence_is_passed_by_the_margin() {
-    // A 2.5 m/s wind toward the east edge that the position controller does not know
-    // about: at 7.5 m/s over the ground on the eastbound legs it brakes too late.
+    // A 9.5 m/s gust toward the east edge on the eastbound leg (from 62 s): PX4's
+    // controller rejects it within a second, but the first states after it say 14.5 m/s
+    // over the ground, whose stop (about 57 m) lies past the fence.
     let run =
-        fault("[[fault]]\nkind = \"wind\"\nstart_s = 20.0\nend_s = 900.0\nnorth_m_s = 0.0\neast_m_s = 2.5\n")
+        fault("[[fault]]\nkind = \"wind\"\nstart_s = 63.0\nend_s = 66.0\nnorth_m_s = 0.0\neast_m_s = 9.5\n")
             .run();
     let log = show(&run);
     assert!(run.success, "{log}");
@@ -180,6 +181,17 @@ fn with_the_bridge_killed_the_vehicle_applies_com_of_loss_t_as_px4_does() {
     let t = logged_time(&run.stderr, "offboard setpoints stopped (COM_OF_LOSS_T)")
         .unwrap_or_else(|| panic!("the vehicle did not hold: {log}"));
     assert!(t > 60.5 && t <= 61.1, "held at {t} (COM_OF_LOSS_T = 1 s): {log}");
+    // PX4 takes COM_OBL_RC_ACT's mode, which the bridge set to Hold (PX4's default is
+    // Position mode, hovering with nobody on the sticks).
+    assert!(
+        run.stderr
+            .contains("mode Offboard -> Hold (offboard setpoints stopped"),
+        "{log}"
+    );
+    // The failsafe blames the silent bridge, not the planner it starved.
+    let (hold, why) = run.first("Hold").unwrap_or_else(|| panic!("no hold: {log}"));
+    assert_eq!(why, "VehicleUnheard", "{log}");
+    assert!((60.0..=61.5).contains(&hold), "held at {hold}: {log}");
 }
 
 #[test]
@@ -420,9 +432,9 @@ fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
         Duration::from_secs(10),
     );
     let named = named.expect("the failing checks are not named");
-    // The simulated PX4 boots with PX4's defaults: these four differ from [failsafe].
+    // The simulated PX4 boots with PX4's defaults: these five differ from [failsafe].
     assert!(
-        named.contains("GF_ACTION, NAV_DLL_ACT, BAT_LOW_THR, BAT_CRIT_THR ("),
+        named.contains("GF_ACTION, NAV_DLL_ACT, BAT_LOW_THR, BAT_CRIT_THR, COM_OBL_RC_ACT ("),
         "{named}"
     );
     // A detector speaks (here the test, at 5 Hz), first on the camera's test pattern.
@@ -491,7 +503,7 @@ fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
     let _ = beat.join();
 }
 
-/// What an operator does in QGroundControl: set the four failsafe parameters PX4 boots
+/// What an operator does in QGroundControl: set the five failsafe parameters PX4 boots
 /// without, through the bridge's ground-station forward.
 fn set_px4_params_from_a_ground_station(gcs: &std::net::UdpSocket) {
     use mavlink::dialects::common::{MavMessage, PARAM_SET_DATA};
@@ -507,6 +519,7 @@ fn set_px4_params_from_a_ground_station(gcs: &std::net::UdpSocket) {
         ("NAV_DLL_ACT", ParamValue::Int(2)),
         ("BAT_LOW_THR", ParamValue::Float(0.20)),
         ("BAT_CRIT_THR", ParamValue::Float(0.15)),
+        ("COM_OBL_RC_ACT", ParamValue::Int(5)),
     ] {
         let (param_value, param_type) = value.to_wire();
         let set = MavMessage::PARAM_SET(PARAM_SET_DATA {

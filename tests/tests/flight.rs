@@ -277,6 +277,9 @@ fn pymavlink_decodes_the_simulator_as_px4() {
     assert_eq!(v["heartbeat"]["autopilot"], 12);
     assert_eq!(v["COM_DL_LOSS_T"], 10);
     assert!(v["rates_hz"]["ATTITUDE_QUATERNION"].as_f64().unwrap() > 30.0);
+    // GNSS after the first states (the scenario's gnss_start_s, 2 s at time scale 1).
+    let gnss_after = v["gnss_after_heartbeat_s"].as_f64().unwrap();
+    assert!(gnss_after > 0.5, "GNSS {gnss_after} s after the heartbeat");
 }
 
 #[test]
@@ -420,6 +423,11 @@ fn the_raw_stream_is_forwarded_to_a_ground_station_both_ways() {
         }
     }
     assert!(heard, "no vehicle heartbeat reached the ground station");
+    // PX4 arms only with a global position: wait until GNSS reports.
+    assert!(
+        wait_for(&state, Duration::from_secs(10), |s| s.gps_fix.is_3d()).is_some(),
+        "no GNSS fix"
+    );
     // And its commands reach the vehicle: arm from the "ground station".
     let mut enc = Encoder::new(255, 190);
     let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {

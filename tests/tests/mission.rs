@@ -187,7 +187,9 @@ fn a_realtime_mission_still_flies() {
 
 #[test]
 fn sar_sim_completes_a_small_mission() {
-    let stdout = small_sim("synthetic", 10, &[]);
+    let run = SmallSim::new("synthetic").run();
+    let stdout = &run.stdout;
+    assert!(run.success, "{stdout}\n{}", run.stderr);
     assert!(
         stdout.contains(
             "victims found 3/3 (0 hidden under trees; ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"
@@ -196,6 +198,58 @@ fn sar_sim_completes_a_small_mission() {
     );
     assert!(stdout.contains("result: OK"), "{stdout}");
     assert!(stdout.contains("disarmed"), "{stdout}");
+    // The simulated PX4 flies offboard position setpoints as PX4 does (a far one at
+    // 12 m/s): the sweep is at the planned 5 m/s because the bridge streams a point that
+    // moves there at that speed.
+    let (median, max) = run.sweep_speed();
+    assert!(
+        (median - 5.0).abs() < 0.25 && max < 6.0,
+        "sweep at {median} m/s, max {max}"
+    );
+    // PX4 talks only to a link that hears a ground station: the bridge heartbeats for
+    // the one the stack hears, so PX4's texts reach the bus.
+    let (texts, quoted) = run.autopilot_texts();
+    assert!(
+        texts >= 1 && quoted.contains("Armed by external command"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn a_drifting_autopilot_clock_is_held_without_a_reset_through_a_whole_mission() {
+    // PX4 SITL's SIH clock ran about 1 % slow here, its rate moving with the load.
+    let mut sim = SmallSim::new("synthetic");
+    sim.scenario_extra = "[autopilot_clock]\ndrift_ppm = -10000.0\nwander_ppm = 2000.0\n".into();
+    let run = sim.run();
+    assert!(run.success, "{}\n{}", run.stdout, run.stderr);
+    let (synced, drift, resets) = run.time_sync();
+    assert!(synced, "{}", run.stdout);
+    assert!((drift + 10_000.0).abs() < 2_500.0, "drift {drift} ppm");
+    assert_eq!(resets, 0, "{}", run.stdout);
+}
+
+#[test]
+fn a_px4_home_on_another_field_is_refused_with_both_homes_named() {
+    // SIH's default place, 6,000 km from the scenario's home.
+    let mut sim = SmallSim::new("synthetic");
+    sim.scenario_extra =
+        "[autopilot]\nvehicle_home = { lat_deg = 45.467, lon_deg = -73.758, alt_m = 30.0 }\n".into();
+    sim.args = vec!["--max-sim-time".into(), "40".into()];
+    let run = sim.run();
+    assert!(!run.success, "{}", run.stdout);
+    assert!(
+        run.stderr.contains("PX4's home (45.4670")
+            && run
+                .stderr
+                .contains("from the mission's home (47.397742, 8.545594)"),
+        "{}",
+        run.stderr
+    );
+    assert!(
+        !run.flight_modes().iter().any(|(m, _)| m == "Takeoff"),
+        "{}",
+        run.stdout
+    );
 }
 
 #[test]

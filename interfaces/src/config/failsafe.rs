@@ -50,8 +50,13 @@ section! {
         /// No setpoint or planner status for this long while the planner should be flying:
         /// Hold, s.
         pub planner_stale_s: f64 = 1.0,
-        /// The supervisor gave up on the planner (or it is stale) this long: return home, s.
+        /// The supervisor gave up on the planner (or it is stale), or the vehicle is
+        /// unheard, this long: return home, s.
         pub process_loss_rth_s: f64 = 10.0,
+        /// Armed and flying at the last state, no vehicle state for this long (the bridge
+        /// died) or the bridge reports PX4's link lost: Hold, s. The planner is not blamed
+        /// for the silence that follows (it steps on vehicle states).
+        pub vehicle_stale_s: f64 = 1.0,
         /// No detections for this long while sweeping (or the camera, detector or tracker
         /// given up): Warn, s.
         pub perception_loss_s: f64 = 5.0,

@@ -46,6 +46,10 @@ section! {
         /// `NAV_DLL_ACT`, …) consistent with `[failsafe]`, as the bridge read them: PX4
         /// is the backstop when the companion dies.
         pub require_px4_failsafes: bool = true,
+        /// PX4's home may lie this far from the mission's (`[mission] scenario`'s `home`),
+        /// m; farther, the start is refused with both named: the area is flown about
+        /// PX4's home, so a vehicle on another field would fly the sweep there.
+        pub home_max_offset_m: f64 = 10.0,
         /// A command to the vehicle with no result after this long is given up (and the
         /// mission logic decides again), s.
         pub command_timeout_s: f64 = 10.0,
@@ -65,6 +69,6 @@ impl Section for PlannerConfig {
         if !(self.roi_fence_tolerance_m >= 0.0 && self.roi_fence_tolerance_m <= 30.0) {
             return Err(("roi_fence_tolerance_m".into(), "use 0 to 30 m".into()));
         }
-        Ok(())
+        super::section::within("home_max_offset_m", self.home_max_offset_m, 0.0, 1000.0)
     }
 }

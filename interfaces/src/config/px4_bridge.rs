@@ -1,6 +1,6 @@
 //! `[px4_bridge]`: the link to the autopilot.
 
-use super::section::{Section, positive, section};
+use super::section::{Section, positive, section, within};
 
 section! {
     /// `[px4_bridge]`: the link to the autopilot.
@@ -18,6 +18,25 @@ section! {
         pub target_component: u8 = 1,
         /// Offboard setpoint stream rate, Hz (PX4 needs at least 2).
         pub setpoint_rate_hz: f64 = 20.0,
+        /// PX4 flies a far offboard position setpoint at MPC_XY_VEL_MAX (12 m/s), so the
+        /// bridge streams a point moving toward the planner's target at the planner's speed,
+        /// with its velocity as feed-forward; the point speeds up and slows down at this,
+        /// m/s² (PX4's auto modes: MPC_ACC_HOR, 3).
+        pub offboard_accel_m_s2: f64 = 2.0,
+        /// The speed of a setpoint that names none, m/s (PX4's MPC_XY_CRUISE).
+        pub offboard_default_speed_m_s: f64 = 5.0,
+        /// The moving point waits for a vehicle that lags it (a headwind, a slow vehicle):
+        /// it brakes so as to stop this far ahead of the vehicle, m.
+        pub offboard_max_lead_m: f64 = 8.0,
+        /// PX4 streams its texts (STATUSTEXT: why it refused, what it did) only to links on
+        /// which it hears a ground station (`is_gcs_connected`): while the stack hears one
+        /// (through PX4, the GCS forward or Zenoh), the bridge also heartbeats for it on
+        /// the autopilot link (MAV_TYPE_GCS, component 190). PX4's data-link-loss failsafe
+        /// then fires when the stack has lost the ground, not only PX4's radio.
+        pub relay_ground_heartbeat: bool = true,
+        /// While disarmed, read PX4's failsafe parameters back this often, s (PX4 announces
+        /// changes made elsewhere unreliably); 0: read once at start.
+        pub param_recheck_s: f64 = 2.0,
         /// Setpoints streamed before asking for offboard, s.
         pub offboard_priming_s: f64 = 0.5,
         /// No HEARTBEAT from the autopilot for this long means the link is lost, s. PX4
@@ -86,6 +105,15 @@ impl Section for Px4BridgeConfig {
             return Err(("timesync_hz".into(), "use more than 0 and at most 50 Hz".into()));
         }
         positive("timesync_max_rtt_ms", self.timesync_max_rtt_ms)?;
+        within("offboard_accel_m_s2", self.offboard_accel_m_s2, 0.1, 10.0)?;
+        within(
+            "offboard_default_speed_m_s",
+            self.offboard_default_speed_m_s,
+            0.5,
+            20.0,
+        )?;
+        within("offboard_max_lead_m", self.offboard_max_lead_m, 2.0, 50.0)?;
+        within("param_recheck_s", self.param_recheck_s, 0.0, 3600.0)?;
         if self.mission_switch_channel > 18 {
             return Err((
                 "mission_switch_channel".into(),

@@ -50,3 +50,12 @@ pub fn positive(field: &str, v: f64) -> Result<(), (String, String)> {
         Err((field.into(), format!("{v} must be greater than 0")))
     }
 }
+
+/// `Err` naming `field` unless `lo <= v <= hi` (NaN and infinities are outside).
+pub fn within(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), (String, String)> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err((field.into(), format!("{v} is out of range ({lo} to {hi})")))
+    }
+}

@@ -13,8 +13,8 @@
 use sar_interfaces::config::FailsafePolicy;
 use sar_interfaces::geo::Polygon;
 use sar_interfaces::messages::{
-    FailsafeAction, FailsafeReason, FailsafeState, FlightMode, GpsFix, LandedState, PlannerMode,
-    PlannerStatus, ServiceRunState, SupervisorHealth, VehicleState,
+    FailsafeAction, FailsafeReason, FailsafeState, FlightMode, GpsFix, GroundLinkVia, LandedState,
+    LinkStatus, PlannerMode, PlannerStatus, ServiceRunState, SupervisorHealth, VehicleState,
 };
 use std::collections::VecDeque;
 
@@ -50,8 +50,13 @@ type Demand = Option<(FailsafeAction, String)>;
 #[derive(Debug, Default)]
 struct Inputs {
     vehicle: Option<VehicleState>,
-    /// The newest ground heartbeat any publisher reported (mission clock).
+    /// When the newest vehicle state was taken (mission clock).
+    vehicle_ns: Option<u64>,
+    /// The newest ground heartbeat any publisher reported (mission clock)...
     ground_heard_ns: Option<u64>,
+    /// ...and the newest that came through the bridge (MAVLink) and by Zenoh.
+    ground_mavlink_ns: Option<u64>,
+    ground_zenoh_ns: Option<u64>,
     planner_status_ns: Option<u64>,
     planner_mode: PlannerMode,
     setpoint_ns: Option<u64>,
@@ -78,6 +83,72 @@ impl Inputs {
 
     fn service_state(&self, name: &str) -> Option<ServiceRunState> {
         self.health.as_ref()?.service(name).map(|s| s.state)
+    }
+
+    /// How long the ground has been silent, s, on the paths that could hear it: the
+    /// MAVLink path only for as long as the bridge was still talking (a dead bridge is no
+    /// lost ground station), Zenoh until now. `None` before any ground station was heard.
+    fn ground_silence(&self, now: u64) -> Option<f64> {
+        let bridge_talked_until = self.vehicle_ns.unwrap_or(now).min(now);
+        let mavlink = self.ground_mavlink_ns.map(|g| elapsed_s(bridge_talked_until, g));
+        let zenoh = self.ground_zenoh_ns.map(|g| elapsed_s(now, g));
+        match (mavlink, zenoh) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    /// Why the vehicle is unheard now, if it is: no state for `vehicle_stale_s`, or the
+    /// bridge says PX4's link is lost.
+    fn vehicle_unheard(&self, now: u64, p: &FailsafePolicy) -> Option<String> {
+        let (v, at) = (self.vehicle?, self.vehicle_ns?);
+        let silent = elapsed_s(now, at);
+        if silent > p.vehicle_stale_s {
+            Some(format!(
+                "no vehicle state for {silent:.1} s (is sar-px4-bridge running?): PX4's \
+                 offboard-loss action (COM_OBL_RC_ACT) has the vehicle"
+            ))
+        } else if v.link == LinkStatus::Lost {
+            Some("the bridge lost the link to PX4: PX4's offboard-loss action has the vehicle".into())
+        } else {
+            None
+        }
+    }
+}
+
+/// The vehicle unheard while flying: Hold (what the bridge does when it comes back), and
+/// return home if it stays so for `process_loss_rth_s`.
+#[derive(Debug, Default)]
+struct VehicleHeard {
+    since: Option<u64>,
+    returning: bool,
+}
+
+impl VehicleHeard {
+    fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
+        if !judged(self, |r| r.since.is_some(), inputs) {
+            return None;
+        }
+        let Some(why) = inputs.vehicle_unheard(now, p) else {
+            if !self.returning {
+                self.since = None;
+            }
+            return self.returning.then(|| {
+                (
+                    FailsafeAction::ReturnToLaunch,
+                    "the vehicle was unheard too long".into(),
+                )
+            });
+        };
+        let since = *self.since.get_or_insert(now);
+        if elapsed_s(now, since) >= p.process_loss_rth_s {
+            self.returning = true;
+        }
+        Some(if self.returning {
+            (FailsafeAction::ReturnToLaunch, why)
+        } else {
+            (FailsafeAction::Hold, why)
+        })
     }
 }
 
@@ -162,7 +233,7 @@ impl GroundLinkRule {
     fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
         // Before any ground station was heard there is no link to lose (as in PX4).
         let heard = inputs.ground_heard_ns?;
-        let silence = elapsed_s(now, heard);
+        let silence = inputs.ground_silence(now)?;
         let silent = silence > p.link_loss_s;
         if !judged(self, |r| r.lost_since.is_some(), inputs) {
             return None;
@@ -321,7 +392,10 @@ impl PlannerAlive {
             inputs.service_state(&p.planner_service),
             Some(ServiceRunState::GaveUp | ServiceRunState::Finished)
         );
-        let heard = |t: Option<u64>| t.map(|t| elapsed_s(now, t));
+        // A planner steps on vehicle states: its silence counts only for as long as they
+        // kept coming (a dead bridge starves it; the vehicle rule holds for that).
+        let fed_until = inputs.vehicle_ns.unwrap_or(now).min(now);
+        let heard = |t: Option<u64>| t.map(|t| elapsed_s(fed_until, t));
         let (status_age, setpoint_age) = (heard(inputs.planner_status_ns), heard(inputs.setpoint_ns));
         // A planner never heard is not flying the vehicle (an operator is): only one that
         // spoke and went quiet, or that the supervisor gave up on, counts.
@@ -449,18 +523,25 @@ impl Gnss {
         if !judged(self, |r| r.lost_since.is_some(), inputs) {
             return None;
         }
-        let fix = !matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d);
+        // Not reported yet (a restarted bridge) is not lost: only a fix PX4 says is gone;
+        // during a loss it changes nothing either way.
+        let fix = match v.gps_fix {
+            GpsFix::Unknown if self.lost_since.is_none() => return None,
+            GpsFix::Unknown => None,
+            f => Some(!f.is_lost()),
+        };
         match (self.lost_since, fix) {
-            (None, true) => return None,
-            (None, false) => self.lost_since = Some(now),
-            (Some(_), false) => self.good_since = None,
-            (Some(_), true) => {
+            (None, Some(true)) | (None, None) => return None,
+            (None, Some(false)) => self.lost_since = Some(now),
+            (Some(_), Some(false)) => self.good_since = None,
+            (Some(_), Some(true)) => {
                 let since = *self.good_since.get_or_insert(now);
                 if elapsed_s(now, since) >= 1.0 && !self.land {
                     *self = Self::default();
                     return None;
                 }
             }
+            (Some(_), None) => {}
         }
         let lost_for = elapsed_s(now, self.lost_since.unwrap_or(now));
         if lost_for >= p.gps_land_s {
@@ -489,6 +570,7 @@ pub struct Failsafe {
     planner: PlannerAlive,
     perception: Perception,
     gnss: Gnss,
+    vehicle_heard: VehicleHeard,
     state: FailsafeState,
     detail: String,
     transitions: Vec<Transition>,
@@ -507,19 +589,28 @@ impl Failsafe {
             planner: PlannerAlive::default(),
             perception: Perception::default(),
             gnss: Gnss::default(),
+            vehicle_heard: VehicleHeard::default(),
             state: FailsafeState::default(),
             detail: String::new(),
             transitions: Vec::new(),
         }
     }
 
-    pub fn on_vehicle(&mut self, v: &VehicleState) {
+    /// A vehicle state, taken at `now_ns`.
+    pub fn on_vehicle(&mut self, v: &VehicleState, now_ns: u64) {
         self.inputs.vehicle = Some(*v);
+        self.inputs.vehicle_ns = Some(now_ns);
     }
 
     /// A ground-link report (bridge or telemetry): the newest heartbeat over all counts.
-    pub fn on_ground_heartbeat(&mut self, last_heard_ns: u64) {
-        self.inputs.ground_heard_ns = self.inputs.ground_heard_ns.max(Some(last_heard_ns));
+    pub fn on_ground_heartbeat(&mut self, last_heard_ns: u64, via: GroundLinkVia) {
+        let i = &mut self.inputs;
+        i.ground_heard_ns = i.ground_heard_ns.max(Some(last_heard_ns));
+        let path = match via {
+            GroundLinkVia::Mavlink => &mut i.ground_mavlink_ns,
+            GroundLinkVia::Zenoh => &mut i.ground_zenoh_ns,
+        };
+        *path = (*path).max(Some(last_heard_ns));
     }
 
     pub fn on_planner_status(&mut self, s: &PlannerStatus, now_ns: u64) {
@@ -559,6 +650,10 @@ impl Failsafe {
             (FailsafeReason::BatteryCritical, land),
             (FailsafeReason::BatteryLow, warn),
             (FailsafeReason::EnergyToHome, self.energy.check(now_ns, p, inputs)),
+            (
+                FailsafeReason::VehicleUnheard,
+                self.vehicle_heard.check(now_ns, p, inputs),
+            ),
             (FailsafeReason::PlannerStale, planner_stale),
             (FailsafeReason::ProcessLoss, process_loss),
             (

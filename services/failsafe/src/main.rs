@@ -45,7 +45,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut pace = Pace::from_env(&bus, LockstepStage::Failsafe)?;
     while let Some(now) = pace.next(&bus, &[&states], period)? {
         while let Some(s) = states.try_recv()? {
-            failsafe.on_vehicle(&s);
+            failsafe.on_vehicle(&s, now);
         }
         while setpoints.try_recv()?.is_some() {
             failsafe.on_setpoint(now);
@@ -55,7 +55,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         while let Some(g) = ground.try_recv()? {
             if let Some(t) = g.last_heard_ns() {
-                failsafe.on_ground_heartbeat(t);
+                failsafe.on_ground_heartbeat(t, g.via);
             }
         }
         while let Some(h) = health.try_recv()? {

@@ -33,6 +33,10 @@ struct Flight {
     now: u64,
     ground: bool,
     planner: bool,
+    /// The bridge publishes vehicle states.
+    bridge: bool,
+    /// How the ground station's heartbeats come (through the bridge, or by Zenoh).
+    ground_via: GroundLinkVia,
 }
 
 impl Flight {
@@ -47,6 +51,8 @@ impl Flight {
             now: 0,
             ground: true,
             planner: true,
+            bridge: true,
+            ground_via: GroundLinkVia::Zenoh,
         }
     }
 
@@ -56,8 +62,10 @@ impl Flight {
         let mut seen = Vec::new();
         while (self.now as f64) < until_s * 1e9 {
             self.now += 50 * MS;
-            if self.ground && self.now.is_multiple_of(250 * MS) {
-                self.fs.on_ground_heartbeat(self.now);
+            // Through the bridge, the ground is heard only while the bridge runs.
+            let reaches = self.ground_via == GroundLinkVia::Zenoh || self.bridge;
+            if self.ground && reaches && self.now.is_multiple_of(250 * MS) {
+                self.fs.on_ground_heartbeat(self.now, self.ground_via);
             }
             if self.planner && self.now.is_multiple_of(200 * MS) {
                 let status = PlannerStatus {
@@ -68,7 +76,9 @@ impl Flight {
                 self.fs.on_setpoint(self.now);
             }
             self.v.stamp_ns = self.now;
-            self.fs.on_vehicle(&self.v);
+            if self.bridge {
+                self.fs.on_vehicle(&self.v, self.now);
+            }
             let a = self.fs.update(self.now).action;
             if seen.last().is_none_or(|(_, last)| *last != a) {
                 seen.push((self.now as f64 / 1e9, a));
@@ -373,6 +383,65 @@ fn gnss_loss_holds_then_lands_and_a_short_loss_clears() {
     let seen = f.run(20.0);
     let land = seen.iter().find(|(_, a)| *a == FailsafeAction::Land).unwrap().0;
     assert!((land - 15.0).abs() < 0.1, "landed at {land}");
+}
+
+#[test]
+fn gnss_not_reported_yet_is_not_lost() {
+    // A bridge restarted in flight publishes PX4's state before PX4's GPS message.
+    let mut f = Flight::new();
+    f.run(1.0);
+    f.v.gps_fix = GpsFix::Unknown;
+    f.run(5.0);
+    assert_eq!(f.action(), FailsafeAction::None);
+    // Unknown during a loss changes nothing: still lost, landing on time.
+    f.v.gps_fix = GpsFix::NoFix;
+    f.run(6.0);
+    assert_eq!(f.action(), FailsafeAction::Hold);
+    f.v.gps_fix = GpsFix::Unknown;
+    let seen = f.run(20.0);
+    let land = seen.iter().find(|(_, a)| *a == FailsafeAction::Land).unwrap().0;
+    assert!((land - 15.0).abs() < 0.1, "landed at {land}");
+}
+
+#[test]
+fn a_vehicle_unheard_is_blamed_on_the_bridge_not_the_planner_and_returns_if_it_stays_so() {
+    let mut f = Flight::new();
+    // The ground station is heard through the bridge (PX4 forwards its heartbeats): a dead
+    // bridge silences it too, and that is no lost ground station either.
+    f.ground_via = GroundLinkVia::Mavlink;
+    f.run(5.0);
+    // The bridge dies: no vehicle state, and the planner (which steps on them) falls
+    // silent too.
+    f.bridge = false;
+    f.planner = false;
+    let seen = f.run(8.0);
+    let hold = seen.iter().find(|(_, a)| *a == FailsafeAction::Hold).unwrap().0;
+    assert!((hold - 6.0).abs() <= 0.1, "hold at {hold}");
+    assert_eq!(f.fs.state.reason, FailsafeReason::VehicleUnheard);
+    assert!(
+        f.fs.detail().contains("is sar-px4-bridge running"),
+        "{}",
+        f.fs.detail()
+    );
+    assert_eq!(f.fs.state.active_rules & FailsafeReason::PlannerStale.bit(), 0);
+    assert_eq!(f.fs.state.active_rules & FailsafeReason::LinkLoss.bit(), 0);
+    let seen = f.run(20.0);
+    let rtl = seen
+        .iter()
+        .find(|(_, a)| *a == FailsafeAction::ReturnToLaunch)
+        .unwrap()
+        .0;
+    assert!((rtl - 16.0).abs() <= 0.1, "return at {rtl}");
+    // A bridge that reports PX4's link lost is the same.
+    let mut f = Flight::new();
+    f.run(1.0);
+    f.v.link = LinkStatus::Lost;
+    f.run(1.5);
+    assert_eq!(f.action(), FailsafeAction::Hold);
+    assert_eq!(f.fs.state.reason, FailsafeReason::VehicleUnheard);
+    f.v.link = LinkStatus::Connected;
+    f.run(2.0);
+    assert_eq!(f.action(), FailsafeAction::None);
 }
 
 #[test]

@@ -59,6 +59,8 @@ pub const OPERATOR_ROI_BASE: u32 = 1_000_000;
 pub struct Mission {
     cfg: PlannerConfig,
     fence: Fence,
+    /// The mission's home (the scenario's): PX4's must be near it.
+    home: GeoPoint,
     sweep: Vec<Point2>,
     altitude: f64,
     speed: f32,
@@ -106,6 +108,15 @@ pub struct Mission {
 }
 
 const RETRY_NS: u64 = 2_000_000_000;
+
+/// A distance for a message: metres, or kilometres when far.
+fn distance_words(m: f64) -> String {
+    if m >= 10_000.0 {
+        format!("{:.0} km", m / 1000.0)
+    } else {
+        format!("{m:.1} m")
+    }
+}
 /// How long PX4 may take to report offboard after accepting it.
 const OFFBOARD_GRACE_NS: u64 = 5_000_000_000;
 /// A Hold that follows the stack's own hold within this long is that hold, not a pilot's.
@@ -129,6 +140,7 @@ impl Mission {
         };
         Self {
             fence,
+            home: scenario.home,
             sweep,
             altitude: scenario.flight.altitude_m,
             speed: scenario.flight.speed_m_s as f32,
@@ -215,7 +227,7 @@ impl Mission {
         if !v.clock_synced {
             failed.push("autopilot clock not time-synced".into());
         }
-        if matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d) {
+        if !v.gps_fix.is_3d() {
             failed.push(format!("GNSS {:?}, a 3-D fix is needed", v.gps_fix));
         }
         // A NaN reading fails too.
@@ -228,8 +240,36 @@ impl Mission {
         }
         if !v.home_valid {
             failed.push("home not set".into());
-        } else if !self.fence.contains([v.position_ned.north, v.position_ned.east]) {
-            failed.push("the vehicle is outside the geofence".into());
+        } else {
+            let off_m = sar_interfaces::geo::surface_distance_m(&self.home, &v.home);
+            // A NaN home is refused too.
+            if off_m.is_nan() || off_m > self.cfg.home_max_offset_m {
+                failed.push(format!(
+                    "PX4's home ({:.6}, {:.6}) is {} from the mission's home ({:.6}, {:.6}), more than \
+                     planner.home_max_offset_m = {} m: the vehicle is not where the mission is",
+                    v.home.lat_deg,
+                    v.home.lon_deg,
+                    distance_words(off_m),
+                    self.home.lat_deg,
+                    self.home.lon_deg,
+                    self.cfg.home_max_offset_m
+                ));
+            }
+            // A launch point on the fence's edge is a start, whichever side of the line
+            // GNSS puts the vehicle at rest: up to fence_margin_m outside.
+            let p = [v.position_ned.north, v.position_ned.east];
+            let outside_m = if self.fence.contains(p) {
+                0.0
+            } else {
+                self.fence.polygon.distance_to_boundary(p)
+            };
+            if outside_m.is_nan() || outside_m > self.cfg.fence_margin_m {
+                failed.push(format!(
+                    "the vehicle is {outside_m:.1} m outside the geofence (a start takes at most \
+                     planner.fence_margin_m = {} m)",
+                    self.cfg.fence_margin_m
+                ));
+            }
         }
         if self.sweep.is_empty() {
             failed.push("the fence holds no sweep".into());
@@ -622,7 +662,7 @@ impl Mission {
                 let ready = v.link == LinkStatus::Connected
                     && v.home_valid
                     && v.flight_mode != FlightMode::Unknown
-                    && !matches!(v.gps_fix, GpsFix::NoFix | GpsFix::Fix2d);
+                    && v.gps_fix.is_3d();
                 // Auto-start (simulation) goes through the same pre-flight checks.
                 let checks_pass = self.start_requested
                     || (self.cfg.auto_start && {
@@ -876,6 +916,7 @@ mod tests {
             position_ned: Ned::new(north, east, -40.0),
             armed: true,
             home_valid: true,
+            home: Scenario::paper_default().home,
             clock_synced: true,
             battery_percent: 80.0,
             flight_mode: mode,
@@ -1324,6 +1365,56 @@ mod tests {
             out.notes
         );
         assert_eq!(m.status().mode, PlannerMode::Done);
+    }
+
+    #[test]
+    fn a_launch_point_on_the_fence_edge_starts_and_a_px4_home_on_another_field_does_not() {
+        let s = Scenario::paper_default();
+        let m = |v: &VehicleState| {
+            let mut m = Mission::new(&s, PlannerConfig::default(), Progress::default());
+            m.on_vehicle(v);
+            m.preflight(0)
+        };
+        let mut v = vehicle(0.0, 0.0, FlightMode::Hold, 0);
+        v.armed = false;
+        v.landed_state = LandedState::OnGround;
+        v.position_ned.down = 0.0;
+        // Home is the fence's corner; GNSS at rest puts the vehicle half a metre outside.
+        v.position_ned.north = -0.5;
+        v.position_ned.east = -0.4;
+        let failed = m(&v);
+        assert!(!failed.iter().any(|f| f.contains("geofence")), "{failed:?}");
+        // Three metres outside is no launch point on the edge.
+        v.position_ned.north = -3.0;
+        let failed = m(&v);
+        assert!(
+            failed.iter().any(|f| f.contains("3.0 m outside the geofence")),
+            "{failed:?}"
+        );
+        // PX4's home where SIH starts by default, 6,000 km from the mission's.
+        v.position_ned.north = 0.0;
+        v.home = GeoPoint {
+            lat_deg: 45.467,
+            lon_deg: -73.758,
+            alt_m: 30.0,
+        };
+        let failed = m(&v);
+        let home = failed
+            .iter()
+            .find(|f| f.contains("PX4's home"))
+            .unwrap_or_else(|| panic!("{failed:?}"));
+        assert!(
+            home.contains("(45.467000, -73.758000)")
+                && home.contains("(47.397742, 8.545594)")
+                && home.contains(" km "),
+            "{home}"
+        );
+        // A few metres off (placed by hand) is fine.
+        v.home = GeoPoint {
+            lat_deg: s.home.lat_deg + 3e-5,
+            ..s.home
+        };
+        assert!(!m(&v).iter().any(|f| f.contains("PX4's home")));
     }
 
     #[test]

@@ -5,10 +5,12 @@
 //! Invariants: while a failsafe action is in force, no planner or operator command that
 //! would take control back (arm, take off, offboard) is forwarded, and the offboard stream
 //! stops driving the vehicle; offboard is only requested after setpoints have streamed
-//! for `offboard_priming_s` (PX4 refuses otherwise). The bridge fails closed: armed with
-//! no failsafe state for `failsafe_heartbeat_s`, or streaming a setpoint older than
-//! `setpoint_stale_s`, it holds by itself; a setpoint outside the fence is never sent; a
-//! failsafe command the autopilot refuses is escalated to Land.
+//! for `offboard_priming_s` (PX4 refuses otherwise). The offboard stream is never the
+//! planner's target itself (PX4 would fly to it at MPC_XY_VEL_MAX): it is a point moving
+//! there at the planner's speed, sent with its velocity and acceleration as feed-forward. The bridge fails
+//! closed: flying offboard with no failsafe state for `failsafe_heartbeat_s`, or streaming
+//! a setpoint older than `setpoint_stale_s`, it holds by itself; a setpoint outside the fence
+//! is never sent; a failsafe command the autopilot refuses is escalated to Land.
 
 use crate::autopilot::{Admission, AutopilotLock, StreamRequests};
 use crate::commands::{CommandQueue, Finished, Outgoing};
@@ -29,6 +31,7 @@ use sar_interfaces::messages::{
     FlightMode, GroundLink, GroundLinkVia, GroundPeer, LinkStatus, MAX_GROUND_PEERS, Ned, Px4ParamCheck,
     Setpoint, VehicleCommand, static_str,
 };
+use sar_mavlink::motion::{self, Along};
 use sar_mavlink::px4;
 use sar_mavlink::timesync::TimeSync;
 use std::collections::BTreeMap;
@@ -61,9 +64,14 @@ pub enum Report {
     StreamsMissing(u32),
 }
 
-/// A STATUSTEXT this recent (and at least a warning) is the reason of a refusal: PX4 says
-/// why just before it answers DENIED.
+/// A STATUSTEXT this recent (and at least a warning) is the reason of a refusal...
 const REASON_FRESH_NS: u64 = 3_000_000_000;
+/// ...and a refusal without one waits this long for it: PX4's mavlink loop sends a
+/// command's COMMAND_ACK before its streams, STATUSTEXT among them, so the reason comes
+/// just after the refusal.
+const REASON_WAIT_NS: u64 = 500_000_000;
+/// The ground station's component id (MAV_COMP_ID_MISSIONPLANNER): the relayed heartbeat's.
+pub const GROUND_RELAY_COMPONENT: u8 = 190;
 
 const FAILSAFE_SILENT: &str = "no failsafe state heard (is sar-failsafe running?)";
 const SETPOINTS_STALE: &str = "the planner's setpoints stopped";
@@ -106,6 +114,16 @@ pub struct Bridge {
     setpoint_ns: u64,
     /// Ground stations heard (MAVLink system id → newest heartbeat).
     ground: BTreeMap<u32, u64>,
+    /// The newest ground heartbeat the stack heard by any path (MAVLink or Zenoh).
+    ground_heard_ns: Option<u64>,
+    next_ground_heartbeat_ns: u64,
+    /// The point the offboard stream flies along, and when it was last moved.
+    reference: Option<Along>,
+    reference_ns: u64,
+    /// Refusals waiting for PX4's reason (a STATUSTEXT), with when they give up waiting.
+    awaiting_reason: Vec<(u64, CommandResult)>,
+    /// A failsafe command that went unanswered while the autopilot was silent.
+    resend_when_heard: Option<CommandKind>,
     setpoint_period_ns: u64,
     next_setpoint_ns: u64,
     next_heartbeat_ns: u64,
@@ -142,6 +160,7 @@ impl Bridge {
             params: ParamCheck::new(
                 policy_params(policy),
                 cfg.set_failsafe_params,
+                cfg.param_recheck_s,
                 cfg.target_system,
                 cfg.target_component,
             ),
@@ -166,6 +185,12 @@ impl Bridge {
             watchdog: None,
             setpoint_ns: 0,
             ground: BTreeMap::new(),
+            ground_heard_ns: None,
+            next_ground_heartbeat_ns: 0,
+            reference: None,
+            reference_ns: 0,
+            awaiting_reason: Vec::new(),
+            resend_when_heard: None,
             next_setpoint_ns: 0,
             next_heartbeat_ns: 0,
             boot_ns: None,
@@ -204,6 +229,12 @@ impl Bridge {
             }
             Admission::Autopilot | Admission::Locked => {}
         }
+        if let Some(kind) = self.resend_when_heard.take()
+            && (self.failsafe_applied.overrides_planner() || self.watchdog.is_some())
+        {
+            tracing::warn!("the autopilot is heard again: sending {kind:?} again");
+            self.submit_failsafe(kind, now_ns);
+        }
         self.streams.on_message(msg, now_ns);
         if let Some(e) = self
             .telemetry
@@ -226,6 +257,11 @@ impl Bridge {
                 // MAV_SEVERITY_WARNING is 4; lower is worse.
                 if severity <= 4 {
                     self.last_warning = Some((now_ns, text.clone()));
+                    if !self.awaiting_reason.is_empty() {
+                        let (_, mut r) = self.awaiting_reason.remove(0);
+                        r.reason = static_str(&text);
+                        self.reports.push(Report::Command(r));
+                    }
                 }
                 self.reports.push(Report::Text(AutopilotText {
                     stamp_ns: now_ns,
@@ -262,6 +298,7 @@ impl Bridge {
                         self.hold_point.get_or_insert(s.position_ned);
                         // The planner has the stale-setpoint limit from now to speak.
                         self.setpoint_ns = self.setpoint_ns.max(now_ns);
+                        self.reference = None;
                         Offboard::Active
                     } else {
                         Offboard::Off
@@ -288,6 +325,7 @@ impl Bridge {
             return;
         }
         self.ground.insert(system_id, now_ns);
+        self.ground_heard_ns = self.ground_heard_ns.max(Some(now_ns));
         let mut report = GroundLink {
             stamp_ns: now_ns,
             via: GroundLinkVia::Mavlink,
@@ -299,16 +337,57 @@ impl Bridge {
         self.reports.push(Report::Ground(report));
     }
 
+    /// A ground-link report from the bus (the telemetry's Zenoh ground stations, or our
+    /// own): the stack hears the ground.
+    pub fn on_ground_link(&mut self, g: &GroundLink) {
+        self.ground_heard_ns = self.ground_heard_ns.max(g.last_heard_ns());
+    }
+
+    /// The heartbeat the bridge sends for the ground station while the stack hears one
+    /// (`relay_ground_heartbeat`), once a second; to be sent from component
+    /// [`GROUND_RELAY_COMPONENT`]. PX4 sends STATUSTEXT only to a link with a ground
+    /// station's heartbeat; when the ground is lost the relay stops, so PX4's own
+    /// data-link-loss failsafe still fires.
+    pub fn ground_heartbeat(&mut self, now_ns: u64) -> Option<MavMessage> {
+        let heard = self
+            .ground_heard_ns
+            .is_some_and(|t| now_ns.saturating_sub(t) as f64 <= self.policy.link_loss_s * 1e9);
+        if !self.cfg.relay_ground_heartbeat || !heard || now_ns < self.next_ground_heartbeat_ns {
+            return None;
+        }
+        self.next_ground_heartbeat_ns = now_ns + 1_000_000_000;
+        Some(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: MavType::MAV_TYPE_GCS,
+            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: MavModeFlag::empty(),
+            system_status: MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        }))
+    }
+
     fn finish(&mut self, done: Finished) {
         let mut r = done.result;
-        if r.outcome == CommandOutcome::Refused
-            && r.reason.is_empty()
-            && let Some((at, why)) = &self.last_warning
-            && r.stamp_ns.saturating_sub(*at) <= REASON_FRESH_NS
-        {
-            r.reason = static_str(why);
+        let mut wait_for_reason = false;
+        if r.outcome == CommandOutcome::Refused && r.reason.is_empty() {
+            match &self.last_warning {
+                Some((at, why)) if r.stamp_ns.saturating_sub(*at) <= REASON_FRESH_NS => {
+                    r.reason = static_str(why)
+                }
+                _ => wait_for_reason = true,
+            }
         }
-        if r.source == CommandSource::Failsafe
+        // No answer while nothing at all comes from the autopilot is a dead link, not a
+        // refusal: the command goes again when the autopilot is heard again.
+        let link_down = r.outcome == CommandOutcome::TimedOut
+            && self.telemetry.silence_ms(r.stamp_ns) as f64 >= self.cfg.command_timeout_s * 1e3;
+        if r.source == CommandSource::Failsafe && link_down {
+            tracing::warn!(
+                "{:?} unanswered: the autopilot is silent; sent again when it is heard",
+                r.kind
+            );
+            self.resend_when_heard = Some(r.kind);
+        } else if r.source == CommandSource::Failsafe
             && matches!(r.kind, CommandKind::ReturnToLaunch | CommandKind::Hold)
             && matches!(r.outcome, CommandOutcome::Refused | CommandOutcome::TimedOut)
         {
@@ -327,7 +406,23 @@ impl Bridge {
                 Offboard::Off
             };
         }
-        self.reports.push(Report::Command(r));
+        if wait_for_reason {
+            self.awaiting_reason.push((r.stamp_ns + REASON_WAIT_NS, r));
+        } else {
+            self.reports.push(Report::Command(r));
+        }
+    }
+
+    /// Refusals whose reason did not come in time go out without one.
+    fn flush_reasonless(&mut self, now_ns: u64) {
+        while self
+            .awaiting_reason
+            .first()
+            .is_some_and(|(until, _)| now_ns >= *until)
+        {
+            let (_, r) = self.awaiting_reason.remove(0);
+            self.reports.push(Report::Command(r));
+        }
     }
 
     /// Takes the planner's newest setpoint; one with a non-finite value is dropped (and
@@ -373,6 +468,7 @@ impl Bridge {
             }));
         }
         self.offboard = Offboard::Off;
+        self.reference = None;
     }
 
     fn refuse(&mut self, cmd: &VehicleCommand, why: &str, now_ns: u64) {
@@ -519,10 +615,16 @@ impl Bridge {
         );
     }
 
-    /// The bridge's own fail-closed rules, a second line behind the failsafe.
+    /// The bridge's own fail-closed rules, a second line behind the failsafe. They guard
+    /// the stack's own driving only: in any mode but offboard PX4 or a pilot flies (a
+    /// return or landing under way is not replaced by a Hold).
     fn watchdogs(&mut self, now_ns: u64) {
         let s = &self.telemetry.state;
-        if !s.armed || self.failsafe_applied.overrides_planner() || self.watchdog.is_some() {
+        if !s.armed
+            || s.flight_mode != FlightMode::Offboard
+            || self.failsafe_applied.overrides_planner()
+            || self.watchdog.is_some()
+        {
             return;
         }
         let why = if !self.failsafe_alive(now_ns) {
@@ -555,22 +657,60 @@ impl Bridge {
         })
     }
 
-    fn setpoint_message(&self, now_ns: u64) -> MavMessage {
-        let (target, yaw) = match (&self.setpoint, self.failsafe_applied.overrides_planner()) {
-            (Some(sp), false) => (sp.position, sp.yaw_rad),
+    /// The offboard stream's next message: the reference point moved on toward the
+    /// planner's target (or the hold point) at the planner's speed, with its velocity and
+    /// acceleration as feed-forward. The point starts from the vehicle, and starts again from it when the
+    /// vehicle is found far from it (flown elsewhere meanwhile).
+    fn setpoint_message(&mut self, now_ns: u64) -> MavMessage {
+        let (target, yaw, speed) = match (&self.setpoint, self.failsafe_applied.overrides_planner()) {
+            (Some(sp), false) => (sp.position, sp.yaw_rad, sp.speed_m_s as f64),
             _ => (
                 self.hold_point.unwrap_or(self.telemetry.state.position_ned),
                 f32::NAN,
+                0.0,
             ),
         };
-        let local = self.telemetry.to_px4_local(&target);
-        let mut mask = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE
-            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VY_IGNORE
-            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VZ_IGNORE
-            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AX_IGNORE
-            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AY_IGNORE
-            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_AZ_IGNORE
-            | PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
+        let speed = if speed > 0.0 {
+            speed
+        } else {
+            self.cfg.offboard_default_speed_m_s
+        };
+        let s = &self.telemetry.state;
+        let (vehicle, v) = (s.position_ned, s.velocity_ned);
+        let lead_max = self.cfg.offboard_max_lead_m;
+        let far = |r: &Along| r.position.horizontal_distance(&vehicle) > 2.0 * lead_max;
+        let mut r = match self.reference.filter(|r| !far(r)) {
+            Some(r) => r,
+            None => {
+                self.reference_ns = now_ns;
+                // Its speed along the way: the vehicle's, toward the target.
+                let (dn, de) = (target.north - vehicle.north, target.east - vehicle.east);
+                let d = dn.hypot(de);
+                let along = if d > 1e-3 {
+                    (v.north * dn + v.east * de) / d
+                } else {
+                    0.0
+                };
+                Along::new(vehicle, along)
+            }
+        };
+        let dt = (now_ns.saturating_sub(self.reference_ns) as f64 / 1e9).min(0.25);
+        self.reference_ns = now_ns;
+        // Full speed while the vehicle keeps up; braking so as to stop at the lead limit.
+        let room = (lead_max - r.position.horizontal_distance(&vehicle)).max(0.0);
+        let pace = ((2.0 * self.cfg.offboard_accel_m_s2 * 0.8 * room).sqrt() / speed).min(1.0);
+        let limits = motion::Limits {
+            speed_xy: speed,
+            climb: 2.0,
+            descend: 1.0,
+            accel: self.cfg.offboard_accel_m_s2,
+        };
+        if dt > 0.0 {
+            r.step(dt, target, &limits, pace);
+        }
+        self.reference = Some(r);
+        let local = self.telemetry.to_px4_local(&r.position);
+        let mut mask = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
         if yaw.is_nan() {
             mask |= PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE;
         }
@@ -580,6 +720,12 @@ impl Bridge {
             x: local.north as f32,
             y: local.east as f32,
             z: local.down as f32,
+            vx: r.velocity.north as f32,
+            vy: r.velocity.east as f32,
+            vz: r.velocity.down as f32,
+            afx: r.acceleration.north as f32,
+            afy: r.acceleration.east as f32,
+            afz: r.acceleration.down as f32,
             yaw: if yaw.is_nan() { 0.0 } else { yaw },
             type_mask: mask,
             target_system: self.cfg.target_system,
@@ -636,8 +782,9 @@ impl Bridge {
         if let Some(long) = send {
             out.push(MavMessage::COMMAND_LONG(long));
         }
+        self.flush_reasonless(now_ns);
         if self.telemetry.state.link == LinkStatus::Connected {
-            let (msgs, reports) = self.params.poll(now_ns);
+            let (msgs, reports) = self.params.poll(now_ns, !self.telemetry.state.armed);
             out.extend(msgs);
             self.reports.extend(reports.into_iter().map(Report::Param));
             out.extend(
@@ -1181,5 +1328,236 @@ mod tests {
             assert_eq!(r.reason.to_string(), "failsafe Land is in force");
         }
         assert!(b.commands.busy(), "the Land is queued");
+    }
+
+    /// PX4 accepts every command in `out`.
+    fn accept_all(b: &mut Bridge, out: &[MavMessage], now_ns: u64) {
+        for c in longs(out) {
+            let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: c.command,
+                result: MavResult::MAV_RESULT_ACCEPTED,
+            });
+            b.on_mavlink(&px4(), &ack, now_ns);
+        }
+    }
+
+    fn position_targets(out: &[MavMessage]) -> Vec<SET_POSITION_TARGET_LOCAL_NED_DATA> {
+        out.iter()
+            .filter_map(|m| match m {
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(t) => Some(t.clone()),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_offboard_stream_is_a_point_moving_to_the_target_at_the_planners_speed_with_its_velocity() {
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
+        let target = Ned::new(400.0, 0.0, 0.0);
+        let mut sent = Vec::new();
+        for t in (0..30_000).step_by(50) {
+            b.on_failsafe(&FailsafeState::default(), t * MS);
+            b.on_setpoint(
+                Setpoint {
+                    position: target,
+                    speed_m_s: 5.0,
+                    ..Default::default()
+                },
+                t * MS,
+            );
+            let out = b.tick(t * MS);
+            accept_all(&mut b, &out, t * MS);
+            let targets = position_targets(&out);
+            // PX4 follows the point closely (its velocity feed-forward).
+            if let Some(p) = targets.last() {
+                b.telemetry.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64);
+            }
+            sent.extend(targets.into_iter().map(|p| (t, p)));
+        }
+        // Not the far target itself (PX4 would fly there at 12 m/s): a point from the
+        // vehicle's place, never faster than 5 m/s, accelerating at the configured 2 m/s².
+        let (t0, first) = &sent[0];
+        assert_eq!(*t0, 0);
+        assert!(first.x.abs() < 0.5 && first.vx.abs() < 0.5, "{first:?}");
+        let mut max_speed = 0.0f32;
+        for w in sent.windows(2) {
+            let ((ta, a), (tb, p)) = (&w[0], &w[1]);
+            let dt = (tb - ta) as f32 / 1e3;
+            assert!((p.x - a.x) / dt <= 5.0 + 1e-3, "{a:?} -> {p:?}");
+            assert!((p.vx - a.vx).abs() / dt <= 2.0 + 1e-3, "{a:?} -> {p:?}");
+            assert!(
+                !p.type_mask
+                    .intersects(PositionTargetTypemask::POSITION_TARGET_TYPEMASK_VX_IGNORE),
+                "velocity feed-forward"
+            );
+            max_speed = max_speed.max(p.vx);
+        }
+        assert!((max_speed - 5.0).abs() < 1e-3, "{max_speed}");
+    }
+
+    #[test]
+    fn the_offboard_point_waits_for_a_vehicle_that_lags() {
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
+        let mut last = None;
+        // The vehicle never moves: the point stops at the lead limit (8 m).
+        for t in (0..20_000).step_by(50) {
+            b.on_failsafe(&FailsafeState::default(), t * MS);
+            b.on_setpoint(
+                Setpoint {
+                    position: Ned::new(400.0, 0.0, 0.0),
+                    speed_m_s: 5.0,
+                    ..Default::default()
+                },
+                t * MS,
+            );
+            let out = b.tick(t * MS);
+            accept_all(&mut b, &out, t * MS);
+            last = position_targets(&out).pop().or(last);
+        }
+        let last = last.unwrap();
+        assert!((last.x - 8.0).abs() < 0.1, "stopped at the lead limit: {last:?}");
+        assert!(last.vx.abs() < 1e-3, "{last:?}");
+    }
+
+    #[test]
+    fn a_refusal_waits_for_px4s_reason_which_comes_after_the_ack() {
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::Takeoff, CommandSource::Operator, 9), 0);
+        assert_eq!(longs(&b.tick(10 * MS)).len(), 1);
+        b.on_mavlink(
+            &px4(),
+            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_NAV_TAKEOFF,
+                result: MavResult::MAV_RESULT_DENIED,
+            }),
+            20 * MS,
+        );
+        b.tick(20 * MS);
+        assert!(command_results(&mut b).is_empty(), "waits for the reason");
+        b.on_mavlink(
+            &px4(),
+            &MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                severity: MavSeverity::MAV_SEVERITY_CRITICAL,
+                text: "Takeoff denied: vehicle not armed".into(),
+            }),
+            25 * MS,
+        );
+        let r = command_results(&mut b);
+        assert!(
+            matches!(&r[..], [r] if r.sequence == 9 && r.reason == "Takeoff denied: vehicle not armed"),
+            "{r:?}"
+        );
+        // A refusal PX4 never explains still goes out, at most half a second late.
+        b.on_failsafe(&FailsafeState::default(), 4_000 * MS);
+        b.on_command(cmd(CommandKind::Arm, CommandSource::Operator, 10), 4_000 * MS);
+        b.tick(4_000 * MS);
+        b.on_mavlink(
+            &px4(),
+            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                result: MavResult::MAV_RESULT_DENIED,
+            }),
+            4_010 * MS,
+        );
+        b.tick(4_400 * MS);
+        assert!(command_results(&mut b).is_empty());
+        b.tick(4_510 * MS);
+        let r = command_results(&mut b);
+        assert!(
+            matches!(&r[..], [r] if r.sequence == 10 && r.reason.is_empty()),
+            "{r:?}"
+        );
+    }
+
+    #[test]
+    fn the_bridge_heartbeats_for_the_ground_only_while_the_stack_hears_it() {
+        let mut b = bridge();
+        assert!(b.ground_heartbeat(0).is_none(), "no ground station heard");
+        // The telemetry's Zenoh ground station, reported on the bus.
+        let mut g = GroundLink {
+            stamp_ns: 100 * MS,
+            via: GroundLinkVia::Zenoh,
+            ..Default::default()
+        };
+        let _ = g.peers.push(GroundPeer {
+            id: 7,
+            last_heard_ns: 100 * MS,
+        });
+        b.on_ground_link(&g);
+        let hb = b.ground_heartbeat(200 * MS).expect("a relayed heartbeat");
+        assert!(matches!(hb, MavMessage::HEARTBEAT(h) if h.mavtype == MavType::MAV_TYPE_GCS));
+        assert!(b.ground_heartbeat(700 * MS).is_none(), "once a second");
+        assert!(
+            b.ground_heartbeat(1_200 * MS).is_none(),
+            "ground lost after link_loss_s"
+        );
+        // Off by configuration.
+        let cfg = Px4BridgeConfig {
+            relay_ground_heartbeat: false,
+            ..Default::default()
+        };
+        let mut b = Bridge::new(cfg, &FailsafePolicy::default(), None);
+        b.on_ground_link(&g);
+        assert!(b.ground_heartbeat(200 * MS).is_none());
+    }
+
+    #[test]
+    fn a_failsafe_hold_unanswered_on_a_silent_link_is_sent_again_when_px4_is_heard_never_landed() {
+        let mut b = bridge();
+        b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 0);
+        // The link goes silent at 0; the failsafe holds at 100 ms.
+        b.on_failsafe(
+            &FailsafeState {
+                action: FailsafeAction::Hold,
+                ..Default::default()
+            },
+            100 * MS,
+        );
+        let mut sent = Vec::new();
+        for t in (100..4_000).step_by(10) {
+            b.on_failsafe(
+                &FailsafeState {
+                    action: FailsafeAction::Hold,
+                    ..Default::default()
+                },
+                t * MS,
+            );
+            sent.extend(longs(&b.tick(t * MS)));
+        }
+        let modes = |c: &[COMMAND_LONG_DATA]| -> Vec<COMMAND_LONG_DATA> {
+            c.iter()
+                .filter(|c| c.command != MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+                .cloned()
+                .collect()
+        };
+        let sent = modes(&sent);
+        assert!(!sent.is_empty() && sent.iter().all(is_hold), "{sent:?}");
+        assert!(
+            !b.take_reports()
+                .iter()
+                .any(|r| matches!(r, Report::Escalated { .. })),
+            "no answer on a dead link is no refusal"
+        );
+        // PX4 is heard again: the Hold goes again.
+        b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Hold), 4_000 * MS);
+        let again = modes(&longs(&b.tick(4_000 * MS)));
+        assert!(matches!(&again[..], [c] if is_hold(c)), "{again:?}");
+    }
+
+    #[test]
+    fn the_watchdog_guards_offboard_only_and_never_replaces_a_return_under_way() {
+        for mode in [FlightMode::ReturnToLaunch, FlightMode::Land, FlightMode::Position] {
+            let mut b = bridge();
+            b.on_mavlink(&px4(), &armed_heartbeat(mode), 0);
+            // The failsafe went silent at 0.
+            let sent: Vec<_> = (0..3000)
+                .step_by(10)
+                .flat_map(|t| longs(&b.tick(t * MS)))
+                .filter(|c| c.command != MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL)
+                .collect();
+            assert!(sent.is_empty(), "{mode:?}: {sent:?}");
+        }
     }
 }

@@ -14,7 +14,7 @@ use sar_interfaces::messages::{
 use sar_mavlink::codec::{Decoder, Encoder, Signing};
 use sar_mavlink::link::{Link, LinkAddress};
 use sar_px4_bridge::autopilot::{Admission, StreamRequests};
-use sar_px4_bridge::bridge::{Bridge, Report};
+use sar_px4_bridge::bridge::{Bridge, GROUND_RELAY_COMPONENT, Report};
 use sar_px4_bridge::gcs::{GroundFrame, classify};
 use sar_px4_bridge::params::ParamReport;
 use sar_px4_bridge::telemetry::LinkEvent;
@@ -68,12 +68,15 @@ fn run(args: Args) -> anyhow::Result<()> {
         Decoder::datagram()
     };
     let mut encoder = Encoder::new(cfg.system_id, cfg.component_id);
+    // The heartbeat the bridge sends for the ground station (`relay_ground_heartbeat`).
+    let mut ground_encoder = Encoder::new(cfg.system_id, GROUND_RELAY_COMPONENT);
     if let Some(path) = &cfg.signing_key_file {
         let key = Signing::read_key(path)
             .map_err(anyhow::Error::msg)
             .context("px4_bridge.signing_key_file")?;
         let signing = Signing::new(key, 0, cfg.signing_accept_unsigned);
         decoder = decoder.with_signing(signing.clone());
+        ground_encoder = ground_encoder.with_signing(signing.clone());
         encoder = encoder.with_signing(signing);
         tracing::info!(
             accept_unsigned = cfg.signing_accept_unsigned,
@@ -95,6 +98,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let commands = bus.subscriber::<VehicleCommand>()?;
     let setpoints = bus.subscriber::<Setpoint>()?;
     let failsafe = bus.subscriber::<FailsafeState>()?;
+    let ground_links = bus.subscriber::<GroundLink>()?;
     tracing::info!(link = %address, "bridging");
 
     let fence = config.scenario().map_err(anyhow::Error::msg)?.fence();
@@ -111,6 +115,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut next_implausible_warning_ns = 0u64;
     let mut pace = Pace::from_env(&bus, LockstepStage::Bridge)?;
     let mut was_synced = false;
+    let mut reported_resets = 0u32;
     // In lock-step the vehicle's datagrams of a turn were sent during its turn, which began
     // at the previous step's time: that is when they count as received (a link with no
     // latency), so a time-sync round trip measures 0, not a whole step.
@@ -236,10 +241,18 @@ fn run(args: Args) -> anyhow::Result<()> {
         while let Some(fs) = failsafe.try_recv()? {
             bridge.on_failsafe(&fs, now);
         }
+        while let Some(g) = ground_links.try_recv()? {
+            bridge.on_ground_link(&g);
+        }
         for msg in bridge.tick(now) {
             if link.send(&encoder.encode(&msg))? {
                 frames_out += 1;
             }
+        }
+        if let Some(hb) = bridge.ground_heartbeat(now)
+            && link.send(&ground_encoder.encode(&hb))?
+        {
+            frames_out += 1;
         }
         let mut link_changed = false;
         for report in bridge.take_reports() {
@@ -327,6 +340,15 @@ fn run(args: Args) -> anyhow::Result<()> {
                     "time-synced with the autopilot"
                 );
             }
+            if sync.resets > reported_resets {
+                tracing::warn!(
+                    resets = sync.resets,
+                    offset_ms = sync.offset_ns as f64 / 1e6,
+                    drift_ppm = format!("{:.0}", sync.drift_ppm),
+                    "the autopilot's clock jumped: time sync took the new clock over"
+                );
+                reported_resets = sync.resets;
+            }
             was_synced = sync.synced;
             reported_params = bridge.param_summary();
             let (px4_params, px4_params_bad) = reported_params;
@@ -347,6 +369,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 clock_drift_ppm: sync.drift_ppm as f32,
                 px4_params,
                 px4_params_bad,
+                clock_resets: sync.resets,
                 foreign_datagrams: link.foreign_datagrams + gcs.as_ref().map_or(0, |g| g.foreign_datagrams),
                 foreign_frames: bridge.autopilot.foreign_frames,
                 gcs_refused,

@@ -2,6 +2,12 @@
 //! `set_failsafe_params` writes them. PX4 must agree with the companion: if the Pi dies,
 //! PX4's parameters are what keeps the vehicle safe.
 //!
+//! PX4 tells other links of a change made in QGroundControl only by an announcement sweep
+//! that loses quick successive changes (`MavlinkParametersManager::send_untransmitted`),
+//! so the verdict is never left to announcements: while disarmed every parameter is read
+//! back (PARAM_REQUEST_READ) every `recheck`, and the verdict of the last read stands
+//! meanwhile.
+//!
 //! Invariant: every parameter of the policy ends in one report: it matches, it differs
 //! (with what PX4 has and what we want), it was set, or PX4 never answered.
 
@@ -51,6 +57,13 @@ pub fn policy_params(p: &FailsafePolicy) -> Vec<ParamSpec> {
             want: ParamValue::Float(p.offboard_loss_s as f32),
             meaning: format!("offboard loss after {} s without setpoints", p.offboard_loss_s),
         },
+        ParamSpec {
+            name: "COM_OBL_RC_ACT",
+            want: ParamValue::Int(5),
+            meaning: "hold where the companion's setpoints stopped (PX4's default 0 switches to \
+                      Position mode, which hovers with no one on the sticks)"
+                .into(),
+        },
     ]
 }
 
@@ -99,8 +112,16 @@ impl std::fmt::Display for ParamReport {
 
 #[derive(Debug, Clone, PartialEq)]
 enum Status {
-    Unread { attempts: u32 },
-    Setting { attempts: u32 },
+    Unread {
+        attempts: u32,
+    },
+    Setting {
+        attempts: u32,
+    },
+    /// Being read back; the last verdict stands until the answer.
+    Rereading {
+        attempts: u32,
+    },
     Done,
 }
 
@@ -112,6 +133,9 @@ pub struct ParamCheck {
     outcome: Vec<Option<ParamReport>>,
     set: bool,
     next_ns: u64,
+    /// While disarmed, every parameter is read back this often.
+    recheck_ns: u64,
+    next_recheck_ns: u64,
     target_system: u8,
     target_component: u8,
 }
@@ -127,19 +151,29 @@ fn same(a: ParamValue, b: ParamValue) -> bool {
 }
 
 impl ParamCheck {
-    pub fn new(specs: Vec<ParamSpec>, set: bool, target_system: u8, target_component: u8) -> Self {
+    pub fn new(
+        specs: Vec<ParamSpec>,
+        set: bool,
+        recheck_s: f64,
+        target_system: u8,
+        target_component: u8,
+    ) -> Self {
         let status = specs.iter().map(|_| Status::Unread { attempts: 0 }).collect();
+        let recheck_ns = (recheck_s * 1e9) as u64;
         Self {
             outcome: vec![None; specs.len()],
             specs,
             status,
             set,
             next_ns: 0,
+            recheck_ns,
+            next_recheck_ns: recheck_ns,
             target_system,
             target_component,
         }
     }
 
+    /// Every parameter has a verdict and none is being read or written.
     pub fn finished(&self) -> bool {
         self.status.iter().all(|s| *s == Status::Done)
     }
@@ -159,11 +193,16 @@ impl ParamCheck {
                 _ => {}
             }
         }
+        let settled = self
+            .status
+            .iter()
+            .zip(&self.outcome)
+            .all(|(s, o)| matches!(s, Status::Done | Status::Rereading { .. }) && o.is_some());
         let state = if differs != 0 {
             Px4ParamCheck::Differs
         } else if silent != 0 {
             Px4ParamCheck::NoAnswer
-        } else if self.finished() {
+        } else if settled {
             Px4ParamCheck::Consistent
         } else {
             Px4ParamCheck::Checking
@@ -171,9 +210,17 @@ impl ParamCheck {
         (state, differs | silent)
     }
 
-    /// Requests (or writes) what is still open, at most once a second per parameter.
-    pub fn poll(&mut self, now_ns: u64) -> (Vec<MavMessage>, Vec<ParamReport>) {
+    /// Requests (or writes) what is still open, at most once a second per parameter;
+    /// while `disarmed`, starts a read-back of them all every `recheck`.
+    pub fn poll(&mut self, now_ns: u64, disarmed: bool) -> (Vec<MavMessage>, Vec<ParamReport>) {
         let (mut out, mut reports) = (Vec::new(), Vec::new());
+        if disarmed && self.recheck_ns > 0 && self.finished() && now_ns >= self.next_recheck_ns {
+            self.next_recheck_ns = now_ns + self.recheck_ns;
+            self.next_ns = now_ns;
+            for s in &mut self.status {
+                *s = Status::Rereading { attempts: 0 };
+            }
+        }
         if now_ns < self.next_ns || self.finished() {
             return (out, reports);
         }
@@ -185,7 +232,11 @@ impl ParamCheck {
             .zip(&mut self.outcome)
         {
             match status {
-                Status::Unread { attempts } | Status::Setting { attempts } if *attempts >= MAX_ATTEMPTS => {
+                Status::Unread { attempts }
+                | Status::Setting { attempts }
+                | Status::Rereading { attempts }
+                    if *attempts >= MAX_ATTEMPTS =>
+                {
                     let report = ParamReport::NoAnswer {
                         name: spec.name.into(),
                     };
@@ -193,7 +244,7 @@ impl ParamCheck {
                     *outcome = Some(report);
                     *status = Status::Done;
                 }
-                Status::Unread { attempts } => {
+                Status::Unread { attempts } | Status::Rereading { attempts } => {
                     *attempts += 1;
                     out.push(MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
                         param_index: -1,
@@ -228,7 +279,20 @@ impl ParamCheck {
         let spec = &self.specs[i];
         let have = ParamValue::from_wire(v.param_value, v.param_type);
         let report = match (&self.status[i], same(have, spec.want)) {
-            (Status::Done, matches) => {
+            // Ours to write: found different at the first read or a read-back.
+            (Status::Unread { .. } | Status::Rereading { .. }, false) if self.set => {
+                self.status[i] = Status::Setting { attempts: 0 };
+                self.next_ns = now_ns; // write at the next poll
+                // Being written is no difference: the check stands at "checking".
+                return Some(ParamReport::Differs {
+                    name,
+                    have,
+                    want: spec.want,
+                    meaning: spec.meaning.clone(),
+                });
+            }
+            (Status::Done | Status::Rereading { .. }, matches) => {
+                self.status[i] = Status::Done;
                 let was = matches!(
                     self.outcome[i],
                     Some(ParamReport::Matches { .. } | ParamReport::Set { .. })
@@ -249,16 +313,6 @@ impl ParamCheck {
             }
             (Status::Setting { .. }, true) => ParamReport::Set { name, value: have },
             (_, true) => ParamReport::Matches { name, value: have },
-            (Status::Unread { .. }, false) if self.set => {
-                self.status[i] = Status::Setting { attempts: 0 };
-                self.next_ns = now_ns; // write at the next poll
-                return Some(ParamReport::Differs {
-                    name,
-                    have,
-                    want: spec.want,
-                    meaning: spec.meaning.clone(),
-                });
-            }
             (Status::Setting { .. }, false) => return None, // an old value still in flight
             (_, false) => ParamReport::Differs {
                 name,
@@ -301,10 +355,10 @@ mod tests {
 
     #[test]
     fn reads_reports_differences_and_gives_up_on_silence() {
-        let mut c = ParamCheck::new(policy_params(&FailsafePolicy::default()), false, 1, 1);
-        let (msgs, _) = c.poll(0);
-        assert_eq!(msgs.len(), 6);
-        assert!(c.poll(1).0.is_empty(), "rate limited");
+        let mut c = ParamCheck::new(policy_params(&FailsafePolicy::default()), false, 0.0, 1, 1);
+        let (msgs, _) = c.poll(0, true);
+        assert_eq!(msgs.len(), 7);
+        assert!(c.poll(1, true).0.is_empty(), "rate limited");
         assert!(matches!(
             c.on_value(&value("GF_ACTION", ParamValue::Int(3)), 2),
             Some(ParamReport::Matches { .. })
@@ -330,13 +384,13 @@ mod tests {
         ));
         let mut no_answer = 0;
         for k in 1..=6 {
-            let (_, reports) = c.poll(k * RETRY_NS);
+            let (_, reports) = c.poll(k * RETRY_NS, true);
             no_answer += reports
                 .iter()
                 .filter(|r| matches!(r, ParamReport::NoAnswer { .. }))
                 .count();
         }
-        assert_eq!(no_answer, 4);
+        assert_eq!(no_answer, 5);
         assert!(c.finished());
         let (state, bad) = c.summary();
         assert_eq!(state, Px4ParamCheck::Differs, "a difference outranks silence");
@@ -348,9 +402,69 @@ mod tests {
                 "COM_DL_LOSS_T",
                 "BAT_LOW_THR",
                 "BAT_CRIT_THR",
-                "COM_OF_LOSS_T"
+                "COM_OF_LOSS_T",
+                "COM_OBL_RC_ACT"
             ]
         );
+    }
+
+    /// Answers every request in `msgs` with PX4's value of it.
+    fn answer(
+        c: &mut ParamCheck,
+        msgs: &[MavMessage],
+        px4: &dyn Fn(&str) -> ParamValue,
+        at: u64,
+    ) -> Vec<ParamReport> {
+        msgs.iter()
+            .filter_map(|m| match m {
+                MavMessage::PARAM_REQUEST_READ(r) => {
+                    let n = param_name(&r.param_id);
+                    c.on_value(&value(&n, px4(&n)), at)
+                }
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_change_px4_never_announced_is_found_by_the_read_back_while_disarmed() {
+        let policy = policy_params(&FailsafePolicy::default());
+        let want = |n: &str| policy.iter().find(|s| s.name == n).unwrap().want;
+        let mut c = ParamCheck::new(policy.clone(), false, 2.0, 1, 1);
+        // PX4 has the defaults but NAV_DLL_ACT.
+        let (msgs, _) = c.poll(0, true);
+        answer(
+            &mut c,
+            &msgs,
+            &|n| {
+                if n == "NAV_DLL_ACT" {
+                    ParamValue::Int(0)
+                } else {
+                    want(n)
+                }
+            },
+            1,
+        );
+        assert_eq!(c.summary().0, Px4ParamCheck::Differs);
+        // The operator fixes it in QGroundControl; PX4's sweep never tells our link.
+        let mut fixed_at = None;
+        for t in (1..=5).map(|k| k * RETRY_NS) {
+            let (msgs, _) = c.poll(t, true);
+            // The verdict of the last read stands while the read-back is under way.
+            assert_ne!(c.summary().0, Px4ParamCheck::Checking, "at {t}");
+            answer(&mut c, &msgs, &want, t);
+            if c.summary() == (Px4ParamCheck::Consistent, 0) {
+                fixed_at.get_or_insert(t);
+            }
+        }
+        assert_eq!(
+            fixed_at,
+            Some(2 * RETRY_NS),
+            "read back 2 s after the first check"
+        );
+        // Armed, nothing is read back: the check the start passed stands.
+        let (msgs, _) = c.poll(10 * RETRY_NS, false);
+        assert!(msgs.is_empty());
     }
 
     #[test]
@@ -362,13 +476,13 @@ mod tests {
 
     #[test]
     fn writes_differing_values_when_asked_and_confirms_them() {
-        let mut c = ParamCheck::new(policy_params(&FailsafePolicy::default()), true, 1, 1);
-        c.poll(0);
+        let mut c = ParamCheck::new(policy_params(&FailsafePolicy::default()), true, 0.0, 1, 1);
+        c.poll(0, true);
         let r = c
             .on_value(&value("BAT_LOW_THR", ParamValue::Float(0.15)), 5)
             .unwrap();
         assert!(matches!(r, ParamReport::Differs { .. }));
-        let (msgs, _) = c.poll(5);
+        let (msgs, _) = c.poll(5, true);
         let set = msgs.iter().find_map(|m| match m {
             MavMessage::PARAM_SET(s) if param_name(&s.param_id) == "BAT_LOW_THR" => Some(s.clone()),
             _ => None,

@@ -1,46 +1,98 @@
-//! Point-mass multicopter with speed and acceleration limits, a position controller of the
-//! kind PX4 and ArduPilot use (square-root braking curve, linear near the target), and a
-//! battery that drains with time and speed.
+//! Point-mass multicopter under PX4's two kinds of position control, and a battery that
+//! drains with time and speed. In PX4's auto modes (takeoff, Hold, Return, Land) the body
+//! flies a smoothed path at cruise speed ([`Body::step`], [`sar_mavlink::motion`]); in
+//! offboard it is PX4's position controller with nothing in front of it
+//! ([`Body::step_offboard`], `PositionControl.cpp`): velocity = feed-forward + MPC_XY_P x
+//! position error up to MPC_XY_VEL_MAX (12 m/s), acceleration = feed-forward +
+//! MPC_XY_VEL_P_ACC x velocity error up to the tilt limit (MPC_TILTMAX_AIR, 45 degrees). A far position-only
+//! setpoint is flown at 12 m/s, as PX4 flies it, not at the plan's speed.
 //!
-//! Invariants: speed never exceeds the horizontal/vertical limits, acceleration never
-//! exceeds `accel_max`, and the body never goes below the ground (down = 0 at home height).
+//! Invariants: in auto modes speed never exceeds the limits and acceleration never exceeds
+//! `accel`; in offboard the horizontal acceleration never exceeds g tan(tilt max); the body
+//! never goes below the ground (down = 0 at home height).
 
 use sar_interfaces::messages::{Ned, Quaternion};
 use sar_interfaces::scenario::BatteryModel;
+use sar_mavlink::motion;
 
 const G: f64 = 9.81;
 
+/// PX4's multicopter position controller in offboard (its parameters' defaults, v1.15).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Limits {
-    /// Horizontal cruise speed, m/s.
-    pub speed_xy: f64,
-    /// Climb rate, m/s (PX4 MPC_Z_VEL_MAX_UP: 3).
-    pub climb: f64,
-    /// Descent rate, m/s (PX4 MPC_Z_VEL_MAX_DN: 1.5).
-    pub descend: f64,
-    /// Acceleration limit, m/s² (PX4 MPC_ACC_HOR: 3).
-    pub accel_max: f64,
-    /// Yaw rate limit, rad/s (PX4 MPC_YAWRAUTO_MAX: 45 deg/s).
-    pub yaw_rate_max: f64,
+pub struct Px4PositionControl {
+    /// MPC_XY_P, MPC_Z_P: position error to velocity, 1/s.
+    pub xy_p: f64,
+    pub z_p: f64,
+    /// MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC: velocity error to acceleration, 1/s.
+    pub xy_vel_p: f64,
+    pub z_vel_p: f64,
+    /// MPC_XY_VEL_MAX, m/s.
+    pub xy_vel_max: f64,
+    /// MPC_Z_VEL_MAX_UP, MPC_Z_VEL_MAX_DN, m/s.
+    pub z_vel_max_up: f64,
+    pub z_vel_max_dn: f64,
+    /// MPC_TILTMAX_AIR, degrees: the horizontal acceleration is at most g tan of it.
+    pub tilt_max_deg: f64,
 }
 
-impl Limits {
-    pub fn new(speed_xy: f64) -> Self {
+impl Default for Px4PositionControl {
+    fn default() -> Self {
         Self {
-            speed_xy,
-            climb: 3.0,
-            descend: 1.5,
-            accel_max: 3.0,
-            yaw_rate_max: 45f64.to_radians(),
+            xy_p: 0.95,
+            z_p: 1.0,
+            xy_vel_p: 1.8,
+            z_vel_p: 4.0,
+            xy_vel_max: 12.0,
+            z_vel_max_up: 3.0,
+            z_vel_max_dn: 1.5,
+            tilt_max_deg: 45.0,
         }
     }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Limits {
+    /// How the auto modes fly (MPC_XY_CRUISE, MPC_Z_V_AUTO_UP/DN, MPC_ACC_HOR).
+    pub auto: motion::Limits,
+    /// How offboard setpoints are flown.
+    pub offboard: Px4PositionControl,
+    /// Yaw rate limit, rad/s (PX4 MPC_YAWRAUTO_MAX: 45 deg/s).
+    pub yaw_rate_max: f64,
+}
+
+impl Limits {
+    /// PX4's defaults with auto-mode cruise speed `speed_xy`.
+    pub fn new(speed_xy: f64) -> Self {
+        Self {
+            auto: motion::Limits::px4_auto(speed_xy),
+            offboard: Px4PositionControl::default(),
+            yaw_rate_max: 45f64.to_radians(),
+        }
+    }
+}
+
+/// An offboard setpoint as PX4 reads SET_POSITION_TARGET_LOCAL_NED: each part absent when
+/// its type-mask bits say ignore.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct OffboardTarget {
+    pub position: Option<Ned>,
+    /// Velocity feed-forward, m/s.
+    pub velocity: Option<Ned>,
+    /// Acceleration feed-forward, m/s².
+    pub acceleration: Option<Ned>,
+    pub yaw: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Body {
     pub position: Ned,
+    /// Velocity through the air, m/s.
     pub velocity: Ned,
     pub yaw_rad: f64,
+    /// The wind, (north, east) m/s: it carries the body while it is off the ground, and the
+    /// controllers feed back the velocity over the ground (PX4's estimate is GNSS-aided),
+    /// so they reject it after a transient.
+    pub wind: [f64; 2],
     /// Last commanded acceleration (for the attitude), m/s².
     accel: [f64; 3],
 }
@@ -51,15 +103,31 @@ impl Default for Body {
             position: Ned::default(),
             velocity: Ned::default(),
             yaw_rad: 0.0,
+            wind: [0.0, 0.0],
             accel: [0.0; 3],
         }
     }
 }
 
-/// Desired speed toward a target `dist` away: cruise, braking so as to stop at the
-/// target with `accel`, linear in the last metres.
-fn approach_speed(dist: f64, cruise: f64, accel: f64) -> f64 {
-    cruise.min((2.0 * accel * 0.8 * dist).sqrt()).min(1.5 * dist)
+/// PX4's `ControlMath::constrainXY`: `v0 + v1` limited to `max`, keeping as much of `v0`
+/// (the position controller's part) as fits and filling up with `v1` (the feed-forward).
+fn constrain_xy(v0: [f64; 2], v1: [f64; 2], max: f64) -> [f64; 2] {
+    let sum = [v0[0] + v1[0], v0[1] + v1[1]];
+    if sum[0].hypot(sum[1]) <= max {
+        return sum;
+    }
+    let n0 = v0[0].hypot(v0[1]);
+    if n0 >= max {
+        return [v0[0] / n0 * max, v0[1] / n0 * max];
+    }
+    // |v0 + s v1| = max for the s in [0, 1] that solves the quadratic.
+    let (a, b, c) = (
+        v1[0] * v1[0] + v1[1] * v1[1],
+        2.0 * (v0[0] * v1[0] + v0[1] * v1[1]),
+        n0 * n0 - max * max,
+    );
+    let s = ((-b + (b * b - 4.0 * a * c).max(0.0).sqrt()) / (2.0 * a)).clamp(0.0, 1.0);
+    [v0[0] + s * v1[0], v0[1] + s * v1[1]]
 }
 
 impl Body {
@@ -75,46 +143,67 @@ impl Body {
         self.position.down >= -0.05
     }
 
-    /// Advances `dt` seconds flying toward `target` (or braking to a stop with `None`),
-    /// yawing to `yaw` if given, else along the velocity.
+    /// The velocity over the ground (what GNSS and PX4's estimate report), m/s.
+    pub fn ground_velocity(&self) -> Ned {
+        let mut v = self.velocity;
+        if !self.on_ground() {
+            v.north += self.wind[0];
+            v.east += self.wind[1];
+        }
+        v
+    }
+
+    /// Advances `dt` seconds as PX4's auto modes fly: toward `target` at cruise speed (or
+    /// braking to a stop with `None`), yawing to `yaw` if given, else along the velocity.
     pub fn step(&mut self, dt: f64, target: Option<Ned>, yaw: Option<f64>, lim: &Limits) {
-        let p = self.position;
-        let v = self.velocity;
-        let desired = match target {
-            Some(t) => {
-                let (dn, de) = (t.north - p.north, t.east - p.east);
-                let dxy = dn.hypot(de);
-                let sxy = approach_speed(dxy, lim.speed_xy, lim.accel_max);
-                let (vn, ve) = if dxy > 1e-6 {
-                    (dn / dxy * sxy, de / dxy * sxy)
-                } else {
-                    (0.0, 0.0)
-                };
-                let dz = t.down - p.down;
-                let vz_limit = if dz < 0.0 { lim.climb } else { lim.descend };
-                let vz = dz.signum() * approach_speed(dz.abs(), vz_limit, lim.accel_max);
-                [vn, ve, vz]
-            }
-            None => [0.0; 3],
+        let wanted = match target {
+            Some(t) => motion::approach_velocity(self.position, t, &lim.auto),
+            None => Ned::default(),
         };
+        let a = motion::limited_accel(self.ground_velocity(), wanted, dt, lim.auto.accel);
+        self.integrate(dt, a, yaw, lim);
+    }
+
+    /// Advances `dt` seconds as PX4's position controller flies an offboard setpoint.
+    pub fn step_offboard(&mut self, dt: f64, sp: &OffboardTarget, lim: &Limits) {
+        let c = &lim.offboard;
+        let (p, v) = (self.position, self.ground_velocity());
+        let from_position = sp.position.map_or([0.0; 3], |t| {
+            [
+                (t.north - p.north) * c.xy_p,
+                (t.east - p.east) * c.xy_p,
+                (t.down - p.down) * c.z_p,
+            ]
+        });
+        let ff = sp.velocity.unwrap_or_default();
+        let xy = constrain_xy(
+            [from_position[0], from_position[1]],
+            [ff.north, ff.east],
+            c.xy_vel_max,
+        );
+        let vz = (from_position[2] + ff.down).clamp(-c.z_vel_max_up, c.z_vel_max_dn);
+        let aff = sp.acceleration.unwrap_or_default();
         let mut a = [
-            (desired[0] - v.north) / dt,
-            (desired[1] - v.east) / dt,
-            (desired[2] - v.down) / dt,
+            aff.north + (xy[0] - v.north) * c.xy_vel_p,
+            aff.east + (xy[1] - v.east) * c.xy_vel_p,
+            aff.down + (vz - v.down) * c.z_vel_p,
         ];
         let ah = a[0].hypot(a[1]);
-        if ah > lim.accel_max {
-            a[0] *= lim.accel_max / ah;
-            a[1] *= lim.accel_max / ah;
+        let a_max = G * c.tilt_max_deg.to_radians().tan();
+        if ah > a_max {
+            a[0] *= a_max / ah;
+            a[1] *= a_max / ah;
         }
-        a[2] = a[2].clamp(-lim.accel_max, lim.accel_max);
+        a[2] = a[2].clamp(-0.5 * G, 0.5 * G);
+        self.integrate(dt, a, sp.yaw, lim);
+    }
+
+    fn integrate(&mut self, dt: f64, a: [f64; 3], yaw: Option<f64>, lim: &Limits) {
+        let (p, v) = (self.position, self.velocity);
         self.accel = a;
         self.velocity = Ned::new(v.north + a[0] * dt, v.east + a[1] * dt, v.down + a[2] * dt);
-        self.position = Ned::new(
-            p.north + self.velocity.north * dt,
-            p.east + self.velocity.east * dt,
-            p.down + self.velocity.down * dt,
-        );
+        let g = self.ground_velocity();
+        self.position = Ned::new(p.north + g.north * dt, p.east + g.east * dt, p.down + g.down * dt);
         if self.position.down > 0.0 {
             self.position.down = 0.0;
             self.velocity.down = self.velocity.down.min(0.0);

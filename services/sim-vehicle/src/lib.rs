@@ -104,6 +104,14 @@ pub mod faults {
             })
         }
 
+        /// Parameters an operator set from the ground that became due by `t`, each once.
+        pub fn param_sets(&mut self, t: f64) -> Vec<(String, f64)> {
+            self.fire_due(t, |f| match f {
+                Fault::ParamSet { at_s, name, value } => Some((*at_s, (name.clone(), *value))),
+                _ => None,
+            })
+        }
+
         /// Battery drops that became due by `t`, each returned once.
         pub fn battery_drops(&mut self, t: f64) -> Vec<f64> {
             self.fire_due(t, |f| match *f {

@@ -63,6 +63,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         .parse()
         .map_err(anyhow::Error::msg)
         .context("--bind/--peer")?;
+    let unknown = Autopilot::unknown_params(&scenario);
+    anyhow::ensure!(
+        unknown.is_empty(),
+        "autopilot.params: the simulated PX4 has no parameter {}",
+        unknown.join(", ")
+    );
     let link = Link::open(&address).with_context(|| format!("opening {address}"))?;
     let mut ap = Autopilot::new(&scenario);
     let faults = FaultClock::new(&scenario.faults);
@@ -171,6 +177,13 @@ impl Sim {
                 {
                     *c = pwm;
                 }
+            }
+            for (name, value) in self.faults.param_sets(ap.t) {
+                tracing::warn!(
+                    t = ap.t,
+                    "the operator sets {name} = {value} from the ground station"
+                );
+                ap.ground_param_set(&name, value);
             }
             for pct in self.faults.battery_drops(ap.t) {
                 tracing::warn!("fault: battery loses {pct} %");

@@ -307,8 +307,8 @@ pub fn fly(
         }
         // The ground link, camera and detector are up throughout: what the failsafe can
         // object to here is the route itself (the fence and its stopping prediction).
-        failsafe.on_vehicle(&state);
-        failsafe.on_ground_heartbeat(now);
+        failsafe.on_vehicle(&state, now);
+        failsafe.on_ground_heartbeat(now, GroundLinkVia::Mavlink);
         failsafe.on_planner_status(&status, now);
         failsafe.on_detections(now);
         let decision = failsafe.update(now);

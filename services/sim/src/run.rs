@@ -192,6 +192,8 @@ struct FlightLog {
     /// Flight-mode changes: (mission time, mode).
     modes: Vec<(u64, FlightMode)>,
     link_losses: u32,
+    /// Horizontal speeds while the planner sweeps offboard, m/s.
+    sweep_speeds: Vec<f64>,
 }
 
 /// Everything `sar sim` sees, and the checks it makes as it goes.
@@ -221,6 +223,10 @@ struct Watch {
     killed: Vec<(String, f64)>,
     /// The recorder's file, as it last said (`….mcap.tmp` while open).
     recording: Option<String>,
+    /// What PX4 said (STATUSTEXT through the bridge).
+    texts: Vec<String>,
+    /// The bridge's newest link report (its time sync).
+    link: Option<LinkReport>,
 }
 
 impl Watch {
@@ -306,6 +312,13 @@ impl Watch {
         if f.modes.last().is_none_or(|(_, m)| *m != v.flight_mode) {
             f.modes.push((v.stamp_ns, v.flight_mode));
         }
+        if v.flight_mode == FlightMode::Offboard
+            && v.landed_state == LandedState::InAir
+            && self.status.mode == PlannerMode::Sweep
+        {
+            f.sweep_speeds
+                .push(v.velocity_ned.north.hypot(v.velocity_ned.east));
+        }
         f.last = Some(v);
     }
 
@@ -376,6 +389,8 @@ struct Ports {
     detections_out: Publisher<Detections>,
     failsafe: Subscriber<FailsafeState>,
     recorder: Subscriber<RecorderStatus>,
+    texts: Subscriber<AutopilotText>,
+    links: Subscriber<LinkReport>,
 }
 
 impl Ports {
@@ -418,6 +433,12 @@ impl Ports {
         }
         while let Some(r) = self.recorder.try_recv()? {
             w.recording = Some(r.path.to_string());
+        }
+        while let Some(t) = self.texts.try_recv()? {
+            w.texts.push(t.text.to_string());
+        }
+        while let Some(l) = self.links.try_recv()? {
+            w.link = Some(*l);
         }
         Ok(())
     }
@@ -510,6 +531,8 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         detections_out: bus.publisher::<Detections>()?,
         failsafe: bus.subscriber::<FailsafeState>()?,
         recorder: bus.subscriber::<RecorderStatus>()?,
+        texts: bus.subscriber::<AutopilotText>()?,
+        links: bus.subscriber::<LinkReport>()?,
     };
     let mut watch = Watch {
         world: sar_camera::world::World::new(&scenario),
@@ -538,6 +561,8 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         failsafe: Vec::new(),
         killed: Vec::new(),
         recording: None,
+        texts: Vec::new(),
+        link: None,
     };
     let mut synthetic = (opts.detector == DetectorChoice::Synthetic).then(|| {
         sar_tracker::synth::SyntheticDetector::new(
@@ -920,6 +945,26 @@ fn summary(
             r.samples, r.p50_us, r.max_us
         );
     }
+    let mut speeds = w.flight.sweep_speeds.clone();
+    speeds.sort_by(f64::total_cmp);
+    if let (Some(median), Some(max)) = (speeds.get(speeds.len() / 2), speeds.last()) {
+        println!("  sweep speed (offboard): median {median:.2} m/s, max {max:.2} m/s");
+    }
+    if let Some(l) = &w.link {
+        println!(
+            "  time sync: {}, drift {:.0} ppm, {} reset(s) after converging",
+            if l.clock_synced { "synced" } else { "NOT SYNCED" },
+            l.clock_drift_ppm,
+            l.clock_resets
+        );
+    }
+    let quoted: Vec<String> = w.texts.iter().take(4).map(|t| format!("{t:?}")).collect();
+    println!(
+        "  autopilot texts: {}{}{}",
+        w.texts.len(),
+        if quoted.is_empty() { "" } else { ": " },
+        quoted.join(", ")
+    );
     println!("victims (id: first seen, confirmed, error; sim time):");
     for (i, v) in w.victims.iter().enumerate() {
         let line = match s.per_victim[i].as_slice() {

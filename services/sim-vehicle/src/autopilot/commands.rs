@@ -1,5 +1,6 @@
 //! COMMAND_LONG as PX4 answers it: arming checks, takeoff, mode changes, RTL, land, each
-//! acknowledged (accepted, denied with the reason logged, or unsupported).
+//! acknowledged (accepted, denied, or unsupported). A denial's reason is a STATUSTEXT, as
+//! PX4's is, sent after the COMMAND_ACK (PX4's mavlink loop sends acks before streams).
 
 use super::{Autopilot, Phase};
 use mavlink::dialects::common::*;
@@ -16,6 +17,7 @@ impl Autopilot {
         use MavResult::*;
         let refuse = |this: &mut Self, why: &str| {
             this.events.push(format!("refused {:?}: {why}", c.command));
+            this.say(MavSeverity::MAV_SEVERITY_CRITICAL, why);
             ack(c.command, MAV_RESULT_DENIED)
         };
         match c.command {
@@ -23,37 +25,40 @@ impl Autopilot {
                 if self.armed {
                     return ack(c.command, MAV_RESULT_ACCEPTED);
                 }
-                if !self.gps_ok {
-                    return refuse(self, "arming check: no GPS fix");
+                if !self.gnss_reporting() {
+                    return refuse(self, "Preflight Fail: No valid global position");
                 }
                 if self.battery.percent < self.param_f("BAT_CRIT_THR") * 100.0 {
-                    return refuse(self, "arming check: battery critical");
+                    return refuse(self, "Preflight Fail: Battery critical");
                 }
                 self.armed = true;
                 self.landed_since = Some(self.t);
+                // PX4 sets home where it arms.
+                self.home = Some(self.body.position);
                 self.events.push("armed".into());
+                self.say(MavSeverity::MAV_SEVERITY_INFO, "Armed by external command");
                 ack(c.command, MAV_RESULT_ACCEPTED)
             }
             MAV_CMD_COMPONENT_ARM_DISARM => {
                 // 21196 is PX4's force-disarm magic number.
                 if self.in_air() && c.param2 != 21196.0 {
-                    return refuse(self, "disarm in flight");
+                    return refuse(self, "Disarming denied: not landed");
                 }
                 self.disarm("commanded");
                 ack(c.command, MAV_RESULT_ACCEPTED)
             }
             MAV_CMD_NAV_TAKEOFF => {
                 if !self.armed {
-                    return refuse(self, "takeoff while disarmed");
+                    return refuse(self, "Takeoff denied: vehicle not armed");
                 }
                 let amsl = c.param7 as f64;
                 let above_home = if amsl.is_finite() {
-                    amsl - self.home.alt_m
+                    amsl - self.home_geo().alt_m
                 } else {
                     self.param_f("MIS_TAKEOFF_ALT")
                 };
                 if above_home < 1.0 {
-                    return refuse(self, "takeoff altitude below 1 m");
+                    return refuse(self, "Takeoff denied: altitude below 1 m above home");
                 }
                 self.set_phase(Phase::Takeoff { down: -above_home }, "takeoff command");
                 ack(c.command, MAV_RESULT_ACCEPTED)
@@ -64,14 +69,21 @@ impl Autopilot {
                 match px4::decode_mode(px4::custom_mode(main, sub)) {
                     FlightMode::Offboard => {
                         if !self.setpoint_fresh(0.5) {
-                            return refuse(self, "offboard without a setpoint stream");
+                            return refuse(
+                                self,
+                                "Switching to Offboard is currently not available: no setpoints",
+                            );
                         }
                         self.set_phase(Phase::Offboard, "mode command");
                     }
                     FlightMode::Hold => self.hold_here("mode command"),
+                    FlightMode::Position if self.in_air() => {
+                        let at = self.body.position;
+                        self.set_phase(Phase::Position { at }, "mode command");
+                    }
                     FlightMode::ReturnToLaunch => {
                         if !self.in_air() {
-                            return refuse(self, "RTL on the ground");
+                            return refuse(self, "Return denied: landed");
                         }
                         self.set_phase(Phase::RtlClimb, "mode command");
                     }
@@ -85,7 +97,7 @@ impl Autopilot {
             }
             MAV_CMD_NAV_RETURN_TO_LAUNCH => {
                 if !self.in_air() {
-                    return refuse(self, "RTL on the ground");
+                    return refuse(self, "Return denied: landed");
                 }
                 self.set_phase(Phase::RtlClimb, "RTL command");
                 ack(c.command, MAV_RESULT_ACCEPTED)

@@ -1,6 +1,7 @@
 //! What PX4 streams to a companion, at PX4-like rates in sim time: heartbeat with the
 //! PX4 mode, attitude, local and global position, GPS, system and battery status, landed
-//! state and home.
+//! state and home; then its texts and parameter announcements. Position, GNSS and home
+//! only once the receiver reports (PX4's LOCAL_POSITION_NED needs a valid estimate).
 
 use super::{Autopilot, Phase};
 use mavlink::dialects::common::*;
@@ -96,10 +97,7 @@ impl Autopilot {
         let mut out = Vec::new();
         // What GNSS and the estimator report: the velocity over the ground, wind included.
         let mut b = self.body;
-        if !b.on_ground() {
-            b.velocity.north += self.wind[0];
-            b.velocity.east += self.wind[1];
-        }
+        b.velocity = b.ground_velocity();
         if self.schedule.heartbeat.due(t) {
             let (main, sub) = px4::encode_mode(self.mode());
             let status = if self.battery.percent < self.param_f("BAT_CRIT_THR") * 100.0 {
@@ -129,7 +127,8 @@ impl Autopilot {
                 ..Default::default()
             }));
         }
-        if self.schedule.local.due(t) {
+        let gnss = self.gnss_reporting();
+        if self.schedule.local.due(t) && gnss {
             out.push(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
                 time_boot_ms: ms,
                 x: b.position.north as f32,
@@ -140,7 +139,7 @@ impl Autopilot {
                 vz: b.velocity.down as f32,
             }));
         }
-        if self.schedule.global.due(t) && self.gps_ok {
+        if self.schedule.global.due(t) && gnss {
             let g = self.frame.to_geo(&b.position);
             out.push(MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA {
                 time_boot_ms: ms,
@@ -154,7 +153,7 @@ impl Autopilot {
                 hdg: ((b.yaw_rad.to_degrees().rem_euclid(360.0)) * 100.0) as u16,
             }));
         }
-        if self.schedule.gps.due(t) {
+        if self.schedule.gps.due(t) && t >= self.gnss_start_s {
             let g = self.frame.to_geo(&b.position);
             out.push(MavMessage::GPS_RAW_INT(GPS_RAW_INT_DATA {
                 time_usec: boot_ns / 1_000,
@@ -239,15 +238,23 @@ impl Autopilot {
                 rssi: 200,
             }));
         }
-        if self.schedule.home.due(t) {
+        if let Some(home) = self.home
+            && self.schedule.home.due(t)
+        {
+            let g = self.home_geo();
             out.push(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
-                latitude: (self.home.lat_deg * 1e7).round() as i32,
-                longitude: (self.home.lon_deg * 1e7).round() as i32,
-                altitude: (self.home.alt_m * 1e3).round() as i32,
+                latitude: (g.lat_deg * 1e7).round() as i32,
+                longitude: (g.lon_deg * 1e7).round() as i32,
+                altitude: (g.alt_m * 1e3).round() as i32,
+                x: home.north as f32,
+                y: home.east as f32,
+                z: home.down as f32,
                 q: [1.0, 0.0, 0.0, 0.0],
                 ..Default::default()
             }));
         }
+        out.extend(self.due_texts());
+        out.extend(self.due_announcements());
         out
     }
 }
