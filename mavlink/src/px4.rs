@@ -4,7 +4,9 @@
 //! Invariant: `decode_mode(encode_mode(m)) == m` for every mode we command, and the
 //! numbers match PX4's `px4_custom_mode.h` (checked independently by the pymavlink test).
 
-use mavlink::dialects::common::MavParamType;
+use mavlink::dialects::common::{
+    HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavParamType, MavState, MavType,
+};
 use sar_interfaces::messages::FlightMode;
 
 /// PX4 main modes (`PX4_CUSTOM_MAIN_MODE_*`).
@@ -129,6 +131,20 @@ impl std::fmt::Display for ParamValue {
             ParamValue::Float(v) => write!(f, "{v}"),
         }
     }
+}
+
+/// The heartbeat of a MAVLink peer that is no autopilot, as `mavtype` (a ground
+/// station's, a companion's): what the bridge, the simulated ground station and the tests
+/// send.
+pub fn peer_heartbeat(mavtype: MavType) -> MavMessage {
+    MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+        custom_mode: 0,
+        mavtype,
+        autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
+        base_mode: MavModeFlag::empty(),
+        system_status: MavState::MAV_STATE_ACTIVE,
+        mavlink_version: 3,
+    })
 }
 
 /// Parameter names are NUL-padded 16-byte fields.

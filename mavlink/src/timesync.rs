@@ -9,14 +9,15 @@
 //! not used.
 //!
 //! The autopilot's clock may run up to [`MAX_DRIFT`] fast or slow and its rate may wander
-//! (PX4 SITL's SIH clock runs about 1 % slow on a busy machine, faster or slower with the
-//! load): the offset is a line fitted over the last seconds of samples, and a sample is
-//! taken when it lies within a gate of the line's prediction that widens with the time
-//! since the last sample (half its round trip, plus what the rate may have wandered). A
-//! sample outside is set aside; once [`RESET_AFTER`] set-aside samples in a row agree with
-//! each other on a line of their own, that line replaces the old one at once (the
-//! autopilot rebooted, or its clock jumped): the estimate is never without an answer for
-//! a clock that merely drifts, and a re-acquisition is counted in `resets`.
+//! within seconds (PX4 SITL's SIH clock was measured here at 91 % to 99.6 % of real time
+//! over 2 s windows beside the stack, and it advances in 4 ms steps): the offset is a line
+//! fitted over the last [`WINDOW_NS`] of samples, and a sample is taken when it lies within
+//! a gate of the line's prediction: the noise, half its round trip, and the largest drift
+//! over the time since the newest sample. A sample outside is set aside; once
+//! [`RESET_AFTER`] set-aside samples in a row agree with each other on a line of their own,
+//! that line replaces the old one at once (the autopilot rebooted, or its clock jumped):
+//! the estimate is never without an answer for a clock that merely drifts or wanders, and
+//! a re-acquisition is counted in `resets`.
 //!
 //! Invariant: `to_mission` answers only once `synced` (enough agreeing samples spread over
 //! at least a second); until then the caller stamps by arrival and says so.
@@ -24,22 +25,22 @@
 use mavlink::dialects::common::TIMESYNC_DATA;
 use std::collections::VecDeque;
 
-/// The fastest or slowest autopilot clock acquired, as a fraction (3 %: above the ±2 %
-/// the stack promises to hold).
-pub const MAX_DRIFT: f64 = 0.03;
+/// The fastest or slowest autopilot clock held, as a fraction (15 %: a SITL starved on a
+/// busy machine ran 8.5 % slow here; a crystal is within 0.01 %).
+pub const MAX_DRIFT: f64 = 0.15;
 /// Agreeing samples before the estimate is trusted.
 const SYNCED_AFTER: usize = 5;
 /// Samples the line is fitted over: at most this many, at most this old, so it follows a
-/// wandering rate.
-const WINDOW: usize = 24;
-const WINDOW_NS: f64 = 10e9;
+/// rate that wanders within seconds.
+const WINDOW: usize = 40;
+pub const WINDOW_NS: f64 = 1.5e9;
 /// A sample this near the prediction agrees with it (measurement noise: an autopilot
-/// answering from a loop that runs every few milliseconds), ns...
-const GATE_NS: f64 = 5e6;
-/// ...widened by how much the rate may change between samples (a fraction of the time
-/// since the newest one).
-const WANDER: f64 = 0.005;
-/// Set-aside samples that agree among themselves this many times in a row take over.
+/// answering from a loop that runs every few milliseconds, a clock in 4 ms steps), ns;
+/// widened by half the round trip and by [`MAX_DRIFT`] of the time since the newest
+/// sample. Stamps are good to about this (5 cm at 5 m/s).
+const GATE_NS: f64 = 10e6;
+/// Set-aside samples that agree among themselves, this many in a row and spread over at
+/// least [`MIN_SPAN_NS`], take over.
 pub const RESET_AFTER: usize = 5;
 /// Below this spread of sample times the slope is noise, ns.
 const MIN_SPAN_NS: f64 = 1e9;
@@ -159,16 +160,10 @@ impl TimeSync {
     }
 
     /// How far a sample at `t` may lie from the prediction: the noise, half its round
-    /// trip (the legs may be uneven), and the wander since the newest sample (before a
-    /// slope is known, the largest drift).
+    /// trip (the legs may be uneven), and the largest drift since the newest sample.
     fn gate(&self, t: f64, rtt: u64) -> f64 {
         let since = self.samples.back().map_or(0.0, |(tn, _)| (t - tn).max(0.0));
-        let rate = if self.span() >= MIN_SPAN_NS {
-            WANDER
-        } else {
-            MAX_DRIFT
-        };
-        GATE_NS + rtt as f64 / 2.0 + rate * since
+        GATE_NS + rtt as f64 / 2.0 + MAX_DRIFT * since
     }
 
     fn add_sample(&mut self, t: f64, offset: f64, rtt: u64) {
@@ -176,11 +171,21 @@ impl TimeSync {
             && (offset - line.at(t)).abs() > self.gate(t, rtt)
         {
             self.set_aside.push((t, offset));
-            if self.set_aside.len() > RESET_AFTER {
+            if self.set_aside.len() > WINDOW {
                 self.set_aside.remove(0);
             }
-            let agreeing = self.set_aside.len() == RESET_AFTER
-                && Line::fit(self.set_aside.iter()).is_some_and(|l| l.agrees(&self.set_aside));
+            // The newest set-aside samples that agree among themselves, dropping older
+            // ones that do not (a spike before a reboot's samples).
+            let agreeing = loop {
+                let spread = self.set_aside.last().map_or(0.0, |l| l.0) - self.set_aside[0].0;
+                if self.set_aside.len() < RESET_AFTER || spread < MIN_SPAN_NS {
+                    break false;
+                }
+                if Line::fit(self.set_aside.iter()).is_some_and(|l| l.agrees(&self.set_aside)) {
+                    break true;
+                }
+                self.set_aside.remove(0);
+            };
             if !agreeing {
                 self.status.rejected += 1;
                 return;
@@ -281,8 +286,8 @@ mod tests {
         }
         let before = ts.status;
         exchange(&mut ts, 11 * s, 30_000_000, 30_000_000, 5e9, 0.0); // 60 ms round trip
-        // A spike: one reply that claims a clock 50 ms off.
-        exchange(&mut ts, 12 * s, 500_000, 500_000, 5.05e9, 0.0);
+        // A spike: one reply that claims a clock 500 ms off.
+        exchange(&mut ts, 12 * s, 500_000, 500_000, 5.5e9, 0.0);
         assert_eq!(ts.status.rejected, before.rejected + 2);
         assert!(
             (ts.to_mission(boot(12 * s, 5e9, 0.0) as u64).unwrap() as i64 - (12 * s) as i64).abs()
@@ -347,6 +352,51 @@ mod tests {
             );
             assert!(ts.status.rejected < 20, "{drift_ppm} ppm: {:?}", ts.status);
         }
+    }
+
+    /// PX4 SITL's SIH as measured here beside the stack: 95 % of real time, swinging
+    /// between about 91 % and 99 % within seconds, in 4 ms steps.
+    fn sih(t: f64) -> u64 {
+        use std::f64::consts::TAU;
+        let swing = |period: f64, ppm: f64| ppm * 1e-6 * period / TAU * (1.0 - (TAU * t / period).cos());
+        let boot = 42.0 + t * (1.0 - 0.05) + swing(7.0, 30_000.0) + swing(23.0, 20_000.0);
+        let ns = (boot * 1e9) as u64;
+        ns - ns % 4_000_000
+    }
+
+    #[test]
+    fn px4_sitls_clock_five_percent_slow_wandering_within_seconds_in_4_ms_steps_is_held() {
+        let mut ts = TimeSync::new(10_000_000);
+        let (mut synced_at, mut lost, mut worst) = (None, false, 0.0f64);
+        // At 10 Hz, the default timesync_hz.
+        let step = 100_000_000u64;
+        for k in 1..=6_000u64 {
+            let t = k * step;
+            let (out, back) = (100_000 + k * 7919 % 2_000_000, 100_000 + k * 104_729 % 1_000_000);
+            let reply = TIMESYNC_DATA {
+                tc1: sih((t + out) as f64 / 1e9) as i64,
+                ts1: t as i64,
+            };
+            ts.on_message(&reply, t + out + back);
+            match (ts.status.synced, synced_at) {
+                (true, None) => synced_at = Some(t),
+                (false, Some(_)) => lost = true,
+                _ => {}
+            }
+            if t > 30_000_000_000 {
+                // A stamp of the autopilot's (its clock in 4 ms steps) maps back to within
+                // the step and the gate.
+                let got = ts
+                    .to_mission(sih(t as f64 / 1e9))
+                    .unwrap_or_else(|| panic!("unsynced at {t}: {:?}", ts.status))
+                    as f64;
+                worst = worst.max((got - t as f64).abs());
+            }
+        }
+        assert!(synced_at.is_some_and(|t| t <= 2_000_000_000), "{synced_at:?}");
+        assert!(!lost, "lost the sync after acquiring it");
+        assert_eq!(ts.status.resets, 0, "{:?}", ts.status);
+        assert!(worst < 15e6, "{worst} ns off");
     }
 
     #[test]

@@ -8,15 +8,19 @@
 
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{
-    Detections, FlightMode, LinkReport, PlannerMode, PlannerStatus, Px4ParamCheck, SupervisorHealth,
-    VehicleState,
+    AutopilotText, Detections, FlightMode, LinkReport, PlannerMode, PlannerStatus, Px4ParamCheck,
+    SupervisorHealth, VehicleState,
 };
 use sar_system_tests::*;
 use std::time::{Duration, Instant};
 
 /// The operator sets PX4's failsafe parameters from the ground station, quickly one after
-/// another (the simulated PX4 announces only the first of such a burst to the companion).
+/// another (the simulated PX4 announces only the first of such a burst to the companion);
+/// PX4's clock runs 2 % fast.
 const OPERATOR_PARAMS: &str = r#"
+[autopilot_clock]
+drift_ppm = 20000.0
+wander_ppm = 2000.0
 [[fault]]
 kind = "param_set"
 at_s = 1.0
@@ -97,6 +101,7 @@ fn the_vehicle_manifest_flies_in_real_time_with_every_service_up_and_the_flight_
     let statuses = bus.subscriber::<PlannerStatus>().unwrap();
     let detections = bus.subscriber::<Detections>().unwrap();
     let health = bus.subscriber::<SupervisorHealth>().unwrap();
+    let texts = bus.subscriber::<AutopilotText>().unwrap();
 
     let mut vehicle = command("sar-sim-vehicle", &ns);
     vehicle.arg("--scenario").arg(&scenario).args([
@@ -157,6 +162,25 @@ fn the_vehicle_manifest_flies_in_real_time_with_every_service_up_and_the_flight_
     assert!(
         max_speed < 6.5,
         "PX4 flew the sweep at {max_speed:.1} m/s, not about the planned 5"
+    );
+
+    // The 2 % fast clock held from the first sync on, and PX4's texts reached the bus.
+    let mut last_link = None;
+    while let Some(l) = links.try_recv().unwrap() {
+        last_link = Some(*l);
+    }
+    let last_link = last_link.expect("link reports");
+    assert!(
+        last_link.clock_synced && last_link.clock_resets == 0,
+        "{last_link:?}"
+    );
+    assert!(
+        (last_link.clock_drift_ppm - 20_000.0).abs() < 5_000.0,
+        "{last_link:?}"
+    );
+    assert!(
+        wait_for(&texts, Duration::from_millis(1), |_| true).is_some(),
+        "no STATUSTEXT from PX4 on the bus"
     );
 
     // Every service up the whole time: no restart, none given up.

@@ -26,7 +26,7 @@ section! {
         /// The speed of a setpoint that names none, m/s (PX4's MPC_XY_CRUISE).
         pub offboard_default_speed_m_s: f64 = 5.0,
         /// The moving point waits for a vehicle that lags it (a headwind, a slow vehicle):
-        /// it brakes so as to stop this far ahead of the vehicle, m.
+        /// it slows from half this lead on and stops from this lead on, m.
         pub offboard_max_lead_m: f64 = 8.0,
         /// PX4 streams its texts (STATUSTEXT: why it refused, what it did) only to links on
         /// which it hears a ground station (`is_gcs_connected`): while the stack hears one
@@ -47,8 +47,10 @@ section! {
         pub command_timeout_s: f64 = 0.5,
         /// Retries after the first attempt.
         pub command_retries: u32 = 3,
-        /// MAVLink TIMESYNC requests a second (the autopilot's clock against ours).
-        pub timesync_hz: f64 = 2.0,
+        /// MAVLink TIMESYNC requests a second (the autopilot's clock against ours; PX4
+        /// asks at 10 Hz on an onboard link too). 10: a clock whose rate wanders within
+        /// seconds (PX4 SITL) is followed to about 10 ms.
+        pub timesync_hz: f64 = 10.0,
         /// Time-sync samples with a longer round trip are not used, ms (PX4's limit).
         pub timesync_max_rtt_ms: f64 = 10.0,
         /// Forward the raw MAVLink stream to a ground station, e.g.

@@ -19,8 +19,7 @@ use crate::rc::MissionSwitch;
 use crate::telemetry::{LinkEvent, TelemetryTracker};
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
-    HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame, MavMessage, MavModeFlag, MavState, MavType,
-    PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
+    MavCmd, MavFrame, MavMessage, MavType, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
 };
 use sar_interfaces::Vector;
 use sar_interfaces::clock::Every;
@@ -117,9 +116,11 @@ pub struct Bridge {
     /// The newest ground heartbeat the stack heard by any path (MAVLink or Zenoh).
     ground_heard_ns: Option<u64>,
     next_ground_heartbeat_ns: u64,
-    /// The point the offboard stream flies along, and when it was last moved.
+    /// The point the offboard stream flies along, and when it was last moved: mission
+    /// time, and the autopilot's boot time then (the point moves in the autopilot's time).
     reference: Option<Along>,
     reference_ns: u64,
+    reference_boot_ns: Option<u64>,
     /// Refusals waiting for PX4's reason (a STATUSTEXT), with when they give up waiting.
     awaiting_reason: Vec<(u64, CommandResult)>,
     /// A failsafe command that went unanswered while the autopilot was silent.
@@ -189,6 +190,7 @@ impl Bridge {
             next_ground_heartbeat_ns: 0,
             reference: None,
             reference_ns: 0,
+            reference_boot_ns: None,
             awaiting_reason: Vec::new(),
             resend_when_heard: None,
             next_setpoint_ns: 0,
@@ -247,12 +249,18 @@ impl Bridge {
         }
         match msg {
             MavMessage::STATUSTEXT(t) => {
+                // PX4 ends a text that has an event beside it with a tab; an empty one is
+                // the end of a multi-part message.
                 let text = t
                     .text
                     .to_str()
                     .unwrap_or("(not UTF-8)")
                     .trim_end_matches('\0')
+                    .trim()
                     .to_string();
+                if text.is_empty() {
+                    return admission;
+                }
                 let severity = t.severity as u8;
                 // MAV_SEVERITY_WARNING is 4; lower is worse.
                 if severity <= 4 {
@@ -356,14 +364,7 @@ impl Bridge {
             return None;
         }
         self.next_ground_heartbeat_ns = now_ns + 1_000_000_000;
-        Some(MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_GCS,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        }))
+        Some(px4::peer_heartbeat(MavType::MAV_TYPE_GCS))
     }
 
     fn finish(&mut self, done: Finished) {
@@ -646,21 +647,10 @@ impl Bridge {
         }
     }
 
-    fn heartbeat() -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype: MavType::MAV_TYPE_ONBOARD_CONTROLLER,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        })
-    }
-
     /// The offboard stream's next message: the reference point moved on toward the
     /// planner's target (or the hold point) at the planner's speed, with its velocity and
-    /// acceleration as feed-forward. The point starts from the vehicle, and starts again from it when the
-    /// vehicle is found far from it (flown elsewhere meanwhile).
+    /// acceleration as feed-forward. The point starts from the vehicle, and starts again
+    /// from it when the vehicle is found far from it (flown elsewhere meanwhile).
     fn setpoint_message(&mut self, now_ns: u64) -> MavMessage {
         let (target, yaw, speed) = match (&self.setpoint, self.failsafe_applied.overrides_planner()) {
             (Some(sp), false) => (sp.position, sp.yaw_rad, sp.speed_m_s as f64),
@@ -679,10 +669,12 @@ impl Bridge {
         let (vehicle, v) = (s.position_ned, s.velocity_ned);
         let lead_max = self.cfg.offboard_max_lead_m;
         let far = |r: &Along| r.position.horizontal_distance(&vehicle) > 2.0 * lead_max;
+        let boot = self.telemetry.autopilot_boot_ns;
         let mut r = match self.reference.filter(|r| !far(r)) {
             Some(r) => r,
             None => {
                 self.reference_ns = now_ns;
+                self.reference_boot_ns = boot;
                 // Its speed along the way: the vehicle's, toward the target.
                 let (dn, de) = (target.north - vehicle.north, target.east - vehicle.east);
                 let d = dn.hypot(de);
@@ -694,11 +686,22 @@ impl Bridge {
                 Along::new(vehicle, along)
             }
         };
-        let dt = (now_ns.saturating_sub(self.reference_ns) as f64 / 1e9).min(0.25);
+        // The point moves at the planner's speed in the autopilot's own time, the time its
+        // physics and its reported velocities are in (a SITL's clock ran at 45 to 99 % of
+        // ours here); by the mission clock until the autopilot's stamps come.
+        let dt = match (boot, self.reference_boot_ns) {
+            (Some(b), Some(b0)) if b >= b0 => b - b0,
+            _ => now_ns.saturating_sub(self.reference_ns),
+        } as f64
+            / 1e9;
+        let dt = dt.min(0.25);
         self.reference_ns = now_ns;
-        // Full speed while the vehicle keeps up; braking so as to stop at the lead limit.
-        let room = (lead_max - r.position.horizontal_distance(&vehicle)).max(0.0);
-        let pace = ((2.0 * self.cfg.offboard_accel_m_s2 * 0.8 * room).sqrt() / speed).min(1.0);
+        self.reference_boot_ns = boot;
+        // Full speed while the vehicle keeps up (PX4 trails the point by a metre or so:
+        // its loop and the telemetry's age), slower beyond half the lead limit, stopping
+        // (at the acceleration limit) from the limit on.
+        let lead = r.position.horizontal_distance(&vehicle);
+        let pace = ((lead_max - lead) / (lead_max / 2.0)).clamp(0.0, 1.0);
         let limits = motion::Limits {
             speed_xy: speed,
             climb: 2.0,
@@ -741,7 +744,7 @@ impl Bridge {
         self.boot_ns.get_or_insert(now_ns);
         let mut out = Vec::new();
         if now_ns >= self.next_heartbeat_ns {
-            out.push(Self::heartbeat());
+            out.push(px4::peer_heartbeat(MavType::MAV_TYPE_ONBOARD_CONTROLLER));
             self.next_heartbeat_ns = now_ns + 1_000_000_000;
         }
         if let Some(reply) = self.telemetry.timesync_reply.take() {
@@ -1417,7 +1420,9 @@ mod tests {
             last = position_targets(&out).pop().or(last);
         }
         let last = last.unwrap();
-        assert!((last.x - 8.0).abs() < 0.1, "stopped at the lead limit: {last:?}");
+        // Slowing from 4 m, stopped from 8 m on, within its braking distance (5 m/s at
+        // 2 m/s²: 6.25 m).
+        assert!(last.x > 4.0 && last.x < 8.0 + 6.25, "{last:?}");
         assert!(last.vx.abs() < 1e-3, "{last:?}");
     }
 
@@ -1559,5 +1564,81 @@ mod tests {
                 .collect();
             assert!(sent.is_empty(), "{mode:?}: {sent:?}");
         }
+    }
+
+    #[test]
+    fn the_offboard_point_moves_in_the_autopilots_own_time() {
+        // A SITL whose clock runs at 70 % of ours: its physics and its velocities are in
+        // its time, so the point must cover 5 m per second of that clock, not of ours.
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
+        let mut sent = Vec::new();
+        for t in (0..20_000u64).step_by(50) {
+            let boot_ms = (1_000.0 + t as f64 * 0.7) as u32;
+            let att = MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA {
+                time_boot_ms: boot_ms,
+                q1: 1.0,
+                ..Default::default()
+            });
+            b.on_mavlink(&px4(), &att, t * MS);
+            b.on_failsafe(&FailsafeState::default(), t * MS);
+            b.on_setpoint(
+                Setpoint {
+                    position: Ned::new(400.0, 0.0, 0.0),
+                    speed_m_s: 5.0,
+                    ..Default::default()
+                },
+                t * MS,
+            );
+            let out = b.tick(t * MS);
+            accept_all(&mut b, &out, t * MS);
+            if let Some(p) = position_targets(&out).pop() {
+                b.telemetry.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64);
+                sent.push((t, boot_ms, p));
+            }
+        }
+        // At cruise, 10 s to 15 s of our clock: 3.5 m a second of ours, 5 of its.
+        let at = |ms: u64| sent.iter().find(|(t, _, _)| *t >= ms).unwrap();
+        let ((t0, b0, p0), (t1, b1, p1)) = (at(10_000), at(15_000));
+        let ours = (p1.x - p0.x) as f64 / ((t1 - t0) as f64 / 1e3);
+        let its = (p1.x - p0.x) as f64 / ((b1 - b0) as f64 / 1e3);
+        assert!(
+            (its - 5.0).abs() < 0.05 && (ours - 3.5).abs() < 0.05,
+            "{its} {ours}"
+        );
+    }
+
+    #[test]
+    fn a_vehicle_trailing_the_point_by_a_metre_and_a_half_is_flown_at_the_full_planned_speed() {
+        // What a real PX4 SITL showed: its state trails the point by a metre or so (its loop,
+        // the telemetry's age). That is keeping up, not lagging: no slowing down for it.
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
+        let mut speeds = Vec::new();
+        let mut last: Option<(u64, f32)> = None;
+        for t in (0..30_000u64).step_by(50) {
+            b.on_failsafe(&FailsafeState::default(), t * MS);
+            b.on_setpoint(
+                Setpoint {
+                    position: Ned::new(400.0, 0.0, 0.0),
+                    speed_m_s: 5.0,
+                    ..Default::default()
+                },
+                t * MS,
+            );
+            let out = b.tick(t * MS);
+            accept_all(&mut b, &out, t * MS);
+            if let Some(p) = position_targets(&out).pop() {
+                b.telemetry.state.position_ned = Ned::new(p.x as f64 - 1.5, p.y as f64, p.z as f64);
+                if let Some((t0, x0)) = last
+                    && t > 10_000
+                {
+                    speeds.push((p.x - x0) as f64 / ((t - t0) as f64 / 1e3));
+                }
+                last = Some((t, p.x));
+            }
+        }
+        let slowest = speeds.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!((slowest - 5.0).abs() < 1e-3, "{slowest} m/s");
     }
 }

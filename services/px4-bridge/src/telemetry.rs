@@ -7,7 +7,10 @@
 //! quaternion or an absurd position is counted and dropped whole ([`implausible`]).
 
 use mavlink::Message;
-use mavlink::dialects::common::{GpsFixType, MavLandedState, MavMessage, MavModeFlag, MavType};
+use mavlink::dialects::common::{
+    ATTITUDE_QUATERNION_DATA, GLOBAL_POSITION_INT_DATA, GpsFixType, LOCAL_POSITION_NED_DATA, MavLandedState,
+    MavMessage, MavModeFlag, MavType,
+};
 use sar_interfaces::geo::LocalFrame;
 use sar_interfaces::messages::{
     FlightMode, GeoPoint, GpsFix, LandedState, LinkStatus, Ned, Quaternion, VehicleState,
@@ -95,6 +98,9 @@ pub struct TelemetryTracker {
     pub losses: u32,
     /// The autopilot's boot clock against the mission clock.
     pub timesync: TimeSync,
+    /// The autopilot's boot clock of its newest stamped message, ns: its own time, which
+    /// the offboard reference moves in (a SITL's clock may run far from ours).
+    pub autopilot_boot_ns: Option<u64>,
     /// The answer to the autopilot's own TIMESYNC request, to send.
     pub timesync_reply: Option<mavlink::dialects::common::TIMESYNC_DATA>,
     /// Messages dropped because a value was not finite or not plausible.
@@ -126,6 +132,7 @@ impl TelemetryTracker {
             last_heartbeat_rx_ns: None,
             losses: 0,
             timesync: TimeSync::new(timesync_max_rtt_ns),
+            autopilot_boot_ns: None,
             timesync_reply: None,
             implausible: 0,
             last_implausible: None,
@@ -182,6 +189,12 @@ impl TelemetryTracker {
         }
         // The autopilot's boot time on the mission clock once time sync has converged;
         // until then the arrival time, and the state says it is not synced.
+        if let MavMessage::ATTITUDE_QUATERNION(ATTITUDE_QUATERNION_DATA { time_boot_ms, .. })
+        | MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA { time_boot_ms, .. })
+        | MavMessage::GLOBAL_POSITION_INT(GLOBAL_POSITION_INT_DATA { time_boot_ms, .. }) = msg
+        {
+            self.autopilot_boot_ns = Some(ms_to_ns(*time_boot_ms as u64));
+        }
         let sync = &self.timesync;
         let stamp = |boot_ms: u32| sync.to_mission(ms_to_ns(boot_ms as u64)).unwrap_or(now_ns);
         self.state.clock_synced = sync.status.synced;

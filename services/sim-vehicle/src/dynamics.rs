@@ -33,6 +33,9 @@ pub struct Px4PositionControl {
     pub z_vel_max_dn: f64,
     /// MPC_TILTMAX_AIR, degrees: the horizontal acceleration is at most g tan of it.
     pub tilt_max_deg: f64,
+    /// How fast the airframe reaches a commanded acceleration (tilting takes time: the
+    /// attitude loop and the motors), s: what makes a real vehicle trail its setpoint.
+    pub response_s: f64,
 }
 
 impl Default for Px4PositionControl {
@@ -46,6 +49,7 @@ impl Default for Px4PositionControl {
             z_vel_max_up: 3.0,
             z_vel_max_dn: 1.5,
             tilt_max_deg: 45.0,
+            response_s: 0.15,
         }
     }
 }
@@ -195,7 +199,9 @@ impl Body {
             a[1] *= a_max / ah;
         }
         a[2] = a[2].clamp(-0.5 * G, 0.5 * G);
-        self.integrate(dt, a, sp.yaw, lim);
+        let k = (dt / c.response_s).min(1.0);
+        let reached = std::array::from_fn(|i| self.accel[i] + (a[i] - self.accel[i]) * k);
+        self.integrate(dt, reached, sp.yaw, lim);
     }
 
     fn integrate(&mut self, dt: f64, a: [f64; 3], yaw: Option<f64>, lim: &Limits) {

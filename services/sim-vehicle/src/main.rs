@@ -4,7 +4,7 @@
 
 use anyhow::Context;
 use clap::Parser;
-use mavlink::dialects::common::{HEARTBEAT_DATA, MavAutopilot, MavMessage, MavModeFlag, MavState, MavType};
+use mavlink::dialects::common::MavType;
 use sar_interfaces::clock::Pace;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{LockstepStage, SimClock};
@@ -237,14 +237,7 @@ impl Sim {
                     // heartbeat to the companion (MAV_x_FORWARD).
                     ap.on_ground_heartbeat();
                     if !down {
-                        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-                            custom_mode: 0,
-                            mavtype: MavType::MAV_TYPE_GCS,
-                            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-                            base_mode: MavModeFlag::empty(),
-                            system_status: MavState::MAV_STATE_ACTIVE,
-                            mavlink_version: 3,
-                        });
+                        let hb = sar_mavlink::px4::peer_heartbeat(MavType::MAV_TYPE_GCS);
                         self.link.send(&self.ground_encoder.encode(&hb))?;
                     }
                 }

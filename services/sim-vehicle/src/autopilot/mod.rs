@@ -750,13 +750,16 @@ mod tests {
             max_speed = max_speed.max(ap.body.velocity.north.hypot(ap.body.velocity.east));
         }
         assert_eq!(ap.mode(), FlightMode::Offboard);
-        assert!(max_speed > 11.5 && max_speed <= 12.0 + 1e-6, "{max_speed}");
-        // The tilt limit, not MPC_ACC_HOR, bounds the acceleration: g tan 45 degrees.
+        assert!(max_speed > 11.5 && max_speed <= 12.1, "{max_speed}");
+        // The tilt limit, not MPC_ACC_HOR (3 m/s²), bounds the acceleration: faster than
+        // 1.5 m/s after half a second.
         let mut ap = airborne(&Scenario::paper_default());
-        setpoint(&mut ap, target);
-        run(&mut ap, 0.05);
+        for _ in 0..10 {
+            setpoint(&mut ap, target);
+            run(&mut ap, 0.05);
+        }
         let v = ap.body.velocity;
-        assert!(v.north.hypot(v.east) / 0.05 > 3.0 * 2.0, "{v:?}");
+        assert!(v.north.hypot(v.east) > 2.5, "{v:?}");
     }
 
     #[test]
@@ -819,13 +822,15 @@ mod tests {
             [f32::NAN, 0.0, 0.0, f32::NAN, f32::NAN, f32::NAN, 528.0],
         );
         // The companion heartbeats as an onboard controller only: nothing is said to it.
-        ap.handle(&heartbeat(MavType::MAV_TYPE_ONBOARD_CONTROLLER));
+        ap.handle(&sar_mavlink::px4::peer_heartbeat(
+            MavType::MAV_TYPE_ONBOARD_CONTROLLER,
+        ));
         assert_eq!(result(&ap.handle(&takeoff)), MavResult::MAV_RESULT_DENIED);
         ap.step(0.01);
         assert!(texts(&mut ap).is_empty(), "no ground station on the link");
         // With a ground station's heartbeat on the link, the refusal's reason follows its
         // COMMAND_ACK (the reply above came first; the text with the next telemetry).
-        ap.handle(&heartbeat(MavType::MAV_TYPE_GCS));
+        ap.handle(&sar_mavlink::px4::peer_heartbeat(MavType::MAV_TYPE_GCS));
         let replies = ap.handle(&takeoff);
         assert!(matches!(&replies[..], [MavMessage::COMMAND_ACK(_)]));
         ap.step(0.01);
@@ -871,17 +876,6 @@ mod tests {
             param_id: param_id("BAT_LOW_THR"),
         }));
         assert!(matches!(&read[..], [MavMessage::PARAM_VALUE(v)] if (v.param_value - 0.2).abs() < 1e-6));
-    }
-
-    fn heartbeat(mavtype: MavType) -> MavMessage {
-        MavMessage::HEARTBEAT(HEARTBEAT_DATA {
-            custom_mode: 0,
-            mavtype,
-            autopilot: MavAutopilot::MAV_AUTOPILOT_INVALID,
-            base_mode: MavModeFlag::empty(),
-            system_status: MavState::MAV_STATE_ACTIVE,
-            mavlink_version: 3,
-        })
     }
 
     fn texts(ap: &mut Autopilot) -> Vec<String> {
