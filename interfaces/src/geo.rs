@@ -1,16 +1,22 @@
 //! Geodesy and plane geometry every service shares: WGS84 ↔ local NED about home, and
 //! polygons (the geofence) in the local frame.
 //!
-//! WGS84 ↔ NED goes through ECEF on the WGS84 ellipsoid (the `map_3d` crate: small, no
-//! dependencies, the textbook transforms), so it stays exact far from home where a
-//! flat-earth approximation drifts by metres per kilometre. Invariant: `to_geo(to_ned(p))`
-//! returns `p` to well under a millimetre anywhere within the mission area.
+//! The local frame is the one PX4 flies in: its `MapProjection` (`src/lib/geo/geo.cpp`),
+//! an azimuthal equidistant projection on a sphere of 6,371,000 m about the reference
+//! point, with down the height below it. Setpoints go to PX4 in its local frame while
+//! positions come as latitude and longitude, so the two conversions must be PX4's own: the
+//! WGS84 tangent plane is 0.29 % longer east at 47° N, and flown against a real PX4 it put
+//! the vehicle 1.8 m east of where the stack thought, 600 m from home (0.6 m outside the
+//! fence). Invariant: `to_geo(to_ned(p))` returns `p` to well under a millimetre anywhere
+//! within the mission area.
 
 use crate::messages::{GeoPoint, Ned};
-use map_3d::Ellipsoid;
 use serde::{Deserialize, Serialize};
 
-/// The local North-East-Down frame with its origin at `home`.
+/// PX4's `CONSTANTS_RADIUS_OF_EARTH`, m.
+const PX4_EARTH_RADIUS_M: f64 = 6_371_000.0;
+
+/// The local North-East-Down frame with its origin at `home`, as PX4 projects it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LocalFrame {
     pub home: GeoPoint,
@@ -21,33 +27,39 @@ impl LocalFrame {
         Self { home }
     }
 
+    /// PX4's `MapProjection::project`, with down from the altitudes.
     pub fn to_ned(&self, p: &GeoPoint) -> Ned {
-        let (n, e, d) = map_3d::geodetic2ned(
-            p.lat_deg.to_radians(),
-            p.lon_deg.to_radians(),
-            p.alt_m,
-            self.home.lat_deg.to_radians(),
-            self.home.lon_deg.to_radians(),
-            self.home.alt_m,
-            Ellipsoid::WGS84,
-        );
-        Ned::new(n, e, d)
+        let (ref_lat, ref_lon) = (self.home.lat_deg.to_radians(), self.home.lon_deg.to_radians());
+        let (lat, lon) = (p.lat_deg.to_radians(), p.lon_deg.to_radians());
+        let cos_d_lon = (lon - ref_lon).cos();
+        let arg = (ref_lat.sin() * lat.sin() + ref_lat.cos() * lat.cos() * cos_d_lon).clamp(-1.0, 1.0);
+        let c = arg.acos();
+        let k = if c.abs() > 0.0 { c / c.sin() } else { 1.0 };
+        Ned::new(
+            k * (ref_lat.cos() * lat.sin() - ref_lat.sin() * lat.cos() * cos_d_lon) * PX4_EARTH_RADIUS_M,
+            k * lat.cos() * (lon - ref_lon).sin() * PX4_EARTH_RADIUS_M,
+            self.home.alt_m - p.alt_m,
+        )
     }
 
+    /// PX4's `MapProjection::reproject`, with the altitude from down.
     pub fn to_geo(&self, p: &Ned) -> GeoPoint {
-        let (lat, lon, alt) = map_3d::ned2geodetic(
-            p.north,
-            p.east,
-            p.down,
-            self.home.lat_deg.to_radians(),
-            self.home.lon_deg.to_radians(),
-            self.home.alt_m,
-            Ellipsoid::WGS84,
-        );
+        let (ref_lat, ref_lon) = (self.home.lat_deg.to_radians(), self.home.lon_deg.to_radians());
+        let (x, y) = (p.north / PX4_EARTH_RADIUS_M, p.east / PX4_EARTH_RADIUS_M);
+        let c = x.hypot(y);
+        let (lat, lon) = if c.abs() > 0.0 {
+            let (sin_c, cos_c) = c.sin_cos();
+            (
+                (cos_c * ref_lat.sin() + x * sin_c * ref_lat.cos() / c).asin(),
+                ref_lon + (y * sin_c).atan2(c * ref_lat.cos() * cos_c - x * ref_lat.sin() * sin_c),
+            )
+        } else {
+            (ref_lat, ref_lon)
+        };
         GeoPoint {
             lat_deg: lat.to_degrees(),
             lon_deg: lon.to_degrees(),
-            alt_m: alt,
+            alt_m: self.home.alt_m - p.down,
         }
     }
 }
@@ -255,11 +267,11 @@ mod tests {
         }
     }
 
-    // Reference values below were computed independently (Python, closed-form
-    // geodetic -> ECEF and an iterated ECEF -> geodetic), not with this code.
+    // Reference values below were computed independently (Python, a transcription of PX4's
+    // MapProjection::project/reproject in src/lib/geo/geo.cpp), not with this code.
 
     #[test]
-    fn one_degree_of_latitude_projects_onto_the_tangent_plane() {
+    fn one_degree_of_latitude_is_px4s_radius_times_the_angle() {
         let f = LocalFrame::new(GeoPoint {
             lat_deg: 47.0,
             lon_deg: 8.0,
@@ -268,23 +280,46 @@ mod tests {
         let n = f.to_ned(&GeoPoint {
             lat_deg: 48.0,
             lon_deg: 8.0,
-            alt_m: 0.0,
+            alt_m: 40.0,
         });
-        assert!((n.north - 111_174.941_782).abs() < 1e-3, "{n:?}");
-        assert!((n.down - 970.237_354).abs() < 1e-3, "{n:?}");
+        assert!((n.north - 111_194.926_644).abs() < 1e-3, "{n:?}");
         assert!(n.east.abs() < 1e-6);
-        // A flat-earth conversion (R * dlat) would be off by tens of metres here.
-        let flat = 6_371_000.0 * 1f64.to_radians();
-        assert!((n.north - flat).abs() > 10.0);
+        // PX4's z is the height below the reference, no curvature drop.
+        assert_eq!(n.down, -40.0);
     }
 
     #[test]
-    fn a_kilometre_east_of_home_lands_where_ecef_says() {
+    fn a_kilometre_east_of_home_lands_where_px4_reprojects_it() {
         let f = LocalFrame::new(HOME);
-        let g = f.to_geo(&Ned::new(0.0, 1000.0, 0.0));
-        assert!((g.lat_deg - 47.397_741_234_771).abs() < 1e-9, "{g:?}");
-        assert!((g.lon_deg - 8.558_839_820_899).abs() < 1e-9, "{g:?}");
-        assert!((g.alt_m - 488.078_244_527).abs() < 1e-6, "{g:?}");
+        let g = f.to_geo(&Ned::new(0.0, 1000.0, -40.0));
+        // The WGS84 tangent plane puts this point at 8.558839820899, 3.0 m further west:
+        // the frame a real PX4 flew 1.8 m off at 600 m.
+        assert!((g.lat_deg - 47.397_741_232_516).abs() < 1e-9, "{g:?}");
+        assert!((g.lon_deg - 8.558_879_787_901).abs() < 1e-9, "{g:?}");
+        assert!((g.alt_m - 528.0).abs() < 1e-9, "{g:?}");
+        let g = f.to_geo(&Ned::new(400.0, 600.0, 0.0));
+        assert!((g.lat_deg - 47.401_339_010_105).abs() < 1e-9, "{g:?}");
+        assert!((g.lon_deg - 8.553_566_017_068).abs() < 1e-9, "{g:?}");
+    }
+
+    #[test]
+    fn the_position_a_real_px4_reported_is_where_its_local_frame_had_it() {
+        // Flown against PX4 SITL: GLOBAL_POSITION_INT and PX4's home; its own local frame
+        // (the ULog's vehicle_local_position less the home's x, y) said 598.5 m east.
+        let px4_home = GeoPoint {
+            lat_deg: 47.397_742_3,
+            lon_deg: 8.545_596_1,
+            alt_m: 31.566,
+        };
+        let p = LocalFrame::new(px4_home).to_ned(&GeoPoint {
+            lat_deg: 47.398_249_2,
+            lon_deg: 8.553_548_1,
+            alt_m: 71.548,
+        });
+        assert!(
+            (p.north - 56.395).abs() < 0.01 && (p.east - 598.529).abs() < 0.01,
+            "{p:?}"
+        );
     }
 
     #[test]

@@ -14,7 +14,7 @@ use crate::coverage::{CoverageParams, lawn_mower};
 use crate::fence::Fence;
 use crate::route::{Instance, Lig, NearestNeighbour, Ours, Router};
 use sar_interfaces::config::{PlannerConfig, RouterKind};
-use sar_interfaces::geo::Point2;
+use sar_interfaces::geo::{Point2, closest_on_segment};
 use sar_interfaces::messages::*;
 use sar_interfaces::scenario::Scenario;
 use serde::{Deserialize, Serialize};
@@ -566,6 +566,14 @@ impl Mission {
         }
     }
 
+    /// The point of the sweep leg being flown nearest to `pos`; none before the first
+    /// waypoint (the way there is no leg: the route ends at that waypoint).
+    fn point_on_leg(&self, pos: Point2) -> Option<Point2> {
+        let i = self.progress.sweep_index;
+        let (a, b) = (self.sweep.get(i.checked_sub(1)?)?, self.sweep.get(i)?);
+        Some(closest_on_segment(pos, *a, *b))
+    }
+
     /// Re-routes the pending ROIs from `pos`, ending at the sweep resume point.
     fn replan(&mut self, pos: Point2) {
         let pending = self.pending();
@@ -780,9 +788,11 @@ impl Mission {
         };
         if replan {
             if self.route.is_empty() && self.progress.resume_at.is_none() && !self.progress.sweep_done {
-                // Leaving the sweep: come back to this very point, not to the next waypoint
-                // (Algorithm 1's LM[i]), or the rest of this leg would go unseen.
-                self.progress.resume_at = Some(pos);
+                // Leaving the sweep: come back to this point of the leg, not to the next
+                // waypoint (Algorithm 1's LM[i]), or the rest of this leg would go unseen.
+                // The leg's point, not the vehicle's: PX4 flies a metre or two off the
+                // line, and by a leg's end near the fence that is outside it.
+                self.progress.resume_at = self.point_on_leg(pos);
             }
             self.replan(pos);
         }
@@ -1067,8 +1077,10 @@ mod tests {
             .iter()
             .position(|s| s.purpose == SetpointPurpose::ServiceRoi)
             .unwrap();
+        // Left before the first waypoint (no leg flown yet), the sweep goes on there.
         let left_at = if first_service == 0 {
-            Ned::default()
+            let w = m.sweep[0];
+            Ned::new(w[0], w[1], -40.0)
         } else {
             sps[first_service - 1].position
         };
@@ -1080,6 +1092,57 @@ mod tests {
         assert!(
             back.horizontal_distance(&left_at) < 10.0,
             "left the sweep at {left_at:?}, came back at {back:?}"
+        );
+    }
+
+    #[test]
+    fn the_sweep_is_resumed_on_its_leg_not_where_px4_drifted_past_the_fence() {
+        let s = Scenario::paper_default();
+        let mut m = Mission::new(&s, auto(), Progress::default());
+        let corner = m.sweep[2];
+        let mut t = 0u64;
+        let mut pos = [0.0, 0.0];
+        // Flown to the first leg's end; the east edge's short leg is next.
+        while m.progress.sweep_index < 2 {
+            t += 1;
+            m.on_vehicle(&vehicle(pos[0], pos[1], FlightMode::Offboard, t * 1_000_000));
+            let sp = m.step().setpoint.expect("sweeping");
+            pos = [sp.position.north, sp.position.east];
+        }
+        // As a real PX4 flew it: on the leg along the east edge, 0.6 m outside the fence,
+        // when a victim 12 m inside is confirmed.
+        let drifted = [corner[0] - 0.9, s.fence().bounds().1[1] + 0.6];
+        assert!(!s.fence().contains(drifted));
+        assert!(
+            m.on_rois(&rois(&[(4, corner[0] - 1.8, corner[1] - 11.7)]))
+                .is_empty()
+        );
+        let mut sps = Vec::new();
+        pos = drifted;
+        for _ in 0..20 {
+            t += 1;
+            m.on_vehicle(&vehicle(pos[0], pos[1], FlightMode::Offboard, t * 1_000_000));
+            let sp = m.step().setpoint.expect("flying");
+            pos = [sp.position.north, sp.position.east];
+            sps.push(sp);
+        }
+        assert!(m.progress.serviced.contains(&4));
+        for sp in &sps {
+            assert!(
+                s.fence().contains([sp.position.north, sp.position.east]),
+                "{sp:?}"
+            );
+        }
+        let back = sps
+            .iter()
+            .skip_while(|sp| sp.purpose != SetpointPurpose::ServiceRoi)
+            .find(|sp| sp.purpose == SetpointPurpose::Sweep)
+            .expect("the sweep resumed")
+            .position;
+        // On the leg, level with where it was left.
+        assert!(
+            (back.east - corner[1]).abs() < 1e-9 && (back.north - drifted[0]).abs() < 1e-9,
+            "{back:?}"
         );
     }
 

@@ -74,6 +74,7 @@ pub const GROUND_RELAY_COMPONENT: u8 = 190;
 
 const FAILSAFE_SILENT: &str = "no failsafe state heard (is sar-failsafe running?)";
 const SETPOINTS_STALE: &str = "the planner's setpoints stopped";
+const SETPOINTS_OUTSIDE: &str = "the planner's setpoints are outside the geofence";
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Offboard {
@@ -132,6 +133,9 @@ pub struct Bridge {
     reports: Vec<Report>,
     /// Planner setpoints dropped for a non-finite value or a position outside the fence.
     pub refused_setpoints: u64,
+    /// When the newest setpoint refused for lying outside the fence came (the stream
+    /// then stops for that, not for a silent planner: the hold says so).
+    fence_refused_ns: Option<u64>,
     timesync_every: Every,
     mission_switch: MissionSwitch,
     /// Which autopilot is believed.
@@ -198,6 +202,7 @@ impl Bridge {
             boot_ns: None,
             reports: Vec::new(),
             refused_setpoints: 0,
+            fence_refused_ns: None,
         }
     }
 
@@ -437,6 +442,7 @@ impl Bridge {
             && !f.contains([p.north, p.east])
         {
             self.refused_setpoints += 1;
+            self.fence_refused_ns = Some(now_ns);
             tracing::warn!(
                 ?p,
                 "setpoint {:.1} m outside the geofence dropped",
@@ -445,7 +451,10 @@ impl Bridge {
         } else {
             self.setpoint = Some(sp);
             self.setpoint_ns = now_ns;
-            if self.watchdog.as_deref() == Some(SETPOINTS_STALE) {
+            if matches!(
+                self.watchdog.as_deref(),
+                Some(SETPOINTS_STALE | SETPOINTS_OUTSIDE)
+            ) {
                 // The planner speaks again; it asks for offboard itself when resumed.
                 self.watchdog = None;
                 self.reports.push(Report::Watchdog(None));
@@ -638,7 +647,12 @@ impl Bridge {
         };
         let stale = matches!(self.offboard, Offboard::Active | Offboard::Requested)
             && now_ns.saturating_sub(self.setpoint_ns) as f64 > self.policy.setpoint_stale_s * 1e9;
-        let why = why.or(stale.then_some(SETPOINTS_STALE));
+        let outside = self.fence_refused_ns.is_some_and(|t| t > self.setpoint_ns);
+        let why = why.or(stale.then_some(if outside {
+            SETPOINTS_OUTSIDE
+        } else {
+            SETPOINTS_STALE
+        }));
         if let Some(why) = why {
             tracing::error!(t_s = now_ns as f64 / 1e9, "holding: {why}");
             self.watchdog = Some(why.to_string());
@@ -1165,6 +1179,60 @@ mod tests {
                 to: CommandKind::Land
             }
         )));
+    }
+
+    #[test]
+    fn setpoints_outside_the_fence_hold_naming_the_fence_until_one_inside_comes() {
+        let mut b = bridge();
+        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
+        b.on_setpoint(
+            Setpoint {
+                position: Ned::new(10.0, 0.0, -40.0),
+                ..Default::default()
+            },
+            0,
+        );
+        let (_, c) = first_command(&mut b, 0, 1000).unwrap();
+        b.on_mavlink(
+            &px4(),
+            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
+                command: c.command,
+                result: MavResult::MAV_RESULT_ACCEPTED,
+            }),
+            600 * MS,
+        );
+        b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 600 * MS);
+        b.take_reports();
+        // The planner keeps talking, but every setpoint from 600 ms on is outside the fence.
+        let outside = Setpoint {
+            position: Ned::new(600.0, 100.0, -40.0),
+            ..Default::default()
+        };
+        let mut held = None;
+        for t in (600..3000).step_by(10) {
+            b.on_failsafe(&FailsafeState::default(), t * MS);
+            b.on_setpoint(outside, t * MS);
+            if let Some(c) = longs(&b.tick(t * MS)).pop() {
+                assert!(is_hold(&c));
+                held = Some(t);
+                break;
+            }
+        }
+        assert_eq!(held, Some(1510), "1.5 s after the last setpoint inside");
+        assert_eq!(b.watchdog.as_deref(), Some(SETPOINTS_OUTSIDE));
+        assert!(
+            b.take_reports()
+                .iter()
+                .any(|r| matches!(r, Report::Watchdog(Some(w)) if w.contains("outside the geofence")))
+        );
+        b.on_setpoint(
+            Setpoint {
+                position: Ned::new(20.0, 0.0, -40.0),
+                ..Default::default()
+            },
+            1600 * MS,
+        );
+        assert_eq!(b.watchdog, None, "a setpoint inside ends the bridge's hold");
     }
 
     #[test]
