@@ -1115,8 +1115,8 @@ mod tests {
         assert!(longs(&b.tick(0)).is_empty());
     }
 
-    #[test]
-    fn stale_setpoints_make_the_bridge_hold() {
+    /// A bridge flying offboard for the planner since 600 ms, its one setpoint sent at 0.
+    fn offboard_for_the_planner() -> Bridge {
         let mut b = bridge();
         b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
         b.on_setpoint(
@@ -1136,16 +1136,30 @@ mod tests {
             600 * MS,
         );
         b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 600 * MS);
-        // The failsafe keeps beating; the planner has gone quiet since t = 0.
-        let mut held = None;
+        b
+    }
+
+    /// When (ms) the bridge first sends a Hold between 600 ms and 3 s, the failsafe beating
+    /// every 10 ms and the planner sending `setpoint` with it (or nothing).
+    fn held_at(b: &mut Bridge, setpoint: Option<Setpoint>) -> Option<u64> {
         for t in (600..3000).step_by(10) {
             b.on_failsafe(&FailsafeState::default(), t * MS);
+            if let Some(sp) = setpoint {
+                b.on_setpoint(sp, t * MS);
+            }
             if let Some(c) = longs(&b.tick(t * MS)).pop() {
                 assert!(is_hold(&c));
-                held = Some(t);
-                break;
+                return Some(t);
             }
         }
+        None
+    }
+
+    #[test]
+    fn stale_setpoints_make_the_bridge_hold() {
+        let mut b = offboard_for_the_planner();
+        // The failsafe keeps beating; the planner has gone quiet since t = 0.
+        let held = held_at(&mut b, None);
         assert_eq!(held, Some(1510), "1.5 s after the last setpoint");
         assert!(!b.offboard_streaming());
     }
@@ -1183,41 +1197,14 @@ mod tests {
 
     #[test]
     fn setpoints_outside_the_fence_hold_naming_the_fence_until_one_inside_comes() {
-        let mut b = bridge();
-        b.on_command(cmd(CommandKind::StartOffboard, CommandSource::Planner, 1), 0);
-        b.on_setpoint(
-            Setpoint {
-                position: Ned::new(10.0, 0.0, -40.0),
-                ..Default::default()
-            },
-            0,
-        );
-        let (_, c) = first_command(&mut b, 0, 1000).unwrap();
-        b.on_mavlink(
-            &px4(),
-            &MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {
-                command: c.command,
-                result: MavResult::MAV_RESULT_ACCEPTED,
-            }),
-            600 * MS,
-        );
-        b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 600 * MS);
+        let mut b = offboard_for_the_planner();
         b.take_reports();
         // The planner keeps talking, but every setpoint from 600 ms on is outside the fence.
         let outside = Setpoint {
             position: Ned::new(600.0, 100.0, -40.0),
             ..Default::default()
         };
-        let mut held = None;
-        for t in (600..3000).step_by(10) {
-            b.on_failsafe(&FailsafeState::default(), t * MS);
-            b.on_setpoint(outside, t * MS);
-            if let Some(c) = longs(&b.tick(t * MS)).pop() {
-                assert!(is_hold(&c));
-                held = Some(t);
-                break;
-            }
-        }
+        let held = held_at(&mut b, Some(outside));
         assert_eq!(held, Some(1510), "1.5 s after the last setpoint inside");
         assert_eq!(b.watchdog.as_deref(), Some(SETPOINTS_OUTSIDE));
         assert!(
