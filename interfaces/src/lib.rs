@@ -4,6 +4,7 @@
 //!
 //! This is the only crate all services depend on; nothing here knows any service's logic.
 
+pub mod authority;
 pub mod clock;
 pub mod config;
 pub mod geo;

@@ -389,7 +389,7 @@ shm_enum! {
 /// Everything the rest of the stack knows about the vehicle, published by the bridge.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
-#[type_name("sar::VehicleState.v1")]
+#[type_name("sar::VehicleState.v2")]
 pub struct VehicleState {
     pub stamp_ns: u64,
     pub position_ned: Ned,
@@ -420,9 +420,70 @@ pub struct VehicleState {
     /// converged they are arrival times.
     #[serde(default)]
     pub clock_synced: bool,
+    /// Who holds the vehicle, as the bridge saw every mode change and command: carried
+    /// with the state it describes, so no reader pairs a mode with another moment's holder.
+    #[serde(default)]
+    pub control: ControlState,
 }
 
 placement_via_default!(VehicleState);
+
+shm_enum! {
+    /// Who has the vehicle now (PX4's `user_intended_mode` kept apart from the failsafe's
+    /// action, as in PX4's failsafe framework).
+    ControlHolder: "sar::ControlHolder.v1" {
+        /// On the ground and disarmed, or not heard yet.
+        Nobody = 0,
+        /// The mission: the planner's launch commands or the offboard stream.
+        Planner = 1,
+        /// The failsafe's action (`ControlState::action`).
+        Failsafe = 2,
+        /// The bridge's own fail-closed hold (`ControlState::reason`).
+        Watchdog = 3,
+        /// An operator's command (a ground station over Zenoh, `sar mission`, a pause).
+        Operator = 4,
+        /// A mode change nobody in the stack asked for: the pilot's RC switch or a
+        /// ground station's mode change straight to PX4.
+        Pilot = 5,
+        /// PX4 by itself: its own failsafe (it said so), or a mode it took while the
+        /// stack's stream could not reach it (offboard loss).
+        Px4 = 6,
+    } default Nobody
+}
+
+/// Who holds the vehicle, published by the bridge with every [`VehicleState`]. Only the
+/// holder's own release (`released`) lets the mission take the vehicle back by itself;
+/// what a pilot or PX4 took only an operator's resume (or PX4 returning to offboard by
+/// itself) gives back.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
+#[type_name("sar::ControlState.v1")]
+pub struct ControlState {
+    pub holder: ControlHolder,
+    /// For `Failsafe`: the action it holds with.
+    pub action: FailsafeAction,
+    /// The holder (the failsafe, the watchdog) has let go: the vehicle stays in the mode
+    /// it left until the mission takes it.
+    pub released: bool,
+    /// PX4 left offboard while the stack's stream could not reach it, and the bridge
+    /// streams on: PX4 returns to offboard by itself if it was its offboard-loss fallback
+    /// (the pilot chose nothing else meanwhile).
+    pub probing: bool,
+    /// Mission time the holder took the vehicle.
+    pub since_ns: u64,
+    /// For `Watchdog`, `Pilot`, `Px4`: why, in words.
+    #[schemars(with = "String")]
+    pub reason: StaticString<64>,
+}
+
+placement_via_default!(ControlState);
+
+impl ControlState {
+    /// Whether the mission may drive now (stream setpoints, fly its launch).
+    pub fn planner_holds(&self) -> bool {
+        self.holder == ControlHolder::Planner
+    }
+}
 
 impl VehicleState {
     /// When the position was measured.
@@ -487,7 +548,7 @@ shm_enum! {
 
 shm_enum! {
     /// Who asked for a command; the bridge lets the failsafe override everyone.
-    CommandSource: "sar::CommandSource.v1" {
+    CommandSource: "sar::CommandSource.v2" {
         /// The pilot (RC switch) or a local operator.
         Operator = 0,
         Planner = 1,
@@ -495,6 +556,8 @@ shm_enum! {
         Supervisor = 3,
         /// A ground station over Zenoh (`sar-telemetry`), numbering its own commands.
         Ground = 4,
+        /// The bridge's own fail-closed hold (no failsafe heard, setpoints stale).
+        Watchdog = 5,
     } default Operator
 }
 
@@ -789,7 +852,7 @@ impl CommandKind {
 
 shm_enum! {
     /// Which rule decided; also the bit of [`FailsafeState::active_rules`] (`1 << reason`).
-    FailsafeReason: "sar::FailsafeReason.v2" {
+    FailsafeReason: "sar::FailsafeReason.v3" {
         None = 0,
         /// Outside the fence or the ceiling, or about to be.
         Geofence = 1,
@@ -812,11 +875,14 @@ shm_enum! {
         /// The stack does not hear the vehicle: no state from the bridge (is it running?)
         /// or the bridge lost PX4; PX4's offboard-loss action (COM_OBL_RC_ACT) flies it.
         VehicleUnheard = 11,
+        /// Hovering in the air with nobody driving (the mission paused, no resume) for
+        /// `pause_rth_s`: return home.
+        Unattended = 12,
     } default None
 }
 
 impl FailsafeReason {
-    pub const ALL: [FailsafeReason; 12] = [
+    pub const ALL: [FailsafeReason; 13] = [
         FailsafeReason::None,
         FailsafeReason::Geofence,
         FailsafeReason::LinkLoss,
@@ -829,6 +895,7 @@ impl FailsafeReason {
         FailsafeReason::GpsLoss,
         FailsafeReason::BridgeWatchdog,
         FailsafeReason::VehicleUnheard,
+        FailsafeReason::Unattended,
     ];
 
     pub fn bit(self) -> u32 {
@@ -1130,7 +1197,9 @@ const _: () = {
     layout!(LandedState, 4, 4);
     layout!(GpsFix, 4, 4);
     layout!(LinkStatus, 4, 4);
-    layout!(VehicleState, 200, 8);
+    layout!(VehicleState, 304, 8);
+    layout!(ControlHolder, 4, 4);
+    layout!(ControlState, 104, 8);
     layout!(SetpointPurpose, 4, 4);
     layout!(Setpoint, 48, 8);
     layout!(CommandKind, 4, 4);

@@ -50,7 +50,7 @@ pub trait Message:
 pub const FRAMES: &str = "sar/camera/frames/v1";
 pub const DETECTIONS: &str = "sar/inference/detections/v2";
 pub const ROIS: &str = "sar/tracker/rois/v1";
-pub const VEHICLE_STATE: &str = "sar/vehicle/state/v1";
+pub const VEHICLE_STATE: &str = "sar/vehicle/state/v2";
 pub const VEHICLE_COMMAND: &str = "sar/vehicle/command/v1";
 pub const COMMAND_RESULT: &str = "sar/vehicle/command_result/v2";
 pub const LINK_REPORT: &str = "sar/vehicle/link/v3";

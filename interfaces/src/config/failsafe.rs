@@ -50,6 +50,10 @@ section! {
         /// No setpoint or planner status for this long while the planner should be flying:
         /// Hold, s.
         pub planner_stale_s: f64 = 1.0,
+        /// Hovering in the air with the mission paused (nobody driving: a pause no one
+        /// resumed, a pilot's Hold left alone) this long: return home, s. A vehicle nobody
+        /// drives must not hover until its battery is flat.
+        pub pause_rth_s: f64 = 120.0,
         /// The supervisor gave up on the planner (or it is stale), or the vehicle is
         /// unheard, this long: return home, s.
         pub process_loss_rth_s: f64 = 10.0,
@@ -91,6 +95,7 @@ impl Section for FailsafePolicy {
             ("descent_speed_m_s", self.descent_speed_m_s),
             ("energy_window_s", self.energy_window_s),
             ("planner_stale_s", self.planner_stale_s),
+            ("pause_rth_s", self.pause_rth_s),
             ("process_loss_rth_s", self.process_loss_rth_s),
             ("perception_loss_s", self.perception_loss_s),
             ("perception_rth_s", self.perception_rth_s),
