@@ -110,6 +110,11 @@ pub struct Autopilot {
     pub events: Vec<String>,
     /// The pilot's radio, when one is bound: each channel's pulse width, µs.
     pub rc: Option<[u16; 18]>,
+    /// PX4's offboard-loss action is a mode fallback: `user_intended_mode` stays offboard,
+    /// and once setpoints come again the fallback clears and PX4 is back in offboard
+    /// (failsafe.cpp `checkModeFallback`, cleared `WhenConditionClears`). Any mode change
+    /// meanwhile (a command, the pilot) is a new intended mode and ends it.
+    offboard_fallback: bool,
 }
 
 impl Autopilot {
@@ -154,6 +159,7 @@ impl Autopilot {
             clock: scenario.autopilot_clock,
             events: Vec::new(),
             rc: None,
+            offboard_fallback: false,
         }
     }
 
@@ -187,6 +193,7 @@ impl Autopilot {
     }
 
     fn set_phase(&mut self, phase: Phase, why: &str) {
+        self.offboard_fallback = false;
         if mode_of(phase) != mode_of(self.phase) {
             self.events
                 .push(format!("mode {:?} -> {:?} ({why})", self.mode(), mode_of(phase)));
@@ -271,6 +278,7 @@ impl Autopilot {
         }
         self.armed = false;
         self.phase = Phase::Idle;
+        self.offboard_fallback = false;
         self.landed_since = None;
     }
 
@@ -290,6 +298,7 @@ impl Autopilot {
             // sticks; the first is PX4's default.
             _ => self.set_phase(Phase::Position { at }, why),
         }
+        self.offboard_fallback = true;
     }
 
     /// Advances sim time by `dt` seconds.
@@ -324,6 +333,15 @@ impl Autopilot {
         }
         if self.phase == Phase::Offboard && !self.setpoint_fresh(self.param_f("COM_OF_LOSS_T")) {
             self.offboard_lost();
+        } else if self.offboard_fallback && self.setpoint_fresh(self.param_f("COM_OF_LOSS_T")) {
+            self.say(
+                MavSeverity::MAV_SEVERITY_INFO,
+                "Failsafe cleared: offboard signal regained",
+            );
+            self.set_phase(
+                Phase::Offboard,
+                "offboard signal regained: the intended mode again",
+            );
         }
         self.body.wind = self.wind;
         if self.armed {
@@ -795,6 +813,38 @@ mod tests {
         let max = speeds.iter().copied().fold(0.0, f64::max);
         let min = speeds.iter().copied().fold(f64::INFINITY, f64::min);
         assert!(max < 5.2 && min > 4.8, "{min}..{max}");
+    }
+
+    /// PX4's offboard loss is a mode fallback: the intended mode stays offboard, so when
+    /// setpoints come again PX4 is back in offboard by itself; a pilot's switch or a
+    /// command during the fallback is the new intended mode, and setpoints change nothing.
+    #[test]
+    fn px4_returns_to_offboard_from_its_offboard_loss_fallback_unless_someone_chose_a_mode() {
+        let mut scenario = Scenario::paper_default();
+        scenario.autopilot.params.insert("COM_OBL_RC_ACT".into(), 5.0);
+        for meanwhile in ["nothing", "pilot", "hold command"] {
+            let mut ap = airborne(&scenario);
+            run(&mut ap, 1.1);
+            assert_eq!(ap.mode(), FlightMode::Hold, "{meanwhile}");
+            match meanwhile {
+                "pilot" => ap.pilot_switch(sar_interfaces::scenario::PilotMode::Hold),
+                "hold command" => {
+                    let hold = long(MavCmd::MAV_CMD_DO_SET_MODE, [1.0, 4.0, 3.0, 0., 0., 0., 0.]);
+                    assert_eq!(result(&ap.handle(&hold)), MavResult::MAV_RESULT_ACCEPTED);
+                }
+                _ => {}
+            }
+            run(&mut ap, 3.0);
+            let here = ap.body.position;
+            setpoint(&mut ap, here);
+            run(&mut ap, 0.1);
+            let expected = if meanwhile == "nothing" {
+                FlightMode::Offboard
+            } else {
+                FlightMode::Hold
+            };
+            assert_eq!(ap.mode(), expected, "{meanwhile}");
+        }
     }
 
     #[test]
