@@ -451,6 +451,42 @@ impl PlannerAlive {
     }
 }
 
+/// Nobody driving: the mission paused (by an operator, by a pilot's Hold, by PX4) while
+/// the vehicle hovers in Hold. A pause no one resumes ends in a return after
+/// `pause_rth_s`, not in a flat battery; a pilot flying it (any other mode) is left alone.
+#[derive(Debug, Default)]
+struct Unattended {
+    since: Option<u64>,
+    returning: bool,
+}
+
+impl Unattended {
+    fn check(&mut self, now: u64, p: &FailsafePolicy, inputs: &Inputs) -> Demand {
+        if !judged(self, |r| r.returning, inputs) {
+            return None;
+        }
+        let hovering = inputs.vehicle.is_some_and(|v| v.flight_mode == FlightMode::Hold);
+        if !self.returning && !(hovering && inputs.planner_mode == PlannerMode::Paused) {
+            self.since = None;
+            return None;
+        }
+        let since = *self.since.get_or_insert(now);
+        let paused_for = elapsed_s(now, since);
+        if paused_for >= p.pause_rth_s {
+            self.returning = true;
+        }
+        self.returning.then(|| {
+            (
+                FailsafeAction::ReturnToLaunch,
+                format!(
+                    "hovering paused with nobody driving for {paused_for:.0} s (pause_rth_s = {} s)",
+                    p.pause_rth_s
+                ),
+            )
+        })
+    }
+}
+
 /// Perception: the mission cannot find anyone without camera, detector and tracker.
 #[derive(Debug, Default)]
 struct Perception {
@@ -571,6 +607,7 @@ pub struct Failsafe {
     perception: Perception,
     gnss: Gnss,
     vehicle_heard: VehicleHeard,
+    unattended: Unattended,
     state: FailsafeState,
     detail: String,
     transitions: Vec<Transition>,
@@ -590,6 +627,7 @@ impl Failsafe {
             perception: Perception::default(),
             gnss: Gnss::default(),
             vehicle_heard: VehicleHeard::default(),
+            unattended: Unattended::default(),
             state: FailsafeState::default(),
             detail: String::new(),
             transitions: Vec::new(),
@@ -661,6 +699,10 @@ impl Failsafe {
                 self.perception.check(now_ns, p, inputs),
             ),
             (FailsafeReason::GpsLoss, self.gnss.check(now_ns, p, inputs)),
+            (
+                FailsafeReason::Unattended,
+                self.unattended.check(now_ns, p, inputs),
+            ),
         ];
         let mut active = 0u32;
         let mut chosen = (FailsafeAction::None, FailsafeReason::None, String::new());

@@ -37,6 +37,8 @@ struct Flight {
     bridge: bool,
     /// How the ground station's heartbeats come (through the bridge, or by Zenoh).
     ground_via: GroundLinkVia,
+    /// What the planner says it is doing.
+    planner_mode: PlannerMode,
 }
 
 impl Flight {
@@ -53,6 +55,7 @@ impl Flight {
             planner: true,
             bridge: true,
             ground_via: GroundLinkVia::Zenoh,
+            planner_mode: PlannerMode::Sweep,
         }
     }
 
@@ -69,7 +72,7 @@ impl Flight {
             }
             if self.planner && self.now.is_multiple_of(200 * MS) {
                 let status = PlannerStatus {
-                    mode: PlannerMode::Sweep,
+                    mode: self.planner_mode,
                     ..Default::default()
                 };
                 self.fs.on_planner_status(&status, self.now);
@@ -96,6 +99,55 @@ impl Flight {
 fn nominal_flight_is_nominal() {
     let mut f = Flight::new();
     assert_eq!(f.run(60.0), vec![(0.05, FailsafeAction::None)]);
+}
+
+#[test]
+fn a_pause_nobody_resumes_returns_home_after_pause_rth_s_and_a_pilot_flying_is_left_alone() {
+    let mut f = Flight::new();
+    f.run(10.0);
+    // The mission paused and the vehicle hovering: nobody drives it.
+    f.planner_mode = PlannerMode::Paused;
+    f.v.flight_mode = FlightMode::Hold;
+    let seen = f.run(10.0 + 119.0);
+    assert_eq!(f.action(), FailsafeAction::None, "{seen:?}");
+    let seen = f.run(10.0 + 121.0);
+    let rth = seen
+        .iter()
+        .find(|(_, a)| *a == FailsafeAction::ReturnToLaunch)
+        .unwrap();
+    // The planner says it paused at its next status (5 Hz).
+    assert!((130.0..=130.25).contains(&rth.0), "{seen:?}");
+    assert_eq!(f.fs.state.reason, FailsafeReason::Unattended);
+    // Latched: resuming the mission does not cancel the return.
+    f.planner_mode = PlannerMode::Sweep;
+    f.v.flight_mode = FlightMode::Offboard;
+    f.run(140.0);
+    assert_eq!(f.action(), FailsafeAction::ReturnToLaunch);
+
+    // A pilot flying in Position mode, or a resume before the limit: no return.
+    for resumed in [false, true] {
+        let mut f = Flight::new();
+        f.run(10.0);
+        f.planner_mode = PlannerMode::Paused;
+        f.v.flight_mode = if resumed {
+            FlightMode::Hold
+        } else {
+            FlightMode::Position
+        };
+        f.run(100.0);
+        if resumed {
+            f.planner_mode = PlannerMode::Sweep;
+            f.v.flight_mode = FlightMode::Offboard;
+            f.run(110.0);
+            f.planner_mode = PlannerMode::Paused;
+            f.v.flight_mode = FlightMode::Hold;
+        }
+        let seen = f.run(200.0);
+        assert!(
+            seen.iter().all(|(_, a)| *a == FailsafeAction::None),
+            "{resumed}: {seen:?}"
+        );
+    }
 }
 
 #[test]
