@@ -21,6 +21,8 @@ struct InFlight {
     out: Outgoing,
     attempts: u8,
     deadline_ns: u64,
+    /// When its first attempt went out.
+    sent_ns: u64,
 }
 
 /// How a command ended.
@@ -28,6 +30,8 @@ struct InFlight {
 pub struct Finished {
     pub result: CommandResult,
     pub command: MavCmd,
+    /// When its first attempt went out; `None`: never sent.
+    pub sent_ns: Option<u64>,
 }
 
 #[derive(Debug)]
@@ -61,10 +65,14 @@ impl CommandQueue {
     pub fn clear(&mut self, now_ns: u64) -> Vec<Finished> {
         self.in_flight
             .take()
-            .map(|f| (f.out, f.attempts))
+            .map(|f| (f.out, f.attempts, Some(f.sent_ns)))
             .into_iter()
-            .chain(self.queue.drain(..).map(|o| (o, 0)))
-            .map(|(out, attempts)| finished(&out, CommandOutcome::Superseded, 255, attempts, now_ns))
+            .chain(self.queue.drain(..).map(|o| (o, 0, None)))
+            .map(|(out, attempts, sent)| {
+                let mut done = finished(&out, CommandOutcome::Superseded, 255, attempts, now_ns);
+                done.sent_ns = sent;
+                done
+            })
             .collect()
     }
 
@@ -80,7 +88,8 @@ impl CommandQueue {
             }
             if f.attempts > self.retries {
                 let f = self.in_flight.take().unwrap();
-                let done = finished(&f.out, CommandOutcome::TimedOut, 255, f.attempts, now_ns);
+                let mut done = finished(&f.out, CommandOutcome::TimedOut, 255, f.attempts, now_ns);
+                done.sent_ns = Some(f.sent_ns);
                 return (self.start_next(now_ns), Some(done));
             }
             f.attempts += 1;
@@ -99,6 +108,7 @@ impl CommandQueue {
             out,
             attempts: 1,
             deadline_ns: now_ns + self.timeout_ns,
+            sent_ns: now_ns,
         });
         Some(msg)
     }
@@ -139,7 +149,9 @@ impl CommandQueue {
             _ => CommandOutcome::Refused,
         };
         let f = self.in_flight.take().unwrap();
-        Some(finished(&f.out, outcome, ack.result as u8, f.attempts, now_ns))
+        let mut done = finished(&f.out, outcome, ack.result as u8, f.attempts, now_ns);
+        done.sent_ns = Some(f.sent_ns);
+        Some(done)
     }
 }
 
@@ -156,6 +168,7 @@ fn finished(out: &Outgoing, outcome: CommandOutcome, mav_result: u8, attempts: u
             attempts,
             reason: Default::default(),
         },
+        sent_ns: None,
     }
 }
 
