@@ -161,9 +161,14 @@ fn with_the_failsafe_killed_the_bridge_holds_within_half_a_second() {
     let t = logged_time(&run.stderr, "holding: no failsafe state heard")
         .unwrap_or_else(|| panic!("the bridge did not hold: {log}"));
     assert!(t > 60.0 && t <= 60.55, "held at {t}: {log}");
-    // The hold is the stack's own, so the planner wants the mission back; but with no
-    // live failsafe the bridge refuses offboard: the vehicle stays in Hold to the end.
-    assert!(run.stderr.contains("asking for offboard"), "{log}");
+    // The hold is the stack's own, so the planner waits for it to be released, which it
+    // never is with no live failsafe: the vehicle stays in Hold to the end.
+    assert!(
+        run.stderr
+            .contains("Watchdog holds the vehicle: waiting, the mission goes on when it lets go"),
+        "{log}"
+    );
+    assert!(!run.stderr.contains("asking for offboard"), "{log}");
     let modes = run.flight_modes();
     let after: Vec<&str> = modes
         .iter()
@@ -200,7 +205,11 @@ fn the_pilot_switching_mode_pauses_the_planner_for_good() {
     sim.args = vec!["--max-sim-time".into(), "120".into()];
     let run = sim.run();
     let log = show(&run);
-    assert!(run.stderr.contains("paused: PX4 switched to Hold"), "{log}");
+    assert!(
+        run.stderr
+            .contains("paused: Pilot has the vehicle: switched to Hold by the pilot"),
+        "{log}"
+    );
     assert!(
         !run.stderr.contains("asking for offboard"),
         "took control back: {log}"

@@ -72,7 +72,7 @@ fn the_mcap_package_reads_every_message_and_every_json_message_fits_its_schema()
     assert_eq!(py["format_version"], "1");
     // Every topic of the mission, and Foxglove's views beside them.
     for (topic, at_least) in [
-        ("sar/vehicle/state/v1", 1000),
+        ("sar/vehicle/state/v2", 1000),
         ("sar/planner/status/v2", 100),
         ("sar/tracker/rois/v1", 10),
         ("sar/failsafe/state/v2", 100),

@@ -221,7 +221,7 @@ fn the_vehicle_manifest_flies_in_real_time_with_every_service_up_and_the_flight_
             .sum::<u64>()
     };
     for (topic, at_least) in [
-        ("sar/vehicle/state/v1", 1000),
+        ("sar/vehicle/state/v2", 1000),
         ("sar/planner/setpoint/v1", 100),
         ("sar/planner/status/v2", 20),
         ("sar/inference/detections/v2", 20),
