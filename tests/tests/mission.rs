@@ -101,7 +101,7 @@ fn a_sigkilled_planner_carries_on_with_its_sweep_and_serviced_rois() {
     );
     assert!(
         second
-            .wait_stderr(&["resuming"], Duration::from_secs(10))
+            .wait_stderr(&["carrying on from sweep waypoint"], Duration::from_secs(10))
             .is_some()
     );
     // The tracker's snapshot is republished on change; here the test plays the tracker.

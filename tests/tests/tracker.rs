@@ -64,7 +64,7 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
             );
         }
         match e {
-            Entry::VehicleState(s) => states.publish_copy(s).unwrap(),
+            Entry::VehicleState(s) => states.publish_copy(s.as_ref()).unwrap(),
             Entry::Detections(d) => {
                 detections.publish_copy(d).unwrap();
                 // Paced by the tracker itself: the next input goes once this frame is

@@ -466,7 +466,7 @@ impl Unattended {
             return None;
         }
         let hovering = inputs.vehicle.is_some_and(|v| v.flight_mode == FlightMode::Hold);
-        if !self.returning && !(hovering && inputs.planner_mode == PlannerMode::Paused) {
+        if !(self.returning || hovering && inputs.planner_mode == PlannerMode::Paused) {
             self.since = None;
             return None;
         }

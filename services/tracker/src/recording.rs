@@ -18,7 +18,7 @@ pub struct Header {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Entry {
-    VehicleState(VehicleState),
+    VehicleState(Box<VehicleState>),
     Detections(Box<Detections>),
 }
 

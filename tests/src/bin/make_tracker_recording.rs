@@ -110,7 +110,7 @@ fn main() {
                 writeln!(
                     file,
                     "{}",
-                    serde_json::to_string(&Entry::VehicleState(state)).unwrap()
+                    serde_json::to_string(&Entry::VehicleState(Box::new(state))).unwrap()
                 )
                 .unwrap();
                 states += 1;

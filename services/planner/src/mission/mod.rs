@@ -254,20 +254,22 @@ impl Mission {
         let can_send = self.awaiting.is_none() && now >= self.retry_at_ns;
         // A restarted planner finds the vehicle in the air: it carries on under whoever
         // the bridge says holds it (see `Control`).
-        if matches!(self.step, Step::WaitReady) && v.armed && v.landed_state == LandedState::InAir {
-            if !self.progress.returning {
-                out.notes.push(format!(
-                    "vehicle already flying in {:?}, held by the {:?}: carrying on from sweep waypoint {}",
-                    v.flight_mode, v.control.holder, self.progress.sweep_index
-                ));
-                self.step = Step::Flying;
-                if v.control.holder == ControlHolder::Planner && v.flight_mode != FlightMode::Offboard {
-                    // The mission's own launch, cut short by the restart: it is ours.
-                    self.control = Control::Resuming {
-                        asked_ns: None,
-                        over_ns: v.control.since_ns,
-                    };
-                }
+        if matches!(self.step, Step::WaitReady)
+            && v.armed
+            && v.landed_state == LandedState::InAir
+            && !self.progress.returning
+        {
+            out.notes.push(format!(
+                "vehicle already flying in {:?}, held by the {:?}: carrying on from sweep waypoint {}",
+                v.flight_mode, v.control.holder, self.progress.sweep_index
+            ));
+            self.step = Step::Flying;
+            if v.control.holder == ControlHolder::Planner && v.flight_mode != FlightMode::Offboard {
+                // The mission's own launch, cut short by the restart: it is ours.
+                self.control = Control::Resuming {
+                    asked_ns: None,
+                    over_ns: v.control.since_ns,
+                };
             }
         }
         if self.step == Step::Flying {

@@ -6,11 +6,13 @@ impl Mission {
     pub fn status(&self) -> PlannerStatus {
         let v = self.vehicle.unwrap_or_default();
         let mode = match (self.step, &self.control) {
-            (Step::Flying, Control::Yielded { to, .. })
-                if matches!(to, ControlHolder::Failsafe | ControlHolder::Watchdog) =>
-            {
-                PlannerMode::Overridden
-            }
+            (
+                Step::Flying,
+                Control::Yielded {
+                    to: ControlHolder::Failsafe | ControlHolder::Watchdog,
+                    ..
+                },
+            ) => PlannerMode::Overridden,
             (Step::Flying, Control::Yielded { .. } | Control::Paused { .. }) => PlannerMode::Paused,
             (step, _) => match step {
                 Step::WaitReady => PlannerMode::Idle,
