@@ -284,8 +284,8 @@ mod tests {
         assert_eq!(a.state().holder, ControlHolder::Nobody);
     }
 
-    #[test]
-    fn the_failsafes_hold_is_released_when_it_lets_go_and_a_pilot_takes_it_over() {
+    /// Flying offboard, then the failsafe's Hold accepted and flown at 20 s.
+    fn failsafe_holding() -> Arbiter {
         let mut a = flying_offboard();
         commanded(
             &mut a,
@@ -294,6 +294,12 @@ mod tests {
             FlightMode::Hold,
             20 * S,
         );
+        a
+    }
+
+    #[test]
+    fn the_failsafes_hold_is_released_when_it_lets_go_and_a_pilot_takes_it_over() {
+        let mut a = failsafe_holding();
         assert_eq!(a.state().holder, ControlHolder::Failsafe);
         assert_eq!(a.state().action, FailsafeAction::Hold);
         assert!(!a.state().released);
@@ -302,14 +308,7 @@ mod tests {
         a.on_failsafe(FailsafeAction::None);
         assert_eq!(a.state().holder, ControlHolder::Pilot);
         assert!(!a.state().released);
-        let mut a = flying_offboard();
-        commanded(
-            &mut a,
-            CommandKind::Hold,
-            CommandSource::Failsafe,
-            FlightMode::Hold,
-            20 * S,
-        );
+        let mut a = failsafe_holding();
         a.on_failsafe(FailsafeAction::None);
         assert_eq!(a.state().holder, ControlHolder::Failsafe);
         assert!(a.state().released);
