@@ -121,6 +121,22 @@ impl Default for AutopilotModel {
     }
 }
 
+/// The most victims a scenario may place (each is drawn, rendered and scored).
+pub const MAX_VICTIMS: usize = 10_000;
+
+/// A place on Earth: latitude and longitude in range, a finite altitude between the Dead
+/// Sea shore and above Everest.
+fn geo_range(name: &str, p: &GeoPoint) -> Result<(), String> {
+    for (what, v, lo, hi) in [
+        ("lat_deg", p.lat_deg, -90.0, 90.0),
+        ("lon_deg", p.lon_deg, -180.0, 180.0),
+        ("alt_m", p.alt_m, -500.0, 9000.0),
+    ] {
+        crate::config::within(&format!("{name}.{what}"), v, lo, hi).map_err(|(f, m)| format!("{f}: {m}"))?;
+    }
+    Ok(())
+}
+
 fn default_seed() -> u64 {
     1
 }
@@ -367,20 +383,25 @@ impl Scenario {
             (None, None) => return Err("geofence: give `polygon` (metres) or `latlon` (degrees)".into()),
             _ => {}
         }
+        let range = |name: &str, v: f64, lo: f64, hi: f64| {
+            crate::config::within(name, v, lo, hi).map_err(|(f, m)| format!("{f}: {m}"))
+        };
+        geo_range("home", &self.home)?;
+        if let Some(ll) = &self.geofence.latlon {
+            for (i, [lat, lon]) in ll.iter().enumerate() {
+                range(&format!("geofence.latlon[{i}] latitude"), *lat, -90.0, 90.0)?;
+                range(&format!("geofence.latlon[{i}] longitude"), *lon, -180.0, 180.0)?;
+            }
+        }
         let fence = self.fence();
         fence.validate().map_err(|e| format!("geofence: {e}"))?;
         if !fence.contains([0.0, 0.0]) {
             return Err("geofence: home (0, 0) is outside the fence".into());
         }
         let f = &self.flight;
-        for (name, v) in [
-            ("flight.altitude_m", f.altitude_m),
-            ("flight.speed_m_s", f.speed_m_s),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{name}: {v} must be greater than 0"));
-            }
-        }
+        range("flight.altitude_m", f.altitude_m, 2.0, 1000.0)?;
+        range("flight.speed_m_s", f.speed_m_s, 0.1, 30.0)?;
+        range("flight.rtl_altitude_m", f.rtl_altitude_m, 1.0, 1000.0)?;
         if f.rtl_altitude_m < f.altitude_m * 0.5 {
             return Err("flight.rtl_altitude_m: must be at least half the mission altitude".into());
         }
@@ -396,6 +417,43 @@ impl Scenario {
                 "camera.side_overlap: {} is out of range (0..0.95)",
                 c.side_overlap
             ));
+        }
+        range("camera.mount_pitch_deg", c.mount_pitch_deg, -90.0, 0.0)?;
+        let b = &self.battery;
+        range("battery.initial_percent", b.initial_percent, 1.0, 100.0)?;
+        range("battery.hover_drain_pct_per_min", b.hover_drain_pct_per_min, 0.0, 100.0)?;
+        range(
+            "battery.speed_drain_pct_per_min_per_m_s",
+            b.speed_drain_pct_per_min_per_m_s,
+            0.0,
+            100.0,
+        )?;
+        if !(1..=14).contains(&b.cells) {
+            return Err(format!("battery.cells: {} is out of range (1 to 14)", b.cells));
+        }
+        // Each victim is drawn, rendered and scored: a count in the millions would fill the
+        // memory before the mission starts.
+        if self.victims.count > MAX_VICTIMS || self.victims.at.len() > MAX_VICTIMS {
+            return Err(format!(
+                "victims.count: {} (and {} given) is out of range (0 to {MAX_VICTIMS})",
+                self.victims.count,
+                self.victims.at.len()
+            ));
+        }
+        range(
+            "ground_station.heartbeat_hz",
+            self.ground_station.heartbeat_hz,
+            0.0,
+            100.0,
+        )?;
+        range(
+            "autopilot_clock.boot_offset_s",
+            self.autopilot_clock.boot_offset_s,
+            0.0,
+            1e7,
+        )?;
+        if let Some(h) = &self.autopilot.vehicle_home {
+            geo_range("autopilot.vehicle_home", h)?;
         }
         for (i, p) in self.victims.at.iter().enumerate() {
             if !fence.contains(*p) {
@@ -432,9 +490,36 @@ impl Scenario {
         }
         for (i, fault) in self.faults.iter().enumerate() {
             if let Some((start_s, end_s)) = fault.window()
-                && !(start_s >= 0.0 && end_s > start_s)
+                && !(start_s >= 0.0 && end_s > start_s && end_s.is_finite())
             {
-                return Err(format!("fault[{i}]: needs 0 <= start_s < end_s"));
+                return Err(format!("fault[{i}]: needs 0 <= start_s < end_s (finite)"));
+            }
+            let name = |field: &str| format!("fault[{i}].{field}");
+            match *fault {
+                Fault::Wind {
+                    north_m_s, east_m_s, ..
+                } => {
+                    range(&name("north_m_s"), north_m_s, -50.0, 50.0)?;
+                    range(&name("east_m_s"), east_m_s, -50.0, 50.0)?;
+                }
+                Fault::BatteryDrain { percent, .. } => range(&name("percent"), percent, 0.0, 100.0)?,
+                Fault::SetpointBias { north_m, east_m, .. } => {
+                    range(&name("north_m"), north_m, -1000.0, 1000.0)?;
+                    range(&name("east_m"), east_m, -1000.0, 1000.0)?;
+                }
+                Fault::GroundLinkLoss { period_s, .. } => range(&name("period_s"), period_s, 0.0, 3600.0)?,
+                Fault::ParamSet { value, .. } if !value.is_finite() => {
+                    return Err(format!("{}: {value} is not a number", name("value")));
+                }
+                _ => {}
+            }
+            if let Fault::BatteryDrain { at_s, .. }
+            | Fault::ModeSwitch { at_s, .. }
+            | Fault::ProcessKill { at_s, .. }
+            | Fault::RcSwitch { at_s, .. }
+            | Fault::ParamSet { at_s, .. } = *fault
+            {
+                range(&name("at_s"), at_s, 0.0, 1e7)?;
             }
             if let Fault::RcSwitch { channel, pwm, .. } = *fault
                 && !((1..=18).contains(&channel) && (800..=2200).contains(&pwm))

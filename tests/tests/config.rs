@@ -144,3 +144,41 @@ fn the_checker_refuses_a_config_whose_scenario_or_model_is_missing() {
         "{said}"
     );
 }
+
+#[test]
+fn the_checker_refuses_values_that_switch_safety_off_naming_field_and_range() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let high = dir.join("high.toml");
+    let paper = std::fs::read_to_string(repo_root().join("deploy/scenarios/paper.toml")).unwrap();
+    std::fs::write(
+        &high,
+        paper
+            .replacen("altitude_m = 40.0", "altitude_m = 500.0", 1)
+            .replacen("rtl_altitude_m = 50.0", "rtl_altitude_m = 500.0", 1),
+    )
+    .unwrap();
+    for (body, said_all) in [
+        ("[failsafe]\nlink_loss_s = inf\n", &["failsafe.link_loss_s", "out of range (0.1 to 60)"][..]),
+        ("[px4_bridge]\nlink_timeout_s = inf\n", &["px4_bridge.link_timeout_s", "1.5 to 60"]),
+        ("[failsafe]\ngeofence_margin_m = 1e300\n", &["failsafe.geofence_margin_m", "0 to 50"]),
+        (
+            &format!("[mission]\nscenario = \"{}\"\n", high.display()),
+            &["flight.altitude_m", "500 m is above failsafe.ceiling_m (120 m)"],
+        ),
+    ] {
+        let path = dir.join("check.toml");
+        std::fs::write(&path, body).unwrap();
+        let out = command("sar", &ns)
+            .current_dir(repo_root())
+            .args(["config", "check"])
+            .arg(&path)
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!out.status.success(), "accepted: {body}");
+        for s in said_all {
+            assert!(said.contains(s), "{body}: {said}");
+        }
+    }
+}

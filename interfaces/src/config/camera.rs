@@ -1,6 +1,6 @@
 //! `[camera]`: the camera service.
 
-use super::section::{Section, positive, section};
+use super::section::{Section, section, within};
 use serde::{Deserialize, Serialize};
 
 /// Where camera frames come from.
@@ -56,8 +56,8 @@ section! {
 
 impl Section for CameraConfig {
     fn validate(&self) -> Result<(), (String, String)> {
-        positive("width", self.width as f64)?;
-        positive("height", self.height as f64)?;
+        within("width", f64::from(self.width), 16.0, 8192.0)?;
+        within("height", f64::from(self.height), 16.0, 8192.0)?;
         if !(self.fps > 0.0 && self.fps <= 240.0) {
             return Err((
                 "fps".into(),

@@ -2,7 +2,7 @@
 //! flight adds). The failsafe service applies it; the bridge checks PX4's own failsafe
 //! parameters against it and keeps its fail-closed watchdogs by it.
 
-use super::section::{Section, positive, section};
+use super::section::{Section, section, within};
 
 section! {
     /// `[failsafe]`: the mission's safety policy.
@@ -85,37 +85,37 @@ section! {
 
 impl Section for FailsafePolicy {
     fn validate(&self) -> Result<(), (String, String)> {
-        for (name, v) in [
-            ("ceiling_m", self.ceiling_m),
-            ("stopping_decel_m_s2", self.stopping_decel_m_s2),
-            ("link_loss_s", self.link_loss_s),
-            ("link_rth_s", self.link_rth_s),
-            ("link_regain_s", self.link_regain_s),
-            ("return_speed_m_s", self.return_speed_m_s),
-            ("descent_speed_m_s", self.descent_speed_m_s),
-            ("energy_window_s", self.energy_window_s),
-            ("planner_stale_s", self.planner_stale_s),
-            ("pause_rth_s", self.pause_rth_s),
-            ("process_loss_rth_s", self.process_loss_rth_s),
-            ("perception_loss_s", self.perception_loss_s),
-            ("perception_rth_s", self.perception_rth_s),
-            ("gps_land_s", self.gps_land_s),
-            ("publish_hz", self.publish_hz),
-            ("failsafe_heartbeat_s", self.failsafe_heartbeat_s),
-            ("setpoint_stale_s", self.setpoint_stale_s),
-            ("offboard_loss_s", self.offboard_loss_s),
+        // Physical ranges: a value outside one (an `inf` timer, a margin of 1e300) would
+        // switch a rule off without saying so.
+        for (name, v, lo, hi) in [
+            ("geofence_margin_m", self.geofence_margin_m, 0.0, 50.0),
+            ("ceiling_m", self.ceiling_m, 2.0, 1000.0),
+            ("stopping_decel_m_s2", self.stopping_decel_m_s2, 0.1, 20.0),
+            ("stopping_reaction_s", self.stopping_reaction_s, 0.0, 5.0),
+            ("link_loss_s", self.link_loss_s, 0.1, 60.0),
+            ("link_rth_s", self.link_rth_s, 0.1, 600.0),
+            ("link_regain_s", self.link_regain_s, 0.1, 60.0),
+            ("battery_warn_percent", self.battery_warn_percent, 0.0, 100.0),
+            ("battery_land_percent", self.battery_land_percent, 0.0, 100.0),
+            ("battery_hysteresis_percent", self.battery_hysteresis_percent, 0.0, 10.0),
+            ("home_reserve_percent", self.home_reserve_percent, 0.0, 50.0),
+            ("return_speed_m_s", self.return_speed_m_s, 0.5, 30.0),
+            ("descent_speed_m_s", self.descent_speed_m_s, 0.1, 10.0),
+            ("energy_window_s", self.energy_window_s, 1.0, 600.0),
+            ("planner_stale_s", self.planner_stale_s, 0.1, 60.0),
+            ("pause_rth_s", self.pause_rth_s, 1.0, 3600.0),
+            ("process_loss_rth_s", self.process_loss_rth_s, 0.1, 600.0),
+            ("vehicle_stale_s", self.vehicle_stale_s, 0.1, 60.0),
+            ("perception_loss_s", self.perception_loss_s, 0.1, 600.0),
+            ("perception_rth_s", self.perception_rth_s, 0.1, 3600.0),
+            ("gps_land_s", self.gps_land_s, 0.1, 600.0),
+            ("publish_hz", self.publish_hz, 1.0, 100.0),
+            ("failsafe_heartbeat_s", self.failsafe_heartbeat_s, 0.05, 10.0),
+            ("setpoint_stale_s", self.setpoint_stale_s, 0.1, 10.0),
+            // PX4's COM_OF_LOSS_T is 0 to 60 s.
+            ("offboard_loss_s", self.offboard_loss_s, 0.1, 60.0),
         ] {
-            positive(name, v)?;
-        }
-        for (name, v) in [
-            ("geofence_margin_m", self.geofence_margin_m),
-            ("stopping_reaction_s", self.stopping_reaction_s),
-            ("battery_hysteresis_percent", self.battery_hysteresis_percent),
-            ("home_reserve_percent", self.home_reserve_percent),
-        ] {
-            if !(v >= 0.0 && v.is_finite()) {
-                return Err((name.into(), format!("{v} must be 0 or more")));
-            }
+            within(name, v, lo, hi)?;
         }
         if !(0.0 < self.battery_land_percent
             && self.battery_land_percent < self.battery_warn_percent

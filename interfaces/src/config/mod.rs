@@ -25,6 +25,7 @@ pub use planner::{PlannerConfig, RouterKind};
 pub use px4_bridge::Px4BridgeConfig;
 pub use recorder::RecorderConfig;
 pub use section::Section;
+pub(crate) use section::within;
 pub use telemetry::{TelemetryConfig, listens_everywhere};
 pub use tracker::TrackerConfig;
 
@@ -156,9 +157,31 @@ impl SarConfig {
         Ok(())
     }
 
-    /// The mission's scenario (`[mission] scenario`), with the field named on failure.
+    /// The mission's scenario (`[mission] scenario`), with the field named on failure, and
+    /// checked against this configuration: a mission that cannot fly under its safety policy
+    /// (an altitude above the ceiling) is refused here, before any service starts on it.
     pub fn scenario(&self) -> Result<crate::scenario::Scenario, String> {
-        crate::scenario::Scenario::load(&self.mission.scenario).map_err(|e| format!("mission.scenario: {e}"))
+        let s = crate::scenario::Scenario::load(&self.mission.scenario)
+            .map_err(|e| format!("mission.scenario: {e}"))?;
+        self.check_mission(&s)
+            .map_err(|e| format!("mission.scenario: {}: {e}", self.mission.scenario.display()))?;
+        Ok(s)
+    }
+
+    /// What a scenario that loads on its own can still get wrong with this configuration.
+    pub fn check_mission(&self, s: &crate::scenario::Scenario) -> Result<(), String> {
+        let ceiling = self.failsafe.ceiling_m;
+        for (name, alt) in [
+            ("flight.altitude_m", s.flight.altitude_m),
+            ("flight.rtl_altitude_m", s.flight.rtl_altitude_m),
+        ] {
+            if alt > ceiling {
+                return Err(format!(
+                    "{name}: {alt} m is above failsafe.ceiling_m ({ceiling} m): the failsafe would return the vehicle at once"
+                ));
+            }
+        }
+        Ok(())
     }
 
     /// The defaults as TOML, every section written out.
@@ -282,6 +305,90 @@ mod tests {
             let e = parse(&format!("[inference]\nperson_classes = {bad}\n")).unwrap_err();
             assert_eq!(e.field(), Some("inference.person_classes"), "{e}");
         }
+    }
+
+    /// Each value an adversarial review found accepted: every one switched a safety rule off,
+    /// flew out of the ceiling, or filled the memory.
+    #[test]
+    fn values_outside_physical_ranges_are_refused_naming_the_field() {
+        for (text, field) in [
+            ("[failsafe]\nceiling_m = inf\n", "failsafe.ceiling_m"),
+            ("[failsafe]\nlink_loss_s = inf\n", "failsafe.link_loss_s"),
+            ("[failsafe]\nfailsafe_heartbeat_s = inf\n", "failsafe.failsafe_heartbeat_s"),
+            ("[failsafe]\nsetpoint_stale_s = inf\n", "failsafe.setpoint_stale_s"),
+            ("[failsafe]\nvehicle_stale_s = inf\n", "failsafe.vehicle_stale_s"),
+            ("[failsafe]\ngeofence_margin_m = 1e300\n", "failsafe.geofence_margin_m"),
+            ("[failsafe]\nperception_rth_s = nan\n", "failsafe.perception_rth_s"),
+            ("[px4_bridge]\nlink_timeout_s = inf\n", "px4_bridge.link_timeout_s"),
+            ("[px4_bridge]\ncommand_timeout_s = inf\n", "px4_bridge.command_timeout_s"),
+            ("[px4_bridge]\noffboard_priming_s = -1\n", "px4_bridge.offboard_priming_s"),
+            ("[tracker]\npixel_sigma = nan\n", "tracker.pixel_sigma"),
+            ("[tracker]\ntilt_sigma_deg = nan\n", "tracker.tilt_sigma_deg"),
+            ("[tracker]\nposition_sigma_m = nan\n", "tracker.position_sigma_m"),
+            ("[tracker]\nmin_score = nan\n", "tracker.min_score"),
+            ("[planner]\ncommand_timeout_s = inf\n", "planner.command_timeout_s"),
+            ("[telemetry]\nstate_hz = inf\n", "telemetry.state_hz"),
+            ("[camera]\nwidth = 1000000\n", "camera.width"),
+            ("[px4_bridge]\nlink = \"udpin:0.0.0.0:14540\"\n", "px4_bridge.link"),
+        ] {
+            let e = parse(text).unwrap_err();
+            assert_eq!(e.field(), Some(field), "{text}: {e}");
+            let e = e.to_string();
+            assert!(e.contains("out of range") || e.contains("first sender"), "{e}");
+        }
+    }
+
+    /// The paper scenario with `edits` made, loaded under `config`: the error.
+    fn scenario_error(config: &str, edits: &[(&str, &str)], appended: &str) -> String {
+        let mut text = include_str!("../../../deploy/scenarios/paper.toml").to_string();
+        for (from, to) in edits {
+            assert!(text.contains(from), "{from}");
+            text = text.replacen(from, to, 1);
+        }
+        text.push_str(appended);
+        let c = parse(config).unwrap();
+        match crate::scenario::Scenario::parse(&text) {
+            Err(e) => e,
+            Ok(s) => c.check_mission(&s).expect_err("accepted"),
+        }
+    }
+
+    #[test]
+    fn scenarios_outside_physical_ranges_or_the_ceiling_are_refused_naming_the_field() {
+        for (edit, appended, field) in [
+            (("lat_deg = 47.397742", "lat_deg = 200.0"), "", "home.lat_deg"),
+            (("alt_m = 488.0", "alt_m = nan"), "", "home.alt_m"),
+            (
+                ("speed_drain_pct_per_min_per_m_s = 0.15", "speed_drain_pct_per_min_per_m_s = -500.0"),
+                "",
+                "battery.speed_drain_pct_per_min_per_m_s",
+            ),
+            (("count = 25", "count = 1000000000000"), "", "victims.count"),
+            (
+                ("", ""),
+                "\n[[fault]]\nkind = \"wind\"\nstart_s = 1\nend_s = 2\nnorth_m_s = 1e6\neast_m_s = 0\n",
+                "fault[0].north_m_s",
+            ),
+            (
+                ("", ""),
+                "\n[[fault]]\nkind = \"battery_drain\"\nat_s = 1\npercent = -500\n",
+                "fault[0].percent",
+            ),
+        ] {
+            let e = scenario_error("", &[edit], appended);
+            assert!(e.starts_with(field) && e.contains("out of range"), "{field}: {e}");
+        }
+        // An altitude of 500 m under the default 120 m ceiling is refused; under a ceiling
+        // that allows it, the same mission loads.
+        let high = [("altitude_m = 40.0", "altitude_m = 500.0"), ("rtl_altitude_m = 50.0", "rtl_altitude_m = 500.0")];
+        let e = scenario_error("", &high, "");
+        assert!(e.starts_with("flight.altitude_m") && e.contains("failsafe.ceiling_m (120 m)"), "{e}");
+        let mut text = include_str!("../../../deploy/scenarios/paper.toml").to_string();
+        for (from, to) in high {
+            text = text.replacen(from, to, 1);
+        }
+        let s = crate::scenario::Scenario::parse(&text).unwrap();
+        parse("[failsafe]\nceiling_m = 600\n").unwrap().check_mission(&s).unwrap();
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! `[planner]`: the planner service.
 
-use super::section::{Section, positive, section};
+use super::section::{Section, section, within};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -61,14 +61,20 @@ section! {
 
 impl Section for PlannerConfig {
     fn validate(&self) -> Result<(), (String, String)> {
-        positive("acceptance_radius_m", self.acceptance_radius_m)?;
-        positive("command_timeout_s", self.command_timeout_s)?;
+        within("acceptance_radius_m", self.acceptance_radius_m, 0.1, 50.0)?;
+        within("command_timeout_s", self.command_timeout_s, 0.1, 120.0)?;
+        within(
+            "preflight_min_battery_percent",
+            self.preflight_min_battery_percent,
+            0.0,
+            100.0,
+        )?;
         if !(self.fence_margin_m >= 0.0 && self.fence_margin_m < 50.0) {
             return Err(("fence_margin_m".into(), "use 0 to 50 m".into()));
         }
         if !(self.roi_fence_tolerance_m >= 0.0 && self.roi_fence_tolerance_m <= 30.0) {
             return Err(("roi_fence_tolerance_m".into(), "use 0 to 30 m".into()));
         }
-        super::section::within("home_max_offset_m", self.home_max_offset_m, 0.0, 1000.0)
+        within("home_max_offset_m", self.home_max_offset_m, 0.0, 1000.0)
     }
 }

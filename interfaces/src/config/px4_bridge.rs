@@ -1,13 +1,16 @@
 //! `[px4_bridge]`: the link to the autopilot.
 
-use super::section::{Section, positive, section, within};
+use super::section::{Section, section, within};
 
 section! {
     /// `[px4_bridge]`: the link to the autopilot.
     pub struct Px4BridgeConfig {
-        /// `udpin:HOST:PORT` (PX4 SITL: `udpin:0.0.0.0:14540`), `udpout:HOST:PORT`,
-        /// `udp:BIND->PEER` or `serial:/dev/ttyAMA0:921600`.
-        pub link: String = "udpin:0.0.0.0:14540".into(),
+        /// `udp:BIND->PEER` (PX4 SITL: bound to 14540, PX4 sending from 14580: only that
+        /// address is heard), `serial:/dev/ttyAMA0:921600` (a Pixhawk on the Pi's UART),
+        /// `udpin:HOST:PORT` (one interface: the first autopilot heartbeat heard there
+        /// owns the link) or `udpout:HOST:PORT`. `udpin` on every interface is refused:
+        /// anyone who reaches the port first would be taken for the autopilot.
+        pub link: String = "udp:127.0.0.1:14540->127.0.0.1:14580".into(),
         /// Our MAVLink system id (the vehicle's own system, as a companion).
         pub system_id: u8 = 1,
         /// Our component id (MAV_COMP_ID_ONBOARD_COMPUTER).
@@ -82,6 +85,17 @@ section! {
 impl Section for Px4BridgeConfig {
     fn validate(&self) -> Result<(), (String, String)> {
         validate_link(&self.link).map_err(|e| ("link".to_string(), e))?;
+        if let Some(addr) = self.link.strip_prefix("udpin:")
+            && super::listens_everywhere(addr)
+        {
+            return Err((
+                "link".into(),
+                format!(
+                    "`{}` would take the first sender on any interface for the autopilot: use udp:BIND->PEER (PX4 SITL: udp:127.0.0.1:14540->127.0.0.1:14580), serial:PATH:BAUD, or udpin on one interface's address",
+                    self.link
+                ),
+            ));
+        }
         if let Some(fwd) = &self.gcs_forward {
             validate_link(fwd).map_err(|e| ("gcs_forward".to_string(), e))?;
             if fwd.starts_with("udpin:") {
@@ -97,16 +111,23 @@ impl Section for Px4BridgeConfig {
                 "use 2 to 100 Hz (PX4 needs at least 2)".into(),
             ));
         }
-        if self.link_timeout_s.is_nan() || self.link_timeout_s < 1.5 {
+        if !(1.5..=60.0).contains(&self.link_timeout_s) {
             return Err((
                 "link_timeout_s".into(),
-                "use at least 1.5 s: the autopilot's heartbeat comes once a second".into(),
+                format!(
+                    "{} is out of range: use 1.5 to 60 s (the autopilot's heartbeat comes once a second)",
+                    self.link_timeout_s
+                ),
             ));
         }
         if !(self.timesync_hz > 0.0 && self.timesync_hz <= 50.0) {
             return Err(("timesync_hz".into(), "use more than 0 and at most 50 Hz".into()));
         }
-        positive("timesync_max_rtt_ms", self.timesync_max_rtt_ms)?;
+        within("timesync_max_rtt_ms", self.timesync_max_rtt_ms, 0.1, 1000.0)?;
+        within("offboard_priming_s", self.offboard_priming_s, 0.0, 10.0)?;
+        if self.command_retries > 20 {
+            return Err(("command_retries".into(), "use 0 to 20".into()));
+        }
         within("offboard_accel_m_s2", self.offboard_accel_m_s2, 0.1, 10.0)?;
         within(
             "offboard_default_speed_m_s",
@@ -125,7 +146,7 @@ impl Section for Px4BridgeConfig {
         if !(1100..=1900).contains(&self.mission_switch_pwm) {
             return Err(("mission_switch_pwm".into(), "use 1100 to 1900 µs".into()));
         }
-        positive("command_timeout_s", self.command_timeout_s)
+        within("command_timeout_s", self.command_timeout_s, 0.05, 30.0)
     }
 }
 

@@ -1,6 +1,6 @@
 //! `[recorder]`: what a run's MCAP recording keeps, and how often it is made safe.
 
-use super::section::{Section, positive, section};
+use super::section::{Section, section, within};
 use std::path::PathBuf;
 
 section! {
@@ -40,9 +40,9 @@ impl Section for RecorderConfig {
         if !(1..=100).contains(&self.jpeg_quality) {
             return Err(("jpeg_quality".into(), "use 1 to 100".into()));
         }
-        if self.rotate_mb == 0 {
-            return Err(("rotate_mb".into(), "must be at least 1".into()));
+        if !(1..=1_000_000).contains(&self.rotate_mb) {
+            return Err(("rotate_mb".into(), "use 1 to 1000000".into()));
         }
-        positive("rotate_minutes", self.rotate_minutes)
+        within("rotate_minutes", self.rotate_minutes, 0.1, 1440.0)
     }
 }

@@ -42,15 +42,6 @@ macro_rules! section {
 }
 pub(crate) use section;
 
-/// `Err` naming `field` unless `v > 0`.
-pub fn positive(field: &str, v: f64) -> Result<(), (String, String)> {
-    if v > 0.0 {
-        Ok(())
-    } else {
-        Err((field.into(), format!("{v} must be greater than 0")))
-    }
-}
-
 /// `Err` naming `field` unless `lo <= v <= hi` (NaN and infinities are outside).
 pub fn within(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), (String, String)> {
     if (lo..=hi).contains(&v) {

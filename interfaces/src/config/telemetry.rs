@@ -1,6 +1,6 @@
 //! `[telemetry]`: how the vehicle reaches the ground over Zenoh, and how much it sends.
 
-use super::section::{Section, positive, section};
+use super::section::{Section, section, within};
 use std::path::PathBuf;
 
 section! {
@@ -76,12 +76,12 @@ impl Section for TelemetryConfig {
                 ),
             ));
         }
-        if self.event_backlog == 0 {
-            return Err(("event_backlog".into(), "must be at least 1".into()));
+        if !(1..=1_000_000).contains(&self.event_backlog) {
+            return Err(("event_backlog".into(), "use 1 to 1000000".into()));
         }
-        positive("state_hz", self.state_hz)?;
-        positive("detections_hz", self.detections_hz)?;
-        positive("status_hz", self.status_hz)
+        within("state_hz", self.state_hz, 0.01, 100.0)?;
+        within("detections_hz", self.detections_hz, 0.01, 50.0)?;
+        within("status_hz", self.status_hz, 0.01, 50.0)
     }
 }
 

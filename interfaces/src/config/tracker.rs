@@ -1,6 +1,6 @@
 //! `[tracker]`: detections to ROIs.
 
-use super::section::{Section, positive, section};
+use super::section::{Section, section, within};
 use std::path::PathBuf;
 
 section! {
@@ -62,8 +62,23 @@ impl Section for TrackerConfig {
                 "needs 1 <= confirm_hits <= confirm_window".into(),
             ));
         }
-        positive("gate", self.gate)?;
-        positive("pixel_sigma", self.pixel_sigma)?;
-        positive("tentative_expiry_s", self.tentative_expiry_s)
+        if self.confirm_window > 1000 {
+            return Err(("confirm_window".into(), "use at most 1000 frames".into()));
+        }
+        // NaN sigmas would make every gate test false: nothing would ever confirm.
+        for (name, v, lo, hi) in [
+            ("gate", self.gate, 0.1, 100.0),
+            ("min_separation_m", self.min_separation_m, 0.0, 100.0),
+            ("min_score", f64::from(self.min_score), 0.0, 1.0),
+            ("pixel_sigma", self.pixel_sigma, 0.01, 100.0),
+            ("tilt_sigma_deg", self.tilt_sigma_deg, 0.0, 45.0),
+            ("yaw_sigma_deg", self.yaw_sigma_deg, 0.0, 180.0),
+            ("position_sigma_m", self.position_sigma_m, 0.0, 100.0),
+            ("altitude_sigma_m", self.altitude_sigma_m, 0.0, 100.0),
+            ("tentative_expiry_s", self.tentative_expiry_s, 0.1, 600.0),
+        ] {
+            within(name, v, lo, hi)?;
+        }
+        Ok(())
     }
 }
