@@ -3,9 +3,11 @@
 //!
 //! Invariants: a file is replaced whole and durably (write a temporary, `fsync` it, rename,
 //! `fsync` the folder), so a crash or a power cut leaves the previous state or the new one,
-//! never half a file; a file that does not parse is set aside (`*.bad`) and the service
-//! starts fresh instead of failing on every restart; state of another mission is never
-//! resumed.
+//! never half a file; a file that does not parse, or parses but makes no sense to the
+//! service (its check fails), is set aside (`*.bad`) and the service starts fresh instead of
+//! failing on every restart; state of another mission is never resumed. Storage that cannot
+//! be used (a folder where the file should be, a full disk) costs the persistence, never
+//! the service: [`StateFile`] keeps working from memory and says so once.
 
 use serde::{Deserialize, Serialize, de::DeserializeOwned};
 use std::io::Write;
@@ -109,37 +111,122 @@ impl<T> Restored<T> {
 
 /// Reads `path` as this `mission`'s state. A file that does not parse (empty, truncated,
 /// garbage) is renamed to `*.bad` and logged; a file of another mission is left as it is
-/// (the next save replaces it) and logged. Only an unreadable file (permissions, I/O) is an
-/// error, naming the file.
-pub fn load<T: DeserializeOwned>(path: &Path, mission: &str) -> Result<Restored<T>, String> {
+/// (the next save replaces it) and logged. A file that cannot be read (a folder, no
+/// permission, an I/O error) is logged and the service starts without it.
+pub fn load<T: DeserializeOwned>(path: &Path, mission: &str) -> Restored<T> {
+    load_checked(path, mission, |_: &T| Ok(()))
+}
+
+/// [`load`], and `check` the state: state that parses but makes no sense (a position
+/// outside the fence, an index past the end) is set aside as `*.bad` like a damaged file.
+pub fn load_checked<T: DeserializeOwned>(
+    path: &Path,
+    mission: &str,
+    check: impl FnOnce(&T) -> Result<(), String>,
+) -> Restored<T> {
     let bytes = match std::fs::read(path) {
         Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Restored::Fresh),
-        Err(e) => return Err(format!("{}: cannot read: {e}", path.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Restored::Fresh,
+        Err(e) => {
+            let why = format!(
+                "{}: cannot read saved state ({e}); starting without it",
+                path.display()
+            );
+            tracing::warn!("{why}");
+            return Restored::Discarded(why);
+        }
     };
-    match decode::<T>(&bytes, mission) {
-        Ok(Ok(state)) => Ok(Restored::Resumed(state)),
+    let damage = match decode::<T>(&bytes, mission) {
+        Ok(Ok(state)) => match check(&state) {
+            Ok(()) => return Restored::Resumed(state),
+            Err(e) => format!("makes no sense: {e}"),
+        },
         Ok(Err(other)) => {
             let why = format!(
                 "{}: state of mission {other}, not of this mission {mission}: not resumed",
                 path.display(),
             );
             tracing::warn!("{why}");
-            Ok(Restored::Discarded(why))
+            return Restored::Discarded(why);
         }
-        Err(e) => {
-            let aside = path.with_extension("bad");
-            let moved = std::fs::rename(path, &aside);
-            let why = format!(
-                "{}: saved state is damaged ({e}); {}, starting without it",
-                path.display(),
-                match moved {
-                    Ok(()) => format!("set aside as {}", aside.display()),
-                    Err(m) => format!("could not set it aside ({m})"),
-                }
-            );
-            tracing::warn!("{why}");
-            Ok(Restored::Discarded(why))
+        Err(e) => format!("is damaged ({e})"),
+    };
+    let aside = path.with_extension("bad");
+    let moved = std::fs::rename(path, &aside);
+    let why = format!(
+        "{}: saved state {damage}; {}, starting without it",
+        path.display(),
+        match moved {
+            Ok(()) => format!("set aside as {}", aside.display()),
+            Err(m) => format!("could not set it aside ({m})"),
+        }
+    );
+    tracing::warn!("{why}");
+    Restored::Discarded(why)
+}
+
+/// One service's state file, saved on every change. A save that fails (a full disk, a
+/// folder in the way) does not stop the service: it goes on from memory, the failure is
+/// reported once (and its end once), and every later change is tried again.
+#[derive(Debug)]
+pub struct StateFile {
+    pub path: PathBuf,
+    mission: String,
+    failing: Option<String>,
+}
+
+/// A change in whether a [`StateFile`] is being kept, to log and announce once.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Persistence {
+    /// Saving failed (first time since it last worked): the reason.
+    Lost(String),
+    /// Saving works again.
+    Restored,
+}
+
+impl Persistence {
+    /// Logs a change in whether `what` is kept on disk (once per change, not per save).
+    pub fn log(change: Option<Self>, what: &str) {
+        match change {
+            Some(Persistence::Lost(why)) => tracing::error!("saving {what}: {why}"),
+            Some(Persistence::Restored) => tracing::info!("saving {what} again"),
+            None => {}
+        }
+    }
+}
+
+impl StateFile {
+    pub fn new(path: PathBuf, mission: &str) -> Self {
+        Self {
+            path,
+            mission: mission.to_string(),
+            failing: None,
+        }
+    }
+
+    /// Whether the last save failed (the state lives only in memory).
+    pub fn failing(&self) -> Option<&str> {
+        self.failing.as_deref()
+    }
+
+    /// Saves `value`; `Some` when this changed whether the state is kept.
+    pub fn save<T: Serialize>(&mut self, value: &T) -> Option<Persistence> {
+        match (save(&self.path, &self.mission, value), self.failing.is_some()) {
+            (Ok(()), false) => None,
+            (Ok(()), true) => {
+                self.failing = None;
+                Some(Persistence::Restored)
+            }
+            (Err(e), false) => {
+                let _ = std::fs::remove_file(self.path.with_extension("tmp"));
+                let why = format!("{e}: working from memory, a restart would lose this state");
+                self.failing = Some(why.clone());
+                Some(Persistence::Lost(why))
+            }
+            (Err(_), true) => {
+                let _ = std::fs::remove_file(self.path.with_extension("tmp"));
+                None
+            }
         }
     }
 }
@@ -199,10 +286,10 @@ mod tests {
     fn round_trip_and_missing() {
         let dir = scratch("rt");
         let path = dir.join("x.json");
-        assert_eq!(load::<Vec<u32>>(&path, "m1").unwrap(), Restored::Fresh);
+        assert_eq!(load::<Vec<u32>>(&path, "m1"), Restored::Fresh);
         save(&path, "m1", &vec![1u32, 2]).unwrap();
         assert_eq!(
-            load::<Vec<u32>>(&path, "m1").unwrap(),
+            load::<Vec<u32>>(&path, "m1"),
             Restored::Resumed(vec![1, 2])
         );
         assert!(!path.with_extension("tmp").exists(), "no temporary left behind");
@@ -224,15 +311,48 @@ mod tests {
             b"[1, 2, 3]".to_vec(),
         ] {
             std::fs::write(&path, &damaged).unwrap();
-            let r = load::<Vec<u32>>(&path, "m1").unwrap();
+            let r = load::<Vec<u32>>(&path, "m1");
             assert!(
                 matches!(&r, Restored::Discarded(why) if why.contains("damaged")),
                 "{r:?}"
             );
             assert!(!path.exists(), "the damaged file is moved away");
             assert_eq!(std::fs::read(path.with_extension("bad")).unwrap(), damaged);
-            assert_eq!(load::<Vec<u32>>(&path, "m1").unwrap(), Restored::Fresh);
+            assert_eq!(load::<Vec<u32>>(&path, "m1"), Restored::Fresh);
         }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn state_that_makes_no_sense_is_set_aside_and_unusable_storage_is_survived() {
+        let dir = scratch("check");
+        let path = dir.join("x.json");
+        save(&path, "m1", &vec![1u32, 99]).unwrap();
+        let in_range = |v: &Vec<u32>| match v.iter().find(|&&i| i >= 10) {
+            Some(i) => Err(format!("index {i} is past the end (10)")),
+            None => Ok(()),
+        };
+        let r = load_checked(&path, "m1", in_range);
+        assert!(
+            matches!(&r, Restored::Discarded(why) if why.contains("makes no sense: index 99") && why.contains(".bad")),
+            "{r:?}"
+        );
+        assert!(!path.exists() && path.with_extension("bad").exists());
+        save(&path, "m1", &vec![1u32, 9]).unwrap();
+        assert_eq!(load_checked(&path, "m1", in_range), Restored::Resumed(vec![1, 9]));
+
+        // A folder where the file should be: read and saves fail, the service goes on.
+        let folder = dir.join("folder.json");
+        std::fs::create_dir_all(&folder).unwrap();
+        let r = load::<Vec<u32>>(&folder, "m1");
+        assert!(matches!(&r, Restored::Discarded(why) if why.contains("cannot read")), "{r:?}");
+        let mut file = StateFile::new(folder.clone(), "m1");
+        assert!(matches!(file.save(&vec![1u32]), Some(Persistence::Lost(why)) if why.contains("working from memory")));
+        assert_eq!(file.save(&vec![2u32]), None, "said once");
+        assert!(file.failing().is_some());
+        std::fs::remove_dir_all(&folder).unwrap();
+        assert_eq!(file.save(&vec![3u32]), Some(Persistence::Restored));
+        assert_eq!(load::<Vec<u32>>(&folder, "m1"), Restored::Resumed(vec![3]));
         let _ = std::fs::remove_dir_all(&dir);
     }
 
@@ -241,7 +361,7 @@ mod tests {
         let dir = scratch("other");
         let path = dir.join("x.json");
         save(&path, "yesterday", &vec![7u32]).unwrap();
-        let r = load::<Vec<u32>>(&path, "today").unwrap();
+        let r = load::<Vec<u32>>(&path, "today");
         assert!(
             matches!(&r, Restored::Discarded(why) if why.contains("yesterday")),
             "{r:?}"
@@ -249,7 +369,7 @@ mod tests {
         assert_eq!(r.into_state(), None);
         save(&path, "today", &vec![8u32]).unwrap();
         assert_eq!(
-            load::<Vec<u32>>(&path, "today").unwrap().into_state(),
+            load::<Vec<u32>>(&path, "today").into_state(),
             Some(vec![8])
         );
         let _ = std::fs::remove_dir_all(&dir);

@@ -310,6 +310,40 @@ fn a_damaged_or_old_progress_file_never_stops_the_planner() {
     assert!(p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some());
 }
 
+#[test]
+fn saved_progress_that_makes_no_sense_is_set_aside_and_a_folder_in_its_place_is_survived() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let state = dir.join("state");
+    std::fs::create_dir_all(&state).unwrap();
+    let config = small_config(&dir, free_udp_port());
+    let progress = state.join("planner.json");
+    // It parses, and would send the vehicle 6.8 km outside the fence.
+    std::fs::write(
+        &progress,
+        r#"{"mission_id":"standalone","state":{"sweep_index":3,"serviced":[],"sweep_done":false,"returning":false,"resume_at":[6800.0,0.0]}}"#,
+    )
+    .unwrap();
+    let p = planner(&ns, &config, &state);
+    assert!(
+        p.wait_stderr(&["makes no sense", "outside the fence", "set aside"], Duration::from_secs(10))
+            .is_some(),
+        "nonsense progress is refused, and said"
+    );
+    assert!(p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some());
+    assert!(progress.with_extension("bad").exists() && !progress.exists());
+    drop(p);
+    // A folder where the file should be: said, and the planner runs from memory.
+    std::fs::create_dir_all(&progress).unwrap();
+    let p = planner(&ns, &config, &state);
+    assert!(
+        p.wait_stderr(&["cannot read saved state", "starting without it"], Duration::from_secs(10))
+            .is_some(),
+        "the unreadable state is reported"
+    );
+    assert!(p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some(), "and the planner runs");
+}
+
 /// `sar bench mission` in lock-step: the paper's case and two generated scenarios, each
 /// router against its perfect-perception oracle and the omniscient bound.
 #[test]

@@ -10,7 +10,7 @@ use sar_interfaces::messages::{
     CommandResult, Detections, FailsafeState, LinkReport, LockstepStage, MissionCommand,
     MissionCommandResult, PlannerStatus, RoiArray, Setpoint, VehicleCommand, VehicleState,
 };
-use sar_interfaces::state::{self, Restored, mission_id, state_dir};
+use sar_interfaces::state::{self, Persistence, Restored, StateFile, mission_id, state_dir};
 use sar_planner::mission::{Mission, Progress};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -39,10 +39,11 @@ fn run(args: Args) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| state_dir().join("planner.json"));
     let mission_id = mission_id();
+    let fresh = Mission::new(&scenario, config.planner.clone(), Progress::default());
     let progress = if args.fresh {
         Progress::default()
     } else {
-        match state::load::<Progress>(&state_path, &mission_id).map_err(anyhow::Error::msg)? {
+        match state::load_checked(&state_path, &mission_id, |p| fresh.check_progress(p)) {
             Restored::Resumed(p) => {
                 tracing::info!(
                     mission = %mission_id,
@@ -80,8 +81,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         mission_results: bus.publisher::<MissionCommandResult>()?,
         saved: mission.progress.clone(),
         last_status_ns: 0,
-        state_path,
-        mission_id,
+        state: StateFile::new(state_path, &mission_id),
     };
     let mut pace = Pace::from_env(&bus, LockstepStage::Planner)?;
     let mut batch: Vec<VehicleState> = Vec::new();
@@ -126,8 +126,7 @@ struct Wiring {
     mission_results: Publisher<MissionCommandResult>,
     saved: Progress,
     last_status_ns: u64,
-    state_path: PathBuf,
-    mission_id: String,
+    state: StateFile,
 }
 
 impl Wiring {
@@ -167,7 +166,7 @@ impl Wiring {
         let out = mission.step();
         // Persist before announcing: whatever anyone has seen us report survives a kill.
         if mission.progress != self.saved {
-            state::save(&self.state_path, &self.mission_id, &mission.progress).map_err(anyhow::Error::msg)?;
+            Persistence::log(self.state.save(&mission.progress), "progress");
             self.saved = mission.progress.clone();
         }
         for note in &out.notes {

@@ -7,9 +7,9 @@ use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{Detections, LockstepStage, MAX_ROIS, PlannerStatus, RoiArray, VehicleState};
-use sar_interfaces::state::{self, mission_id, state_dir};
+use sar_interfaces::state::{mission_id, state_dir};
 use sar_tracker::pipeline::Pipeline;
-use sar_tracker::tracks::Track;
+use sar_tracker::journal::Journal;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -52,12 +52,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let rois = bus.publisher::<RoiArray>()?;
     let mut revision = 0;
     let mission_id = mission_id();
-    let journal: Vec<Track> = state::load(&journal_path, &mission_id)
-        .map_err(anyhow::Error::msg)?
-        .into_state()
-        .unwrap_or_default();
-    let mut restored = journal.len();
-    pipeline.restore(journal);
+    let (mut journal, mut restored) = Journal::open(&journal_path, &mission_id, &mut pipeline);
     if let Some(last) = previous.recv_timeout(Duration::from_millis(200))? {
         revision = last.revision;
         let from_topic = Pipeline::tracks_from_snapshot(&last);
@@ -119,8 +114,9 @@ fn run(args: Args) -> anyhow::Result<()> {
             // states change, and position refinements at most every JOURNAL_REFINE_NS:
             // an SD card should not be rewritten on every frame.
             let key = pipeline.journal_key();
+            journal.reserve_ids(&pipeline);
             if key != journalled_key || last_stamp >= journalled_ns + JOURNAL_REFINE_NS {
-                state::save(&journal_path, &mission_id, &pipeline.journal()).map_err(anyhow::Error::msg)?;
+                journal.save(&pipeline);
                 journalled_key = key;
                 journalled_ns = last_stamp;
             }

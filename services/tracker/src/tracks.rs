@@ -132,6 +132,17 @@ impl Tracker {
         self.tracks.sort_by_key(|t| t.id);
     }
 
+    /// The id the next new track gets.
+    pub fn next_id(&self) -> u32 {
+        self.next_id
+    }
+
+    /// New tracks get ids from `id` on (or later): ids handed out before a restart whose
+    /// tracks were lost with a damaged journal are never given to another place.
+    pub fn skip_ids_to(&mut self, id: u32) {
+        self.next_id = self.next_id.max(id);
+    }
+
     pub fn mark_visited(&mut self, ids: &[u32]) -> bool {
         let mut changed = false;
         for t in &mut self.tracks {

@@ -159,6 +159,28 @@ impl Mission {
         &self.sweep
     }
 
+    /// Whether saved progress fits this mission (restored state is input: a file that
+    /// parses can still point past the sweep's end or outside the fence, where every
+    /// setpoint would be refused and the vehicle would hover).
+    pub fn check_progress(&self, p: &Progress) -> Result<(), String> {
+        if p.sweep_index > self.sweep.len() {
+            return Err(format!(
+                "sweep_index {} is past the sweep's {} waypoints",
+                p.sweep_index,
+                self.sweep.len()
+            ));
+        }
+        if let Some(at) = p.resume_at
+            && !(at.iter().all(|c| c.is_finite()) && self.fence.contains(at))
+        {
+            return Err(format!(
+                "resume_at ({:.1}, {:.1}) is outside the fence",
+                at[0], at[1]
+            ));
+        }
+        Ok(())
+    }
+
     pub fn on_vehicle(&mut self, v: &VehicleState) {
         self.vehicle = Some(*v);
     }
