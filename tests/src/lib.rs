@@ -254,7 +254,7 @@ pub fn config_with_link(dir: &std::path::Path, link: &str) -> PathBuf {
     std::fs::copy(repo_root().join("deploy/sim-sar.toml"), &path).unwrap();
     edit_config(
         &path,
-        "link = \"udpin:0.0.0.0:14540\"",
+        "link = \"udp:127.0.0.1:14540->127.0.0.1:14580\"",
         &format!("link = \"{link}\""),
     );
     path

@@ -373,7 +373,7 @@ fn on_the_vehicle_nothing_arms_until_sar_mission_start_after_the_checks() {
     std::fs::copy(repo_root().join("deploy/sar.toml"), &config).unwrap();
     edit_config(
         &config,
-        "link = \"udpin:0.0.0.0:14540\"",
+        "link = \"udp:127.0.0.1:14540->127.0.0.1:14580\"",
         &format!("link = \"udpin:127.0.0.1:{port}\""),
     );
     set_scenario(&config, "tests/fixtures/small.toml");

@@ -68,7 +68,7 @@ fn the_vehicle_manifest_flies_in_real_time_with_every_service_up_and_the_flight_
         ("source = \"v4l\"", "source = \"synthetic\"".to_string()),
         ("fps = 10.0", "fps = 2.0".to_string()),
         (
-            "link = \"udpin:0.0.0.0:14540\"",
+            "link = \"udp:127.0.0.1:14540->127.0.0.1:14580\"",
             format!("link = \"udpin:127.0.0.1:{port}\""),
         ),
         (

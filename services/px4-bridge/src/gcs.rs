@@ -3,7 +3,8 @@
 //! Invariant: with `gcs_control` off, only traffic that reads passes (heartbeats, time
 //! sync, parameter, mission and log reads, message requests): nothing that arms, moves,
 //! reconfigures or writes to the autopilot. With it on, everything passes and every
-//! command or write is named for the log.
+//! command or write is named for the log. Whatever passes is rate-limited
+//! ([`RelayLimit`]): a ground station that floods must not saturate PX4's (serial) link.
 
 use mavlink::Message;
 use mavlink::dialects::common::{MavCmd, MavMessage};
@@ -58,6 +59,55 @@ pub fn classify(msg: &MavMessage, control: bool) -> GroundFrame {
     }
 }
 
+/// Heartbeats a second relayed (a ground station sends 1).
+pub const RELAY_HEARTBEAT_HZ: f64 = 2.0;
+/// Other frames a second relayed, and the burst allowed (a parameter or mission download
+/// is a burst of requests; a 57,600-baud radio carries about 200 small frames a second).
+pub const RELAY_FRAMES_HZ: f64 = 100.0;
+pub const RELAY_BURST: f64 = 200.0;
+
+/// Token buckets for what the ground station's link relays to the autopilot.
+#[derive(Debug, Clone)]
+pub struct RelayLimit {
+    heartbeats: f64,
+    frames: f64,
+    last_ns: Option<u64>,
+    /// Frames dropped for the rate so far.
+    pub dropped: u64,
+}
+
+impl Default for RelayLimit {
+    fn default() -> Self {
+        Self {
+            heartbeats: RELAY_HEARTBEAT_HZ,
+            frames: RELAY_BURST,
+            last_ns: None,
+            dropped: 0,
+        }
+    }
+}
+
+impl RelayLimit {
+    /// Whether `msg`, arriving at `now_ns`, may be relayed; counts it if not.
+    pub fn admit(&mut self, msg: &MavMessage, now_ns: u64) -> bool {
+        let dt = self.last_ns.map_or(0.0, |t| now_ns.saturating_sub(t) as f64 * 1e-9);
+        self.last_ns = Some(now_ns);
+        self.heartbeats = (self.heartbeats + dt * RELAY_HEARTBEAT_HZ).min(RELAY_HEARTBEAT_HZ);
+        self.frames = (self.frames + dt * RELAY_FRAMES_HZ).min(RELAY_BURST);
+        let bucket = match msg {
+            MavMessage::HEARTBEAT(_) => &mut self.heartbeats,
+            _ => &mut self.frames,
+        };
+        if *bucket >= 1.0 {
+            *bucket -= 1.0;
+            true
+        } else {
+            self.dropped += 1;
+            false
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -104,6 +154,31 @@ mod tests {
         ] {
             assert_eq!(classify(&m, false), GroundFrame::Refused(what.into()));
             assert_eq!(classify(&m, true), GroundFrame::Control(what.into()));
+        }
+    }
+
+    #[test]
+    fn a_flooding_ground_station_is_relayed_at_a_bounded_rate() {
+        let hb = MavMessage::HEARTBEAT(HEARTBEAT_DATA::default());
+        let read = MavMessage::PARAM_REQUEST_LIST(PARAM_REQUEST_LIST_DATA::default());
+        let mut limit = RelayLimit::default();
+        // 33,000 heartbeats in 1.6 s (what a flood sent), and as many reads.
+        let mut relayed = (0, 0);
+        for i in 0..33_000u64 {
+            let t = i * 1_600_000_000 / 33_000;
+            relayed.0 += u32::from(limit.admit(&hb, t));
+            relayed.1 += u32::from(limit.admit(&read, t));
+        }
+        assert!(relayed.0 <= 2 + 4, "{} heartbeats relayed", relayed.0);
+        assert!(relayed.1 <= 200 + 160 + 1, "{} reads relayed", relayed.1);
+        assert_eq!(limit.dropped, 66_000 - u64::from(relayed.0 + relayed.1));
+        // A well-behaved station (1 Hz heartbeats, a burst of 150 reads) loses nothing.
+        let mut limit = RelayLimit::default();
+        for s in 0..10u64 {
+            assert!(limit.admit(&hb, s * 1_000_000_000));
+        }
+        for _ in 0..150 {
+            assert!(limit.admit(&read, 10_000_000_000));
         }
     }
 }

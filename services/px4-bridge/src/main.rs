@@ -15,7 +15,7 @@ use sar_mavlink::codec::{Decoder, Encoder, Signing};
 use sar_mavlink::link::{Link, LinkAddress};
 use sar_px4_bridge::autopilot::{Admission, StreamRequests};
 use sar_px4_bridge::bridge::{Bridge, GROUND_RELAY_COMPONENT, Report};
-use sar_px4_bridge::gcs::{GroundFrame, classify};
+use sar_px4_bridge::gcs::{GroundFrame, RelayLimit, classify};
 use sar_px4_bridge::params::ParamReport;
 use sar_px4_bridge::telemetry::LinkEvent;
 use std::net::SocketAddr;
@@ -91,6 +91,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     let link_pub = bus.publisher::<LinkReport>()?;
     let text_pub = bus.publisher::<AutopilotText>()?;
     let mut gcs_refused = 0u64;
+    let mut relay_limit = RelayLimit::default();
+    let mut next_relay_warning_ns = 0u64;
     let mut next_gcs_warning_ns = 0u64;
     let ground_pub = bus.publisher::<GroundLink>()?;
     let mission_pub = bus.publisher::<MissionCommand>()?;
@@ -226,8 +228,19 @@ fn run(args: Args) -> anyhow::Result<()> {
                             continue;
                         }
                     }
-                    link.send(&encoder.relay(header, &msg))?;
+                    // Its heartbeats still count for the failsafe when too many to relay.
                     bridge.on_ground_message(&header, &msg, now);
+                    if !relay_limit.admit(&msg, now) {
+                        if now >= next_relay_warning_ns {
+                            next_relay_warning_ns = now + 5_000_000_000;
+                            tracing::warn!(
+                                dropped = relay_limit.dropped,
+                                "ground station sends faster than its link to the autopilot may carry: frames over the rate are counted and dropped (reported at most every 5 s)"
+                            );
+                        }
+                        continue;
+                    }
+                    link.send(&encoder.relay(header, &msg))?;
                 }
             }
         }
