@@ -11,6 +11,7 @@ pub mod geo;
 pub mod ipc;
 pub mod logging;
 pub mod messages;
+pub mod rate;
 pub mod optics;
 pub mod scenario;
 pub mod score;

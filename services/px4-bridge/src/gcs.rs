@@ -8,6 +8,7 @@
 
 use mavlink::Message;
 use mavlink::dialects::common::{MavCmd, MavMessage};
+use sar_interfaces::rate::TokenBucket;
 
 /// Commands that only ask the autopilot to send something (the superseded REQUEST_*
 /// commands became REQUEST_MESSAGE, which QGroundControl and MAVSDK send).
@@ -66,12 +67,12 @@ pub const RELAY_HEARTBEAT_HZ: f64 = 2.0;
 pub const RELAY_FRAMES_HZ: f64 = 100.0;
 pub const RELAY_BURST: f64 = 200.0;
 
-/// Token buckets for what the ground station's link relays to the autopilot.
+/// What the ground station's link relays to the autopilot: its heartbeats and its other
+/// frames, each on its own budget.
 #[derive(Debug, Clone)]
 pub struct RelayLimit {
-    heartbeats: f64,
-    frames: f64,
-    last_ns: Option<u64>,
+    heartbeats: TokenBucket,
+    frames: TokenBucket,
     /// Frames dropped for the rate so far.
     pub dropped: u64,
 }
@@ -79,9 +80,8 @@ pub struct RelayLimit {
 impl Default for RelayLimit {
     fn default() -> Self {
         Self {
-            heartbeats: RELAY_HEARTBEAT_HZ,
-            frames: RELAY_BURST,
-            last_ns: None,
+            heartbeats: TokenBucket::new(RELAY_HEARTBEAT_HZ, RELAY_HEARTBEAT_HZ),
+            frames: TokenBucket::new(RELAY_FRAMES_HZ, RELAY_BURST),
             dropped: 0,
         }
     }
@@ -90,21 +90,13 @@ impl Default for RelayLimit {
 impl RelayLimit {
     /// Whether `msg`, arriving at `now_ns`, may be relayed; counts it if not.
     pub fn admit(&mut self, msg: &MavMessage, now_ns: u64) -> bool {
-        let dt = self.last_ns.map_or(0.0, |t| now_ns.saturating_sub(t) as f64 * 1e-9);
-        self.last_ns = Some(now_ns);
-        self.heartbeats = (self.heartbeats + dt * RELAY_HEARTBEAT_HZ).min(RELAY_HEARTBEAT_HZ);
-        self.frames = (self.frames + dt * RELAY_FRAMES_HZ).min(RELAY_BURST);
         let bucket = match msg {
             MavMessage::HEARTBEAT(_) => &mut self.heartbeats,
             _ => &mut self.frames,
         };
-        if *bucket >= 1.0 {
-            *bucket -= 1.0;
-            true
-        } else {
-            self.dropped += 1;
-            false
-        }
+        let admitted = bucket.admit(now_ns);
+        self.dropped += u64::from(!admitted);
+        admitted
     }
 }
 

@@ -196,6 +196,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let vehicle_commands = bus.publisher::<VehicleCommand>()?;
     let mission_commands = bus.publisher::<MissionCommand>()?;
     let mut pending = PendingCommands::new(COMMAND_TIMEOUT_S);
+    let mut command_limit = sar_telemetry::CommandLimit::default();
     let mut waiting: HashMap<u64, zenoh::query::Query> = HashMap::new();
     let mut failsafe_action = FailsafeAction::None;
     let mut pace = Pace::observer(&bus)?;
@@ -344,6 +345,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 &payload,
                 scenario.home,
                 failsafe_action,
+                (&mut command_limit, now),
             ) {
                 CommandQuery::NotACommand => continue,
                 CommandQuery::Unknown { station, why } => {

@@ -6,6 +6,7 @@
 use crate::downlink::Keys;
 use sar_interfaces::authority::Authority;
 use sar_interfaces::messages::*;
+use sar_interfaces::rate::TokenBucket;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -318,8 +319,68 @@ pub enum CommandQuery {
     },
 }
 
-/// Decodes a command query: the exact key first (no wildcard), then the failsafe's priority
-/// over the command, then the payload of an `add_roi`.
+/// Commands a second one station may send on average, and at once.
+pub const STATION_COMMANDS_HZ: f64 = 2.0;
+pub const STATION_COMMANDS_BURST: f64 = 10.0;
+/// Mission commands (resume, pause, add_roi) a second from all stations together: what the
+/// planner is given to take, whoever floods.
+pub const MISSION_COMMANDS_HZ: f64 = 5.0;
+pub const MISSION_COMMANDS_BURST: f64 = 20.0;
+/// Stations whose budgets are remembered; beyond, those with a full budget are forgotten
+/// first.
+const STATIONS_REMEMBERED: usize = 64;
+
+/// How many commands the ground may send: per station, and mission commands all together.
+/// Hold, return and land are bounded per station only, so one station's flood of mission
+/// commands never costs another its way to stop the vehicle.
+#[derive(Debug)]
+pub struct CommandLimit {
+    mission: TokenBucket,
+    stations: BTreeMap<String, TokenBucket>,
+}
+
+impl Default for CommandLimit {
+    fn default() -> Self {
+        Self {
+            mission: TokenBucket::new(MISSION_COMMANDS_HZ, MISSION_COMMANDS_BURST),
+            stations: BTreeMap::new(),
+        }
+    }
+}
+
+impl CommandLimit {
+    /// `Err(why)` when `station`'s `command` at `now_ns` is over its rate.
+    pub fn admit(&mut self, command: GroundCommand, station: &str, now_ns: u64) -> Result<(), String> {
+        if self.stations.len() >= STATIONS_REMEMBERED && !self.stations.contains_key(station) {
+            self.stations.retain(|_, b| !b.is_full(now_ns));
+            // Names are the stations' own: one that invents a name per query must not grow
+            // this without bound (the mission budget still holds it back).
+            if self.stations.len() >= STATIONS_REMEMBERED {
+                self.stations.pop_first();
+            }
+        }
+        let own = self
+            .stations
+            .entry(station.to_owned())
+            .or_insert_with(|| TokenBucket::new(STATION_COMMANDS_HZ, STATION_COMMANDS_BURST));
+        if !own.admit(now_ns) {
+            return Err(format!(
+                "rate limit: station {station} sends more than {STATION_COMMANDS_HZ} commands a second ({} refused): try again in a second",
+                own.refused
+            ));
+        }
+        if matches!(command.on_bus(), BusCommand::Mission(_)) && !self.mission.admit(now_ns) {
+            return Err(format!(
+                "rate limit: the ground sends more than {MISSION_COMMANDS_HZ} mission commands a second ({} refused): try again in a second",
+                self.mission.refused
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Decodes a command query: the exact key first (no wildcard), then the station's rate,
+/// then the failsafe's priority over the command, then the payload of an `add_roi`.
 pub fn decide_command(
     keys: &Keys,
     key: &str,
@@ -327,6 +388,7 @@ pub fn decide_command(
     payload: &[u8],
     home: GeoPoint,
     failsafe: FailsafeAction,
+    limit: (&mut CommandLimit, u64),
 ) -> CommandQuery {
     if key.contains('*') {
         return CommandQuery::NotACommand;
@@ -336,6 +398,12 @@ pub fn decide_command(
         Ok(c) => c,
         Err(why) => return CommandQuery::Unknown { station, why },
     };
+    if let Err(why) = limit.0.admit(command, &station, limit.1) {
+        return CommandQuery::Refused {
+            reply: refused_at_once(command, &station, why),
+            by_failsafe: false,
+        };
+    }
     if let Some(why) = command.refused_by(failsafe) {
         return CommandQuery::Refused {
             reply: refused_at_once(command, &station, why),
@@ -367,6 +435,39 @@ mod command_tests {
     use super::*;
 
     const S: u64 = 1_000_000_000;
+
+    #[test]
+    fn a_flooding_station_is_refused_with_the_reason_and_cannot_starve_another() {
+        let mut limit = CommandLimit::default();
+        // 2,000 add_roi in 10 s from one station.
+        let refused: Vec<String> = (0..2000u64)
+            .filter_map(|i| limit.admit(GroundCommand::AddRoi, "flood", i * 5_000_000).err())
+            .collect();
+        let admitted = 2000 - refused.len();
+        assert!(
+            admitted <= (STATION_COMMANDS_BURST + 10.0 * STATION_COMMANDS_HZ) as usize + 1,
+            "{admitted} admitted"
+        );
+        assert!(refused[0].contains("rate limit: station flood"), "{}", refused[0]);
+        // Another station still holds and lands the vehicle meanwhile.
+        assert_eq!(limit.admit(GroundCommand::Hold, "pilot", 10 * S), Ok(()));
+        assert_eq!(limit.admit(GroundCommand::Land, "pilot", 10 * S), Ok(()));
+        // Stations renamed on every query share the mission-command budget: the planner is
+        // never given more than its rate.
+        let mut limit = CommandLimit::default();
+        let admitted = (0..2000u64)
+            .filter(|i| {
+                limit
+                    .admit(GroundCommand::AddRoi, &format!("s{i}"), i * 5_000_000)
+                    .is_ok()
+            })
+            .count();
+        assert!(
+            admitted <= (MISSION_COMMANDS_BURST + 10.0 * MISSION_COMMANDS_HZ) as usize + 1,
+            "{admitted} admitted"
+        );
+        assert!(limit.stations.len() <= STATIONS_REMEMBERED + 1, "{} remembered", limit.stations.len());
+    }
 
     #[test]
     fn only_an_exact_command_key_is_a_command() {
@@ -494,8 +595,9 @@ mod command_tests {
     fn a_command_query_is_decided_key_first_then_the_failsafe_then_its_payload() {
         let k = Keys::new("sar1");
         let home = GeoPoint::default();
-        let decide = |key: &str, payload: &[u8], failsafe| {
-            decide_command(&k, key, "station=g1", payload, home, failsafe)
+        let mut limit = CommandLimit::default();
+        let mut decide = |key: &str, payload: &[u8], failsafe| {
+            decide_command(&k, key, "station=g1", payload, home, failsafe, (&mut limit, 0))
         };
         assert_eq!(
             decide("sar/sar1/cmd/*", b"", FailsafeAction::None),

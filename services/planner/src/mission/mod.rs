@@ -57,6 +57,8 @@ pub struct Output {
 
 /// ROIs added by the ground are numbered from here, far above the tracker's.
 pub const OPERATOR_ROI_BASE: u32 = 1_000_000;
+/// Places the ground added and not yet visited, at most: each is in every re-plan.
+pub const MAX_OPERATOR_ROIS: usize = 16;
 
 pub struct Mission {
     cfg: PlannerConfig,

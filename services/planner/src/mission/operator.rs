@@ -45,6 +45,11 @@ impl Mission {
             },
             MissionCommandKind::AddRoi => {
                 let p = [c.target.north, c.target.east];
+                let pending = self
+                    .rois
+                    .keys()
+                    .filter(|id| **id > OPERATOR_ROI_BASE && !self.progress.serviced.contains(id))
+                    .count();
                 if !p.iter().all(|v| v.is_finite()) {
                     (false, "ROI not added: its position is not finite".to_string())
                 } else if !self.fence.contains(p) {
@@ -57,17 +62,32 @@ impl Mission {
                             self.fence.polygon.distance_to_boundary(p)
                         ),
                     )
+                } else if pending >= MAX_OPERATOR_ROIS {
+                    (
+                        false,
+                        format!(
+                            "ROI not added: {pending} places the ground added are still to be visited (at most {MAX_OPERATOR_ROIS})"
+                        ),
+                    )
                 } else {
+                    // The tracker's admission: a place at the fence is looked at from
+                    // `fence_margin_m` inside it, never flown to on the fence itself.
+                    let q = self.service_point(p).unwrap_or(p);
                     self.operator_rois += 1;
                     let id = OPERATOR_ROI_BASE + self.operator_rois;
-                    self.rois.insert(id, p);
-                    (
-                        true,
+                    self.rois.insert(id, q);
+                    let note = if q == p {
                         format!(
                             "ROI {id} added at ({:.1}, {:.1}) m: it is in the route",
                             p[0], p[1]
-                        ),
-                    )
+                        )
+                    } else {
+                        format!(
+                            "ROI {id} added at ({:.1}, {:.1}) m, close inside the geofence: flown to ({:.1}, {:.1}), {:.1} m inside it",
+                            p[0], p[1], q[0], q[1], self.cfg.fence_margin_m
+                        )
+                    };
+                    (true, note)
                 }
             }
             MissionCommandKind::Pause => match self.control.pause() {

@@ -752,3 +752,28 @@ fn the_ground_adds_an_roi_inside_the_fence_and_one_outside_is_refused() {
     assert!(!r.accepted);
     assert_eq!(m.status().pending_rois, 1);
 }
+
+#[test]
+fn an_operator_roi_at_the_fence_is_flown_to_inside_it_and_their_number_is_capped() {
+    let s = Scenario::paper_default();
+    let mut m = Mission::new(&s, auto(), Progress::default());
+    let add = |m: &mut Mission, north: f64, east: f64| {
+        m.on_mission_command(&MissionCommand {
+            kind: MissionCommandKind::AddRoi,
+            source: CommandSource::Ground,
+            target: Ned::new(north, east, 0.0),
+            ..Default::default()
+        })
+    };
+    // 0.05 m inside the north edge (400 m): flown to fence_margin_m inside it.
+    let r = add(&mut m, 399.95, 300.0);
+    assert!(r.accepted && r.note.to_string().contains("flown to (398.0, 300.0)"), "{r:?}");
+    let target = m.rois[&(OPERATOR_ROI_BASE + 1)];
+    assert!((target[0] - 398.0).abs() < 1e-6 && (target[1] - 300.0).abs() < 1e-6, "{target:?}");
+    for i in 1..MAX_OPERATOR_ROIS {
+        assert!(add(&mut m, 100.0 + i as f64 * 10.0, 100.0).accepted);
+    }
+    let r = add(&mut m, 50.0, 50.0);
+    assert!(!r.accepted && r.note.to_string().contains("at most 16"), "{r:?}");
+    assert_eq!(m.status().pending_rois as usize, MAX_OPERATOR_ROIS);
+}
