@@ -532,6 +532,34 @@ fn over_tls_a_viewer_watches_an_operator_commands_and_a_stranger_gets_nothing() 
     );
     assert_eq!(operator["commands"][0]["answers"][0]["ok"]["station"], "ops");
 
+    // A viewer and an operator forge the vehicle's samples (and another vehicle's, and an
+    // invented station's heartbeat): none reaches another station. Each one's own
+    // heartbeat does (the marker), so the router was passing their traffic.
+    for (forger, user) in [("viewer.json5", "viewer"), ("operator.json5", "operator")] {
+        let keys = [
+            "sar/s1/state",
+            "sar/s1/rois",
+            "sar/s1/failsafe",
+            "sar/s1/events/999",
+            "sar/s1/mission",
+            "sar/s2/state",
+            "sar/ground/invented/heartbeat",
+        ];
+        let out = std::process::Command::new("python3")
+            .arg(repo_root().join("tests/peers/zenoh_forger.py"))
+            .arg("--listener")
+            .arg(certs.join(if user == "viewer" { "operator.json5" } else { "viewer.json5" }))
+            .arg("--forger")
+            .arg(certs.join(forger))
+            .args(["--user", user, "--keys", &keys.join(",")])
+            .output()
+            .expect("python3 with zenoh (tools/setup.sh installs it)");
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert_eq!(got["marker_seen"], true, "{user}'s own heartbeat never arrived: {got}");
+        assert_eq!(got["forged_seen"], serde_json::json!({}), "{user} forged: {got}");
+    }
+
     // The operator's files with another password: refused at the handshake.
     let stranger = dir.join("stranger.json5");
     let text = std::fs::read_to_string(certs.join("operator.json5")).unwrap();

@@ -329,6 +329,11 @@ pub fn since_of(parameters: &str) -> Result<u64, String> {
     Ok(0)
 }
 
+/// A station silent this long is forgotten, ns.
+pub const STATION_FORGET_NS: u64 = 60_000_000_000;
+/// At most this many stations are remembered.
+pub const STATIONS_KEPT: usize = 64;
+
 /// The ground stations heard, for the bus's ground-link message.
 #[derive(Debug, Default)]
 pub struct GroundStations {
@@ -336,9 +341,32 @@ pub struct GroundStations {
 }
 
 impl GroundStations {
-    /// A heartbeat of `station` at mission time `now_ns`.
+    /// A heartbeat of `station` at mission time `now_ns`. Stations not heard for
+    /// [`STATION_FORGET_NS`] are forgotten, and at most [`STATIONS_KEPT`] are kept (the
+    /// longest silent go first): names a peer invents cost nothing lasting.
     pub fn heard(&mut self, station: &str, now_ns: u64) {
         self.heard.insert(station.to_owned(), now_ns);
+        self.heard
+            .retain(|_, t| now_ns.saturating_sub(*t) <= STATION_FORGET_NS);
+        while self.heard.len() > STATIONS_KEPT {
+            let oldest = self
+                .heard
+                .iter()
+                .min_by_key(|(_, t)| **t)
+                .map(|(n, _)| n.clone());
+            if let Some(n) = oldest {
+                self.heard.remove(&n);
+            }
+        }
+    }
+
+    /// How many stations are remembered.
+    pub fn len(&self) -> usize {
+        self.heard.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.heard.is_empty()
     }
 
     /// The bus's ground link: every station heard (the most recent first when there are
@@ -552,6 +580,21 @@ mod tests {
         assert_eq!(link.last_heard_ns(), Some(9));
         assert_eq!(link.peers.len(), 2);
         assert_ne!(link.peers[0].id, link.peers[1].id);
+    }
+
+    #[test]
+    fn invented_station_names_are_forgotten_and_never_grow_without_bound() {
+        let mut g = GroundStations::default();
+        g.heard("operator", 0);
+        // 20,000 names in 10 s.
+        for i in 0..20_000u64 {
+            g.heard(&format!("x{i}"), i * 500_000);
+        }
+        assert!(g.len() <= STATIONS_KEPT, "{} remembered", g.len());
+        // Silent for longer than STATION_FORGET_NS: forgotten.
+        g.heard("operator", 100_000_000_000);
+        assert_eq!(g.len(), 1);
+        assert_eq!(g.link(100_000_000_000).last_heard_ns(), Some(100_000_000_000));
     }
 
     #[test]

@@ -75,9 +75,14 @@ fn tls(dir: &Path, name: &str, listen: bool) -> serde_json::Value {
     t
 }
 
-/// The access control of the router: the vehicles publish and answer; a viewer only
-/// subscribes and asks for state; an operator may also send commands. Nothing else is
-/// allowed (deny by default, and a viewer's command is denied explicitly).
+/// The stations' user names (one per role) and whether the role may command.
+pub const STATIONS: [(&str, bool); 2] = [("viewer", false), ("operator", true)];
+
+/// The access control of the router, deny by default. What comes *in* is what matters:
+/// a vehicle publishes and answers only under its own `sar/<id>/**`; a station subscribes
+/// and asks for anything, publishes only its own heartbeat (`sar/ground/<user>/heartbeat`,
+/// its authenticated identity), and only an operator's command queries pass. What goes
+/// *out* to anyone is what was let in.
 pub fn acl(vehicles: &[String]) -> serde_json::Value {
     let all = [
         "put",
@@ -90,32 +95,45 @@ pub fn acl(vehicles: &[String]) -> serde_json::Value {
         "liveliness_query",
         "declare_liveliness_subscriber",
     ];
+    let listen = ["declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"];
+    let mut rules = vec![
+        serde_json::json!({"id": "deliver", "messages": all, "flows": ["egress"], "permission": "allow",
+            "key_exprs": ["sar/**"]}),
+        serde_json::json!({"id": "listen", "messages": listen, "flows": ["ingress"], "permission": "allow",
+            "key_exprs": ["sar/**"]}),
+        serde_json::json!({"id": "ask", "messages": ["query"], "flows": ["ingress"], "permission": "allow",
+            "key_exprs": ["sar/**"]}),
+        serde_json::json!({"id": "no-commands", "messages": ["query"], "flows": ["ingress"], "permission": "deny",
+            "key_exprs": ["sar/*/cmd/**"]}),
+    ];
+    let mut subjects = Vec::new();
+    let mut policies = Vec::new();
+    for v in vehicles {
+        rules.push(serde_json::json!({"id": format!("own-{v}"),
+            "messages": ["put", "delete", "reply", "declare_queryable", "liveliness_token"],
+            "flows": ["ingress"], "permission": "allow", "key_exprs": [format!("sar/{v}/**")]}));
+        subjects.push(serde_json::json!({"id": format!("vehicle-{v}"), "usernames": [v]}));
+        policies.push(serde_json::json!({"id": format!("vehicle-{v}"),
+            "rules": ["deliver", "listen", format!("own-{v}")], "subjects": [format!("vehicle-{v}")]}));
+    }
+    for (user, commands) in STATIONS {
+        rules.push(serde_json::json!({"id": format!("heartbeat-{user}"),
+            "messages": ["put", "delete", "declare_queryable", "liveliness_token"], "flows": ["ingress"],
+            "permission": "allow", "key_exprs": [format!("sar/ground/{user}/heartbeat")]}));
+        subjects.push(serde_json::json!({"id": format!("station-{user}"), "usernames": [user]}));
+        let mut r = vec!["deliver".to_string(), "listen".into(), "ask".into(), format!("heartbeat-{user}")];
+        if !commands {
+            r.push("no-commands".into());
+        }
+        policies.push(serde_json::json!({"id": format!("station-{user}"), "rules": r,
+            "subjects": [format!("station-{user}")]}));
+    }
     serde_json::json!({
         "enabled": true,
         "default_permission": "deny",
-        "rules": [
-            {"id": "vehicle", "messages": all, "flows": ["ingress", "egress"], "permission": "allow",
-             "key_exprs": ["sar/**"]},
-            {"id": "watch", "messages": ["declare_subscriber", "query", "put", "delete", "reply", "liveliness_token",
-                "liveliness_query", "declare_liveliness_subscriber"],
-             "flows": ["ingress", "egress"], "permission": "allow", "key_exprs": ["sar/**"]},
-            {"id": "see-queryables", "messages": ["declare_queryable"], "flows": ["egress"],
-             "permission": "allow", "key_exprs": ["sar/**"]},
-            {"id": "no-commands", "messages": ["query"], "flows": ["ingress"], "permission": "deny",
-             "key_exprs": ["sar/*/cmd/**"]},
-            {"id": "heartbeat", "messages": ["put", "delete", "declare_queryable"], "flows": ["ingress"],
-             "permission": "allow", "key_exprs": ["sar/ground/*/heartbeat"]},
-        ],
-        "subjects": [
-            {"id": "vehicles", "usernames": vehicles},
-            {"id": "viewers", "usernames": ["viewer"]},
-            {"id": "operators", "usernames": ["operator"]},
-        ],
-        "policies": [
-            {"id": "vehicles", "rules": ["vehicle"], "subjects": ["vehicles"]},
-            {"id": "viewers", "rules": ["watch", "see-queryables", "no-commands", "heartbeat"], "subjects": ["viewers"]},
-            {"id": "operators", "rules": ["watch", "see-queryables", "heartbeat"], "subjects": ["operators"]},
-        ],
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
     })
 }
 
@@ -159,8 +177,9 @@ pub fn make(plan: &Plan) -> anyhow::Result<Vec<PathBuf>> {
     for v in &plan.vehicles {
         written.push(client(v, v)?);
     }
-    written.push(client("viewer", "viewer")?);
-    written.push(client("operator", "operator")?);
+    for (user, _) in STATIONS {
+        written.push(client(user, user)?);
+    }
     write(dir, "users.txt", &users)?;
     let router = serde_json::json!({
         "mode": "router",

@@ -105,6 +105,20 @@ fn send(
     });
 }
 
+/// The name the station beats under: its user name when it authenticates to a router
+/// (the router lets a station publish only its own heartbeat), else `--station`.
+fn heartbeat_name(o: &Options) -> anyhow::Result<String> {
+    let Some(p) = &o.config else {
+        return Ok(o.station.clone());
+    };
+    let z = zenoh::Config::from_file(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
+    Ok(z
+        .get_json("transport/auth/usrpwd/user")
+        .ok()
+        .and_then(|j| serde_json::from_str::<Option<String>>(&j).ok().flatten())
+        .unwrap_or_else(|| o.station.clone()))
+}
+
 pub fn run(o: Options) -> anyhow::Result<()> {
     let session = session(&o)?;
     let samples = session
@@ -112,7 +126,7 @@ pub fn run(o: Options) -> anyhow::Result<()> {
         .wait()
         .map_err(|e| anyhow::anyhow!("subscribing: {e}"))?;
     let heartbeat = session
-        .declare_publisher(format!("sar/ground/{}/heartbeat", o.station))
+        .declare_publisher(format!("sar/ground/{}/heartbeat", heartbeat_name(&o)?))
         .wait()
         .map_err(|e| anyhow::anyhow!("declaring the heartbeat: {e}"))?;
     let start = Instant::now();
