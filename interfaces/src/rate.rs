@@ -30,13 +30,18 @@ impl TokenBucket {
 
     /// Whether one event at `now_ns` is admitted; counted in `refused` if not.
     pub fn admit(&mut self, now_ns: u64) -> bool {
+        self.take(now_ns, 1.0)
+    }
+
+    /// Whether an event costing `cost` tokens (bytes, say) at `now_ns` is admitted.
+    pub fn take(&mut self, now_ns: u64, cost: f64) -> bool {
         let dt = self
             .last_ns
             .map_or(0.0, |t| now_ns.saturating_sub(t) as f64 * 1e-9);
         self.last_ns = Some(self.last_ns.map_or(now_ns, |t| t.max(now_ns)));
         self.tokens = (self.tokens + dt * self.rate).min(self.burst);
-        if self.tokens >= 1.0 {
-            self.tokens -= 1.0;
+        if self.tokens >= cost {
+            self.tokens -= cost;
             true
         } else {
             self.refused += 1;

@@ -952,3 +952,32 @@ fn the_zenoh_ground_heartbeat_stopping_triggers_the_link_loss_failsafe() {
     );
     assert!(run.stdout.contains("result: ENDED SAFELY"), "{}", run.stdout);
 }
+
+#[test]
+fn a_router_started_through_sar_stops_on_sigterm_and_leaves_nothing_running() {
+    let ns = namespace();
+    let dir = scratch(&ns);
+    let port = free_tcp_port();
+    let config = dir.join("router.json5");
+    std::fs::write(
+        &config,
+        format!(
+            r#"{{"mode": "router", "listen": {{"endpoints": ["tcp/127.0.0.1:{port}"]}}, "scouting": {{"multicast": {{"enabled": false}}}}}}"#
+        ),
+    )
+    .unwrap();
+    let mut c = command("sar", &ns);
+    c.args(["ground", "router", "--config"]).arg(&config);
+    let mut router = Proc::spawn(c);
+    assert!(router.wait_stderr(&["router up"], Duration::from_secs(30)).is_some());
+    assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_ok());
+    router.signal(libc::SIGTERM);
+    router
+        .wait_exit(Duration::from_secs(10))
+        .expect("sar stops on SIGTERM");
+    // Nothing of it listens any more: no child was left behind.
+    assert!(
+        std::net::TcpStream::connect(("127.0.0.1", port)).is_err(),
+        "the router still listens after sar stopped"
+    );
+}

@@ -438,21 +438,16 @@ fn main() {
             Ok(())
         })(),
         Cmd::Ground { args } => (|| {
+            use std::os::unix::process::CommandExt;
             let bin = sar_supervisor::run::resolve_binary("sar-ground");
-            let status = std::process::Command::new(&bin)
-                .args(&args)
-                .status()
-                .map_err(|e| {
-                    anyhow::anyhow!(
-                        "{}: {e} (built with `cargo build --release --workspace`?)",
-                        bin.display()
-                    )
-                })?;
-            // Its own message said what went wrong; pass its status on.
-            if !status.success() {
-                std::process::exit(status.code().unwrap_or(1));
-            }
-            Ok(())
+            // `sar-ground` takes this process's place: a router or a screen run through
+            // `sar` gets the signals sent to it (SIGTERM from systemd or a shell), and no
+            // child is left running when `sar` is stopped. `exec` returns only on failure.
+            let e = std::process::Command::new(&bin).args(&args).exec();
+            Err(anyhow::anyhow!(
+                "{}: {e} (built with `cargo build --release --workspace`?)",
+                bin.display()
+            ))
         })(),
         Cmd::Record { action } => match action {
             RecordCmd::Info { file, json } => record::info(&file, json),

@@ -6,6 +6,7 @@ use crate::ground;
 use crate::uplink::CommandReply;
 use sar_interfaces::Vector;
 use sar_interfaces::clock::Every;
+use sar_interfaces::rate::TokenBucket;
 use sar_interfaces::messages::*;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
@@ -329,6 +330,37 @@ pub fn since_of(parameters: &str) -> Result<u64, String> {
     Ok(0)
 }
 
+/// Bytes a second the vehicle spends answering queries, on average and at once: a late
+/// joiner's query of everything is a few kB; the radio carries about 7 kB/s, most of it the
+/// live stream.
+pub const QUERY_BYTES_HZ: f64 = 2_000.0;
+pub const QUERY_BYTES_BURST: f64 = 64_000.0;
+
+/// What answering queries may cost the radio: one query costs the vehicle hundreds of
+/// times its own size, so whoever asks, the answers are bounded.
+#[derive(Debug)]
+pub struct QueryBudget(TokenBucket);
+
+impl Default for QueryBudget {
+    fn default() -> Self {
+        Self(TokenBucket::new(QUERY_BYTES_HZ, QUERY_BYTES_BURST))
+    }
+}
+
+impl QueryBudget {
+    /// `Err(why)` when answering with `bytes` at `now_ns` would exceed the budget.
+    pub fn admit(&mut self, bytes: usize, now_ns: u64) -> Result<(), String> {
+        if self.0.take(now_ns, bytes as f64) {
+            Ok(())
+        } else {
+            Err(format!(
+                "rate limit: answers are limited to {QUERY_BYTES_HZ} B/s on the radio ({} queries refused, this one {bytes} B): ask again later, or subscribe",
+                self.0.refused
+            ))
+        }
+    }
+}
+
 /// A station silent this long is forgotten, ns.
 pub const STATION_FORGET_NS: u64 = 60_000_000_000;
 /// At most this many stations are remembered.
@@ -580,6 +612,19 @@ mod tests {
         assert_eq!(link.last_heard_ns(), Some(9));
         assert_eq!(link.peers.len(), 2);
         assert_ne!(link.peers[0].id, link.peers[1].id);
+    }
+
+    #[test]
+    fn query_answers_are_bounded_whoever_asks() {
+        let mut b = QueryBudget::default();
+        // 50 queries a second for 10 s, each answered with 2,752 B.
+        let admitted = (0..500u64)
+            .filter(|i| b.admit(2752, i * 20_000_000).is_ok())
+            .count();
+        let bytes = admitted as f64 * 2752.0;
+        assert!(bytes <= QUERY_BYTES_BURST + 10.0 * QUERY_BYTES_HZ, "{bytes} B answered");
+        assert!(admitted >= 20, "a late joiner's queries still get answers: {admitted}");
+        assert!(b.admit(2752, 10_000_000_000).unwrap_err().contains("rate limit"));
     }
 
     #[test]

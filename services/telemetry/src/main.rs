@@ -197,6 +197,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mission_commands = bus.publisher::<MissionCommand>()?;
     let mut pending = PendingCommands::new(COMMAND_TIMEOUT_S);
     let mut command_limit = sar_telemetry::CommandLimit::default();
+    let mut query_budget = sar_telemetry::QueryBudget::default();
     let mut waiting: HashMap<u64, zenoh::query::Query> = HashMap::new();
     let mut failsafe_action = FailsafeAction::None;
     let mut pace = Pace::observer(&bus)?;
@@ -333,7 +334,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             ground_out.publish_copy(&stations.link(now))?;
         }
         while let Ok(Some(q)) = g.queries.try_recv() {
-            answer(&q, &telemetry)?;
+            answer(&q, &telemetry, &mut query_budget, now)?;
         }
         while let Ok(Some(q)) = g.commands.try_recv() {
             // Borrowed where Zenoh holds the payload in one piece: no copy per query.
@@ -433,19 +434,9 @@ fn reply_command(q: &zenoh::query::Query, r: &CommandReply) {
 
 /// A late joiner's query: the newest sample of every key it names, and the events after
 /// `since` (all kept, without one) whose keys it names.
-fn answer(q: &zenoh::query::Query, t: &Telemetry) -> anyhow::Result<()> {
+fn answer(q: &zenoh::query::Query, t: &Telemetry, budget: &mut sar_telemetry::QueryBudget, now_ns: u64) -> anyhow::Result<()> {
     let asked = q.key_expr().clone();
     let key = |k: String| KeyExpr::try_from(k).map_err(|e| anyhow::anyhow!("a telemetry key: {e}"));
-    let reply = |k: KeyExpr<'static>, payload: Vec<u8>, jpeg: bool| {
-        q.reply(k, payload)
-            .encoding(if jpeg {
-                Encoding::IMAGE_JPEG
-            } else {
-                Encoding::APPLICATION_JSON
-            })
-            .wait()
-            .map_err(|e| anyhow::anyhow!("answering {asked}: {e}"))
-    };
     let since = match since_of(q.parameters().as_str()) {
         Ok(s) => s,
         Err(why) => {
@@ -453,17 +444,35 @@ fn answer(q: &zenoh::query::Query, t: &Telemetry) -> anyhow::Result<()> {
             return Ok(());
         }
     };
+    let mut replies: Vec<(KeyExpr<'static>, Vec<u8>, bool)> = Vec::new();
     for e in t.events_after(since) {
         let k = key(t.keys().event(e.seq))?;
         if asked.intersects(&k) {
-            reply(k, serde_json::to_vec(e)?, false)?;
+            replies.push((k, serde_json::to_vec(e)?, false));
         }
     }
     for (k, payload, jpeg) in t.all_latest() {
         let k = key(k.to_owned())?;
         if asked.intersects(&k) {
-            reply(k, payload.to_vec(), jpeg)?;
+            replies.push((k, payload.to_vec(), jpeg));
         }
+    }
+    // Priced before anything is sent: a query costs the radio what its answers weigh.
+    let bytes = replies.iter().map(|(k, p, _)| k.as_str().len() + p.len()).sum();
+    if let Err(why) = budget.admit(bytes, now_ns) {
+        tracing::warn!(key = %asked, "query refused: {why}");
+        q.reply_err(why).wait().map_err(|e| anyhow::anyhow!("{e}"))?;
+        return Ok(());
+    }
+    for (k, payload, jpeg) in replies {
+        q.reply(k, payload)
+            .encoding(if jpeg {
+                Encoding::IMAGE_JPEG
+            } else {
+                Encoding::APPLICATION_JSON
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("answering {asked}: {e}"))?;
     }
     Ok(())
 }
