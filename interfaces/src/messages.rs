@@ -1094,7 +1094,7 @@ placement_via_default!(MissionCommandResult);
 /// what it records.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]
-#[type_name("sar::RecorderStatus.v1")]
+#[type_name("sar::RecorderStatus.v2")]
 pub struct RecorderStatus {
     pub stamp_ns: u64,
     /// The file being written (`….mcap.tmp` until it is closed), relative to the working
@@ -1110,6 +1110,11 @@ pub struct RecorderStatus {
     /// Frames are not recorded because the disk is nearly full (messages still are).
     pub frames_paused_for_disk: bool,
     pub disk_free_mb: u64,
+    /// Nothing is recorded any more (a full disk, a write that failed): what it had is
+    /// closed, the flight goes on without a record.
+    pub stopped: bool,
+    #[schemars(with = "String")]
+    pub stopped_reason: StaticString<200>,
 }
 
 placement_via_default!(RecorderStatus);

@@ -69,7 +69,9 @@ mod tests {
         assert_eq!((admitted, b.refused), (5, 95));
         // From a second later, 100 events in 0.99 s: the five the burst refilled, and the
         // rate's ten a second.
-        let admitted = (0..100).filter(|i| b.admit(1_000_000_000 + i * 10_000_000)).count();
+        let admitted = (0..100)
+            .filter(|i| b.admit(1_000_000_000 + i * 10_000_000))
+            .count();
         assert!((14..=15).contains(&admitted), "{admitted}");
         assert!(!b.is_full(2_000_000_000) && b.is_full(3_000_000_000));
     }

@@ -421,7 +421,12 @@ impl Scenario {
         range("camera.mount_pitch_deg", c.mount_pitch_deg, -90.0, 0.0)?;
         let b = &self.battery;
         range("battery.initial_percent", b.initial_percent, 1.0, 100.0)?;
-        range("battery.hover_drain_pct_per_min", b.hover_drain_pct_per_min, 0.0, 100.0)?;
+        range(
+            "battery.hover_drain_pct_per_min",
+            b.hover_drain_pct_per_min,
+            0.0,
+            100.0,
+        )?;
         range(
             "battery.speed_drain_pct_per_min_per_m_s",
             b.speed_drain_pct_per_min_per_m_s,

@@ -288,10 +288,7 @@ mod tests {
         let path = dir.join("x.json");
         assert_eq!(load::<Vec<u32>>(&path, "m1"), Restored::Fresh);
         save(&path, "m1", &vec![1u32, 2]).unwrap();
-        assert_eq!(
-            load::<Vec<u32>>(&path, "m1"),
-            Restored::Resumed(vec![1, 2])
-        );
+        assert_eq!(load::<Vec<u32>>(&path, "m1"), Restored::Resumed(vec![1, 2]));
         assert!(!path.with_extension("tmp").exists(), "no temporary left behind");
         let _ = std::fs::remove_dir_all(&dir);
     }
@@ -345,9 +342,14 @@ mod tests {
         let folder = dir.join("folder.json");
         std::fs::create_dir_all(&folder).unwrap();
         let r = load::<Vec<u32>>(&folder, "m1");
-        assert!(matches!(&r, Restored::Discarded(why) if why.contains("cannot read")), "{r:?}");
+        assert!(
+            matches!(&r, Restored::Discarded(why) if why.contains("cannot read")),
+            "{r:?}"
+        );
         let mut file = StateFile::new(folder.clone(), "m1");
-        assert!(matches!(file.save(&vec![1u32]), Some(Persistence::Lost(why)) if why.contains("working from memory")));
+        assert!(
+            matches!(file.save(&vec![1u32]), Some(Persistence::Lost(why)) if why.contains("working from memory"))
+        );
         assert_eq!(file.save(&vec![2u32]), None, "said once");
         assert!(file.failing().is_some());
         std::fs::remove_dir_all(&folder).unwrap();
@@ -368,10 +370,7 @@ mod tests {
         );
         assert_eq!(r.into_state(), None);
         save(&path, "today", &vec![8u32]).unwrap();
-        assert_eq!(
-            load::<Vec<u32>>(&path, "today").into_state(),
-            Some(vec![8])
-        );
+        assert_eq!(load::<Vec<u32>>(&path, "today").into_state(), Some(vec![8]));
         let _ = std::fs::remove_dir_all(&dir);
     }
 

@@ -62,7 +62,7 @@ pub const GROUND_LINK: &str = "sar/ground/link/v1";
 pub const SUPERVISOR_HEALTH: &str = "sar/supervisor/health/v1";
 pub const MISSION_COMMAND: &str = "sar/mission/command/v2";
 pub const MISSION_COMMAND_RESULT: &str = "sar/mission/command_result/v1";
-pub const RECORDER_STATUS: &str = "sar/recorder/status/v1";
+pub const RECORDER_STATUS: &str = "sar/recorder/status/v2";
 pub const SIM_CLOCK: &str = "sar/sim/clock/v2";
 pub const LOCKSTEP_ACK: &str = "sar/sim/lockstep_ack/v2";
 

@@ -341,6 +341,9 @@ pub struct SmallSim {
     /// Run the telemetry too, a Zenoh client of a ground station listening on this TCP
     /// port of the loopback.
     pub telemetry_port: Option<u16>,
+    /// Keep the services' state and the recording on a tmpfs this many MB large (a mount
+    /// namespace of the run's own: a disk that fills during the flight).
+    pub storage_mb: Option<u32>,
 }
 
 /// What a `sar sim` run printed and how it ended.
@@ -468,6 +471,7 @@ impl SmallSim {
             config_edits: Vec::new(),
             record: false,
             telemetry_port: None,
+            storage_mb: None,
         }
     }
 
@@ -531,11 +535,17 @@ impl SmallSim {
             }
             _ => manifest += &service("camera", "sar-camera", &format!("{cfg}, \"--fps\", \"2\"")),
         }
+        let store = dir.join("store");
         if self.record {
+            let recordings = if self.storage_mb.is_some() {
+                store.join("recordings")
+            } else {
+                dir.join("recordings")
+            };
             edit_config(
                 &config,
                 "dir = \"recordings/runs\"",
-                &format!("dir = \"{}\"", dir.join("recordings").display()),
+                &format!("dir = \"{}\"", recordings.display()),
             );
             manifest += &service("recorder", "sar-recorder", &cfg);
         }
@@ -549,18 +559,43 @@ impl SmallSim {
         }
         let manifest_path = dir.join("sim.toml");
         std::fs::write(&manifest_path, manifest).unwrap();
-        let out = command("sar", &ns)
-            // The repository root: the configuration names the model relative to it.
-            .current_dir(repo_root())
+        let mut sim = command("sar", &ns);
+        // The repository root: the configuration names the model relative to it.
+        sim.current_dir(repo_root())
             // A hang guard only: in lock-step the outcome does not depend on how long it takes.
             .args(["sim", "--duration", "1800", "--detector", &self.detector])
             .args(&self.args)
             .arg("--manifest")
             .arg(&manifest_path)
             .arg("--config")
-            .arg(&config)
-            .output()
-            .unwrap();
+            .arg(&config);
+        if let Some(mb) = self.storage_mb {
+            // The same command in a mount namespace of its own, on a tmpfs of `mb` MB.
+            std::fs::create_dir_all(&store).unwrap();
+            let mut wrapped = Command::new("unshare");
+            // SAFETY: geteuid has no preconditions.
+            let root = unsafe { libc::geteuid() } == 0;
+            wrapped
+                .arg(if root { "-m" } else { "-rm" })
+                .args([
+                    "sh",
+                    "-c",
+                    &format!("mount -t tmpfs -o size={mb}m tmpfs \"$0\" && exec \"$@\""),
+                ])
+                .arg(&store)
+                .arg(sim.get_program())
+                .args(sim.get_args())
+                .current_dir(repo_root())
+                .env("SAR_STATE_DIR", store.join("state"));
+            for (k, v) in sim.get_envs() {
+                match v {
+                    Some(v) => wrapped.env(k, v),
+                    None => wrapped.env_remove(k),
+                };
+            }
+            sim = wrapped;
+        }
+        let out = sim.output().unwrap();
         let run = SimRun {
             success: out.status.success(),
             stdout: String::from_utf8_lossy(&out.stdout).into_owned(),

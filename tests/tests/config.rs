@@ -159,9 +159,18 @@ fn the_checker_refuses_values_that_switch_safety_off_naming_field_and_range() {
     )
     .unwrap();
     for (body, said_all) in [
-        ("[failsafe]\nlink_loss_s = inf\n", &["failsafe.link_loss_s", "out of range (0.1 to 60)"][..]),
-        ("[px4_bridge]\nlink_timeout_s = inf\n", &["px4_bridge.link_timeout_s", "1.5 to 60"]),
-        ("[failsafe]\ngeofence_margin_m = 1e300\n", &["failsafe.geofence_margin_m", "0 to 50"]),
+        (
+            "[failsafe]\nlink_loss_s = inf\n",
+            &["failsafe.link_loss_s", "out of range (0.1 to 60)"][..],
+        ),
+        (
+            "[px4_bridge]\nlink_timeout_s = inf\n",
+            &["px4_bridge.link_timeout_s", "1.5 to 60"],
+        ),
+        (
+            "[failsafe]\ngeofence_margin_m = 1e300\n",
+            &["failsafe.geofence_margin_m", "0 to 50"],
+        ),
         (
             &format!("[mission]\nscenario = \"{}\"\n", high.display()),
             &["flight.altitude_m", "500 m is above failsafe.ceiling_m (120 m)"],

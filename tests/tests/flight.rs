@@ -557,17 +557,18 @@ fn a_heartbeat_from_another_address_while_the_bridge_starts_cannot_take_the_link
     let ns = namespace();
     let dir = scratch(&ns);
     let (port, vehicle_port) = (free_udp_port(), free_udp_port());
-    let config = config_with_link(
-        &dir,
-        &format!("udp:127.0.0.1:{port}->127.0.0.1:{vehicle_port}"),
-    );
+    let config = config_with_link(&dir, &format!("udp:127.0.0.1:{port}->127.0.0.1:{vehicle_port}"));
     let bus = Bus::in_namespace("first-sender-test", &ns).unwrap();
     let state = bus.subscriber::<VehicleState>().unwrap();
     let links = bus.subscriber::<LinkReport>().unwrap();
     let mut bridge = command("sar-px4-bridge", &ns);
     bridge.arg("--config").arg(&config);
     let bridge = Proc::spawn(bridge);
-    assert!(bridge.wait_stderr(&["bridging"], Duration::from_secs(10)).is_some());
+    assert!(
+        bridge
+            .wait_stderr(&["bridging"], Duration::from_secs(10))
+            .is_some()
+    );
     // Before the autopilot: an armed "PX4" in offboard with a home 5 km away.
     let peer = python_with(
         &["intruder", &port.to_string(), "2"],
@@ -576,7 +577,11 @@ fn a_heartbeat_from_another_address_while_the_bridge_starts_cannot_take_the_link
     let out = peer.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-    assert_eq!(got["from_autopilot_port"], serde_json::json!({}), "answered: {got}");
+    assert_eq!(
+        got["from_autopilot_port"],
+        serde_json::json!({}),
+        "answered: {got}"
+    );
     wait_for(&links, Duration::from_secs(5), |r| r.foreign_datagrams >= 10)
         .expect("the first sender's datagrams counted and dropped");
     let mut sim = command("sar-sim-vehicle", &ns);
@@ -588,8 +593,15 @@ fn a_heartbeat_from_another_address_while_the_bridge_starts_cannot_take_the_link
     ]);
     let _sim = Proc::spawn(sim);
     let real = wait_for(&state, Duration::from_secs(10), |s| s.home_valid).expect("the real vehicle's home");
-    assert!((real.home.lat_deg - 47.397742).abs() < 1e-4, "home {:?}", real.home);
-    assert!(!real.armed && real.flight_mode != FlightMode::Offboard, "{real:?}");
+    assert!(
+        (real.home.lat_deg - 47.397742).abs() < 1e-4,
+        "home {:?}",
+        real.home
+    );
+    assert!(
+        !real.armed && real.flight_mode != FlightMode::Offboard,
+        "{real:?}"
+    );
 }
 
 /// A bridge on a loopback port of its own, nothing else running; its port and a bus.

@@ -326,8 +326,11 @@ fn saved_progress_that_makes_no_sense_is_set_aside_and_a_folder_in_its_place_is_
     .unwrap();
     let p = planner(&ns, &config, &state);
     assert!(
-        p.wait_stderr(&["makes no sense", "outside the fence", "set aside"], Duration::from_secs(10))
-            .is_some(),
+        p.wait_stderr(
+            &["makes no sense", "outside the fence", "set aside"],
+            Duration::from_secs(10)
+        )
+        .is_some(),
         "nonsense progress is refused, and said"
     );
     assert!(p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some());
@@ -337,11 +340,17 @@ fn saved_progress_that_makes_no_sense_is_set_aside_and_a_folder_in_its_place_is_
     std::fs::create_dir_all(&progress).unwrap();
     let p = planner(&ns, &config, &state);
     assert!(
-        p.wait_stderr(&["cannot read saved state", "starting without it"], Duration::from_secs(10))
-            .is_some(),
+        p.wait_stderr(
+            &["cannot read saved state", "starting without it"],
+            Duration::from_secs(10)
+        )
+        .is_some(),
         "the unreadable state is reported"
     );
-    assert!(p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some(), "and the planner runs");
+    assert!(
+        p.wait_stderr(&["planning"], Duration::from_secs(10)).is_some(),
+        "and the planner runs"
+    );
 }
 
 /// `sar bench mission` in lock-step: the paper's case and two generated scenarios, each

@@ -429,3 +429,34 @@ fn the_report_is_a_picture_of_the_mission_and_says_what_the_summary_says() {
         "the same picture"
     );
 }
+
+/// A disk that fills during the flight (a 1 MB tmpfs for the state and the recording: the
+/// recorder pauses frames below `min_free_mb` at once, and the messages alone fill it)
+/// costs the record, never the flight.
+#[test]
+fn a_full_disk_costs_the_recording_not_the_flight() {
+    let mut sim = SmallSim::new("synthetic");
+    sim.record = true;
+    sim.storage_mb = Some(1);
+    let run = sim.run();
+    assert!(run.success, "{}\n{}", run.stdout, run.stderr);
+    assert!(
+        run.stdout.contains("victims found 3/3") && run.stdout.contains("result: OK"),
+        "{}",
+        run.stdout
+    );
+    // Said once on the bus (the summary reads the recorder's status) and in the log.
+    assert!(
+        run.stdout.contains("recording stopped early:") && run.stdout.contains("No space left on device"),
+        "{}",
+        run.stdout
+    );
+    assert_eq!(
+        run.stderr.matches("recording stopped:").count(),
+        1,
+        "{}",
+        run.stderr
+    );
+    // Nobody crash-looped on it: no service was restarted.
+    assert!(!run.stderr.contains("restarting"), "{}", run.stderr);
+}

@@ -548,7 +548,11 @@ fn over_tls_a_viewer_watches_an_operator_commands_and_a_stranger_gets_nothing() 
         let out = std::process::Command::new("python3")
             .arg(repo_root().join("tests/peers/zenoh_forger.py"))
             .arg("--listener")
-            .arg(certs.join(if user == "viewer" { "operator.json5" } else { "viewer.json5" }))
+            .arg(certs.join(if user == "viewer" {
+                "operator.json5"
+            } else {
+                "viewer.json5"
+            }))
             .arg("--forger")
             .arg(certs.join(forger))
             .args(["--user", user, "--keys", &keys.join(",")])
@@ -556,7 +560,10 @@ fn over_tls_a_viewer_watches_an_operator_commands_and_a_stranger_gets_nothing() 
             .expect("python3 with zenoh (tools/setup.sh installs it)");
         assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        assert_eq!(got["marker_seen"], true, "{user}'s own heartbeat never arrived: {got}");
+        assert_eq!(
+            got["marker_seen"], true,
+            "{user}'s own heartbeat never arrived: {got}"
+        );
         assert_eq!(got["forged_seen"], serde_json::json!({}), "{user} forged: {got}");
     }
 
@@ -969,7 +976,11 @@ fn a_router_started_through_sar_stops_on_sigterm_and_leaves_nothing_running() {
     let mut c = command("sar", &ns);
     c.args(["ground", "router", "--config"]).arg(&config);
     let mut router = Proc::spawn(c);
-    assert!(router.wait_stderr(&["router up"], Duration::from_secs(30)).is_some());
+    assert!(
+        router
+            .wait_stderr(&["router up"], Duration::from_secs(30))
+            .is_some()
+    );
     assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_ok());
     router.signal(libc::SIGTERM);
     router

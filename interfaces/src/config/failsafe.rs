@@ -97,7 +97,12 @@ impl Section for FailsafePolicy {
             ("link_regain_s", self.link_regain_s, 0.1, 60.0),
             ("battery_warn_percent", self.battery_warn_percent, 0.0, 100.0),
             ("battery_land_percent", self.battery_land_percent, 0.0, 100.0),
-            ("battery_hysteresis_percent", self.battery_hysteresis_percent, 0.0, 10.0),
+            (
+                "battery_hysteresis_percent",
+                self.battery_hysteresis_percent,
+                0.0,
+                10.0,
+            ),
             ("home_reserve_percent", self.home_reserve_percent, 0.0, 50.0),
             ("return_speed_m_s", self.return_speed_m_s, 0.5, 30.0),
             ("descent_speed_m_s", self.descent_speed_m_s, 0.1, 10.0),

@@ -314,22 +314,49 @@ mod tests {
         for (text, field) in [
             ("[failsafe]\nceiling_m = inf\n", "failsafe.ceiling_m"),
             ("[failsafe]\nlink_loss_s = inf\n", "failsafe.link_loss_s"),
-            ("[failsafe]\nfailsafe_heartbeat_s = inf\n", "failsafe.failsafe_heartbeat_s"),
-            ("[failsafe]\nsetpoint_stale_s = inf\n", "failsafe.setpoint_stale_s"),
+            (
+                "[failsafe]\nfailsafe_heartbeat_s = inf\n",
+                "failsafe.failsafe_heartbeat_s",
+            ),
+            (
+                "[failsafe]\nsetpoint_stale_s = inf\n",
+                "failsafe.setpoint_stale_s",
+            ),
             ("[failsafe]\nvehicle_stale_s = inf\n", "failsafe.vehicle_stale_s"),
-            ("[failsafe]\ngeofence_margin_m = 1e300\n", "failsafe.geofence_margin_m"),
-            ("[failsafe]\nperception_rth_s = nan\n", "failsafe.perception_rth_s"),
-            ("[px4_bridge]\nlink_timeout_s = inf\n", "px4_bridge.link_timeout_s"),
-            ("[px4_bridge]\ncommand_timeout_s = inf\n", "px4_bridge.command_timeout_s"),
-            ("[px4_bridge]\noffboard_priming_s = -1\n", "px4_bridge.offboard_priming_s"),
+            (
+                "[failsafe]\ngeofence_margin_m = 1e300\n",
+                "failsafe.geofence_margin_m",
+            ),
+            (
+                "[failsafe]\nperception_rth_s = nan\n",
+                "failsafe.perception_rth_s",
+            ),
+            (
+                "[px4_bridge]\nlink_timeout_s = inf\n",
+                "px4_bridge.link_timeout_s",
+            ),
+            (
+                "[px4_bridge]\ncommand_timeout_s = inf\n",
+                "px4_bridge.command_timeout_s",
+            ),
+            (
+                "[px4_bridge]\noffboard_priming_s = -1\n",
+                "px4_bridge.offboard_priming_s",
+            ),
             ("[tracker]\npixel_sigma = nan\n", "tracker.pixel_sigma"),
             ("[tracker]\ntilt_sigma_deg = nan\n", "tracker.tilt_sigma_deg"),
             ("[tracker]\nposition_sigma_m = nan\n", "tracker.position_sigma_m"),
             ("[tracker]\nmin_score = nan\n", "tracker.min_score"),
-            ("[planner]\ncommand_timeout_s = inf\n", "planner.command_timeout_s"),
+            (
+                "[planner]\ncommand_timeout_s = inf\n",
+                "planner.command_timeout_s",
+            ),
             ("[telemetry]\nstate_hz = inf\n", "telemetry.state_hz"),
             ("[camera]\nwidth = 1000000\n", "camera.width"),
-            ("[px4_bridge]\nlink = \"udpin:0.0.0.0:14540\"\n", "px4_bridge.link"),
+            (
+                "[px4_bridge]\nlink = \"udpin:0.0.0.0:14540\"\n",
+                "px4_bridge.link",
+            ),
         ] {
             let e = parse(text).unwrap_err();
             assert_eq!(e.field(), Some(field), "{text}: {e}");
@@ -359,7 +386,10 @@ mod tests {
             (("lat_deg = 47.397742", "lat_deg = 200.0"), "", "home.lat_deg"),
             (("alt_m = 488.0", "alt_m = nan"), "", "home.alt_m"),
             (
-                ("speed_drain_pct_per_min_per_m_s = 0.15", "speed_drain_pct_per_min_per_m_s = -500.0"),
+                (
+                    "speed_drain_pct_per_min_per_m_s = 0.15",
+                    "speed_drain_pct_per_min_per_m_s = -500.0",
+                ),
                 "",
                 "battery.speed_drain_pct_per_min_per_m_s",
             ),
@@ -380,15 +410,24 @@ mod tests {
         }
         // An altitude of 500 m under the default 120 m ceiling is refused; under a ceiling
         // that allows it, the same mission loads.
-        let high = [("altitude_m = 40.0", "altitude_m = 500.0"), ("rtl_altitude_m = 50.0", "rtl_altitude_m = 500.0")];
+        let high = [
+            ("altitude_m = 40.0", "altitude_m = 500.0"),
+            ("rtl_altitude_m = 50.0", "rtl_altitude_m = 500.0"),
+        ];
         let e = scenario_error("", &high, "");
-        assert!(e.starts_with("flight.altitude_m") && e.contains("failsafe.ceiling_m (120 m)"), "{e}");
+        assert!(
+            e.starts_with("flight.altitude_m") && e.contains("failsafe.ceiling_m (120 m)"),
+            "{e}"
+        );
         let mut text = include_str!("../../../deploy/scenarios/paper.toml").to_string();
         for (from, to) in high {
             text = text.replacen(from, to, 1);
         }
         let s = crate::scenario::Scenario::parse(&text).unwrap();
-        parse("[failsafe]\nceiling_m = 600\n").unwrap().check_mission(&s).unwrap();
+        parse("[failsafe]\nceiling_m = 600\n")
+            .unwrap()
+            .check_mission(&s)
+            .unwrap();
     }
 
     #[test]

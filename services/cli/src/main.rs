@@ -437,7 +437,7 @@ fn main() {
             anyhow::ensure!(status.success(), "sar-rerun {status}");
             Ok(())
         })(),
-        Cmd::Ground { args } => (|| {
+        Cmd::Ground { args } => {
             use std::os::unix::process::CommandExt;
             let bin = sar_supervisor::run::resolve_binary("sar-ground");
             // `sar-ground` takes this process's place: a router or a screen run through
@@ -448,7 +448,7 @@ fn main() {
                 "{}: {e} (built with `cargo build --release --workspace`?)",
                 bin.display()
             ))
-        })(),
+        }
         Cmd::Record { action } => match action {
             RecordCmd::Info { file, json } => record::info(&file, json),
             RecordCmd::Recover { file, output } => record::recover(&file, output),

@@ -88,6 +88,8 @@ impl Views {
 trait Tap {
     /// Records what arrived since the last call; returns how many messages.
     fn drain(&mut self, rec: &mut Recording, views: &mut Views, now: u64) -> anyhow::Result<u64>;
+    /// Takes what arrived without recording it.
+    fn discard(&mut self) -> anyhow::Result<()>;
 }
 
 struct Typed<T: Message> {
@@ -105,6 +107,31 @@ impl<T: Message + serde::Serialize + schemars::JsonSchema + 'static> Tap for Typ
         }
         Ok(n)
     }
+
+    fn discard(&mut self) -> anyhow::Result<()> {
+        while self.sub.try_recv()?.is_some() {}
+        Ok(())
+    }
+}
+
+/// Stops recording for `e`: closes what `rec` has (a file that cannot be closed is left
+/// as `….mcap.tmp`, which `sar record recover` reads up to its damage), says why once in the
+/// log, and marks `status` stopped for the bus.
+fn stop_recording(status: &mut RecorderStatus, rec: Option<Recording>, e: &anyhow::Error) {
+    let why = format!("{e:#}");
+    tracing::error!("recording stopped: {why}; the flight goes on without a record");
+    if let Some(r) = rec {
+        let tmp = sar_recorder::temporary_path(r.path());
+        match r.close() {
+            Ok(p) => tracing::warn!(path = %p.display(), "what was recorded is closed"),
+            Err(c) => tracing::warn!(
+                path = %tmp.display(),
+                "could not close it ({c:#}): `sar record recover` reads it up to the damage"
+            ),
+        }
+    }
+    status.stopped = true;
+    status.stopped_reason = sar_interfaces::messages::static_str(&why);
 }
 
 fn tap<T: Message + serde::Serialize + schemars::JsonSchema + 'static>(
@@ -220,9 +247,12 @@ fn run(args: Args) -> anyhow::Result<()> {
     let config = SarConfig::load_or_default(args.config.as_deref())?;
     let scenario = config.scenario().map_err(anyhow::Error::msg)?;
     let cfg = config.recorder.clone();
-    let first = match args.output {
-        Some(p) => p,
-        None => run_folder(&cfg.dir, &scenario.name)?.join("run.mcap"),
+    let (first, no_folder) = match args.output {
+        Some(p) => (p, None),
+        None => match run_folder(&cfg.dir, &scenario.name) {
+            Ok(d) => (d.join("run.mcap"), None),
+            Err(e) => (cfg.dir.join("run.mcap"), Some(e)),
+        },
     };
     let info = RunInfo {
         mission_id: sar_interfaces::state::mission_id(),
@@ -260,7 +290,21 @@ fn run(args: Args) -> anyhow::Result<()> {
         ..Default::default()
     };
     let mut files = 1u32;
-    let mut rec = Recording::create(&first, &info, cfg.flush_ms)?;
+    let mut status = RecorderStatus::default();
+    // A recording that cannot be written (a full disk, a folder that cannot be made) costs
+    // the record, never the flight: the recorder says so once, closes what it has, and
+    // goes on taking its turns (lock-step waits for it) without writing.
+    let created = match no_folder {
+        Some(e) => Err(e),
+        None => Recording::create(&first, &info, cfg.flush_ms),
+    };
+    let mut rec = match created {
+        Ok(r) => Some(r),
+        Err(e) => {
+            stop_recording(&mut status, None, &e);
+            None
+        }
+    };
     tracing::info!(
         path = %first.display(),
         topics = taps.len(),
@@ -272,69 +316,91 @@ fn run(args: Args) -> anyhow::Result<()> {
     let mut fence_drawn = false;
     let mut pace = Pace::from_env(&bus, LockstepStage::Recorder)?;
     let mut status_every = Every::hz(1.0);
-    let mut status = RecorderStatus::default();
     let mut frames_paused = false;
     let wait = Duration::from_millis(cfg.flush_ms.min(50));
     while let Some(now) = pace.next(&bus, &[], wait)? {
-        if !fence_drawn {
-            rec.foxglove(fx::MAP, now, &fx::fence_scene(&fence, now))?;
-            fence_drawn = true;
-        }
-        for t in taps.iter_mut() {
-            status.messages += t.drain(&mut rec, &mut views, now)?;
-        }
-        if let Some(f) = frames.as_mut()
-            && !frames_paused
-        {
-            status.frames += f.drain(&mut rec, now)?;
-        }
-        rec.flush_if_due(now)?;
-        if status_every.due(now) {
-            let free = disk_free_mb(first.parent().unwrap_or(Path::new(".")));
-            let low = free.is_some_and(|f| f < cfg.min_free_mb);
-            if low != frames_paused {
-                if low {
-                    tracing::error!(
-                        free_mb = free,
-                        "the disk is nearly full: frames are no longer recorded (messages are)"
-                    );
-                } else {
-                    tracing::warn!(free_mb = free, "disk space is back: recording frames again");
+        let status_due = status_every.due(now);
+        if let Some(r) = rec.as_mut() {
+            let written = (|| -> anyhow::Result<()> {
+                if !fence_drawn {
+                    r.foxglove(fx::MAP, now, &fx::fence_scene(&fence, now))?;
+                    fence_drawn = true;
                 }
-                let text = format!(
-                    "frames {} (disk free {free:?} MB)",
-                    if low { "paused" } else { "resumed" }
-                );
-                rec.foxglove(fx::EVENTS, now, &fx::event(now, low, "recorder", text))?;
-                frames_paused = low;
+                for t in taps.iter_mut() {
+                    status.messages += t.drain(r, &mut views, now)?;
+                }
+                if let Some(f) = frames.as_mut()
+                    && !frames_paused
+                {
+                    status.frames += f.drain(r, now)?;
+                }
+                r.flush_if_due(now)?;
+                if !status_due {
+                    return Ok(());
+                }
+                let free = disk_free_mb(first.parent().unwrap_or(Path::new(".")));
+                let low = free.is_some_and(|f| f < cfg.min_free_mb);
+                if low != frames_paused {
+                    if low {
+                        tracing::error!(
+                            free_mb = free,
+                            "the disk is nearly full: frames are no longer recorded (messages are)"
+                        );
+                    } else {
+                        tracing::warn!(free_mb = free, "disk space is back: recording frames again");
+                    }
+                    let text = format!(
+                        "frames {} (disk free {free:?} MB)",
+                        if low { "paused" } else { "resumed" }
+                    );
+                    r.foxglove(fx::EVENTS, now, &fx::event(now, low, "recorder", text))?;
+                    frames_paused = low;
+                }
+                status.disk_free_mb = free.unwrap_or(0);
+                let age_min = r.started_ns.map_or(0.0, |s| now.saturating_sub(s) as f64 / 60e9);
+                if r.bytes() >= cfg.rotate_mb << 20 || age_min >= cfg.rotate_minutes {
+                    files += 1;
+                    let next = nth_file(&first, files);
+                    let done = std::mem::replace(r, Recording::create(&next, &info, cfg.flush_ms)?);
+                    let closed = done.close()?;
+                    tracing::info!(closed = %closed.display(), next = %next.display(), "rotating");
+                    fence_drawn = false;
+                }
+                Ok(())
+            })();
+            if let Err(e) = written {
+                stop_recording(&mut status, rec.take(), &e);
+                status.stamp_ns = now;
+                status_pub.publish_copy(&status)?;
             }
-            let age_min = rec
-                .started_ns
-                .map_or(0.0, |s| now.saturating_sub(s) as f64 / 60e9);
-            if rec.bytes() >= cfg.rotate_mb << 20 || age_min >= cfg.rotate_minutes {
-                files += 1;
-                let next = nth_file(&first, files);
-                let closed = rec.close()?;
-                tracing::info!(closed = %closed.display(), next = %next.display(), "rotating");
-                rec = Recording::create(&next, &info, cfg.flush_ms)?;
-                fence_drawn = false;
+        } else {
+            // Not recording: the topics are still taken, so nobody's buffer fills for us.
+            for t in taps.iter_mut() {
+                t.discard()?;
             }
+        }
+        if status_due {
             status.stamp_ns = now;
-            status.set_path(&sar_recorder::temporary_path(rec.path()).display().to_string());
+            if let Some(r) = &rec {
+                status.set_path(&sar_recorder::temporary_path(r.path()).display().to_string());
+                status.bytes = r.bytes();
+            }
             status.files = files;
-            status.bytes = rec.bytes();
             status.frames_paused_for_disk = frames_paused;
-            status.disk_free_mb = free.unwrap_or(0);
             status_pub.publish_copy(&status)?;
         }
         pace.done()?;
     }
-    let path = rec.close()?;
-    let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
-    // The last word: the file under its final name, complete.
-    status.set_path(&path.display().to_string());
-    status.bytes = bytes;
-    status_pub.publish_copy(&status)?;
-    tracing::info!(path = %path.display(), messages = status.messages, frames = status.frames, bytes, "recording closed");
+    if let Some(rec) = rec {
+        let path = rec.close()?;
+        let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        // The last word: the file under its final name, complete.
+        status.set_path(&path.display().to_string());
+        status.bytes = bytes;
+        status_pub.publish_copy(&status)?;
+        tracing::info!(path = %path.display(), messages = status.messages, frames = status.frames, bytes, "recording closed");
+    } else {
+        tracing::warn!(messages = status.messages, reason = %status.stopped_reason, "stopped; the recording ended early");
+    }
     Ok(())
 }

@@ -223,6 +223,8 @@ struct Watch {
     killed: Vec<(String, f64)>,
     /// The recorder's file, as it last said (`….mcap.tmp` while open).
     recording: Option<String>,
+    /// Why the recorder stopped recording, if it did (a full disk).
+    recording_stopped: Option<String>,
     /// What PX4 said (STATUSTEXT through the bridge).
     texts: Vec<String>,
     /// The bridge's newest link report (its time sync).
@@ -433,6 +435,9 @@ impl Ports {
         }
         while let Some(r) = self.recorder.try_recv()? {
             w.recording = Some(r.path.to_string());
+            if r.stopped {
+                w.recording_stopped = Some(r.stopped_reason.to_string());
+            }
         }
         while let Some(t) = self.texts.try_recv()? {
             w.texts.push(t.text.to_string());
@@ -561,6 +566,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         failsafe: Vec::new(),
         killed: Vec::new(),
         recording: None,
+        recording_stopped: None,
         texts: Vec::new(),
         link: None,
     };
@@ -625,6 +631,9 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
             "  {:<12} starts {}  crashes {}  {state}",
             r.name, r.starts, r.crashes
         );
+    }
+    if let Some(why) = &watch.recording_stopped {
+        println!("recording stopped early: {why}");
     }
     if let Some(tmp) = &watch.recording {
         after_the_recording(tmp);

@@ -6,8 +6,8 @@ use crate::ground;
 use crate::uplink::CommandReply;
 use sar_interfaces::Vector;
 use sar_interfaces::clock::Every;
-use sar_interfaces::rate::TokenBucket;
 use sar_interfaces::messages::*;
+use sar_interfaces::rate::TokenBucket;
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 
@@ -381,11 +381,7 @@ impl GroundStations {
         self.heard
             .retain(|_, t| now_ns.saturating_sub(*t) <= STATION_FORGET_NS);
         while self.heard.len() > STATIONS_KEPT {
-            let oldest = self
-                .heard
-                .iter()
-                .min_by_key(|(_, t)| **t)
-                .map(|(n, _)| n.clone());
+            let oldest = self.heard.iter().min_by_key(|(_, t)| **t).map(|(n, _)| n.clone());
             if let Some(n) = oldest {
                 self.heard.remove(&n);
             }
@@ -622,8 +618,14 @@ mod tests {
             .filter(|i| b.admit(2752, i * 20_000_000).is_ok())
             .count();
         let bytes = admitted as f64 * 2752.0;
-        assert!(bytes <= QUERY_BYTES_BURST + 10.0 * QUERY_BYTES_HZ, "{bytes} B answered");
-        assert!(admitted >= 20, "a late joiner's queries still get answers: {admitted}");
+        assert!(
+            bytes <= QUERY_BYTES_BURST + 10.0 * QUERY_BYTES_HZ,
+            "{bytes} B answered"
+        );
+        assert!(
+            admitted >= 20,
+            "a late joiner's queries still get answers: {admitted}"
+        );
         assert!(b.admit(2752, 10_000_000_000).unwrap_err().contains("rate limit"));
     }
 

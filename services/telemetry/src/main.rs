@@ -434,7 +434,12 @@ fn reply_command(q: &zenoh::query::Query, r: &CommandReply) {
 
 /// A late joiner's query: the newest sample of every key it names, and the events after
 /// `since` (all kept, without one) whose keys it names.
-fn answer(q: &zenoh::query::Query, t: &Telemetry, budget: &mut sar_telemetry::QueryBudget, now_ns: u64) -> anyhow::Result<()> {
+fn answer(
+    q: &zenoh::query::Query,
+    t: &Telemetry,
+    budget: &mut sar_telemetry::QueryBudget,
+    now_ns: u64,
+) -> anyhow::Result<()> {
     let asked = q.key_expr().clone();
     let key = |k: String| KeyExpr::try_from(k).map_err(|e| anyhow::anyhow!("a telemetry key: {e}"));
     let since = match since_of(q.parameters().as_str()) {

@@ -466,7 +466,11 @@ mod command_tests {
             admitted <= (MISSION_COMMANDS_BURST + 10.0 * MISSION_COMMANDS_HZ) as usize + 1,
             "{admitted} admitted"
         );
-        assert!(limit.stations.len() <= STATIONS_REMEMBERED + 1, "{} remembered", limit.stations.len());
+        assert!(
+            limit.stations.len() <= STATIONS_REMEMBERED + 1,
+            "{} remembered",
+            limit.stations.len()
+        );
     }
 
     #[test]

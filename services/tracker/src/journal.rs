@@ -20,7 +20,7 @@ pub struct Journal {
 }
 
 /// Journalled tracks that make no sense (id 0, a position that is no number).
-fn check(tracks: &Vec<Track>) -> Result<(), String> {
+fn check(tracks: &[Track]) -> Result<(), String> {
     match tracks
         .iter()
         .find(|t| t.id == 0 || !t.position.iter().chain(&t.covariance).all(|c| c.is_finite()))
@@ -34,7 +34,7 @@ impl Journal {
     /// Restores into `pipeline` what `path` (and its ids file beside it) hold for `mission`;
     /// returns the journal and how many tracks came back.
     pub fn open(path: &Path, mission: &str, pipeline: &mut Pipeline) -> (Self, usize) {
-        let tracks: Vec<Track> = state::load_checked(path, mission, check)
+        let tracks: Vec<Track> = state::load_checked(path, mission, |t: &Vec<Track>| check(t))
             .into_state()
             .unwrap_or_default();
         let restored = tracks.len();
@@ -101,7 +101,11 @@ mod tests {
         let (_, restored) = Journal::open(&path, "m", &mut again);
         assert_eq!(restored, 0, "the damaged journal is set aside");
         assert!(path.with_extension("bad").exists());
-        assert!(again.tracker.next_id() >= 6, "id {} reused", again.tracker.next_id());
+        assert!(
+            again.tracker.next_id() >= 6,
+            "id {} reused",
+            again.tracker.next_id()
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 

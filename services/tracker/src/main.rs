@@ -8,8 +8,8 @@ use sar_interfaces::config::SarConfig;
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{Detections, LockstepStage, MAX_ROIS, PlannerStatus, RoiArray, VehicleState};
 use sar_interfaces::state::{mission_id, state_dir};
-use sar_tracker::pipeline::Pipeline;
 use sar_tracker::journal::Journal;
+use sar_tracker::pipeline::Pipeline;
 use std::path::PathBuf;
 use std::time::Duration;
 

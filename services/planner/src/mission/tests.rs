@@ -767,9 +767,15 @@ fn an_operator_roi_at_the_fence_is_flown_to_inside_it_and_their_number_is_capped
     };
     // 0.05 m inside the north edge (400 m): flown to fence_margin_m inside it.
     let r = add(&mut m, 399.95, 300.0);
-    assert!(r.accepted && r.note.to_string().contains("flown to (398.0, 300.0)"), "{r:?}");
+    assert!(
+        r.accepted && r.note.to_string().contains("flown to (398.0, 300.0)"),
+        "{r:?}"
+    );
     let target = m.rois[&(OPERATOR_ROI_BASE + 1)];
-    assert!((target[0] - 398.0).abs() < 1e-6 && (target[1] - 300.0).abs() < 1e-6, "{target:?}");
+    assert!(
+        (target[0] - 398.0).abs() < 1e-6 && (target[1] - 300.0).abs() < 1e-6,
+        "{target:?}"
+    );
     for i in 1..MAX_OPERATOR_ROIS {
         assert!(add(&mut m, 100.0 + i as f64 * 10.0, 100.0).accepted);
     }

@@ -95,7 +95,11 @@ pub fn acl(vehicles: &[String]) -> serde_json::Value {
         "liveliness_query",
         "declare_liveliness_subscriber",
     ];
-    let listen = ["declare_subscriber", "liveliness_query", "declare_liveliness_subscriber"];
+    let listen = [
+        "declare_subscriber",
+        "liveliness_query",
+        "declare_liveliness_subscriber",
+    ];
     let mut rules = vec![
         serde_json::json!({"id": "deliver", "messages": all, "flows": ["egress"], "permission": "allow",
             "key_exprs": ["sar/**"]}),
@@ -121,7 +125,12 @@ pub fn acl(vehicles: &[String]) -> serde_json::Value {
             "messages": ["put", "delete", "declare_queryable", "liveliness_token"], "flows": ["ingress"],
             "permission": "allow", "key_exprs": [format!("sar/ground/{user}/heartbeat")]}));
         subjects.push(serde_json::json!({"id": format!("station-{user}"), "usernames": [user]}));
-        let mut r = vec!["deliver".to_string(), "listen".into(), "ask".into(), format!("heartbeat-{user}")];
+        let mut r = vec![
+            "deliver".to_string(),
+            "listen".into(),
+            "ask".into(),
+            format!("heartbeat-{user}"),
+        ];
         if !commands {
             r.push("no-commands".into());
         }

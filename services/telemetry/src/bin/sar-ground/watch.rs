@@ -112,8 +112,7 @@ fn heartbeat_name(o: &Options) -> anyhow::Result<String> {
         return Ok(o.station.clone());
     };
     let z = zenoh::Config::from_file(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))?;
-    Ok(z
-        .get_json("transport/auth/usrpwd/user")
+    Ok(z.get_json("transport/auth/usrpwd/user")
         .ok()
         .and_then(|j| serde_json::from_str::<Option<String>>(&j).ok().flatten())
         .unwrap_or_else(|| o.station.clone()))
