@@ -67,7 +67,8 @@ impl Section for TrackerConfig {
         }
         // NaN sigmas would make every gate test false: nothing would ever confirm.
         for (name, v, lo, hi) in [
-            ("gate", self.gate, 0.1, 100.0),
+            // A chi-square threshold: tiny gates are legal (replays alter behaviour with one).
+            ("gate", self.gate, 1e-6, 1000.0),
             ("min_separation_m", self.min_separation_m, 0.0, 100.0),
             ("min_score", f64::from(self.min_score), 0.0, 1.0),
             ("pixel_sigma", self.pixel_sigma, 0.01, 100.0),
