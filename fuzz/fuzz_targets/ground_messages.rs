@@ -6,7 +6,9 @@
 use libfuzzer_sys::fuzz_target;
 use sar_interfaces::messages::{FailsafeAction, GeoPoint};
 use sar_telemetry::ground::GroundView;
-use sar_telemetry::{CommandOutcomeOnGround, CommandQuery, Keys, decide_command, since_of, station_of};
+use sar_telemetry::{
+    CommandLimit, CommandOutcomeOnGround, CommandQuery, Keys, decide_command, since_of, station_of,
+};
 
 const FAILSAFES: [FailsafeAction; 5] = [
     FailsafeAction::None,
@@ -56,7 +58,9 @@ fuzz_target!(|data: &[u8]| {
         };
         let _ = since_of(&parameters);
         let _ = station_of(&key);
-        match decide_command(&keys, &key, &parameters, payload, home, failsafe) {
+        // A fresh budget: every query is decided on its content, the rate aside.
+        let mut limit = CommandLimit::default();
+        match decide_command(&keys, &key, &parameters, payload, home, failsafe, (&mut limit, 0)) {
             CommandQuery::NotACommand => assert!(key.contains('*')),
             CommandQuery::Unknown { why, .. } => assert!(!why.is_empty()),
             CommandQuery::Refused { reply, .. } => {
