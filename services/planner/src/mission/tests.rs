@@ -724,19 +724,21 @@ fn without_auto_start_only_an_operator_starts_and_failing_checks_are_named() {
     assert_eq!(m.step().command.map(|c| c.kind), Some(CommandKind::Arm));
 }
 
+/// The ground's `add_roi` at (north, east), as sequence 7.
+fn add(m: &mut Mission, north: f64, east: f64) -> MissionCommandResult {
+    m.on_mission_command(&MissionCommand {
+        kind: MissionCommandKind::AddRoi,
+        source: CommandSource::Ground,
+        sequence: 7,
+        target: Ned::new(north, east, 0.0),
+        ..Default::default()
+    })
+}
+
 #[test]
 fn the_ground_adds_an_roi_inside_the_fence_and_one_outside_is_refused() {
     let s = Scenario::paper_default();
     let mut m = Mission::new(&s, auto(), Progress::default());
-    let add = |m: &mut Mission, north: f64, east: f64| {
-        m.on_mission_command(&MissionCommand {
-            kind: MissionCommandKind::AddRoi,
-            source: CommandSource::Ground,
-            sequence: 7,
-            target: Ned::new(north, east, 0.0),
-            ..Default::default()
-        })
-    };
     let r = add(&mut m, 100.0, 100.0);
     assert!(r.accepted, "{r:?}");
     assert_eq!((r.sequence, r.source), (7, CommandSource::Ground));
@@ -757,14 +759,6 @@ fn the_ground_adds_an_roi_inside_the_fence_and_one_outside_is_refused() {
 fn an_operator_roi_at_the_fence_is_flown_to_inside_it_and_their_number_is_capped() {
     let s = Scenario::paper_default();
     let mut m = Mission::new(&s, auto(), Progress::default());
-    let add = |m: &mut Mission, north: f64, east: f64| {
-        m.on_mission_command(&MissionCommand {
-            kind: MissionCommandKind::AddRoi,
-            source: CommandSource::Ground,
-            target: Ned::new(north, east, 0.0),
-            ..Default::default()
-        })
-    };
     // 0.05 m inside the north edge (400 m): flown to fence_margin_m inside it.
     let r = add(&mut m, 399.95, 300.0);
     assert!(
