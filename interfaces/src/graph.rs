@@ -17,13 +17,16 @@ pub const SOURCE: &str = include_str!("../../deploy/graph.toml");
 /// Where it lives in the tree (for messages).
 pub const PATH: &str = "deploy/graph.toml";
 
-/// The whole graph.
+/// The whole graph (made by [`Graph::parse`], which checks it and orders its turns).
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Graph {
     pub runtime: Runtime,
     #[serde(rename = "node")]
     pub nodes: Vec<Node>,
+    /// The stages of each turn, in turn order (from the nodes' `turn`s, at parse).
+    #[serde(skip)]
+    turns: Vec<Vec<LockstepStage>>,
 }
 
 /// What paces every node rather than belonging to one: the clock and the acknowledgements.
@@ -78,8 +81,15 @@ pub fn graph() -> &'static Graph {
 impl Graph {
     /// Parses and checks a graph file; the error names the node and topic at fault.
     pub fn parse(text: &str) -> Result<Self, String> {
-        let graph: Graph = toml::from_str(text).map_err(|e| e.to_string())?;
+        let mut graph: Graph = toml::from_str(text).map_err(|e| e.to_string())?;
         graph.check()?;
+        let mut by_turn: BTreeMap<u32, Vec<LockstepStage>> = BTreeMap::new();
+        for n in &graph.nodes {
+            if let (Some(s), Some(t)) = (n.stage, n.turn) {
+                by_turn.entry(t).or_default().push(s);
+            }
+        }
+        graph.turns = by_turn.into_values().collect();
         Ok(graph)
     }
 
@@ -118,7 +128,7 @@ impl Graph {
                             topics::ALL.join(", ")
                         ));
                     }
-                    if self.runtime.topics.contains(t) {
+                    if self.is_runtime(t) {
                         return Err(format!(
                             "node `{}`: {what} `{t}` is the runtime's, open to every node",
                             n.name
@@ -130,10 +140,7 @@ impl Graph {
                 }
             }
         }
-        for t in topics::ALL
-            .iter()
-            .filter(|t| !self.runtime.topics.iter().any(|r| r == *t))
-        {
+        for t in topics::ALL.iter().filter(|t| !self.is_runtime(t)) {
             if self.producers(t).is_empty() {
                 return Err(format!("topic `{t}` has no producer"));
             }
@@ -161,15 +168,19 @@ impl Graph {
         self.node_of_binary(binary)?.stage
     }
 
+    /// The node that takes `stage`'s turns.
+    pub fn node_of_stage(&self, stage: LockstepStage) -> Option<&Node> {
+        self.nodes.iter().find(|n| n.stage == Some(stage))
+    }
+
     /// The turns of a lock-step step, in order; the stages of one turn run at once.
-    pub fn turns(&self) -> Vec<Vec<LockstepStage>> {
-        let mut by_turn: BTreeMap<u32, Vec<LockstepStage>> = BTreeMap::new();
-        for n in &self.nodes {
-            if let (Some(s), Some(t)) = (n.stage, n.turn) {
-                by_turn.entry(t).or_default().push(s);
-            }
-        }
-        by_turn.into_values().collect()
+    pub fn turns(&self) -> &[Vec<LockstepStage>] {
+        &self.turns
+    }
+
+    /// Whether `topic` is the runtime's (open to every node, in no node's lists).
+    pub fn is_runtime(&self, topic: &str) -> bool {
+        self.runtime.topics.iter().any(|t| t == topic)
     }
 
     /// The nodes that give `topic`.
@@ -196,7 +207,7 @@ impl Graph {
         let Some(n) = self.node(node) else {
             return Ok(());
         };
-        if self.runtime.topics.iter().any(|t| t == topic) {
+        if self.is_runtime(topic) {
             return Ok(());
         }
         let list = n.ports(port);
@@ -240,14 +251,12 @@ mod tests {
             ]
         );
         assert_eq!(g.stage_of("/usr/bin/sar-planner"), Some(Planner));
+        assert_eq!(g.node_of_stage(Planner).map(|n| n.name.as_str()), Some("planner"));
         assert_eq!(g.stage_of("sar-telemetry"), None);
         assert_eq!(g.stage_of("sar-unknown"), None);
         // Every run is recorded whole: the recorder takes every topic but the runtime's.
         let recorder = g.node("recorder").unwrap();
-        for t in topics::ALL
-            .iter()
-            .filter(|t| !g.runtime.topics.iter().any(|r| r == *t))
-        {
+        for t in topics::ALL.iter().filter(|t| !g.is_runtime(t)) {
             assert!(recorder.inputs.iter().any(|i| i == t), "the recorder misses {t}");
         }
         assert_eq!(g.producers(topics::SETPOINT), vec!["planner"]);

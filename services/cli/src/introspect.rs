@@ -114,18 +114,34 @@ pub fn topics(json: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// One topic of `sar topics --graph`: the nodes that give and take it.
+#[derive(serde::Serialize)]
+struct GraphRow<'a> {
+    topic: &'a str,
+    producers: Vec<&'a str>,
+    consumers: Vec<&'a str>,
+}
+
 /// `sar topics --graph`: each topic with the nodes that give and take it, from the graph.
 pub fn graph_table(json: bool) -> anyhow::Result<()> {
     let g = graph();
-    let rows: Vec<serde_json::Value> = topics::ALL
+    let rows: Vec<GraphRow> = topics::ALL
         .iter()
         .map(|t| {
-            let runtime = g.runtime.topics.iter().any(|r| r == t);
-            serde_json::json!({
-                "topic": t,
-                "producers": if runtime { vec!["(runtime)"] } else { g.producers(t) },
-                "consumers": if runtime { vec!["(every node)"] } else { g.consumers(t) },
-            })
+            let runtime = g.is_runtime(t);
+            GraphRow {
+                topic: t,
+                producers: if runtime {
+                    vec!["(runtime)"]
+                } else {
+                    g.producers(t)
+                },
+                consumers: if runtime {
+                    vec!["(every node)"]
+                } else {
+                    g.consumers(t)
+                },
+            }
         })
         .collect();
     if json {
@@ -135,30 +151,20 @@ pub fn graph_table(json: bool) -> anyhow::Result<()> {
         );
         return Ok(());
     }
-    let list = |v: &serde_json::Value| {
-        v.as_array()
-            .map(|a| a.iter().filter_map(|n| n.as_str()).collect::<Vec<_>>().join(", "))
-            .unwrap_or_default()
-    };
     println!("{:<34} {:<26} consumers", "topic", "producers");
     for r in &rows {
         println!(
             "{:<34} {:<26} {}",
-            r["topic"].as_str().unwrap_or_default(),
-            list(&r["producers"]),
-            list(&r["consumers"])
+            r.topic,
+            r.producers.join(", "),
+            r.consumers.join(", ")
         );
     }
     println!("\nturns of a lock-step step:");
     for (i, group) in g.turns().iter().enumerate() {
         let names: Vec<&str> = group
             .iter()
-            .filter_map(|s| {
-                g.nodes
-                    .iter()
-                    .find(|n| n.stage == Some(*s))
-                    .map(|n| n.name.as_str())
-            })
+            .filter_map(|s| g.node_of_stage(*s).map(|n| n.name.as_str()))
             .collect();
         println!("  {}. {}", i + 1, names.join(" + "));
     }

@@ -14,14 +14,12 @@ use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
 use sar_interfaces::messages::{LockstepAck, LockstepStage, ServiceRunState, SimClock, SupervisorHealth};
 use sar_interfaces::time::monotonic_ns;
 use std::collections::{BTreeMap, HashSet};
-use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
 /// The order of a step's turns, from the graph (`deploy/graph.toml`); the stages of one
 /// group run at once.
 pub fn order() -> &'static [Vec<LockstepStage>] {
-    static ORDER: OnceLock<Vec<Vec<LockstepStage>>> = OnceLock::new();
-    ORDER.get_or_init(|| graph().turns())
+    graph().turns()
 }
 
 /// The stage a manifest service takes, by its binary (the graph's node of that binary).

@@ -663,9 +663,7 @@ mod tests {
         let g = sar_interfaces::graph::graph();
         for s in Source::ALL {
             let node = g
-                .nodes
-                .iter()
-                .find(|n| n.stage == Some(s.stage()))
+                .node_of_stage(s.stage())
                 .unwrap_or_else(|| panic!("no node takes the {} stage", s.name()));
             for t in s.topics() {
                 assert!(
