@@ -48,8 +48,16 @@ esac
 # approximate instructions (rcp, rsqrt), which qemu does not model
 # (`the_detectors_boxes_differ_by_rounding_only_between_instruction_sets`). A CPU without
 # AVX2/FMA still runs, on the SSE kernels.
+# aarch64: the Pi 5's Cortex-A76 has fp16 arithmetic and dot product (armv8.2-a) but none
+# of fp16fml, bf16, i8mm or SVE. Their kernels are left out: a quarter of the cross build,
+# and NCNN then runs the A76's kernels on any aarch64 CPU, qemu's included (the emulated
+# tests run as a Cortex-A76 too: .cargo/config.toml).
 isa_flags=()
 kernels="all"
+if [ "$target" = aarch64-unknown-linux-gnu ]; then
+    isa_flags=(-DNCNN_ARM82FP16FML=OFF -DNCNN_ARM84BF16=OFF -DNCNN_ARM84I8MM=OFF -DNCNN_ARM86SVE=OFF)
+    kernels="a76"
+fi
 if [ -z "$target" ] && [ "$(uname -m)" = x86_64 ]; then
     isa_flags=(-DNCNN_AVX512=OFF -DNCNN_AVX512VNNI=OFF -DNCNN_AVX512BF16=OFF -DNCNN_AVX512FP16=OFF
         -DNCNN_AVXVNNI=OFF -DNCNN_AVXVNNIINT8=OFF -DNCNN_AVXVNNIINT16=OFF -DNCNN_AVXNECONVERT=OFF)

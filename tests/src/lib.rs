@@ -325,6 +325,10 @@ static MISSIONS: std::sync::Mutex<()> = std::sync::Mutex::new(());
 pub struct SmallSim {
     /// `synthetic`, or `ncnn` (the synthetic camera and the inference service).
     pub detector: String,
+    /// The camera's frames a second: 2 with the synthetic detector, 1 with NCNN, whose
+    /// forward pass on every frame is most of a lock-step mission's cost on two cores; a
+    /// victim stays in view for about ten seconds at the small scenario's 5 m/s and 40 m.
+    pub fps: u32,
     pub time_scale: u32,
     /// More `sar sim` arguments.
     pub args: Vec<String>,
@@ -463,6 +467,7 @@ impl SmallSim {
     pub fn new(detector: &str) -> Self {
         Self {
             detector: detector.into(),
+            fps: if detector == "ncnn" { 1 } else { 2 },
             time_scale: 10,
             args: Vec::new(),
             scenario_extra: String::new(),
@@ -529,11 +534,17 @@ impl SmallSim {
                 manifest += &service(
                     "camera",
                     "sar-camera",
-                    &format!("{cfg}, \"--source\", \"synthetic\", \"--fps\", \"2\""),
+                    &format!("{cfg}, \"--source\", \"synthetic\", \"--fps\", \"{}\"", self.fps),
                 );
                 manifest += &service("inference", "sar-inference", &cfg);
             }
-            _ => manifest += &service("camera", "sar-camera", &format!("{cfg}, \"--fps\", \"2\"")),
+            _ => {
+                manifest += &service(
+                    "camera",
+                    "sar-camera",
+                    &format!("{cfg}, \"--fps\", \"{}\"", self.fps),
+                )
+            }
         }
         let store = dir.join("store");
         if self.record {

@@ -253,22 +253,6 @@ fn a_px4_home_on_another_field_is_refused_with_both_homes_named() {
 }
 
 #[test]
-fn sar_sim_finds_the_victims_with_the_real_detector_on_rendered_frames() {
-    let stdout = small_sim("ncnn", 5, &[]);
-    // In lock-step the detector sees every frame (none skipped, whatever the load), so
-    // the outcome is exact.
-    assert!(
-        stdout.contains(
-            "victims found 3/3 (0 hidden under trees; ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"
-        ),
-        "{stdout}"
-    );
-    assert!(stdout.contains(" (0 skipped)"), "{stdout}");
-    assert!(stdout.contains("detector (YOLOv8 on NCNN):"), "{stdout}");
-    assert!(stdout.contains("result: OK"), "{stdout}");
-}
-
-#[test]
 fn a_damaged_or_old_progress_file_never_stops_the_planner() {
     let ns = namespace();
     let dir = scratch(&ns);

@@ -252,27 +252,54 @@ fn digest_of(stdout: &str) -> String {
         .to_string()
 }
 
-/// The whole pipeline on an old flight: camera frames (raw) and the vehicle replayed, the
-/// NCNN detector, tracker, planner and failsafe run live in lock-step. Twice the same
-/// digest, and the same outputs as recorded, message for message.
+/// One small mission with the NCNN detector on rendered frames, recorded with its raw
+/// frames: shared by the test of what the detector found and the test that replays it
+/// (a lock-step mission with a forward pass on every frame is the suite's dearest run).
+fn detector_run() -> &'static SimRun {
+    static RUN: OnceLock<SimRun> = OnceLock::new();
+    RUN.get_or_init(|| {
+        let mut sim = SmallSim::new("ncnn");
+        sim.record = true;
+        sim.config_edits = vec![("raw_frames = false".into(), "raw_frames = true".into())];
+        let run = sim.run();
+        assert!(run.success, "{}\n{}", run.stdout, run.stderr);
+        run
+    })
+}
+
 #[test]
-fn the_recorded_inputs_through_live_services_give_the_same_digest_twice_and_the_recorded_outputs() {
-    let mut sim = SmallSim::new("ncnn");
-    sim.record = true;
-    sim.config_edits = vec![("raw_frames = false".into(), "raw_frames = true".into())];
-    let run = sim.run();
-    assert!(run.success, "{}", run.stdout);
+fn sar_sim_finds_the_victims_with_the_real_detector_on_rendered_frames() {
+    let stdout = &detector_run().stdout;
+    // In lock-step the detector sees every frame (none skipped, whatever the load), so
+    // the outcome is exact.
+    assert!(
+        stdout.contains(
+            "victims found 3/3 (0 hidden under trees; ROIs 3, ghosts 0, duplicates 0), ROIs serviced 3"
+        ),
+        "{stdout}"
+    );
+    assert!(stdout.contains(" (0 skipped)"), "{stdout}");
+    assert!(stdout.contains("detector (YOLOv8 on NCNN):"), "{stdout}");
+    assert!(stdout.contains("result: OK"), "{stdout}");
+}
+
+/// The whole pipeline on an old flight: camera frames (raw) and the vehicle replayed, the
+/// NCNN detector, tracker, planner and failsafe run live in lock-step: the same outputs as
+/// recorded, message for message (a second, independent run of every live service).
+#[test]
+fn the_recorded_inputs_through_live_services_give_the_recorded_outputs() {
+    let run = detector_run();
     let (path, closed) = run.recording().unwrap();
     assert!(closed);
-    let (first, ok) = replay(&path, &["--inputs", "--compare"]);
-    assert!(ok, "{first}");
+    let (replayed, ok) = replay(&path, &["--inputs", "--compare"]);
+    assert!(ok, "{replayed}");
     assert!(
-        first.contains("compare: no difference from the recorded outputs (identical)"),
-        "{first}"
+        replayed.contains("compare: no difference from the recorded outputs (identical)"),
+        "{replayed}"
     );
     assert!(
-        first.contains("live: inference, tracker, planner, failsafe"),
-        "{first}"
+        replayed.contains("live: inference, tracker, planner, failsafe"),
+        "{replayed}"
     );
     // Every frame the camera made went back through the detector, as recorded (raw).
     let frames: u64 = run
@@ -282,12 +309,9 @@ fn the_recorded_inputs_through_live_services_give_the_same_digest_twice_and_the_
         .and_then(|l| l.split(' ').next()?.parse().ok())
         .unwrap();
     assert!(
-        first.contains(&format!("({frames} frames, 0 of them from JPEG; 0 refused)")),
-        "{frames} frames made: {first}"
+        replayed.contains(&format!("({frames} frames, 0 of them from JPEG; 0 refused)")),
+        "{frames} frames made: {replayed}"
     );
-    let (second, _) = replay(&path, &["--inputs"]);
-    assert_eq!(digest_of(&first), digest_of(&second), "{first}\n{second}");
-    std::fs::remove_dir_all(path.parent().unwrap()).unwrap();
 }
 
 /// A new tracker judged on an old flight: with the recorded configuration nothing changes;

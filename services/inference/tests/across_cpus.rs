@@ -10,9 +10,11 @@ use sar_interfaces::config::InferenceConfig;
 use std::path::{Path, PathBuf};
 
 /// The frames compared: a forward pass costs about 25 s under qemu-user, and these three
-/// hold six of the fixture's nine confident boxes (two each). The x86 system test
-/// compares all six frames with Ultralytics.
+/// hold six of the fixture's nine confident boxes (two each). With fp16 (what the Pi runs)
+/// all three, without it the first: fp32 differs from x86-64 by rounding only. The x86
+/// system test compares all six frames with Ultralytics.
 const FRAMES: [&str; 3] = ["000006.png", "000019.png", "000027.png"];
+const FP32_FRAMES: usize = 1;
 /// Boxes below this score may fall either side of the 0.25 cut-off on another CPU.
 const CONFIDENT: f32 = 0.35;
 /// Against Ultralytics (its NCNN on x86-64, PyTorch-side pre- and post-processing).
@@ -101,11 +103,11 @@ fn the_committed_model_gives_the_stored_x86_boxes_on_this_cpu() {
         picked
     };
     let (x86, ultralytics) = (pick(read(&stored).images), pick(ultralytics));
-    for fp16 in [true, false] {
-        let ours = run(&ultralytics, fp16);
+    for (fp16, frames) in [(true, FRAMES.len()), (false, FP32_FRAMES)] {
+        let ours = run(&ultralytics[..frames], fp16);
         let (box_px, score) = tolerance(fp16);
-        let vs_x86 = agreement(&x86, &ours);
-        let vs_ultralytics = agreement(&ultralytics, &ours);
+        let vs_x86 = agreement(&x86[..frames], &ours);
+        let vs_ultralytics = agreement(&ultralytics[..frames], &ours);
         eprintln!(
             "{} fp16 {}: against x86-64 {} boxes, max {:.4} px, score {:.5}; against Ultralytics max {:.3} px, score {:.4}",
             std::env::consts::ARCH,
@@ -117,8 +119,8 @@ fn the_committed_model_gives_the_stored_x86_boxes_on_this_cpu() {
             vs_ultralytics.max_score
         );
         assert!(
-            vs_x86.compared >= 3,
-            "too few confident boxes to compare: {vs_x86:?}"
+            vs_x86.compared >= 2 * frames,
+            "too few confident boxes to compare (two a frame): {vs_x86:?}"
         );
         assert!(
             vs_x86.within(box_px, score),
