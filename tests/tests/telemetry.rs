@@ -904,6 +904,13 @@ fn the_zenoh_ground_heartbeat_stopping_triggers_the_link_loss_failsafe() {
         &["--wait-events", "1", "--timeout", "600", "--beat-s", "0.05"],
     );
     let mut sim = SmallSim::new("ncnn");
+    // Two frames a second, as this test was written for: the detector's forward pass on
+    // each is what keeps the lock-step mission at a few times real time, so that the
+    // station's wall-clock beats stay well inside the failsafe's 2.5 s of mission time. At
+    // one frame a second the mission ran fast enough here for the link to be declared lost
+    // before the first ROI. (A bound on the lock-step's speed would make this hold by
+    // construction; until then the pace is the detector's.)
+    sim.fps = 2;
     sim.telemetry_port = Some(port);
     // PX4's forwarded ground station is silent the whole flight: Zenoh is the only ground link.
     sim.scenario_extra = "[[fault]]\nkind = \"ground_link_loss\"\nstart_s = 0.0\nend_s = 5000.0\n".into();
