@@ -529,22 +529,19 @@ impl SmallSim {
             service("tracker", "sar-tracker", &cfg),
         ]
         .concat();
-        match self.detector.as_str() {
-            "ncnn" => {
-                manifest += &service(
-                    "camera",
-                    "sar-camera",
-                    &format!("{cfg}, \"--source\", \"synthetic\", \"--fps\", \"{}\"", self.fps),
-                );
-                manifest += &service("inference", "sar-inference", &cfg);
-            }
-            _ => {
-                manifest += &service(
-                    "camera",
-                    "sar-camera",
-                    &format!("{cfg}, \"--fps\", \"{}\"", self.fps),
-                )
-            }
+        // With NCNN the camera renders the world; otherwise its test pattern will do.
+        let source = if self.detector == "ncnn" {
+            ", \"--source\", \"synthetic\""
+        } else {
+            ""
+        };
+        manifest += &service(
+            "camera",
+            "sar-camera",
+            &format!("{cfg}{source}, \"--fps\", \"{}\"", self.fps),
+        );
+        if self.detector == "ncnn" {
+            manifest += &service("inference", "sar-inference", &cfg);
         }
         let store = dir.join("store");
         if self.record {
