@@ -896,21 +896,17 @@ fn a_link_cut_at_the_router_loses_no_roi_event_and_the_station_gets_them_in_orde
 #[test]
 fn the_zenoh_ground_heartbeat_stopping_triggers_the_link_loss_failsafe() {
     let port = free_tcp_port();
-    // Beating every 50 ms of wall clock: the lock-step mission runs a few times faster than
-    // that, so the beats stay well inside the failsafe's 2.5 s of mission time.
+    // Beating every 50 ms of wall clock, against a lock-step mission held to at most three
+    // times real time (`--max-speed 3`): consecutive beats are at most 0.15 s of mission
+    // time apart (the failsafe allows 2.5 s), whatever the detector's pace; a loaded
+    // machine can only slow the mission, and the station may stall up to 0.8 s.
     let g = ground(
         port,
         "sar1",
         &["--wait-events", "1", "--timeout", "600", "--beat-s", "0.05"],
     );
     let mut sim = SmallSim::new("ncnn");
-    // Two frames a second, as this test was written for: the detector's forward pass on
-    // each is what keeps the lock-step mission at a few times real time, so that the
-    // station's wall-clock beats stay well inside the failsafe's 2.5 s of mission time. At
-    // one frame a second the mission ran fast enough here for the link to be declared lost
-    // before the first ROI. (A bound on the lock-step's speed would make this hold by
-    // construction; until then the pace is the detector's.)
-    sim.fps = 2;
+    sim.args.extend(["--max-speed".into(), "3".into()]);
     sim.telemetry_port = Some(port);
     // PX4's forwarded ground station is silent the whole flight: Zenoh is the only ground link.
     sim.scenario_extra = "[[fault]]\nkind = \"ground_link_loss\"\nstart_s = 0.0\nend_s = 5000.0\n".into();

@@ -46,6 +46,11 @@ enum Cmd {
         /// Lock-step: simulated milliseconds a step.
         #[arg(long, default_value_t = 50)]
         step_ms: u64,
+        /// Lock-step: at most this many simulated seconds a wall-clock second (for a peer
+        /// on the wall clock, e.g. a ground station beating every 50 ms; the outcome still
+        /// does not depend on the machine's speed, only on the peer's timing).
+        #[arg(long, conflicts_with = "realtime", value_parser = positive_speed)]
+        max_speed: Option<f64>,
         /// `ncnn`: the manifest's inference service; `synthetic`: detections made here
         /// from the vehicle pose (the manifest must not run sar-inference then).
         #[arg(long, value_enum, default_value = "ncnn")]
@@ -354,6 +359,7 @@ fn main() {
             duration,
             realtime,
             step_ms,
+            max_speed,
             detector,
             kill,
             max_sim_time,
@@ -365,7 +371,7 @@ fn main() {
             timing: if realtime {
                 sim::Timing::Realtime
             } else {
-                sim::Timing::Lockstep { step_ms }
+                sim::Timing::Lockstep { step_ms, max_speed }
             },
             kills: kill,
             max_sim_s: max_sim_time,
@@ -550,5 +556,27 @@ fn main() {
     if let Err(e) = result {
         eprintln!("sar: error: {e:#}");
         std::process::exit(1);
+    }
+}
+
+/// `--max-speed`: a finite number of simulated seconds a wall-clock second, above 0.
+fn positive_speed(s: &str) -> Result<f64, String> {
+    s.parse::<f64>()
+        .ok()
+        .filter(|x| x.is_finite() && *x > 0.0)
+        .ok_or_else(|| format!("`{s}`: a speed is a finite number above 0 (e.g. 4 for four times real time)"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_speed_bound_is_finite_and_above_zero() {
+        assert_eq!(positive_speed("3"), Ok(3.0));
+        for bad in ["0", "-1", "inf", "NaN", "fast"] {
+            let e = positive_speed(bad).unwrap_err();
+            assert!(e.contains(bad), "{e}");
+        }
     }
 }

@@ -47,8 +47,11 @@ pub enum DetectorChoice {
 /// How simulated time moves.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Timing {
-    /// One step of `step_ms` simulated milliseconds at a time, every service in turn.
-    Lockstep { step_ms: u64 },
+    /// One step of `step_ms` simulated milliseconds at a time, every service in turn; with
+    /// `max_speed`, no step before the wall clock reaches its time divided by it (a peer
+    /// that runs on the wall clock, a ground station's heartbeat, then keeps up with the
+    /// mission whatever the machine's speed: load can only slow the mission).
+    Lockstep { step_ms: u64, max_speed: Option<f64> },
     /// Against the wall clock, at the simulator's `--time-scale` (from the manifest).
     Realtime,
 }
@@ -517,7 +520,14 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         manifest.services.len(),
         opts.manifest.display(),
         match opts.timing {
-            Timing::Lockstep { step_ms } => format!("lock-step at {step_ms} ms a step"),
+            Timing::Lockstep {
+                step_ms,
+                max_speed: None,
+            } => format!("lock-step at {step_ms} ms a step"),
+            Timing::Lockstep {
+                step_ms,
+                max_speed: Some(x),
+            } => format!("lock-step at {step_ms} ms a step, at most {x}x real time"),
             Timing::Realtime => "real time".into(),
         },
         opts.duration.as_secs_f64()
@@ -584,7 +594,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
     let mut conductor_figures = None;
     let mut detection_frames = 0u64;
     let result = match opts.timing {
-        Timing::Lockstep { step_ms } => {
+        Timing::Lockstep { step_ms, max_speed } => {
             let mut conductor = Conductor::new(&bus, stage_names)?;
             let r = lockstep(
                 &bus,
@@ -596,6 +606,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
                 &mut detection_frames,
                 &kills,
                 step_ms * 1_000_000,
+                max_speed,
                 opts.max_sim_s.map(|s| (s * 1e9) as u64),
                 || start.elapsed() < opts.duration && !stop.load(Ordering::SeqCst),
             );
@@ -731,13 +742,22 @@ fn lockstep(
     detection_frames: &mut u64,
     kills: &[(String, f64)],
     step_ns: u64,
+    max_speed: Option<f64>,
     max_ns: Option<u64>,
     go_on: impl Fn() -> bool,
 ) -> anyhow::Result<()> {
     let mut last_progress = Instant::now();
+    let wall_start = Instant::now();
     let mut step = 0u64;
     while go_on() && max_ns.is_none_or(|m| step * step_ns <= m) {
         let now = step * step_ns;
+        if let Some(speed) = max_speed {
+            let due = Duration::from_secs_f64(now as f64 / 1e9 / speed);
+            let early = due.saturating_sub(wall_start.elapsed());
+            if !early.is_zero() && !bus.wait(early) {
+                return Ok(());
+            }
+        }
         conductor.take_health()?;
         kill_due(w, kills, now, &conductor.running);
         for group in order() {

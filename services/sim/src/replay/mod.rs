@@ -425,6 +425,7 @@ pub fn replay_live(o: &LiveReplay) -> anyhow::Result<LiveReplayReport> {
 
     let ns = isolate_run(Timing::Lockstep {
         step_ms: step_ns / 1_000_000,
+        max_speed: None,
     })?;
     let config_dir = std::env::temp_dir().join(format!("sar-replay-{}", std::process::id()));
     let config_path = replay_config(&metadata, o.config, &config_dir)?;
