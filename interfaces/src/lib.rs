@@ -12,6 +12,7 @@ pub mod graph;
 pub mod ipc;
 pub mod logging;
 pub mod messages;
+pub mod node;
 pub mod optics;
 pub mod rate;
 pub mod scenario;

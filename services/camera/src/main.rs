@@ -4,10 +4,11 @@
 use anyhow::Context;
 use clap::Parser;
 use sar_camera::{FrameSource, SyntheticCamera, TestPattern};
-use sar_interfaces::clock::{Every, Pace};
+use sar_interfaces::clock::Every;
 use sar_interfaces::config::{FrameSourceKind, SarConfig};
-use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{FrameHeader, FrameOrigin, LockstepStage, VehicleState};
+use sar_interfaces::ipc::{Bus, FramePublisher, Subscriber, Wakeable};
+use sar_interfaces::messages::{FrameHeader, FrameOrigin, VehicleState};
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_interfaces::optics::Pose;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -136,7 +137,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     anyhow::ensure!(fps > 0.0, "--fps must be greater than 0");
     let bus = Bus::new("camera")?;
     let mut synthetic = None;
-    let mut source: Box<dyn FrameSource> = match cam.source {
+    let source: Box<dyn FrameSource> = match cam.source {
         FrameSourceKind::Pattern => Box::new(TestPattern::new(cam.width, cam.height)),
         FrameSourceKind::Synthetic => {
             let scenario = config.scenario().map_err(anyhow::Error::msg)?;
@@ -157,121 +158,135 @@ fn run(args: Args) -> anyhow::Result<()> {
         FrameSourceKind::Synthetic => FrameOrigin::Rendered,
         _ => FrameOrigin::Camera,
     };
-    let header_for = |source: &dyn FrameSource, sequence: u64, capture_time_ns: u64| FrameHeader {
-        sequence,
-        capture_time_ns,
-        width: source.width(),
-        height: source.height(),
-        stride: source.stride(),
-        pixel_format: source.pixel_format(),
-        camera_id: cam.camera_id,
+    let mut node = CameraNode {
+        bus: &bus,
+        cam,
+        fps,
+        source,
+        synthetic,
+        publisher,
         origin,
-        ..Default::default()
+        every: Every::hz(fps),
+        latest: None,
+        sequence: 0,
+        count: args.count,
+        last_report: Instant::now(),
     };
-    let mut pace = Pace::from_env(&bus, LockstepStage::Camera)?;
-    let mut sequence = 0u64;
-    let mut latest: Option<VehicleState> = None;
-    if pace.is_lockstep() {
-        // A frame at every `1 / fps` of simulated time, from the state of this step: none
-        // is skipped and none depends on how fast this machine renders.
-        let mut every = Every::hz(fps);
-        while let Some(now) = pace.next(&bus, &[], Duration::ZERO)? {
-            if let Some(states) = &synthetic {
-                while let Some(s) = states.try_recv()? {
-                    latest = Some(*s);
-                }
-            }
-            let pose = latest.map(|s| (s.stamp_ns, Pose::from_state(&s)));
-            if (synthetic.is_none() || pose.is_some()) && every.due(now) {
-                let capture_time_ns = match pose {
-                    Some((stamp, pose)) => {
-                        source.set_pose(pose);
-                        stamp
-                    }
-                    None => now,
-                };
-                let header = header_for(source.as_ref(), sequence, capture_time_ns);
-                publisher
-                    .try_publish(header, |pixels| source.render(sequence, capture_time_ns, pixels))?
-                    .map_err(|e| anyhow::anyhow!("{e:#}"))?;
-                sequence += 1;
-            }
-            pace.done()?;
-            if args.count.is_some_and(|n| sequence >= n) {
-                break;
-            }
-        }
-        tracing::info!(frames = sequence, "stopped");
-        return Ok(());
+    run_node(&bus, &mut node)?;
+    tracing::info!(frames = node.sequence, "stopped");
+    Ok(())
+}
+
+/// Frames at `fps` of the mission clock (a frame every `1 / fps` of simulated time in
+/// lock-step and under the simulator's clock, none skipped and none depending on how fast
+/// this machine renders), or as fast as a real camera delivers them; the synthetic camera
+/// renders from the newest vehicle state.
+struct CameraNode<'a> {
+    bus: &'a Bus,
+    cam: sar_interfaces::config::CameraConfig,
+    fps: f64,
+    source: Box<dyn FrameSource>,
+    synthetic: Option<Subscriber<VehicleState>>,
+    publisher: FramePublisher,
+    origin: FrameOrigin,
+    every: Every,
+    latest: Option<VehicleState>,
+    sequence: u64,
+    count: Option<u64>,
+    last_report: Instant,
+}
+
+impl Node for CameraNode<'_> {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "camera"
     }
 
-    let period = Duration::from_secs_f64(1.0 / fps);
-    let start = Instant::now();
-    let mut sim_start: Option<u64> = None;
-    let mut last_report = Instant::now();
-    while args.count.is_none_or(|n| sequence < n) {
-        // The synthetic camera renders from the latest vehicle pose and takes its time;
-        // a real camera's frame carries the driver's capture time.
-        let mut capture_time_ns = pace.now_ns()?;
-        if let Some(states) = &synthetic {
-            while let Some(s) = states.try_recv()? {
-                latest = Some(*s);
-            }
-            let Some(state) = latest else {
-                if !bus.wait(Duration::from_millis(100)) {
-                    break;
-                }
-                continue;
-            };
-            capture_time_ns = state.stamp_ns;
-            source.set_pose(Pose::from_state(&state));
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        Vec::new()
+    }
+
+    fn idle(&self) -> Duration {
+        if self.cam.source.is_camera() {
+            // The driver's read waits for the next frame.
+            Duration::ZERO
+        } else {
+            // The test sources (simulation, benches) poll the mission clock, which may be
+            // the simulator's at any time scale: a frame is due every 1 / fps of it.
+            Duration::from_millis(2)
         }
-        let header = header_for(source.as_ref(), sequence, capture_time_ns);
-        if let Err(e) = publisher.try_publish_with_header(header, |pixels, h| {
+    }
+
+    fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
+        if let Some(states) = &self.synthetic {
+            while let Some(s) = states.try_recv()? {
+                self.latest = Some(*s);
+            }
+            if self.latest.is_none() {
+                return Ok(Flow::Continue);
+            }
+        }
+        if !self.cam.source.is_camera() && !self.every.due(turn.now_ns) {
+            return Ok(Flow::Continue);
+        }
+        // The synthetic camera renders from the latest pose and takes its time; a real
+        // camera's frame carries the driver's capture time.
+        let capture_time_ns = match self.latest {
+            Some(state) if self.synthetic.is_some() => {
+                self.source.set_pose(Pose::from_state(&state));
+                state.stamp_ns
+            }
+            _ => turn.now_ns,
+        };
+        let source = self.source.as_ref();
+        let header = FrameHeader {
+            sequence: self.sequence,
+            capture_time_ns,
+            width: source.width(),
+            height: source.height(),
+            stride: source.stride(),
+            pixel_format: source.pixel_format(),
+            camera_id: self.cam.camera_id,
+            origin: self.origin,
+            ..Default::default()
+        };
+        let sequence = self.sequence;
+        let source = &mut self.source;
+        if let Err(e) = self.publisher.try_publish_with_header(header, |pixels, h| {
             source.render(sequence, h.capture_time_ns, pixels)?;
             if let Some(t) = source.captured_at_ns() {
                 h.capture_time_ns = t;
             }
             Ok::<(), anyhow::Error>(())
         })? {
-            if !cam.source.is_camera() {
+            if !self.cam.source.is_camera() {
                 return Err(e);
             }
             // Unplugged, stalled or its app ended: say so and reopen until it is back (or
-            // we are stopped).
+            // we are stopped). A libcamera app holds the sensor: the old one must end before
+            // a new one starts.
             tracing::warn!("{e:#}; reopening the camera");
-            // A libcamera app holds the sensor: the old one must end before a new one starts.
-            drop(source);
-            match open_camera(&bus, &cam, fps) {
-                Some(c) => source = c,
-                None => break,
-            }
-            continue;
-        }
-        sequence += 1;
-        if last_report.elapsed() >= Duration::from_secs(10) {
-            tracing::info!(frames = sequence, "publishing");
-            last_report = Instant::now();
-        }
-        if pace.is_sim() {
-            // `fps` frames a second of simulated time, at any time scale.
-            let due = sim_start
-                .get_or_insert(capture_time_ns.max(1))
-                .saturating_add((sequence as f64 * 1e9 / fps) as u64);
-            while pace.now_ns()? < due {
-                if !bus.wait(Duration::from_millis(2)) {
-                    return Ok(());
+            self.source = Box::new(TestPattern::new(1, 1));
+            return Ok(match open_camera(self.bus, &self.cam, self.fps) {
+                Some(c) => {
+                    self.source = c;
+                    Flow::Continue
                 }
-            }
-            continue;
+                None => Flow::Stop,
+            });
         }
-        let next = start + period.mul_f64(sequence as f64);
-        if !bus.wait(next.saturating_duration_since(Instant::now())) {
-            break;
+        self.sequence += 1;
+        if self.last_report.elapsed() >= Duration::from_secs(10) {
+            tracing::info!(frames = self.sequence, "publishing");
+            self.last_report = Instant::now();
         }
+        Ok(if self.count.is_some_and(|n| self.sequence >= n) {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
     }
-    tracing::info!(frames = sequence, "stopped");
-    Ok(())
 }
 
 /// Opens the real camera (the V4L2 device, or the libcamera app), retrying every 2 s with

@@ -624,6 +624,11 @@ pub struct Failsafe {
 }
 
 impl Failsafe {
+    /// The policy it applies.
+    pub fn policy(&self) -> &FailsafePolicy {
+        &self.policy
+    }
+
     pub fn new(policy: FailsafePolicy, fence: Polygon) -> Self {
         Self {
             policy,

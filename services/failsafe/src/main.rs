@@ -3,13 +3,14 @@
 
 use clap::Parser;
 use sar_failsafe::Failsafe;
-use sar_interfaces::clock::{Every, Pace};
+use sar_interfaces::clock::Every;
 use sar_interfaces::config::SarConfig;
-use sar_interfaces::ipc::Bus;
+use sar_interfaces::ipc::{Bus, Publisher, Subscriber, Wakeable};
 use sar_interfaces::messages::{
-    Detections, FailsafeAction, FailsafeState, GroundLink, LockstepStage, PlannerStatus, Setpoint,
-    StorageStatus, SupervisorHealth, VehicleState,
+    Detections, FailsafeAction, FailsafeState, GroundLink, PlannerStatus, Setpoint, StorageStatus,
+    SupervisorHealth, VehicleState,
 };
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -28,46 +29,92 @@ fn main() {
 fn run(args: Args) -> anyhow::Result<()> {
     let config = SarConfig::load_or_default(args.config.as_deref())?;
     let scenario = config.scenario().map_err(anyhow::Error::msg)?;
-    let policy = config.failsafe.clone();
     let bus = Bus::new("failsafe")?;
-    let states = bus.subscriber::<VehicleState>()?;
-    let setpoints = bus.subscriber::<Setpoint>()?;
-    let statuses = bus.subscriber::<PlannerStatus>()?;
-    let ground = bus.subscriber::<GroundLink>()?;
-    let health = bus.subscriber::<SupervisorHealth>()?;
-    let detections = bus.subscriber::<Detections>()?;
-    let storage = bus.subscriber::<StorageStatus>()?;
-    let out = bus.publisher::<FailsafeState>()?;
-    let mut failsafe = Failsafe::new(policy.clone(), scenario.fence());
-    let mut heartbeat = Every::hz(policy.publish_hz);
-    let mut last = FailsafeState::default();
-    let period = Duration::from_secs_f64(1.0 / policy.publish_hz);
+    let mut node = FailsafeNode::new(&bus, Failsafe::new(config.failsafe.clone(), scenario.fence()))?;
     tracing::info!(scenario = %scenario.name, "watching");
-    let mut pace = Pace::from_env(&bus, LockstepStage::Failsafe)?;
-    while let Some(now) = pace.next(&bus, &[&states], period)? {
-        while let Some(s) = states.try_recv()? {
+    run_node(&bus, &mut node)?;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// The failsafe's topics around its rules: every input drained each turn, the decision
+/// published on every change and at `publish_hz`.
+struct FailsafeNode {
+    states: Subscriber<VehicleState>,
+    setpoints: Subscriber<Setpoint>,
+    statuses: Subscriber<PlannerStatus>,
+    ground: Subscriber<GroundLink>,
+    health: Subscriber<SupervisorHealth>,
+    detections: Subscriber<Detections>,
+    storage: Subscriber<StorageStatus>,
+    out: Publisher<FailsafeState>,
+    failsafe: Failsafe,
+    heartbeat: Every,
+    period: Duration,
+    last: FailsafeState,
+}
+
+impl FailsafeNode {
+    fn new(bus: &Bus, failsafe: Failsafe) -> anyhow::Result<Self> {
+        let hz = failsafe.policy().publish_hz;
+        Ok(Self {
+            states: bus.subscriber()?,
+            setpoints: bus.subscriber()?,
+            statuses: bus.subscriber()?,
+            ground: bus.subscriber()?,
+            health: bus.subscriber()?,
+            detections: bus.subscriber()?,
+            storage: bus.subscriber()?,
+            out: bus.publisher()?,
+            failsafe,
+            heartbeat: Every::hz(hz),
+            period: Duration::from_secs_f64(1.0 / hz),
+            last: FailsafeState::default(),
+        })
+    }
+}
+
+impl Node for FailsafeNode {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "failsafe"
+    }
+
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        vec![&self.states]
+    }
+
+    fn idle(&self) -> Duration {
+        self.period
+    }
+
+    fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
+        let now = turn.now_ns;
+        let failsafe = &mut self.failsafe;
+        while let Some(s) = self.states.try_recv()? {
             failsafe.on_vehicle(&s, now);
         }
-        while setpoints.try_recv()?.is_some() {
+        while self.setpoints.try_recv()?.is_some() {
             failsafe.on_setpoint(now);
         }
-        while let Some(s) = statuses.try_recv()? {
+        while let Some(s) = self.statuses.try_recv()? {
             failsafe.on_planner_status(&s, now);
         }
-        while let Some(g) = ground.try_recv()? {
+        while let Some(g) = self.ground.try_recv()? {
             if let Some(t) = g.last_heard_ns() {
                 failsafe.on_ground_heartbeat(t, g.via);
             }
         }
-        while let Some(h) = health.try_recv()? {
+        while let Some(h) = self.health.try_recv()? {
             failsafe.on_health(&h);
         }
-        while detections.try_recv()?.is_some() {
+        while self.detections.try_recv()?.is_some() {
             failsafe.on_detections(now);
         }
         // Seen, never acted on: a lost state file or record costs what a restart or the
         // replay would have, not the flight (PX4 treats a failed log the same way).
-        while let Some(s) = storage.try_recv()? {
+        while let Some(s) = self.storage.try_recv()? {
             if s.lost {
                 tracing::warn!(service = %s.service, kind = ?s.kind, "storage lost, flight unchanged: {}", s.reason);
             } else {
@@ -83,13 +130,11 @@ fn run(args: Args) -> anyhow::Result<()> {
                 tracing::warn!(t_s = t.at_ns as f64 / 1e9, "failsafe {line}");
             }
         }
-        let changed = state.action != last.action || state.reason != last.reason;
-        if heartbeat.due(now) || changed {
-            out.publish_copy(&state)?;
-            last = state;
+        let changed = state.action != self.last.action || state.reason != self.last.reason;
+        if self.heartbeat.due(now) || changed {
+            self.out.publish_copy(&state)?;
+            self.last = state;
         }
-        pace.done()?;
+        Ok(Flow::Continue)
     }
-    tracing::info!("stopped");
-    Ok(())
 }

@@ -6,11 +6,12 @@ use clap::Parser;
 use sar_inference::detector::Detector;
 use sar_inference::preprocess::check_frame;
 use sar_interfaces::Vector;
-use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
-use sar_interfaces::ipc::{Bus, FrameSample};
-use sar_interfaces::messages::{Detections, InferenceTimings, LockstepStage, PixelFormat};
+use sar_interfaces::ipc::{Bus, FrameSample, FrameSubscriber, Publisher, Wakeable};
+use sar_interfaces::messages::{Detections, InferenceTimings, PixelFormat};
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_interfaces::time::monotonic_ns;
+use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -47,7 +48,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     if let Some(t) = args.threads {
         cfg.threads = t;
     }
-    let mut detector = sar_inference::load(&cfg)?;
+    let detector = sar_inference::load(&cfg)?;
     tracing::info!(
         model = %detector.spec.param.display(),
         input = format!("{}x{}", detector.spec.input_w, detector.spec.input_h),
@@ -60,57 +61,18 @@ fn run(args: Args) -> anyhow::Result<()> {
     let bus = Bus::new("inference")?;
     let frames = bus.frame_subscriber()?;
     let out = bus.publisher::<Detections>()?;
-    let mut tally = Tally::default();
-    let mut pace = Pace::from_env(&bus, LockstepStage::Inference)?;
-    if pace.is_lockstep() {
-        // Every frame, none skipped; each frame's detections are published once the
-        // modelled latency (simulated time) has passed since its capture, whatever this
-        // machine's speed.
-        let latency_ns = (cfg.simulated_latency_ms * 1e6) as u64;
-        let mut held: std::collections::VecDeque<(u64, Detections)> = Default::default();
-        // The camera renders during this same turn: only frames of earlier turns (published
-        // before the conductor issued this one) are certain to be here, so only those are
-        // taken; a newer one waits, already received, for the next turn.
-        let mut next_frames: std::collections::VecDeque<FrameSample> = Default::default();
-        while let Some(now) = pace.next(&bus, &[], Duration::ZERO)? {
-            while let Some(frame) = frames.try_recv()? {
-                next_frames.push_back(frame);
-            }
-            let issued = pace.turn_issued_ns();
-            while next_frames
-                .front()
-                .is_some_and(|f| f.user_header().publish_time_ns < issued)
-            {
-                let frame = next_frames.pop_front().expect("checked");
-                let release = frame.user_header().capture_time_ns + latency_ns;
-                if let Some(d) = tally.detect(&mut detector, &frame)? {
-                    held.push_back((release, d));
-                }
-            }
-            while held.front().is_some_and(|(release, _)| *release <= now) {
-                let (_, d) = held.pop_front().expect("checked");
-                out.publish(|m| m.clone_from(&d))?;
-            }
-            pace.done()?;
-            if args.count.is_some_and(|n| tally.processed >= n) {
-                break;
-            }
-        }
-    } else {
-        while bus.wait(Duration::ZERO) {
-            let Some(frame) = frames.recv_timeout(Duration::from_millis(200))? else {
-                continue;
-            };
-            // Newest first: whatever queued up while the last frame ran is stale.
-            let frame = frames.latest()?.unwrap_or(frame);
-            if let Some(d) = tally.detect(&mut detector, &frame)? {
-                out.publish(|m| m.clone_from(&d))?;
-            }
-            if args.count.is_some_and(|n| tally.processed >= n) {
-                break;
-            }
-        }
-    }
+    let mut node = InferenceNode {
+        frames,
+        out,
+        detector,
+        tally: Tally::default(),
+        latency_ns: (cfg.simulated_latency_ms * 1e6) as u64,
+        waiting: Default::default(),
+        held: Default::default(),
+        count: args.count,
+    };
+    run_node(&bus, &mut node)?;
+    let tally = node.tally;
     let Tally {
         processed,
         skipped,
@@ -120,6 +82,78 @@ fn run(args: Args) -> anyhow::Result<()> {
     } = tally;
     tracing::info!(processed, skipped, refused, not_people, "stopped");
     Ok(())
+}
+
+/// Frames in, detections out. In lock-step every frame, none skipped, each frame's
+/// detections published once the modelled latency (simulated time) has passed since its
+/// capture, whatever this machine's speed; free-running the newest frame, at once.
+struct InferenceNode {
+    frames: FrameSubscriber,
+    out: Publisher<Detections>,
+    detector: Detector,
+    tally: Tally,
+    latency_ns: u64,
+    /// Received, not yet this turn's to take (published after the turn was issued).
+    waiting: VecDeque<FrameSample>,
+    /// Detections made, with the mission time they are released at.
+    held: VecDeque<(u64, Detections)>,
+    count: Option<u64>,
+}
+
+impl Node for InferenceNode {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "inference"
+    }
+
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        vec![&self.frames]
+    }
+
+    fn idle(&self) -> Duration {
+        Duration::from_millis(200)
+    }
+
+    fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
+        while let Some(frame) = self.frames.try_recv()? {
+            self.waiting.push_back(frame);
+        }
+        // The camera renders during this same turn in lock-step: only frames of earlier
+        // turns are certain to be here, so only those are taken.
+        let mut take = Vec::new();
+        while self
+            .waiting
+            .front()
+            .is_some_and(|f| turn.may_take(f.user_header().publish_time_ns))
+        {
+            take.push(self.waiting.pop_front().expect("checked"));
+        }
+        // Newest first when it may skip: whatever queued up while the last frame ran is stale.
+        if turn.may_skip() && take.len() > 1 {
+            take.drain(..take.len() - 1);
+        }
+        let latency_ns = if turn.lockstep { self.latency_ns } else { 0 };
+        for frame in take {
+            let release = frame.user_header().capture_time_ns + latency_ns;
+            if let Some(d) = self.tally.detect(&mut self.detector, &frame)? {
+                self.held.push_back((release, d));
+            }
+        }
+        while self
+            .held
+            .front()
+            .is_some_and(|(release, _)| !turn.lockstep || *release <= turn.now_ns)
+        {
+            let (_, d) = self.held.pop_front().expect("checked");
+            self.out.publish(|m| m.clone_from(&d))?;
+        }
+        Ok(if self.count.is_some_and(|n| self.tally.processed >= n) {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
+    }
 }
 
 /// What the service has done with frames, and the per-frame work.

@@ -3,14 +3,13 @@
 //! as they come. Progress is saved on every change so a restart carries on.
 
 use clap::Parser;
-use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
-use sar_interfaces::ipc::{Bus, Publisher, Subscriber};
+use sar_interfaces::ipc::{Bus, Publisher, Subscriber, Wakeable};
 use sar_interfaces::messages::{
-    CommandResult, Detections, FailsafeState, LinkReport, LockstepStage, MissionCommand,
-    MissionCommandResult, PlannerStatus, RoiArray, Setpoint, StorageKind, StorageStatus, VehicleCommand,
-    VehicleState,
+    CommandResult, Detections, FailsafeState, LinkReport, MissionCommand, MissionCommandResult,
+    PlannerStatus, RoiArray, Setpoint, StorageKind, StorageStatus, VehicleCommand, VehicleState,
 };
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_interfaces::state::{self, Persistence, Restored, StateFile, StorageWatch, mission_id, state_dir};
 use sar_planner::mission::{Mission, Progress};
 use std::path::PathBuf;
@@ -59,7 +58,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             Restored::Fresh | Restored::Discarded(_) => Progress::default(),
         }
     };
-    let mut mission = Mission::new(&scenario, config.planner.clone(), progress);
+    let mission = Mission::new(&scenario, config.planner.clone(), progress);
     tracing::info!(
         scenario = %scenario.name,
         waypoints = mission.sweep().len(),
@@ -69,7 +68,7 @@ fn run(args: Args) -> anyhow::Result<()> {
 
     let bus = Bus::new("planner")?;
     let states = bus.subscriber::<VehicleState>()?;
-    let mut wiring = Wiring {
+    let wiring = Wiring {
         rois: bus.subscriber::<RoiArray>()?,
         results: bus.subscriber::<CommandResult>()?,
         failsafe: bus.subscriber::<FailsafeState>()?,
@@ -86,33 +85,46 @@ fn run(args: Args) -> anyhow::Result<()> {
         storage: StorageWatch::new("planner", StorageKind::State),
         storage_out: bus.publisher::<StorageStatus>()?,
     };
-    let mut pace = Pace::from_env(&bus, LockstepStage::Planner)?;
-    let mut batch: Vec<VehicleState> = Vec::new();
-    loop {
-        // Woken by each vehicle state; in lock-step, every state of the step in order.
-        batch.clear();
-        if pace.is_lockstep() {
-            if pace.next(&bus, &[], Duration::ZERO)?.is_none() {
-                break;
-            }
-            while let Some(s) = states.try_recv()? {
-                batch.push(*s);
-            }
-        } else {
-            if !bus.wait(Duration::ZERO) {
-                break;
-            }
-            if let Some(s) = states.recv_timeout(Duration::from_millis(200))? {
-                batch.push(*s);
-            }
-        }
-        for state in &batch {
-            wiring.step(&mut mission, state)?;
-        }
-        pace.done()?;
-    }
+    let mut node = PlannerNode {
+        states,
+        wiring,
+        mission,
+    };
+    run_node(&bus, &mut node)?;
     tracing::info!("stopped");
     Ok(())
+}
+
+/// Woken by each vehicle state; every state of a turn goes through the mission in order.
+struct PlannerNode {
+    states: Subscriber<VehicleState>,
+    wiring: Wiring,
+    mission: Mission,
+}
+
+impl Node for PlannerNode {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "planner"
+    }
+
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        vec![&self.states]
+    }
+
+    fn idle(&self) -> Duration {
+        Duration::from_millis(200)
+    }
+
+    fn turn(&mut self, _turn: &Turn) -> anyhow::Result<Flow> {
+        while let Some(s) = self.states.try_recv()? {
+            let state = *s;
+            drop(s);
+            self.wiring.step(&mut self.mission, &state)?;
+        }
+        Ok(Flow::Continue)
+    }
 }
 
 /// The planner's topics and saved-progress bookkeeping.

@@ -4,13 +4,13 @@
 
 use anyhow::Context;
 use clap::Parser;
-use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
-use sar_interfaces::ipc::Bus;
+use sar_interfaces::ipc::{Bus, Publisher, Subscriber, Wakeable};
 use sar_interfaces::messages::{
-    AutopilotText, CommandResult, CommandSource, FailsafeState, GroundLink, LinkReport, LockstepStage,
-    MissionCommand, MissionCommandKind, Setpoint, VehicleCommand, VehicleState,
+    AutopilotText, CommandResult, CommandSource, FailsafeState, GroundLink, LinkReport, MissionCommand,
+    MissionCommandKind, Setpoint, VehicleCommand, VehicleState,
 };
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_mavlink::codec::{Decoder, Encoder, Signing};
 use sar_mavlink::link::{Link, LinkAddress};
 use sar_px4_bridge::autopilot::{Admission, StreamRequests};
@@ -39,6 +39,8 @@ fn main() {
 
 const STATE_PERIOD_NS: u64 = 20_000_000;
 const LINK_REPORT_PERIOD_NS: u64 = 1_000_000_000;
+/// Free-running, the longest the bridge sleeps on a silent autopilot link.
+const LINK_WAIT: Duration = Duration::from_millis(5);
 
 fn run(args: Args) -> anyhow::Result<()> {
     let config = SarConfig::load_or_default(args.config.as_deref())?;
@@ -51,8 +53,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         .parse()
         .map_err(anyhow::Error::msg)
         .context("px4_bridge.link")?;
-    let mut link = Link::open(&address).with_context(|| format!("opening {address}"))?;
-    let mut gcs = match &cfg.gcs_forward {
+    let link = Link::open(&address).with_context(|| format!("opening {address}"))?;
+    let gcs = match &cfg.gcs_forward {
         Some(a) => {
             let a: LinkAddress = a
                 .parse()
@@ -83,76 +85,171 @@ fn run(args: Args) -> anyhow::Result<()> {
             "MAVLink 2 signing on the autopilot link"
         );
     }
-    let mut gcs_decoder = Decoder::datagram();
+    let gcs_decoder = Decoder::datagram();
 
     let bus = Bus::new("px4-bridge")?;
-    let state_pub = bus.publisher::<VehicleState>()?;
-    let result_pub = bus.publisher::<CommandResult>()?;
-    let link_pub = bus.publisher::<LinkReport>()?;
-    let text_pub = bus.publisher::<AutopilotText>()?;
-    let mut gcs_refused = 0u64;
-    let mut relay_limit = RelayLimit::default();
-    let mut next_relay_warning_ns = 0u64;
-    let mut next_gcs_warning_ns = 0u64;
-    let ground_pub = bus.publisher::<GroundLink>()?;
-    let mission_pub = bus.publisher::<MissionCommand>()?;
-    let mut mission_switches = 0u64;
-    let commands = bus.subscriber::<VehicleCommand>()?;
-    let setpoints = bus.subscriber::<Setpoint>()?;
-    let failsafe = bus.subscriber::<FailsafeState>()?;
-    let ground_links = bus.subscriber::<GroundLink>()?;
     tracing::info!(link = %address, "bridging");
-
     let fence = config.scenario().map_err(anyhow::Error::msg)?.fence();
-    let mut bridge = Bridge::new(cfg.clone(), &config.failsafe, Some(fence));
-    let mut buf = vec![0u8; 4096];
-    let mut frames_out = 0u64;
-    let mut next_state_ns = 0u64;
-    let mut next_link_report_ns = 0u64;
-    let mut reported_params = bridge.param_summary();
-    let mut state_dirty = false;
-    let mut last_garbage = 0u64;
-    let mut next_garbage_warning_ns = 0u64;
-    let mut last_implausible = 0u64;
-    let mut next_implausible_warning_ns = 0u64;
-    let mut pace = Pace::from_env(&bus, LockstepStage::Bridge)?;
-    let mut was_synced = false;
-    let mut reported_resets = 0u32;
-    // In lock-step the vehicle's datagrams of a turn were sent during its turn, which began
-    // at the previous step's time: that is when they count as received (a link with no
-    // latency), so a time-sync round trip measures 0, not a whole step.
-    let mut previous_turn_ns = 0u64;
-    let mut chunks: Vec<(Vec<u8>, Option<SocketAddr>)> = Vec::new();
-    loop {
-        // Free-running, the link read is the loop's sleep: it returns as soon as the
-        // autopilot speaks. In lock-step, the turn takes exactly what the vehicle sent.
-        chunks.clear();
-        let now = if pace.is_lockstep() {
-            let Some(now) = pace.next(&bus, &[], Duration::ZERO)? else {
-                break;
-            };
-            loop {
-                let n = link.try_recv(&mut buf).context("reading the autopilot link")?;
-                if n == 0 {
-                    break;
-                }
-                chunks.push((buf[..n].to_vec(), link.last_source()));
-            }
-            now
-        } else {
-            if !bus.wait(Duration::ZERO) {
-                break;
-            }
-            let n = link
-                .recv(&mut buf, Duration::from_millis(5))
+    let bridge = Bridge::new(cfg.clone(), &config.failsafe, Some(fence));
+    let mut node = BridgeNode {
+        state_pub: bus.publisher()?,
+        result_pub: bus.publisher()?,
+        link_pub: bus.publisher()?,
+        text_pub: bus.publisher()?,
+        ground_pub: bus.publisher()?,
+        mission_pub: bus.publisher()?,
+        commands: bus.subscriber()?,
+        setpoints: bus.subscriber()?,
+        failsafe: bus.subscriber()?,
+        ground_links: bus.subscriber()?,
+        reported_params: bridge.param_summary(),
+        bridge,
+        cfg,
+        link,
+        gcs,
+        decoder,
+        encoder,
+        ground_encoder,
+        gcs_decoder,
+        gcs_refused: 0,
+        relay_limit: RelayLimit::default(),
+        next_relay_warning_ns: 0,
+        next_gcs_warning_ns: 0,
+        mission_switches: 0,
+        frames_out: 0,
+        next_state_ns: 0,
+        next_link_report_ns: 0,
+        state_dirty: false,
+        last_garbage: 0,
+        next_garbage_warning_ns: 0,
+        last_implausible: 0,
+        next_implausible_warning_ns: 0,
+        was_synced: false,
+        reported_resets: 0,
+        chunks: Vec::new(),
+    };
+    run_node(&bus, &mut node)?;
+    tracing::info!("stopped");
+    Ok(())
+}
+
+/// The bridge as the runtime drives it. Free-running the autopilot link's read is its
+/// sleep (it returns as soon as the autopilot speaks); a turn takes everything the link
+/// has, then the bus, then ticks the bridge logic and reports.
+struct BridgeNode {
+    cfg: sar_interfaces::config::Px4BridgeConfig,
+    bridge: Bridge,
+    link: Link,
+    gcs: Option<Link>,
+    decoder: Decoder,
+    encoder: Encoder,
+    /// The heartbeat the bridge sends for the ground station (`relay_ground_heartbeat`).
+    ground_encoder: Encoder,
+    gcs_decoder: Decoder,
+    state_pub: Publisher<VehicleState>,
+    result_pub: Publisher<CommandResult>,
+    link_pub: Publisher<LinkReport>,
+    text_pub: Publisher<AutopilotText>,
+    ground_pub: Publisher<GroundLink>,
+    mission_pub: Publisher<MissionCommand>,
+    commands: Subscriber<VehicleCommand>,
+    setpoints: Subscriber<Setpoint>,
+    failsafe: Subscriber<FailsafeState>,
+    ground_links: Subscriber<GroundLink>,
+    gcs_refused: u64,
+    relay_limit: RelayLimit,
+    next_relay_warning_ns: u64,
+    next_gcs_warning_ns: u64,
+    mission_switches: u64,
+    frames_out: u64,
+    next_state_ns: u64,
+    next_link_report_ns: u64,
+    reported_params: (sar_interfaces::messages::Px4ParamCheck, u32),
+    state_dirty: bool,
+    last_garbage: u64,
+    next_garbage_warning_ns: u64,
+    last_implausible: u64,
+    next_implausible_warning_ns: u64,
+    was_synced: bool,
+    reported_resets: u32,
+    /// What the link delivered for this turn, with its sender.
+    chunks: Vec<(Vec<u8>, Option<SocketAddr>)>,
+}
+
+impl BridgeNode {
+    /// Takes what the link already has, without blocking.
+    fn take_waiting(&mut self) -> anyhow::Result<()> {
+        let mut buf = [0u8; 4096];
+        loop {
+            let n = self
+                .link
+                .try_recv(&mut buf)
                 .context("reading the autopilot link")?;
-            if n > 0 {
-                chunks.push((buf[..n].to_vec(), link.last_source()));
+            if n == 0 {
+                return Ok(());
             }
-            pace.now_ns()?
-        };
-        let received_ns = if pace.is_lockstep() { previous_turn_ns } else { now };
-        previous_turn_ns = now;
+            self.chunks.push((buf[..n].to_vec(), self.link.last_source()));
+        }
+    }
+}
+
+impl Node for BridgeNode {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "px4-bridge"
+    }
+
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        Vec::new()
+    }
+
+    fn idle(&self) -> Duration {
+        LINK_WAIT
+    }
+
+    fn wait(&mut self, bus: &Bus) -> anyhow::Result<bool> {
+        if !bus.wait(Duration::ZERO) {
+            return Ok(false);
+        }
+        let mut buf = [0u8; 4096];
+        let n = self
+            .link
+            .recv(&mut buf, LINK_WAIT)
+            .context("reading the autopilot link")?;
+        if n > 0 {
+            self.chunks.push((buf[..n].to_vec(), self.link.last_source()));
+        }
+        Ok(true)
+    }
+
+    fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
+        self.take_waiting()?;
+        let now = turn.now_ns;
+        let received_ns = turn.arrived_ns();
+        let chunks = std::mem::take(&mut self.chunks);
+        let BridgeNode {
+            cfg,
+            bridge,
+            link,
+            gcs,
+            decoder,
+            encoder,
+            ground_encoder,
+            gcs_decoder,
+            state_pub,
+            result_pub,
+            link_pub,
+            text_pub,
+            ground_pub,
+            mission_pub,
+            commands,
+            setpoints,
+            failsafe,
+            ground_links,
+            relay_limit,
+            ..
+        } = self;
         for (chunk, source) in &chunks {
             // Before the lock, what the link hears is anyone's: nothing of it is relayed.
             if let Some(g) = gcs.as_mut()
@@ -174,29 +271,30 @@ fn run(args: Args) -> anyhow::Result<()> {
                             "locked to the autopilot: frames of any other sender are counted and dropped"
                         );
                     }
-                    Admission::Autopilot => state_dirty = true,
+                    Admission::Autopilot => self.state_dirty = true,
                     _ => {}
                 }
             }
         }
         if !chunks.is_empty() {
-            if decoder.stats.garbage_bytes > last_garbage && now >= next_garbage_warning_ns {
-                next_garbage_warning_ns = now + 5_000_000_000;
+            if decoder.stats.garbage_bytes > self.last_garbage && now >= self.next_garbage_warning_ns {
+                self.next_garbage_warning_ns = now + 5_000_000_000;
                 tracing::warn!(
                     garbage_bytes = decoder.stats.garbage_bytes,
                     malformed_chunks = decoder.stats.malformed_chunks,
                     "dropped bytes that were no valid MAVLink frame (reported at most every 5 s)"
                 );
-                last_garbage = decoder.stats.garbage_bytes;
+                self.last_garbage = decoder.stats.garbage_bytes;
             }
-            if bridge.telemetry.implausible > last_implausible && now >= next_implausible_warning_ns {
-                next_implausible_warning_ns = now + 5_000_000_000;
+            if bridge.telemetry.implausible > self.last_implausible && now >= self.next_implausible_warning_ns
+            {
+                self.next_implausible_warning_ns = now + 5_000_000_000;
                 tracing::warn!(
                     implausible = bridge.telemetry.implausible,
                     last = bridge.telemetry.last_implausible.as_deref().unwrap_or(""),
                     "dropped telemetry with values that are not finite or not plausible (reported at most every 5 s)"
                 );
-                last_implausible = bridge.telemetry.implausible;
+                self.last_implausible = bridge.telemetry.implausible;
             }
         }
         if let Some(g) = gcs.as_mut() {
@@ -216,12 +314,12 @@ fn run(args: Args) -> anyhow::Result<()> {
                             )
                         }
                         GroundFrame::Refused(what) => {
-                            gcs_refused += 1;
-                            if now >= next_gcs_warning_ns {
-                                next_gcs_warning_ns = now + 5_000_000_000;
+                            self.gcs_refused += 1;
+                            if now >= self.next_gcs_warning_ns {
+                                self.next_gcs_warning_ns = now + 5_000_000_000;
                                 tracing::warn!(
                                     system = header.system_id,
-                                    refused = gcs_refused,
+                                    refused = self.gcs_refused,
                                     "ground station's {what} not forwarded: it may only read (gcs_control = false; reported at most every 5 s)"
                                 );
                             }
@@ -231,8 +329,8 @@ fn run(args: Args) -> anyhow::Result<()> {
                     // Its heartbeats still count for the failsafe when too many to relay.
                     bridge.on_ground_message(&header, &msg, now);
                     if !relay_limit.admit(&msg, now) {
-                        if now >= next_relay_warning_ns {
-                            next_relay_warning_ns = now + 5_000_000_000;
+                        if now >= self.next_relay_warning_ns {
+                            self.next_relay_warning_ns = now + 5_000_000_000;
                             tracing::warn!(
                                 dropped = relay_limit.dropped,
                                 "ground station sends faster than its link to the autopilot may carry: frames over the rate are counted and dropped (reported at most every 5 s)"
@@ -259,13 +357,13 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         for msg in bridge.tick(now) {
             if link.send(&encoder.encode(&msg))? {
-                frames_out += 1;
+                self.frames_out += 1;
             }
         }
         if let Some(hb) = bridge.ground_heartbeat(now)
             && link.send(&ground_encoder.encode(&hb))?
         {
-            frames_out += 1;
+            self.frames_out += 1;
         }
         let mut link_changed = false;
         for report in bridge.take_reports() {
@@ -321,11 +419,11 @@ fn run(args: Args) -> anyhow::Result<()> {
                     "the autopilot does not send these although asked three times (MAV_CMD_SET_MESSAGE_INTERVAL)"
                 ),
                 Report::MissionSwitch => {
-                    mission_switches += 1;
+                    self.mission_switches += 1;
                     tracing::warn!("the pilot's mission switch is up: asking the planner to start");
                     mission_pub.publish_copy(&MissionCommand {
                         stamp_ns: now,
-                        sequence: mission_switches,
+                        sequence: self.mission_switches,
                         kind: MissionCommandKind::Start,
                         source: CommandSource::Operator,
                         ..Default::default()
@@ -336,41 +434,41 @@ fn run(args: Args) -> anyhow::Result<()> {
         // Nothing is said of the vehicle before its first heartbeat (armed? which mode?):
         // a restarted bridge must not tell the stack "disarmed, mode unknown" mid-flight.
         let heard = bridge.telemetry.state.flight_mode != sar_interfaces::messages::FlightMode::Unknown;
-        if heard && ((state_dirty && now >= next_state_ns) || link_changed) {
+        if heard && ((self.state_dirty && now >= self.next_state_ns) || link_changed) {
             state_pub.publish_copy(&bridge.telemetry.state)?;
-            next_state_ns = now + STATE_PERIOD_NS;
-            state_dirty = false;
+            self.next_state_ns = now + STATE_PERIOD_NS;
+            self.state_dirty = false;
         }
         // The pre-flight check waits on the parameter check: tell it as soon as it moves.
-        let params_changed = bridge.param_summary() != reported_params;
-        if now >= next_link_report_ns || link_changed || params_changed {
+        let params_changed = bridge.param_summary() != self.reported_params;
+        if now >= self.next_link_report_ns || link_changed || params_changed {
             let s = decoder.stats;
             let sync = bridge.telemetry.timesync.status;
-            if sync.synced && !was_synced {
+            if sync.synced && !self.was_synced {
                 tracing::info!(
                     offset_ms = sync.offset_ns as f64 / 1e6,
                     rtt_us = sync.rtt_ns / 1000,
                     "time-synced with the autopilot"
                 );
             }
-            if sync.resets > reported_resets {
+            if sync.resets > self.reported_resets {
                 tracing::warn!(
                     resets = sync.resets,
                     offset_ms = sync.offset_ns as f64 / 1e6,
                     drift_ppm = format!("{:.0}", sync.drift_ppm),
                     "the autopilot's clock jumped: time sync took the new clock over"
                 );
-                reported_resets = sync.resets;
+                self.reported_resets = sync.resets;
             }
-            was_synced = sync.synced;
-            reported_params = bridge.param_summary();
-            let (px4_params, px4_params_bad) = reported_params;
+            self.was_synced = sync.synced;
+            self.reported_params = bridge.param_summary();
+            let (px4_params, px4_params_bad) = self.reported_params;
             link_pub.publish_copy(&LinkReport {
                 stamp_ns: now,
                 status: bridge.telemetry.state.link,
                 losses: bridge.telemetry.losses,
                 frames_in: s.frames,
-                frames_out,
+                frames_out: self.frames_out,
                 bytes_in: s.bytes_in,
                 garbage_bytes: s.garbage_bytes,
                 malformed_chunks: s.malformed_chunks,
@@ -385,14 +483,14 @@ fn run(args: Args) -> anyhow::Result<()> {
                 clock_resets: sync.resets,
                 foreign_datagrams: link.foreign_datagrams + gcs.as_ref().map_or(0, |g| g.foreign_datagrams),
                 foreign_frames: bridge.autopilot.foreign_frames,
-                gcs_refused,
+                gcs_refused: self.gcs_refused,
                 streams_missing: bridge.streams_missing(),
                 unsigned_frames: s.unsigned,
             })?;
-            next_link_report_ns = now + LINK_REPORT_PERIOD_NS;
+            self.next_link_report_ns = now + LINK_REPORT_PERIOD_NS;
         }
-        pace.done()?;
+        self.chunks = chunks;
+        self.chunks.clear();
+        Ok(Flow::Continue)
     }
-    tracing::info!("stopped");
-    Ok(())
 }

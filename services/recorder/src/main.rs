@@ -5,14 +5,15 @@
 
 use anyhow::Context;
 use clap::Parser;
-use sar_interfaces::clock::{Every, Pace};
+use sar_interfaces::clock::Every;
 use sar_interfaces::config::{RecorderConfig, SarConfig};
 use sar_interfaces::graph::graph;
-use sar_interfaces::ipc::{Bus, FrameSubscriber, Publisher, Subscriber};
+use sar_interfaces::ipc::{Bus, FrameSubscriber, Publisher, Subscriber, Wakeable};
 use sar_interfaces::messages::{
-    Detections, FailsafeAction, FailsafeReason, FailsafeState, FlightMode, LockstepStage, PlannerStatus,
-    RecorderStatus, RoiArray, StorageKind, StorageStatus, VehicleState,
+    Detections, FailsafeAction, FailsafeReason, FailsafeState, FlightMode, PlannerStatus, RecorderStatus,
+    RoiArray, StorageKind, StorageStatus, VehicleState,
 };
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_interfaces::state::StorageWatch;
 use sar_interfaces::topics::{self, Message};
 use sar_interfaces::with_message_type;
@@ -268,7 +269,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     for name in recorded.iter().filter(|n| *n != topics::FRAMES) {
         taps.push(with_message_type!(name.as_str(), T => tap::<T>(&bus)).expect("a message topic")?);
     }
-    let mut frames = (cfg.frame_rate_hz > 0.0)
+    let frames = (cfg.frame_rate_hz > 0.0)
         .then(|| -> anyhow::Result<Frames> {
             Ok(Frames {
                 sub: bus.frame_subscriber()?,
@@ -285,12 +286,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         .transpose()?;
     let status_pub: Publisher<RecorderStatus> = bus.publisher()?;
     let storage_pub: Publisher<StorageStatus> = bus.publisher()?;
-    let mut storage = StorageWatch::new("recorder", StorageKind::Recording);
-    let mut views = Views {
+    let storage = StorageWatch::new("recorder", StorageKind::Recording);
+    let views = Views {
         class_names: config.inference.class_names.clone().unwrap_or_default(),
         ..Default::default()
     };
-    let mut files = 1u32;
+    let files = 1u32;
     let mut status = RecorderStatus::default();
     // A recording that cannot be written (a full disk, a folder that cannot be made) costs
     // the record, never the flight: the recorder says so once, closes what it has, and
@@ -299,7 +300,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         Some(e) => Err(e),
         None => Recording::create(&first, &info, cfg.flush_ms),
     };
-    let mut rec = match created {
+    let rec = match created {
         Ok(r) => Some(r),
         Err(e) => {
             stop_recording(&mut status, None, &e);
@@ -313,25 +314,114 @@ fn run(args: Args) -> anyhow::Result<()> {
         frame_rate_hz = cfg.frame_rate_hz,
         "recording"
     );
-    let fence = scenario.fence();
-    let mut fence_drawn = false;
-    let mut pace = Pace::from_env(&bus, LockstepStage::Recorder)?;
-    let mut status_every = Every::hz(1.0);
-    let mut frames_paused = false;
-    let wait = Duration::from_millis(cfg.flush_ms.min(50));
-    while let Some(now) = pace.next(&bus, &[], wait)? {
+    let mut node = RecorderNode {
+        fence: scenario.fence(),
+        fence_drawn: false,
+        status_every: Every::hz(1.0),
+        frames_paused: false,
+        idle: Duration::from_millis(cfg.flush_ms.min(50)),
+        cfg,
+        first,
+        info,
+        taps,
+        frames,
+        status_pub,
+        storage_pub,
+        storage,
+        views,
+        files,
+        status,
+        rec,
+    };
+    run_node(&bus, &mut node)?;
+    let RecorderNode {
+        rec,
+        mut status,
+        status_pub,
+        ..
+    } = node;
+    if let Some(rec) = rec {
+        let path = rec.close()?;
+        let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+        // The last word: the file under its final name, complete.
+        status.set_path(&path.display().to_string());
+        status.bytes = bytes;
+        status_pub.publish_copy(&status)?;
+        tracing::info!(path = %path.display(), messages = status.messages, frames = status.frames, bytes, "recording closed");
+    } else {
+        tracing::warn!(messages = status.messages, reason = %status.stopped_reason, "stopped; the recording ended early");
+    }
+    Ok(())
+}
+
+/// The recorder as the runtime drives it: a turn drains every tap and the frames into the
+/// recording, flushes when due, and once a second checks the disk, rotates and says how it
+/// stands. Woken by its flush period free-running (every sample waits in its tap's queue).
+struct RecorderNode {
+    cfg: RecorderConfig,
+    first: PathBuf,
+    info: RunInfo,
+    taps: Vec<Box<dyn Tap>>,
+    frames: Option<Frames>,
+    status_pub: Publisher<RecorderStatus>,
+    storage_pub: Publisher<StorageStatus>,
+    storage: StorageWatch,
+    views: Views,
+    files: u32,
+    status: RecorderStatus,
+    rec: Option<Recording>,
+    fence: sar_interfaces::geo::Polygon,
+    fence_drawn: bool,
+    status_every: Every,
+    frames_paused: bool,
+    idle: Duration,
+}
+
+impl Node for RecorderNode {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "recorder"
+    }
+
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        Vec::new()
+    }
+
+    fn idle(&self) -> Duration {
+        self.idle
+    }
+
+    fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
+        let now = turn.now_ns;
+        let RecorderNode {
+            cfg,
+            first,
+            info,
+            taps,
+            frames,
+            status_pub,
+            storage_pub,
+            storage,
+            views,
+            status,
+            rec,
+            fence,
+            status_every,
+            ..
+        } = self;
         let status_due = status_every.due(now);
         if let Some(r) = rec.as_mut() {
             let written = (|| -> anyhow::Result<()> {
-                if !fence_drawn {
-                    r.foxglove(fx::MAP, now, &fx::fence_scene(&fence, now))?;
-                    fence_drawn = true;
+                if !self.fence_drawn {
+                    r.foxglove(fx::MAP, now, &fx::fence_scene(fence, now))?;
+                    self.fence_drawn = true;
                 }
                 for t in taps.iter_mut() {
-                    status.messages += t.drain(r, &mut views, now)?;
+                    status.messages += t.drain(r, views, now)?;
                 }
                 if let Some(f) = frames.as_mut()
-                    && !frames_paused
+                    && !self.frames_paused
                 {
                     status.frames += f.drain(r, now)?;
                 }
@@ -341,7 +431,7 @@ fn run(args: Args) -> anyhow::Result<()> {
                 }
                 let free = disk_free_mb(first.parent().unwrap_or(Path::new(".")));
                 let low = free.is_some_and(|f| f < cfg.min_free_mb);
-                if low != frames_paused {
+                if low != self.frames_paused {
                     if low {
                         tracing::error!(
                             free_mb = free,
@@ -355,24 +445,24 @@ fn run(args: Args) -> anyhow::Result<()> {
                         if low { "paused" } else { "resumed" }
                     );
                     r.foxglove(fx::EVENTS, now, &fx::event(now, low, "recorder", text))?;
-                    frames_paused = low;
+                    self.frames_paused = low;
                 }
                 status.disk_free_mb = free.unwrap_or(0);
                 let age_min = r.started_ns.map_or(0.0, |s| now.saturating_sub(s) as f64 / 60e9);
                 if r.bytes() >= cfg.rotate_mb << 20 || age_min >= cfg.rotate_minutes {
-                    files += 1;
-                    let next = nth_file(&first, files);
-                    let done = std::mem::replace(r, Recording::create(&next, &info, cfg.flush_ms)?);
+                    self.files += 1;
+                    let next = nth_file(first, self.files);
+                    let done = std::mem::replace(r, Recording::create(&next, info, cfg.flush_ms)?);
                     let closed = done.close()?;
                     tracing::info!(closed = %closed.display(), next = %next.display(), "rotating");
-                    fence_drawn = false;
+                    self.fence_drawn = false;
                 }
                 Ok(())
             })();
             if let Err(e) = written {
-                stop_recording(&mut status, rec.take(), &e);
+                stop_recording(status, rec.take(), &e);
                 status.stamp_ns = now;
-                status_pub.publish_copy(&status)?;
+                status_pub.publish_copy(status)?;
             }
         } else {
             // Not recording: the topics are still taken, so nobody's buffer fills for us.
@@ -386,26 +476,14 @@ fn run(args: Args) -> anyhow::Result<()> {
                 status.set_path(&sar_recorder::temporary_path(r.path()).display().to_string());
                 status.bytes = r.bytes();
             }
-            status.files = files;
-            status.frames_paused_for_disk = frames_paused;
-            status_pub.publish_copy(&status)?;
+            status.files = self.files;
+            status.frames_paused_for_disk = self.frames_paused;
+            status_pub.publish_copy(status)?;
         }
         let stopped = status.stopped.then(|| status.stopped_reason.to_string());
         if let Some(s) = storage.on(stopped.as_deref(), now) {
             storage_pub.publish_copy(&s)?;
         }
-        pace.done()?;
+        Ok(Flow::Continue)
     }
-    if let Some(rec) = rec {
-        let path = rec.close()?;
-        let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
-        // The last word: the file under its final name, complete.
-        status.set_path(&path.display().to_string());
-        status.bytes = bytes;
-        status_pub.publish_copy(&status)?;
-        tracing::info!(path = %path.display(), messages = status.messages, frames = status.frames, bytes, "recording closed");
-    } else {
-        tracing::warn!(messages = status.messages, reason = %status.stopped_reason, "stopped; the recording ended early");
-    }
-    Ok(())
 }

@@ -5,9 +5,10 @@
 use anyhow::Context;
 use clap::Parser;
 use mavlink::dialects::common::MavType;
-use sar_interfaces::clock::Pace;
-use sar_interfaces::ipc::Bus;
-use sar_interfaces::messages::{LockstepStage, SimClock};
+use sar_interfaces::clock::lockstep_from_env;
+use sar_interfaces::ipc::{Bus, Publisher, Wakeable};
+use sar_interfaces::messages::SimClock;
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_interfaces::scenario::Scenario;
 use sar_mavlink::codec::{Decoder, Encoder};
 use sar_mavlink::link::{Link, LinkAddress};
@@ -79,14 +80,13 @@ fn run(args: Args) -> anyhow::Result<()> {
     tracing::info!(scenario = %scenario.name, link = %address, time_scale = args.time_scale, "simulating");
 
     // The simulator owns the clock: in lock-step it moves only when the conductor says,
-    // otherwise with the wall clock times `--time-scale`; either way it is published so
+    // otherwise with the wall clock times `--time-scale`; free-running it is published so
     // every service can run on simulated time (`SAR_CLOCK=sim`).
     let bus = Bus::new("sim-vehicle")?;
-    let mut pace = Pace::from_env(&bus, LockstepStage::Vehicle)?;
-    let clock = (!pace.is_lockstep())
+    let clock = (!lockstep_from_env())
         .then(|| bus.publisher::<SimClock>())
         .transpose()?;
-    let mut sim = Sim {
+    let sim = Sim {
         link,
         decoder: Decoder::datagram(),
         encoder: Encoder::new(args.system_id, 1),
@@ -100,41 +100,85 @@ fn run(args: Args) -> anyhow::Result<()> {
         link_was_down: false,
         system_id: args.system_id,
     };
-    if pace.is_lockstep() {
-        tracing::info!("in lock-step: the conductor moves the clock");
-        while let Some(now_ns) = pace.next(&bus, &[], Duration::ZERO)? {
-            // What the companion sent during the last step, then physics up to now.
-            sim.receive_all()?;
-            sim.advance_to(now_ns as f64 / 1e9)?;
-            pace.done()?;
-            if args.duration.is_some_and(|d| sim.ap.t >= d) {
-                break;
-            }
-        }
-    } else {
-        let start = Instant::now();
-        loop {
-            let sim_target = start.elapsed().as_secs_f64() * args.time_scale;
-            if args.duration.is_some_and(|d| sim.ap.t >= d) {
-                break;
-            }
-            sim.advance_to(sim_target)?;
-            if let Some(c) = &clock {
-                let now_ns = (sim.ap.t * 1e9) as u64;
-                c.publish(|m| m.now_ns = now_ns)?;
-            }
-            // Sleep by waiting on the socket: an incoming command wakes us at once.
-            if !bus.wait(Duration::ZERO) || !sim.receive(TICK)? {
-                break;
-            }
-        }
-    }
+    let mut node = VehicleNode {
+        sim,
+        clock,
+        start: Instant::now(),
+        time_scale: args.time_scale,
+        duration: args.duration,
+        arrived: Vec::new(),
+    };
+    run_node(&bus, &mut node)?;
     tracing::info!(
-        t = sim.ap.t,
-        dropped_bytes = sim.decoder.stats.garbage_bytes,
+        t = node.sim.ap.t,
+        dropped_bytes = node.sim.decoder.stats.garbage_bytes,
         "stopped"
     );
     Ok(())
+}
+
+/// The vehicle as the runtime drives it: a turn takes what the companion sent, then steps
+/// physics up to the turn's time. Free-running it keeps the clock itself (the wall clock
+/// times `--time-scale`) and sleeps on its socket, so a command wakes it at once.
+struct VehicleNode {
+    sim: Sim,
+    /// Free-running, where the mission clock is published (in lock-step the conductor's).
+    clock: Option<Publisher<SimClock>>,
+    start: Instant,
+    time_scale: f64,
+    duration: Option<f64>,
+    /// Datagrams the wait read, for the next turn.
+    arrived: Vec<Vec<u8>>,
+}
+
+impl Node for VehicleNode {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "sim-vehicle"
+    }
+
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        Vec::new()
+    }
+
+    fn idle(&self) -> Duration {
+        TICK
+    }
+
+    fn wait(&mut self, bus: &Bus) -> anyhow::Result<bool> {
+        if !bus.wait(Duration::ZERO) {
+            return Ok(false);
+        }
+        let mut buf = [0u8; 2048];
+        let n = self.sim.link.recv(&mut buf, TICK)?;
+        if n > 0 {
+            self.arrived.push(buf[..n].to_vec());
+        }
+        Ok(true)
+    }
+
+    fn own_clock_ns(&self) -> Option<u64> {
+        Some((self.start.elapsed().as_secs_f64() * self.time_scale * 1e9) as u64)
+    }
+
+    fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
+        // What the companion sent since the last turn, then physics up to now.
+        for bytes in std::mem::take(&mut self.arrived) {
+            self.sim.handle(&bytes)?;
+        }
+        self.sim.receive_all()?;
+        self.sim.advance_to(turn.now_ns as f64 / 1e9)?;
+        if let Some(c) = &self.clock {
+            let now_ns = (self.sim.ap.t * 1e9) as u64;
+            c.publish(|m| m.now_ns = now_ns)?;
+        }
+        Ok(if self.duration.is_some_and(|d| self.sim.ap.t >= d) {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
+    }
 }
 
 /// The simulated vehicle behind its MAVLink link.
@@ -247,14 +291,6 @@ impl Sim {
             tracing::info!(t = format!("{:.2}", ap.t), "{e}");
         }
         Ok(())
-    }
-
-    /// Handles what arrives within `timeout`; `false` never (kept for the loop's shape).
-    fn receive(&mut self, timeout: Duration) -> anyhow::Result<bool> {
-        let mut buf = [0u8; 2048];
-        let n = self.link.recv(&mut buf, timeout)?;
-        self.handle(&buf[..n])?;
-        Ok(true)
     }
 
     /// Handles every datagram already waiting, without blocking.

@@ -7,10 +7,11 @@
 //! to the planner or the bridge over the bus, and the query is answered with the outcome.
 
 use clap::Parser;
-use sar_interfaces::clock::{Every, Pace};
+use sar_interfaces::clock::Every;
 use sar_interfaces::config::{SarConfig, TelemetryConfig};
-use sar_interfaces::ipc::Bus;
+use sar_interfaces::ipc::{Bus, FrameSubscriber, Publisher, Subscriber, Wakeable};
 use sar_interfaces::messages::*;
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_telemetry::{
     BusCommand, CommandQuery, CommandReply, Delivery, GROUND_HEARTBEATS, GroundStations, Keys, LinkCount,
     Outgoing, PendingCommands, Telemetry, decide_command, since_of, station_of,
@@ -168,7 +169,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         "[telemetry] connect is empty: a client needs the ground station's router (e.g. connect = [\"tcp/192.168.10.1:7447\"])"
     );
     let opening = open_in_background(zenoh_config(&cfg)?);
-    let mut ground: Option<Ground> = None;
+    let ground: Option<Ground> = None;
     let mut telemetry = Telemetry::new(&cfg.vehicle_id, &cfg);
     let keys = telemetry.keys().clone();
     let scenario = config.scenario().map_err(anyhow::Error::msg)?;
@@ -188,20 +189,19 @@ fn run(args: Args) -> anyhow::Result<()> {
     let detections = bus.subscriber::<Detections>()?;
     let storage = bus.subscriber::<StorageStatus>()?;
     let frames = bus.frame_subscriber()?;
-    let mut thumbs =
+    let thumbs =
         sar_telemetry::thumbs::Thumbnails::new(scenario.camera.hfov_deg, scenario.camera.mount_pitch_deg);
-    let mut thumbed = std::collections::BTreeSet::new();
+    let thumbed = std::collections::BTreeSet::new();
     let ground_out = bus.publisher::<GroundLink>()?;
     let vehicle_results = bus.subscriber::<CommandResult>()?;
     let mission_results = bus.subscriber::<MissionCommandResult>()?;
     let vehicle_commands = bus.publisher::<VehicleCommand>()?;
     let mission_commands = bus.publisher::<MissionCommand>()?;
-    let mut pending = PendingCommands::new(COMMAND_TIMEOUT_S);
-    let mut command_limit = sar_telemetry::CommandLimit::default();
-    let mut query_budget = sar_telemetry::QueryBudget::default();
-    let mut waiting: HashMap<u64, zenoh::query::Query> = HashMap::new();
-    let mut failsafe_action = FailsafeAction::None;
-    let mut pace = Pace::observer(&bus)?;
+    let pending = PendingCommands::new(COMMAND_TIMEOUT_S);
+    let command_limit = sar_telemetry::CommandLimit::default();
+    let query_budget = sar_telemetry::QueryBudget::default();
+    let waiting: HashMap<u64, zenoh::query::Query> = HashMap::new();
+
     // Subscribed to the bus: from here on nothing of it is missed (a readiness signal).
     tracing::info!(
         vehicle = %cfg.vehicle_id,
@@ -210,203 +210,51 @@ fn run(args: Args) -> anyhow::Result<()> {
         listen = ?cfg.listen,
         "telemetry up"
     );
-    let mut stations = GroundStations::default();
-    let mut ground_every = Every::hz(1.0);
-    let mut link_check = Every::hz(1.0);
-    let mut link = LinkCount::default();
-    let (mut sent, mut failed, mut unsent) = (0u64, 0u64, 0u64);
-    let inputs: [&dyn sar_interfaces::ipc::Wakeable; 11] = [
-        &texts,
-        &states,
-        &rois,
-        &statuses,
-        &failsafe,
-        &links,
-        &health,
-        &detections,
-        &vehicle_results,
-        &mission_results,
-        &storage,
-    ];
-    // Zenoh's handlers are polled: wake at least this often for queries and heartbeats.
-    while let Some(now) = pace.next(&bus, &inputs, Duration::from_millis(50))? {
-        if ground.is_none()
-            && let Ok(session) = opening.try_recv()
-        {
-            tracing::info!(zid = %session.zid(), "Zenoh session open");
-            let mut g = Ground::declare(session, &keys)?;
-            if let Err(e) = g.put(&mission) {
-                tracing::warn!("the mission's facts did not go out (a query still answers them): {e:#}");
-            }
-            ground = Some(g);
-        }
-        let mut out: Vec<Outgoing> = Vec::new();
-        while let Some(f) = frames.try_recv()? {
-            thumbs.on_frame(f.user_header(), f.payload());
-        }
-        while let Some(s) = states.try_recv()? {
-            thumbs.on_state(&s);
-            out.extend(telemetry.on_state(&s, now));
-        }
-        while let Some(d) = detections.try_recv()? {
-            thumbs.on_detections(&d);
-            out.extend(telemetry.on_detections(&d, now));
-        }
-        while let Some(r) = rois.try_recv()? {
-            out.extend(telemetry.on_rois(&r));
-            // Until the frame that saw it is here (it may be seen again, later).
-            for roi in r.items.iter().filter(|r| r.state != RoiState::Tentative) {
-                if !thumbed.contains(&roi.id)
-                    && let Some(jpeg) = thumbs.of(roi)
-                {
-                    thumbed.insert(roi.id);
-                    out.push(telemetry.on_thumbnail(roi.id, jpeg));
-                }
-            }
-        }
-        while let Some(s) = statuses.try_recv()? {
-            out.extend(telemetry.on_planner(&s, now));
-        }
-        while let Some(f) = failsafe.try_recv()? {
-            failsafe_action = f.action;
-            out.extend(telemetry.on_failsafe(&f, now));
-        }
-        let mut replies: Vec<CommandReply> = Vec::new();
-        while let Some(r) = vehicle_results.try_recv()? {
-            replies.extend(pending.on_vehicle_result(&r));
-        }
-        while let Some(r) = mission_results.try_recv()? {
-            replies.extend(pending.on_mission_result(&r));
-        }
-        replies.extend(pending.expired(now));
-        for r in &replies {
-            let q = waiting.remove(&r.sequence);
-            tracing::info!(
-                command = r.command.name(),
-                station = %r.station,
-                sequence = r.sequence,
-                outcome = ?r.outcome,
-                "ground command: {}",
-                r.reason
-            );
-            if let Some(q) = q {
-                reply_command(&q, r);
-            }
-            out.push(telemetry.on_command_reply(r, now));
-        }
-        while let Some(l) = links.try_recv()? {
-            out.extend(telemetry.on_link(&l, now));
-        }
-        while let Some(h) = health.try_recv()? {
-            out.extend(telemetry.on_health(&h, now));
-        }
-        while let Some(t) = texts.try_recv()? {
-            out.push(telemetry.on_autopilot_text(&t));
-        }
-        while let Some(s) = storage.try_recv()? {
-            out.push(telemetry.on_storage(&s));
-        }
-        let Some(g) = ground.as_mut() else {
-            // No session yet: what matters is kept (the newest of every key, the events)
-            // for the ground to ask for; the rest is stale by the time it could go.
-            unsent += out.len() as u64;
-            // The ground link once a second even so: the bus sees this publisher is
-            // alive and heard nobody.
-            if ground_every.due(now) {
-                ground_out.publish_copy(&stations.link(now))?;
-            }
-            continue;
-        };
-        for o in &out {
-            match g.put(o) {
-                Ok(()) => sent += 1,
-                Err(e) => {
-                    failed += 1;
-                    if failed.is_power_of_two() {
-                        tracing::warn!(failed, "not sent: {e:#}");
-                    }
-                }
-            }
-        }
-        let mut heard = false;
-        while let Ok(Some(s)) = g.heartbeats.try_recv() {
-            if let Some(station) = station_of(s.key_expr().as_str()) {
-                stations.heard(station, now);
-                heard = true;
-            }
-        }
-        if heard || ground_every.due(now) {
-            ground_out.publish_copy(&stations.link(now))?;
-        }
-        while let Ok(Some(q)) = g.queries.try_recv() {
-            answer(&q, &telemetry, &mut query_budget, now)?;
-        }
-        while let Ok(Some(q)) = g.commands.try_recv() {
-            // Borrowed where Zenoh holds the payload in one piece: no copy per query.
-            let payload = q.payload().map(|p| p.to_bytes()).unwrap_or_default();
-            let (command, station, target) = match decide_command(
-                &keys,
-                q.key_expr().as_str(),
-                q.parameters().as_str(),
-                &payload,
-                scenario.home,
-                failsafe_action,
-                (&mut command_limit, now),
-            ) {
-                CommandQuery::NotACommand => continue,
-                CommandQuery::Unknown { station, why } => {
-                    tracing::warn!(%station, "ground command refused: {why}");
-                    let _ = q.reply_err(why).wait();
-                    continue;
-                }
-                CommandQuery::Refused { reply, by_failsafe } => {
-                    tracing::warn!(command = reply.command.name(), station = %reply.station, "ground command refused: {}", reply.reason);
-                    reply_command(&q, &reply);
-                    if by_failsafe {
-                        let e = telemetry.on_command_reply(&reply, now);
-                        let _ = g.put(&e);
-                    }
-                    continue;
-                }
-                CommandQuery::Accepted {
-                    command,
-                    station,
-                    target,
-                } => (command, station, target),
-            };
-            let sequence = pending.submit(command, &station, now);
-            tracing::info!(command = command.name(), %station, sequence, "ground command");
-            match command.on_bus() {
-                BusCommand::Mission(kind) => mission_commands.publish_copy(&MissionCommand {
-                    stamp_ns: now,
-                    sequence,
-                    kind,
-                    source: CommandSource::Ground,
-                    target,
-                })?,
-                BusCommand::Vehicle(kind) => vehicle_commands.publish_copy(&VehicleCommand {
-                    stamp_ns: now,
-                    sequence,
-                    kind,
-                    source: CommandSource::Ground,
-                    altitude_m: 0.0,
-                })?,
-            }
-            waiting.insert(sequence, q);
-        }
-        if link_check.due(now)
-            && let Some(up) = link.observe(g.reachable())
-        {
-            if up {
-                tracing::info!(reconnects = link.reconnects, "ground reachable");
-            } else {
-                tracing::warn!(
-                    drops = link.drops,
-                    "ground unreachable: states are dropped, events kept for the ground to ask for"
-                );
-            }
-        }
-    }
+    let mut node = TelemetryNode {
+        opening,
+        ground,
+        telemetry,
+        keys,
+        mission,
+        home: scenario.home,
+        states,
+        rois,
+        statuses,
+        failsafe,
+        links,
+        health,
+        texts,
+        detections,
+        storage,
+        frames,
+        thumbs,
+        thumbed,
+        ground_out,
+        vehicle_results,
+        mission_results,
+        vehicle_commands,
+        mission_commands,
+        pending,
+        command_limit,
+        query_budget,
+        waiting,
+        failsafe_action: FailsafeAction::None,
+        stations: GroundStations::default(),
+        ground_every: Every::hz(1.0),
+        link_check: Every::hz(1.0),
+        link: LinkCount::default(),
+        sent: 0,
+        failed: 0,
+        unsent: 0,
+    };
+    run_node(&bus, &mut node)?;
+    let TelemetryNode {
+        sent,
+        failed,
+        unsent,
+        link,
+        ..
+    } = node;
     tracing::info!(
         sent,
         failed,
@@ -485,4 +333,288 @@ fn answer(
             .map_err(|e| anyhow::anyhow!("answering {asked}: {e}"))?;
     }
     Ok(())
+}
+
+/// Telemetry as the runtime drives it: an observer (no lock-step turn) woken by any of the
+/// topics it forwards, and at least every 50 ms for Zenoh's polled handlers (queries,
+/// heartbeats, commands).
+struct TelemetryNode {
+    opening: std::sync::mpsc::Receiver<zenoh::Session>,
+    ground: Option<Ground>,
+    telemetry: Telemetry,
+    keys: Keys,
+    mission: Outgoing,
+    home: GeoPoint,
+    states: Subscriber<VehicleState>,
+    rois: Subscriber<RoiArray>,
+    statuses: Subscriber<PlannerStatus>,
+    failsafe: Subscriber<FailsafeState>,
+    links: Subscriber<LinkReport>,
+    health: Subscriber<SupervisorHealth>,
+    texts: Subscriber<AutopilotText>,
+    detections: Subscriber<Detections>,
+    storage: Subscriber<StorageStatus>,
+    frames: FrameSubscriber,
+    thumbs: sar_telemetry::thumbs::Thumbnails,
+    thumbed: std::collections::BTreeSet<u32>,
+    ground_out: Publisher<GroundLink>,
+    vehicle_results: Subscriber<CommandResult>,
+    mission_results: Subscriber<MissionCommandResult>,
+    vehicle_commands: Publisher<VehicleCommand>,
+    mission_commands: Publisher<MissionCommand>,
+    pending: PendingCommands,
+    command_limit: sar_telemetry::CommandLimit,
+    query_budget: sar_telemetry::QueryBudget,
+    waiting: HashMap<u64, zenoh::query::Query>,
+    failsafe_action: FailsafeAction,
+    stations: GroundStations,
+    ground_every: Every,
+    link_check: Every,
+    link: LinkCount,
+    sent: u64,
+    failed: u64,
+    unsent: u64,
+}
+
+impl Node for TelemetryNode {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "telemetry"
+    }
+
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        vec![
+            &self.texts,
+            &self.states,
+            &self.rois,
+            &self.statuses,
+            &self.failsafe,
+            &self.links,
+            &self.health,
+            &self.detections,
+            &self.vehicle_results,
+            &self.mission_results,
+            &self.storage,
+        ]
+    }
+
+    fn idle(&self) -> Duration {
+        Duration::from_millis(50)
+    }
+
+    fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
+        let now = turn.now_ns;
+        let TelemetryNode {
+            opening,
+            ground,
+            telemetry,
+            keys,
+            mission,
+            home,
+            states,
+            rois,
+            statuses,
+            failsafe,
+            links,
+            health,
+            texts,
+            detections,
+            storage,
+            frames,
+            thumbs,
+            thumbed,
+            ground_out,
+            vehicle_results,
+            mission_results,
+            vehicle_commands,
+            mission_commands,
+            pending,
+            command_limit,
+            query_budget,
+            waiting,
+            stations,
+            ground_every,
+            link_check,
+            link,
+            ..
+        } = self;
+        if ground.is_none()
+            && let Ok(session) = opening.try_recv()
+        {
+            tracing::info!(zid = %session.zid(), "Zenoh session open");
+            let mut g = Ground::declare(session, keys)?;
+            if let Err(e) = g.put(mission) {
+                tracing::warn!("the mission's facts did not go out (a query still answers them): {e:#}");
+            }
+            *ground = Some(g);
+        }
+        let mut out: Vec<Outgoing> = Vec::new();
+        while let Some(f) = frames.try_recv()? {
+            thumbs.on_frame(f.user_header(), f.payload());
+        }
+        while let Some(s) = states.try_recv()? {
+            thumbs.on_state(&s);
+            out.extend(telemetry.on_state(&s, now));
+        }
+        while let Some(d) = detections.try_recv()? {
+            thumbs.on_detections(&d);
+            out.extend(telemetry.on_detections(&d, now));
+        }
+        while let Some(r) = rois.try_recv()? {
+            out.extend(telemetry.on_rois(&r));
+            // Until the frame that saw it is here (it may be seen again, later).
+            for roi in r.items.iter().filter(|r| r.state != RoiState::Tentative) {
+                if !thumbed.contains(&roi.id)
+                    && let Some(jpeg) = thumbs.of(roi)
+                {
+                    thumbed.insert(roi.id);
+                    out.push(telemetry.on_thumbnail(roi.id, jpeg));
+                }
+            }
+        }
+        while let Some(s) = statuses.try_recv()? {
+            out.extend(telemetry.on_planner(&s, now));
+        }
+        while let Some(f) = failsafe.try_recv()? {
+            self.failsafe_action = f.action;
+            out.extend(telemetry.on_failsafe(&f, now));
+        }
+        let mut replies: Vec<CommandReply> = Vec::new();
+        while let Some(r) = vehicle_results.try_recv()? {
+            replies.extend(pending.on_vehicle_result(&r));
+        }
+        while let Some(r) = mission_results.try_recv()? {
+            replies.extend(pending.on_mission_result(&r));
+        }
+        replies.extend(pending.expired(now));
+        for r in &replies {
+            let q = waiting.remove(&r.sequence);
+            tracing::info!(
+                command = r.command.name(),
+                station = %r.station,
+                sequence = r.sequence,
+                outcome = ?r.outcome,
+                "ground command: {}",
+                r.reason
+            );
+            if let Some(q) = q {
+                reply_command(&q, r);
+            }
+            out.push(telemetry.on_command_reply(r, now));
+        }
+        while let Some(l) = links.try_recv()? {
+            out.extend(telemetry.on_link(&l, now));
+        }
+        while let Some(h) = health.try_recv()? {
+            out.extend(telemetry.on_health(&h, now));
+        }
+        while let Some(t) = texts.try_recv()? {
+            out.push(telemetry.on_autopilot_text(&t));
+        }
+        while let Some(s) = storage.try_recv()? {
+            out.push(telemetry.on_storage(&s));
+        }
+        let Some(g) = ground.as_mut() else {
+            // No session yet: what matters is kept (the newest of every key, the events)
+            // for the ground to ask for; the rest is stale by the time it could go.
+            self.unsent += out.len() as u64;
+            // The ground link once a second even so: the bus sees this publisher is
+            // alive and heard nobody.
+            if ground_every.due(now) {
+                ground_out.publish_copy(&stations.link(now))?;
+            }
+            return Ok(Flow::Continue);
+        };
+        for o in &out {
+            match g.put(o) {
+                Ok(()) => self.sent += 1,
+                Err(e) => {
+                    self.failed += 1;
+                    if self.failed.is_power_of_two() {
+                        tracing::warn!(self.failed, "not sent: {e:#}");
+                    }
+                }
+            }
+        }
+        let mut heard = false;
+        while let Ok(Some(s)) = g.heartbeats.try_recv() {
+            if let Some(station) = station_of(s.key_expr().as_str()) {
+                stations.heard(station, now);
+                heard = true;
+            }
+        }
+        if heard || ground_every.due(now) {
+            ground_out.publish_copy(&stations.link(now))?;
+        }
+        while let Ok(Some(q)) = g.queries.try_recv() {
+            answer(&q, telemetry, query_budget, now)?;
+        }
+        while let Ok(Some(q)) = g.commands.try_recv() {
+            // Borrowed where Zenoh holds the payload in one piece: no copy per query.
+            let payload = q.payload().map(|p| p.to_bytes()).unwrap_or_default();
+            let (command, station, target) = match decide_command(
+                keys,
+                q.key_expr().as_str(),
+                q.parameters().as_str(),
+                &payload,
+                *home,
+                self.failsafe_action,
+                (command_limit, now),
+            ) {
+                CommandQuery::NotACommand => continue,
+                CommandQuery::Unknown { station, why } => {
+                    tracing::warn!(%station, "ground command refused: {why}");
+                    let _ = q.reply_err(why).wait();
+                    continue;
+                }
+                CommandQuery::Refused { reply, by_failsafe } => {
+                    tracing::warn!(command = reply.command.name(), station = %reply.station, "ground command refused: {}", reply.reason);
+                    reply_command(&q, &reply);
+                    if by_failsafe {
+                        let e = telemetry.on_command_reply(&reply, now);
+                        let _ = g.put(&e);
+                    }
+                    continue;
+                }
+                CommandQuery::Accepted {
+                    command,
+                    station,
+                    target,
+                } => (command, station, target),
+            };
+            let sequence = pending.submit(command, &station, now);
+            tracing::info!(command = command.name(), %station, sequence, "ground command");
+            match command.on_bus() {
+                BusCommand::Mission(kind) => mission_commands.publish_copy(&MissionCommand {
+                    stamp_ns: now,
+                    sequence,
+                    kind,
+                    source: CommandSource::Ground,
+                    target,
+                })?,
+                BusCommand::Vehicle(kind) => vehicle_commands.publish_copy(&VehicleCommand {
+                    stamp_ns: now,
+                    sequence,
+                    kind,
+                    source: CommandSource::Ground,
+                    altitude_m: 0.0,
+                })?,
+            }
+            waiting.insert(sequence, q);
+        }
+        if link_check.due(now)
+            && let Some(up) = link.observe(g.reachable())
+        {
+            if up {
+                tracing::info!(reconnects = link.reconnects, "ground reachable");
+            } else {
+                tracing::warn!(
+                    drops = link.drops,
+                    "ground unreachable: states are dropped, events kept for the ground to ask for"
+                );
+            }
+        }
+        Ok(Flow::Continue)
+    }
 }

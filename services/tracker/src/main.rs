@@ -3,12 +3,12 @@
 //! back both its journal and the last snapshot on the topic, so no victim found is lost.
 
 use clap::Parser;
-use sar_interfaces::clock::Pace;
 use sar_interfaces::config::SarConfig;
-use sar_interfaces::ipc::Bus;
+use sar_interfaces::ipc::{Bus, Publisher, Subscriber, Wakeable};
 use sar_interfaces::messages::{
-    Detections, LockstepStage, MAX_ROIS, PlannerStatus, RoiArray, StorageKind, StorageStatus, VehicleState,
+    Detections, MAX_ROIS, PlannerStatus, RoiArray, RoiState, StorageKind, StorageStatus, VehicleState,
 };
+use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_interfaces::state::{StorageWatch, mission_id, state_dir};
 use sar_tracker::journal::Journal;
 use sar_tracker::pipeline::Pipeline;
@@ -53,10 +53,10 @@ fn run(args: Args) -> anyhow::Result<()> {
     let previous = bus.subscriber::<RoiArray>()?;
     let rois = bus.publisher::<RoiArray>()?;
     let storage_out = bus.publisher::<StorageStatus>()?;
-    let mut storage = StorageWatch::new("tracker", StorageKind::State);
+    let storage = StorageWatch::new("tracker", StorageKind::State);
     let mut revision = 0;
     let mission_id = mission_id();
-    let (mut journal, mut restored) = Journal::open(&journal_path, &mission_id, &mut pipeline);
+    let (journal, mut restored) = Journal::open(&journal_path, &mission_id, &mut pipeline);
     if let Some(last) = previous.recv_timeout(Duration::from_millis(200))? {
         revision = last.revision;
         let from_topic = Pipeline::tracks_from_snapshot(&last);
@@ -68,27 +68,73 @@ fn run(args: Args) -> anyhow::Result<()> {
         tracing::info!(rois = pipeline.tracker.rois().count(), journal = %journal_path.display(), "restored ROIs");
     }
 
-    let mut last_stamp = 0u64;
-    let mut publish_needed = restored > 0;
-    let mut journalled_key = pipeline.journal_key();
-    let mut journalled_ns = 0u64;
+    let journalled_key = pipeline.journal_key();
     tracing::info!(hfov_deg = scenario.camera.hfov_deg, "tracking");
-    let mut pace = Pace::from_env(&bus, LockstepStage::Tracker)?;
-    while pace
-        .next(
-            &bus,
-            &[&detections, &states, &planner],
-            Duration::from_millis(500),
-        )?
-        .is_some()
-    {
+    let mut node = TrackerNode {
+        detections,
+        states,
+        planner,
+        rois,
+        storage_out,
+        storage,
+        journal,
+        revision,
+        last_stamp: 0,
+        publish_needed: restored > 0,
+        journalled_key,
+        journalled_ns: 0,
+        pipeline,
+    };
+    run_node(&bus, &mut node)?;
+    tracing::info!(
+        frames = node.pipeline.frames,
+        unlocated = node.pipeline.unlocated,
+        "stopped"
+    );
+    Ok(())
+}
+
+/// The tracker's topics, journal and snapshot bookkeeping around its pipeline.
+struct TrackerNode {
+    detections: Subscriber<Detections>,
+    states: Subscriber<VehicleState>,
+    planner: Subscriber<PlannerStatus>,
+    rois: Publisher<RoiArray>,
+    storage_out: Publisher<StorageStatus>,
+    storage: StorageWatch,
+    journal: Journal,
+    revision: u64,
+    last_stamp: u64,
+    publish_needed: bool,
+    journalled_key: Vec<(u32, RoiState)>,
+    journalled_ns: u64,
+    pipeline: Pipeline,
+}
+
+impl Node for TrackerNode {
+    type Error = anyhow::Error;
+
+    fn name(&self) -> &'static str {
+        "tracker"
+    }
+
+    fn wakers(&self) -> Vec<&dyn Wakeable> {
+        vec![&self.detections, &self.states, &self.planner]
+    }
+
+    fn idle(&self) -> Duration {
+        Duration::from_millis(500)
+    }
+
+    fn turn(&mut self, _turn: &Turn) -> anyhow::Result<Flow> {
+        let pipeline = &mut self.pipeline;
         // States first, so the pose history covers the detections that follow.
         let mut outcomes = Vec::new();
-        while let Some(s) = states.try_recv()? {
+        while let Some(s) = self.states.try_recv()? {
             outcomes.extend(pipeline.on_vehicle_state(&s));
-            last_stamp = s.stamp_ns;
+            self.last_stamp = s.stamp_ns;
         }
-        while let Some(d) = detections.try_recv()? {
+        while let Some(d) = self.detections.try_recv()? {
             outcomes.extend(pipeline.on_detections(&d));
             // Per-frame progress, at debug: what a test feeding a recording waits on.
             tracing::debug!(
@@ -108,36 +154,30 @@ fn run(args: Args) -> anyhow::Result<()> {
                     "ROI not confirmed: the snapshot holds no more ROIs"
                 );
             }
-            publish_needed |= out.changed();
+            self.publish_needed |= out.changed();
         }
-        while let Some(p) = planner.try_recv()? {
-            publish_needed |= pipeline.on_planner(&p);
+        while let Some(p) = self.planner.try_recv()? {
+            self.publish_needed |= pipeline.on_planner(&p);
         }
-        if publish_needed {
+        if self.publish_needed {
             // Journal (a synchronous, fsynced write) only when the set of ROIs or their
             // states change, and position refinements at most every JOURNAL_REFINE_NS:
             // an SD card should not be rewritten on every frame.
             let key = pipeline.journal_key();
-            journal.reserve_ids(&pipeline);
-            if key != journalled_key || last_stamp >= journalled_ns + JOURNAL_REFINE_NS {
-                journal.save(&pipeline);
-                journalled_key = key;
-                journalled_ns = last_stamp;
+            self.journal.reserve_ids(pipeline);
+            if key != self.journalled_key || self.last_stamp >= self.journalled_ns + JOURNAL_REFINE_NS {
+                self.journal.save(pipeline);
+                self.journalled_key = key;
+                self.journalled_ns = self.last_stamp;
             }
-            if let Some(s) = storage.on(journal.failing(), last_stamp) {
-                storage_out.publish_copy(&s)?;
+            if let Some(s) = self.storage.on(self.journal.failing(), self.last_stamp) {
+                self.storage_out.publish_copy(&s)?;
             }
-            revision += 1;
-            let snapshot = pipeline.snapshot(last_stamp, revision);
-            rois.publish(|m| m.clone_from(&snapshot))?;
-            publish_needed = false;
+            self.revision += 1;
+            let snapshot = pipeline.snapshot(self.last_stamp, self.revision);
+            self.rois.publish(|m| m.clone_from(&snapshot))?;
+            self.publish_needed = false;
         }
-        pace.done()?;
+        Ok(Flow::Continue)
     }
-    tracing::info!(
-        frames = pipeline.frames,
-        unlocated = pipeline.unlocated,
-        "stopped"
-    );
-    Ok(())
 }
