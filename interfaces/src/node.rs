@@ -126,8 +126,9 @@ pub fn stage_of_node(name: &str) -> Option<LockstepStage> {
 }
 
 /// Runs `node` on `bus` until a stop signal or [`Flow::Stop`]: in lock-step (`SAR_LOCKSTEP=1`)
-/// one turn per tick of its stage, acknowledged after the turn; otherwise a turn whenever
-/// one of its wakers has a sample or its idle period passes, on the mission clock.
+/// one turn per tick of its stage, acknowledged after the turn; otherwise a turn each time
+/// [`Node::wait`] returns (a sample on a waker, a datagram on its socket, or its idle period
+/// passed), on the mission clock (or the node's own, [`Node::own_clock_ns`]).
 pub fn run<N: Node>(bus: &Bus, node: &mut N) -> Result<(), N::Error> {
     let mut pace = match stage_of_node(node.name()) {
         Some(_) if node.own_clock_ns().is_some() && !lockstep_from_env() => Pace::monotonic(),
