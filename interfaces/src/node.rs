@@ -166,6 +166,70 @@ pub fn run<N: Node>(bus: &Bus, node: &mut N) -> Result<(), N::Error> {
     Ok(())
 }
 
+/// How a [`Rig`] drives its node: as [`run`] does in lock-step or free-running.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Mode {
+    Lockstep,
+    Free,
+}
+
+impl Mode {
+    pub const BOTH: [Mode; 2] = [Mode::Lockstep, Mode::Free];
+}
+
+/// A node under test, driven by hand as [`run`] drives it: a namespace of its own, the
+/// node's bus under its graph name (so the graph still refuses a port it does not give
+/// the node), a peer bus that publishes the inputs and reads the outputs, and turns issued
+/// in either [`Mode`].
+///
+/// Invariant: a turn takes everything the peer published before it (a lock-step turn is
+/// issued after the publishing; a free-running one first waits as [`run`] does, which
+/// returns at once on a waker's sample and otherwise after the node's idle period), so
+/// what a test asserts never depends on the machine's speed.
+pub struct Rig {
+    /// The bus to build the node on (named as the node in the graph).
+    pub node_bus: Bus,
+    /// The test's own bus: inputs published here, outputs read here.
+    pub peer: Bus,
+    pub mode: Mode,
+    /// A cell, so a node that borrows the rig's bus can still be turned by it.
+    previous_ns: std::cell::Cell<u64>,
+}
+
+impl Rig {
+    /// A rig for the graph's node `node` in a fresh namespace.
+    pub fn new(node: &str, mode: Mode) -> Result<Self, IpcError> {
+        use std::sync::atomic::{AtomicU32, Ordering};
+        static NEXT: AtomicU32 = AtomicU32::new(0);
+        let ns = format!(
+            "rig{}x{}",
+            std::process::id(),
+            NEXT.fetch_add(1, Ordering::Relaxed)
+        );
+        Ok(Self {
+            node_bus: Bus::in_namespace(node, &ns)?,
+            peer: Bus::in_namespace("node-rig", &ns)?,
+            mode,
+            previous_ns: Default::default(),
+        })
+    }
+
+    /// One turn of `node` at mission time `now_ns`, after whatever the peer published.
+    pub fn turn<N: Node>(&self, node: &mut N, now_ns: u64) -> Result<Flow, N::Error> {
+        let turn = match self.mode {
+            Mode::Lockstep => Turn::lockstep(now_ns, crate::time::monotonic_ns()),
+            Mode::Free => {
+                if !node.wait(&self.node_bus)? {
+                    return Ok(Flow::Stop);
+                }
+                Turn::free(now_ns)
+            }
+        }
+        .after(self.previous_ns.replace(now_ns));
+        node.turn(&turn)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

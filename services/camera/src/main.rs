@@ -136,41 +136,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     let fps = args.fps.unwrap_or(cam.fps);
     anyhow::ensure!(fps > 0.0, "--fps must be greater than 0");
     let bus = Bus::new("camera")?;
-    let mut synthetic = None;
-    let source: Box<dyn FrameSource> = match cam.source {
-        FrameSourceKind::Pattern => Box::new(TestPattern::new(cam.width, cam.height)),
-        FrameSourceKind::Synthetic => {
-            let scenario = config.scenario().map_err(anyhow::Error::msg)?;
-            synthetic = Some(bus.subscriber::<VehicleState>()?);
-            Box::new(SyntheticCamera::new(&scenario, cam.width, cam.height))
-        }
-        _ => match open_camera(&bus, &cam, fps) {
-            Some(c) => c,
-            None => return Ok(()),
-        },
-    };
-    let bytes = (source.stride() * source.height()) as usize;
-    let publisher = bus.frame_publisher(bytes).context("opening the frame topic")?;
-    tracing::info!(width = cam.width, height = cam.height, fps, source = ?cam.source, "publishing frames");
-
-    let origin = match cam.source {
-        FrameSourceKind::Pattern => FrameOrigin::TestPattern,
-        FrameSourceKind::Synthetic => FrameOrigin::Rendered,
-        _ => FrameOrigin::Camera,
-    };
-    let mut node = CameraNode {
-        bus: &bus,
-        cam,
-        fps,
-        source,
-        synthetic,
-        publisher,
-        origin,
-        every: Every::hz(fps),
-        latest: None,
-        sequence: 0,
-        count: args.count,
-        last_report: Instant::now(),
+    let Some(mut node) = CameraNode::open(&bus, &config, cam, fps, args.count)? else {
+        return Ok(());
     };
     run_node(&bus, &mut node)?;
     tracing::info!(frames = node.sequence, "stopped");
@@ -194,6 +161,55 @@ struct CameraNode<'a> {
     sequence: u64,
     count: Option<u64>,
     last_report: Instant,
+}
+
+impl<'a> CameraNode<'a> {
+    /// The node on `bus` with the source `cam` names (the real camera opened, retrying
+    /// while it is missing; `None` once a stop signal arrives first).
+    fn open(
+        bus: &'a Bus,
+        config: &SarConfig,
+        cam: sar_interfaces::config::CameraConfig,
+        fps: f64,
+        count: Option<u64>,
+    ) -> anyhow::Result<Option<Self>> {
+        let mut synthetic = None;
+        let source: Box<dyn FrameSource> = match cam.source {
+            FrameSourceKind::Pattern => Box::new(TestPattern::new(cam.width, cam.height)),
+            FrameSourceKind::Synthetic => {
+                let scenario = config.scenario().map_err(anyhow::Error::msg)?;
+                synthetic = Some(bus.subscriber::<VehicleState>()?);
+                Box::new(SyntheticCamera::new(&scenario, cam.width, cam.height))
+            }
+            _ => match open_camera(bus, &cam, fps) {
+                Some(c) => c,
+                None => return Ok(None),
+            },
+        };
+        let bytes = (source.stride() * source.height()) as usize;
+        let publisher = bus.frame_publisher(bytes).context("opening the frame topic")?;
+        tracing::info!(width = cam.width, height = cam.height, fps, source = ?cam.source, "publishing frames");
+
+        let origin = match cam.source {
+            FrameSourceKind::Pattern => FrameOrigin::TestPattern,
+            FrameSourceKind::Synthetic => FrameOrigin::Rendered,
+            _ => FrameOrigin::Camera,
+        };
+        Ok(Some(CameraNode {
+            bus,
+            cam,
+            fps,
+            source,
+            synthetic,
+            publisher,
+            origin,
+            every: Every::hz(fps),
+            latest: None,
+            sequence: 0,
+            count,
+            last_report: Instant::now(),
+        }))
+    }
 }
 
 impl Node for CameraNode<'_> {
@@ -324,5 +340,98 @@ fn open_camera(
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sar_interfaces::messages::Ned;
+    use sar_interfaces::node::{Mode, Rig};
+
+    /// A frame as the test saw it on the bus.
+    #[derive(Debug, PartialEq)]
+    struct Seen {
+        sequence: u64,
+        capture_time_ns: u64,
+        pixels: Vec<u8>,
+    }
+
+    /// The synthetic camera at 2 frames a second of mission time over a vehicle flying
+    /// north at 5 m/s (a state every 100 ms), stopped after 6 frames: the frames the peer
+    /// received and the turn the node stopped at.
+    /// The defaults, with the paper scenario found from the test's directory.
+    fn config() -> SarConfig {
+        let mut c = SarConfig::default();
+        c.mission.scenario = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(&c.mission.scenario);
+        c
+    }
+
+    fn film(mode: Mode) -> (Vec<Seen>, u64, Vec<VehicleState>) {
+        let config = config();
+        let mut cam = config.camera.clone();
+        cam.source = FrameSourceKind::Synthetic;
+        (cam.width, cam.height) = (160, 120);
+        let rig = Rig::new("camera", mode).unwrap();
+        let mut node = CameraNode::open(&rig.node_bus, &config, cam, 2.0, Some(6))
+            .unwrap()
+            .unwrap();
+        let states = rig.peer.publisher::<VehicleState>().unwrap();
+        let frames = rig.peer.frame_subscriber().unwrap();
+        let (mut seen, mut sent) = (Vec::new(), Vec::new());
+        for step in 1..=60u64 {
+            let now = step * 100_000_000;
+            let s = VehicleState {
+                stamp_ns: now,
+                position_ned: Ned::new(50.0 + 0.5 * step as f64, 100.0, -40.0),
+                ..Default::default()
+            };
+            states.publish_copy(&s).unwrap();
+            sent.push(s);
+            let flow = rig.turn(&mut node, now).unwrap();
+            while let Some(f) = frames.try_recv().unwrap() {
+                let h = f.user_header();
+                seen.push(Seen {
+                    sequence: h.sequence,
+                    capture_time_ns: h.capture_time_ns,
+                    pixels: f.payload().to_vec(),
+                });
+            }
+            if flow == Flow::Stop {
+                return (seen, now, sent);
+            }
+        }
+        panic!("{mode:?}: the node never stopped at its frame count");
+    }
+
+    #[test]
+    fn the_node_renders_each_frame_from_its_turns_pose_at_the_rate_alike_in_both_modes() {
+        let (frames, stopped_ns, states) = film(Mode::Lockstep);
+        assert_eq!(frames.len(), 6, "stopped at --count");
+        assert_eq!(frames.last().map(|f| f.capture_time_ns), Some(stopped_ns));
+        let mut world = SyntheticCamera::new(&config().scenario().unwrap(), 160, 120);
+        let mut pixels = vec![0; (world.stride() * world.height()) as usize];
+        for (i, f) in frames.iter().enumerate() {
+            assert_eq!(f.sequence, i as u64);
+            // The first turn with a pose, then on the mission clock's half seconds.
+            let due = if i == 0 {
+                100_000_000
+            } else {
+                i as u64 * 500_000_000
+            };
+            assert_eq!(
+                f.capture_time_ns, due,
+                "frame {i}: 2 frames a second of mission time"
+            );
+            // The pixels are the world seen from the newest state of the frame's turn.
+            let state = states.iter().find(|s| s.stamp_ns == f.capture_time_ns).unwrap();
+            world.set_pose(Pose::from_state(state));
+            world.render(f.sequence, f.capture_time_ns, &mut pixels).unwrap();
+            assert!(f.pixels == pixels, "frame {i} is not the render of its pose");
+        }
+        assert_ne!(frames[0].pixels, frames[5].pixels, "the vehicle moved 12.5 m");
+        assert_eq!(film(Mode::Free).0, frames);
     }
 }

@@ -138,3 +138,113 @@ impl Node for FailsafeNode {
         Ok(Flow::Continue)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sar_interfaces::Vector;
+    use sar_interfaces::geo::Polygon;
+    use sar_interfaces::messages::{
+        FailsafeReason, FlightMode, GpsFix, GroundLinkVia, GroundPeer, LandedState, Ned, PlannerMode,
+    };
+    use sar_interfaces::node::{Mode, Rig};
+
+    const MS: u64 = 1_000_000;
+
+    /// A sweep at 40 m with the planner alive and the Zenoh ground station beating at 4 Hz
+    /// until 3 s, fed to the node on a bus in 50 ms turns: what it publishes, (time, action,
+    /// reason) on every change.
+    fn link_lost_at_3_s(mode: Mode) -> (Vec<(u64, FailsafeAction, FailsafeReason)>, usize) {
+        let rig = Rig::new("failsafe", mode).unwrap();
+        let fence = Polygon::new(vec![[0.0, 0.0], [200.0, 0.0], [200.0, 200.0], [0.0, 200.0]]);
+        let mut node = FailsafeNode::new(&rig.node_bus, Failsafe::new(Default::default(), fence)).unwrap();
+        let states = rig.peer.publisher::<VehicleState>().unwrap();
+        let setpoints = rig.peer.publisher::<Setpoint>().unwrap();
+        let statuses = rig.peer.publisher::<PlannerStatus>().unwrap();
+        let ground = rig.peer.publisher::<GroundLink>().unwrap();
+        let out = rig.peer.subscriber::<FailsafeState>().unwrap();
+        let (mut changes, mut published) = (Vec::new(), 0);
+        let mut last_heard = 0;
+        for step in 1..=300u64 {
+            let now = step * 50 * MS;
+            if now <= 3_000 * MS && now.is_multiple_of(250 * MS) {
+                last_heard = now;
+            }
+            let mut link = GroundLink {
+                stamp_ns: now,
+                via: GroundLinkVia::Zenoh,
+                ..Default::default()
+            };
+            let _ = link.peers.push(GroundPeer {
+                id: 7,
+                last_heard_ns: last_heard,
+            });
+            ground.publish_copy(&link).unwrap();
+            if now.is_multiple_of(200 * MS) {
+                statuses
+                    .publish_copy(&PlannerStatus {
+                        mode: PlannerMode::Sweep,
+                        ..Default::default()
+                    })
+                    .unwrap();
+                setpoints.publish_copy(&Setpoint::default()).unwrap();
+            }
+            states
+                .publish_copy(&VehicleState {
+                    stamp_ns: now,
+                    position_ned: Ned::new(100.0, 100.0, -40.0),
+                    battery_percent: 80.0,
+                    battery_voltage: 15.8,
+                    armed: true,
+                    home_valid: true,
+                    flight_mode: FlightMode::Offboard,
+                    landed_state: LandedState::InAir,
+                    gps_fix: GpsFix::Fix3d,
+                    ..Default::default()
+                })
+                .unwrap();
+            assert_eq!(rig.turn(&mut node, now).unwrap(), Flow::Continue);
+            while let Some(s) = out.try_recv().unwrap() {
+                published += 1;
+                if changes
+                    .last()
+                    .is_none_or(|&(_, a, r)| (a, r) != (s.action, s.reason))
+                {
+                    changes.push((s.stamp_ns, s.action, s.reason));
+                }
+            }
+        }
+        (changes, published)
+    }
+
+    #[test]
+    fn the_node_holds_then_returns_on_a_lost_ground_link_alike_in_both_modes() {
+        let (lockstep, published) = link_lost_at_3_s(Mode::Lockstep);
+        let hz = sar_interfaces::config::FailsafePolicy::default().publish_hz;
+        // 15 s of turns: a decision at publish_hz, and on each change.
+        let beats = (15.0 * hz) as usize;
+        assert!(
+            (beats..=beats + 3).contains(&published),
+            "{published} decisions published"
+        );
+        let [(_, none, _), (hold_ns, hold, why), (rtl_ns, rtl, why_rtl)] = lockstep[..] else {
+            panic!("{lockstep:?}");
+        };
+        assert_eq!(
+            (none, hold, rtl),
+            (
+                FailsafeAction::None,
+                FailsafeAction::Hold,
+                FailsafeAction::ReturnToLaunch
+            )
+        );
+        assert_eq!(
+            (why, why_rtl),
+            (FailsafeReason::LinkLoss, FailsafeReason::LinkLoss)
+        );
+        assert!((3_000 * MS..=4_000 * MS).contains(&hold_ns), "{lockstep:?}");
+        assert!(rtl_ns.abs_diff(hold_ns + 10_000 * MS) <= 60 * MS, "{lockstep:?}");
+        // Every input is drained each turn in either mode: free-running decides the same.
+        assert_eq!(link_lost_at_3_s(Mode::Free).0, lockstep);
+    }
+}

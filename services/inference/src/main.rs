@@ -59,18 +59,8 @@ fn run(args: Args) -> anyhow::Result<()> {
         "detector loaded"
     );
     let bus = Bus::new("inference")?;
-    let frames = bus.frame_subscriber()?;
-    let out = bus.publisher::<Detections>()?;
-    let mut node = InferenceNode {
-        frames,
-        out,
-        detector,
-        tally: Tally::default(),
-        latency_ns: (cfg.simulated_latency_ms * 1e6) as u64,
-        waiting: Default::default(),
-        held: Default::default(),
-        count: args.count,
-    };
+    let latency_ns = (cfg.simulated_latency_ms * 1e6) as u64;
+    let mut node = InferenceNode::open(&bus, detector, latency_ns, args.count)?;
     run_node(&bus, &mut node)?;
     let tally = node.tally;
     let Tally {
@@ -98,6 +88,23 @@ struct InferenceNode {
     /// Detections made, with the mission time they are released at.
     held: VecDeque<(u64, Detections)>,
     count: Option<u64>,
+}
+
+impl InferenceNode {
+    /// The node on `bus` around `detector`; `latency_ns` is the detector's modelled time
+    /// in lock-step.
+    fn open(bus: &Bus, detector: Detector, latency_ns: u64, count: Option<u64>) -> anyhow::Result<Self> {
+        Ok(Self {
+            frames: bus.frame_subscriber()?,
+            out: bus.publisher()?,
+            detector,
+            tally: Tally::default(),
+            latency_ns,
+            waiting: Default::default(),
+            held: Default::default(),
+            count,
+        })
+    }
 }
 
 impl Node for InferenceNode {
@@ -230,5 +237,161 @@ impl Tally {
             self.last_report = Some(Instant::now());
         }
         Ok(Some(d))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sar_inference::image::load_rgb;
+    use sar_interfaces::config::InferenceConfig;
+    use sar_interfaces::ipc::FramePublisher;
+    use sar_interfaces::messages::{FrameHeader, FrameOrigin};
+    use sar_interfaces::node::{Mode, Rig};
+    use std::path::Path;
+
+    const MS: u64 = 1_000_000;
+    const LATENCY_NS: u64 = 48 * MS;
+
+    fn root() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+    }
+
+    fn detector() -> Detector {
+        sar_inference::load(&InferenceConfig {
+            model: root().join("models/yolov8n-sar"),
+            person_classes: vec![],
+            threads: 2,
+            ..Default::default()
+        })
+        .unwrap()
+    }
+
+    /// A photo with people in it (Ultralytics' fixture), and what the detector finds in it
+    /// run directly.
+    fn photo() -> (
+        sar_inference::image::RgbImage,
+        Vec<sar_interfaces::messages::Detection>,
+    ) {
+        let img = load_rgb(&root().join("tests/fixtures/ultralytics/000019.png")).unwrap();
+        let mut d = detector();
+        let found = d
+            .detect(&img.pixels, img.width, img.height, img.width * 3)
+            .unwrap();
+        let people = d.people(&found.detections).collect::<Vec<_>>();
+        assert!(!people.is_empty(), "the fixture shows people");
+        (img, people)
+    }
+
+    fn publish(frames: &FramePublisher, img: &sar_inference::image::RgbImage, sequence: u64) {
+        let header = FrameHeader {
+            sequence,
+            capture_time_ns: (sequence + 1) * 100 * MS,
+            width: img.width,
+            height: img.height,
+            stride: img.width * 3,
+            pixel_format: PixelFormat::Rgb8,
+            origin: FrameOrigin::Camera,
+            ..Default::default()
+        };
+        frames
+            .publish(header, |p| p.copy_from_slice(&img.pixels))
+            .unwrap();
+    }
+
+    fn published(out: &sar_interfaces::ipc::Subscriber<Detections>) -> Vec<Detections> {
+        let mut all = Vec::new();
+        while let Some(d) = out.try_recv().unwrap() {
+            all.push(d.clone());
+        }
+        all
+    }
+
+    /// Lock-step: every frame published before the turn was issued, none skipped, each
+    /// frame's detections out once the modelled latency has passed since its capture; a
+    /// frame published after the turn was issued waits for the next turn.
+    #[test]
+    fn in_lockstep_the_node_takes_every_frame_of_earlier_turns_and_holds_detections_for_the_latency() {
+        let (img, people) = photo();
+        let rig = Rig::new("inference", Mode::Lockstep).unwrap();
+        let mut node = InferenceNode::open(&rig.node_bus, detector(), LATENCY_NS, None).unwrap();
+        let frames = rig.peer.frame_publisher(img.pixels.len()).unwrap();
+        let out = rig.peer.subscriber::<Detections>().unwrap();
+        // The frame topic queues two (a camera frame is large): the camera publishes one a
+        // turn, so two are never outrun.
+        for seq in 0..2 {
+            publish(&frames, &img, seq);
+        }
+        // Frames captured at 100 and 200 ms: at 200 ms the first one is released.
+        rig.turn(&mut node, 200 * MS).unwrap();
+        let first = published(&out);
+        assert_eq!(first.iter().map(|d| d.frame_sequence).collect::<Vec<_>>(), [0]);
+        assert!(
+            first[0].items.iter().copied().eq(people.iter().copied()),
+            "the detector's own boxes"
+        );
+        rig.turn(&mut node, 200 * MS + LATENCY_NS).unwrap();
+        assert_eq!(
+            published(&out)
+                .iter()
+                .map(|d| d.frame_sequence)
+                .collect::<Vec<_>>(),
+            [1]
+        );
+        // Published while this turn runs (after it was issued): the next turn's.
+        let issued = monotonic_ns();
+        publish(&frames, &img, 2);
+        let turn = Turn::lockstep(400 * MS, issued);
+        node.turn(&turn).unwrap();
+        assert!(
+            published(&out).is_empty() && node.tally.processed == 2,
+            "frame 2 is not this turn's"
+        );
+        rig.turn(&mut node, 500 * MS).unwrap();
+        assert_eq!(
+            published(&out)
+                .iter()
+                .map(|d| d.frame_sequence)
+                .collect::<Vec<_>>(),
+            [2]
+        );
+        assert_eq!(node.tally.skipped, 0);
+    }
+
+    /// Free-running: the newest frame only (the rest are stale), its detections at once.
+    #[test]
+    fn free_running_the_node_skips_to_the_newest_frame_and_publishes_at_once() {
+        let (img, people) = photo();
+        let rig = Rig::new("inference", Mode::Free).unwrap();
+        let mut node = InferenceNode::open(&rig.node_bus, detector(), LATENCY_NS, Some(2)).unwrap();
+        let frames = rig.peer.frame_publisher(img.pixels.len()).unwrap();
+        let out = rig.peer.subscriber::<Detections>().unwrap();
+        for seq in 0..2 {
+            publish(&frames, &img, seq);
+        }
+        assert_eq!(rig.turn(&mut node, 200 * MS).unwrap(), Flow::Continue);
+        let got = published(&out);
+        assert_eq!(got.iter().map(|d| d.frame_sequence).collect::<Vec<_>>(), [1]);
+        assert!(got[0].items.iter().copied().eq(people.iter().copied()));
+        for seq in 2..4 {
+            publish(&frames, &img, seq);
+        }
+        assert_eq!(
+            rig.turn(&mut node, 400 * MS).unwrap(),
+            Flow::Stop,
+            "stopped at --count"
+        );
+        assert_eq!(
+            published(&out)
+                .iter()
+                .map(|d| d.frame_sequence)
+                .collect::<Vec<_>>(),
+            [3]
+        );
+        assert_eq!(
+            (node.tally.processed, node.tally.skipped),
+            (2, 1),
+            "frame 2 skipped, counted"
+        );
     }
 }

@@ -67,29 +67,7 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
 
     let bus = Bus::new("planner")?;
-    let states = bus.subscriber::<VehicleState>()?;
-    let wiring = Wiring {
-        rois: bus.subscriber::<RoiArray>()?,
-        results: bus.subscriber::<CommandResult>()?,
-        failsafe: bus.subscriber::<FailsafeState>()?,
-        mission_commands: bus.subscriber::<MissionCommand>()?,
-        detections: bus.subscriber::<Detections>()?,
-        links: bus.subscriber::<LinkReport>()?,
-        setpoints: bus.publisher::<Setpoint>()?,
-        status: bus.publisher::<PlannerStatus>()?,
-        commands: bus.publisher::<VehicleCommand>()?,
-        mission_results: bus.publisher::<MissionCommandResult>()?,
-        saved: mission.progress.clone(),
-        last_status_ns: 0,
-        state: StateFile::new(state_path, &mission_id),
-        storage: StorageWatch::new("planner", StorageKind::State),
-        storage_out: bus.publisher::<StorageStatus>()?,
-    };
-    let mut node = PlannerNode {
-        states,
-        wiring,
-        mission,
-    };
+    let mut node = PlannerNode::open(&bus, mission, StateFile::new(state_path, &mission_id))?;
     run_node(&bus, &mut node)?;
     tracing::info!("stopped");
     Ok(())
@@ -100,6 +78,34 @@ struct PlannerNode {
     states: Subscriber<VehicleState>,
     wiring: Wiring,
     mission: Mission,
+}
+
+impl PlannerNode {
+    /// The node on `bus` around `mission`, saving its progress to `state`.
+    fn open(bus: &Bus, mission: Mission, state: StateFile) -> anyhow::Result<Self> {
+        let wiring = Wiring {
+            rois: bus.subscriber()?,
+            results: bus.subscriber()?,
+            failsafe: bus.subscriber()?,
+            mission_commands: bus.subscriber()?,
+            detections: bus.subscriber()?,
+            links: bus.subscriber()?,
+            setpoints: bus.publisher()?,
+            status: bus.publisher()?,
+            commands: bus.publisher()?,
+            mission_results: bus.publisher()?,
+            saved: mission.progress.clone(),
+            last_status_ns: 0,
+            state,
+            storage: StorageWatch::new("planner", StorageKind::State),
+            storage_out: bus.publisher()?,
+        };
+        Ok(Self {
+            states: bus.subscriber()?,
+            wiring,
+            mission,
+        })
+    }
 }
 
 impl Node for PlannerNode {
@@ -206,5 +212,151 @@ impl Wiring {
             self.last_status_ns = state.stamp_ns;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sar_interfaces::config::PlannerConfig;
+    use sar_interfaces::messages::{
+        CommandKind, CommandOutcome, FlightMode, GpsFix, LandedState, LinkStatus, Ned, PlannerMode,
+    };
+    use sar_interfaces::node::{Mode, Rig};
+    use sar_interfaces::scenario::Scenario;
+
+    const STEP_NS: u64 = 100_000_000;
+
+    /// What the test saw of one mission: the commands in order, every setpoint, the last
+    /// status.
+    struct Seen {
+        commands: Vec<CommandKind>,
+        setpoints: Vec<Setpoint>,
+        status: PlannerStatus,
+    }
+
+    /// The paper mission's first 150 s through the node on a bus, against a PX4 stand-in
+    /// that accepts every command at once (arms, climbs to the take-off altitude, enters
+    /// offboard) and then flies to the newest setpoint at 5 m/s.
+    fn fly(mode: Mode) -> Seen {
+        let scenario = Scenario::paper_default();
+        let config = PlannerConfig {
+            auto_start: true,
+            preflight_requires_detector: false,
+            require_px4_failsafes: false,
+            ..Default::default()
+        };
+        let rig = Rig::new("planner", mode).unwrap();
+        let path =
+            std::env::temp_dir().join(format!("sar-planner-node-{}-{mode:?}.json", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        let mission = Mission::new(&scenario, config, Progress::default());
+        let mut node =
+            PlannerNode::open(&rig.node_bus, mission, StateFile::new(path.clone(), "node-test")).unwrap();
+        let states = rig.peer.publisher::<VehicleState>().unwrap();
+        let failsafe = rig.peer.publisher::<FailsafeState>().unwrap();
+        let results = rig.peer.publisher::<CommandResult>().unwrap();
+        let commands = rig.peer.subscriber::<VehicleCommand>().unwrap();
+        let setpoints = rig.peer.subscriber::<Setpoint>().unwrap();
+        let statuses = rig.peer.subscriber::<PlannerStatus>().unwrap();
+        let mut v = VehicleState {
+            home_valid: true,
+            home: scenario.home,
+            clock_synced: true,
+            battery_percent: 95.0,
+            flight_mode: FlightMode::Hold,
+            link: LinkStatus::Connected,
+            gps_fix: GpsFix::Fix3d,
+            landed_state: LandedState::OnGround,
+            ..Default::default()
+        };
+        let mut seen = Seen {
+            commands: Vec::new(),
+            setpoints: Vec::new(),
+            status: PlannerStatus::default(),
+        };
+        let mut target: Option<Ned> = None;
+        for step in 1..=1500 {
+            let now = step * STEP_NS;
+            v.stamp_ns = now;
+            failsafe
+                .publish_copy(&FailsafeState {
+                    stamp_ns: now,
+                    ..Default::default()
+                })
+                .unwrap();
+            states.publish_copy(&v).unwrap();
+            assert_eq!(rig.turn(&mut node, now).unwrap(), Flow::Continue);
+            while let Some(c) = commands.try_recv().unwrap() {
+                seen.commands.push(c.kind);
+                match c.kind {
+                    CommandKind::Arm => v.armed = true,
+                    CommandKind::Takeoff => {
+                        v.position_ned.down = -f64::from(c.altitude_m);
+                        v.landed_state = LandedState::InAir;
+                    }
+                    CommandKind::StartOffboard => v.flight_mode = FlightMode::Offboard,
+                    _ => {}
+                }
+                results
+                    .publish_copy(&CommandResult {
+                        stamp_ns: now,
+                        sequence: c.sequence,
+                        kind: c.kind,
+                        source: c.source,
+                        outcome: CommandOutcome::Accepted,
+                        ..Default::default()
+                    })
+                    .unwrap();
+            }
+            while let Some(sp) = setpoints.try_recv().unwrap() {
+                target = Some(sp.position);
+                seen.setpoints.push(*sp);
+            }
+            // In offboard it flies to the newest setpoint at the planned 5 m/s.
+            if let Some(t) = target.filter(|_| v.flight_mode == FlightMode::Offboard) {
+                let p = v.position_ned;
+                let d = t - p;
+                let dist = (d.north * d.north + d.east * d.east + d.down * d.down).sqrt();
+                let k = if dist > 0.5 { 0.5 / dist } else { 1.0 };
+                v.position_ned = p + Ned::new(d.north * k, d.east * k, d.down * k);
+            }
+            while let Some(s) = statuses.try_recv().unwrap() {
+                seen.status = (*s).clone();
+            }
+        }
+        assert!(path.exists(), "{mode:?}: the progress is saved");
+        let _ = std::fs::remove_file(&path);
+        seen
+    }
+
+    #[test]
+    fn the_node_starts_and_sweeps_the_paper_fence_alike_in_both_modes() {
+        let lockstep = fly(Mode::Lockstep);
+        assert_eq!(
+            lockstep.commands,
+            [CommandKind::Arm, CommandKind::Takeoff, CommandKind::StartOffboard],
+            "armed, took off and took offboard once each"
+        );
+        let s = &lockstep.status;
+        assert_eq!(s.mode, PlannerMode::Sweep, "{s:?}");
+        assert!(
+            s.sweep_index >= 1 && s.sweep_total == 20,
+            "{}/{}",
+            s.sweep_index,
+            s.sweep_total
+        );
+        let fence = Scenario::paper_default().fence();
+        let outside: Vec<&Ned> = lockstep
+            .setpoints
+            .iter()
+            .map(|sp| &sp.position)
+            .filter(|p| !fence.contains([p.north, p.east]))
+            .collect();
+        assert!(outside.is_empty(), "setpoints outside the fence: {outside:?}");
+        // Every state of a turn goes through the mission in order in either mode.
+        let free = fly(Mode::Free);
+        assert_eq!(free.commands, lockstep.commands);
+        assert_eq!(free.setpoints, lockstep.setpoints);
     }
 }

@@ -12,7 +12,7 @@ use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_interfaces::state::{StorageWatch, mission_id, state_dir};
 use sar_tracker::journal::Journal;
 use sar_tracker::pipeline::Pipeline;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// How often, in mission time, refined positions of already journalled ROIs are written.
@@ -38,7 +38,7 @@ fn run(args: Args) -> anyhow::Result<()> {
         .journal_path
         .clone()
         .unwrap_or_else(|| state_dir().join("tracker.json"));
-    let mut pipeline = Pipeline::new(
+    let pipeline = Pipeline::new(
         config.tracker.clone(),
         &config.inference.person_classes,
         scenario.camera.hfov_deg,
@@ -46,45 +46,8 @@ fn run(args: Args) -> anyhow::Result<()> {
     );
 
     let bus = Bus::new("tracker")?;
-    let detections = bus.subscriber::<Detections>()?;
-    let states = bus.subscriber::<VehicleState>()?;
-    let planner = bus.subscriber::<PlannerStatus>()?;
-    // The topic keeps its last snapshot: what we published before a crash comes back.
-    let previous = bus.subscriber::<RoiArray>()?;
-    let rois = bus.publisher::<RoiArray>()?;
-    let storage_out = bus.publisher::<StorageStatus>()?;
-    let storage = StorageWatch::new("tracker", StorageKind::State);
-    let mut revision = 0;
-    let mission_id = mission_id();
-    let (journal, mut restored) = Journal::open(&journal_path, &mission_id, &mut pipeline);
-    if let Some(last) = previous.recv_timeout(Duration::from_millis(200))? {
-        revision = last.revision;
-        let from_topic = Pipeline::tracks_from_snapshot(&last);
-        restored = restored.max(from_topic.len());
-        pipeline.restore(from_topic);
-    }
-    drop(previous);
-    if restored > 0 {
-        tracing::info!(rois = pipeline.tracker.rois().count(), journal = %journal_path.display(), "restored ROIs");
-    }
-
-    let journalled_key = pipeline.journal_key();
+    let mut node = TrackerNode::open(&bus, pipeline, &journal_path)?;
     tracing::info!(hfov_deg = scenario.camera.hfov_deg, "tracking");
-    let mut node = TrackerNode {
-        detections,
-        states,
-        planner,
-        rois,
-        storage_out,
-        storage,
-        journal,
-        revision,
-        last_stamp: 0,
-        publish_needed: restored > 0,
-        journalled_key,
-        journalled_ns: 0,
-        pipeline,
-    };
     run_node(&bus, &mut node)?;
     tracing::info!(
         frames = node.pipeline.frames,
@@ -109,6 +72,48 @@ struct TrackerNode {
     journalled_key: Vec<(u32, RoiState)>,
     journalled_ns: u64,
     pipeline: Pipeline,
+}
+
+impl TrackerNode {
+    /// The node on `bus` around `pipeline`, with what its journal and the topic's last
+    /// snapshot give back (a restart loses no confirmed ROI).
+    fn open(bus: &Bus, mut pipeline: Pipeline, journal_path: &Path) -> anyhow::Result<Self> {
+        let detections = bus.subscriber::<Detections>()?;
+        let states = bus.subscriber::<VehicleState>()?;
+        let planner = bus.subscriber::<PlannerStatus>()?;
+        // The topic keeps its last snapshot: what we published before a crash comes back.
+        let previous = bus.subscriber::<RoiArray>()?;
+        let rois = bus.publisher::<RoiArray>()?;
+        let storage_out = bus.publisher::<StorageStatus>()?;
+        let storage = StorageWatch::new("tracker", StorageKind::State);
+        let mut revision = 0;
+        let (journal, mut restored) = Journal::open(journal_path, &mission_id(), &mut pipeline);
+        if let Some(last) = previous.recv_timeout(Duration::from_millis(200))? {
+            revision = last.revision;
+            let from_topic = Pipeline::tracks_from_snapshot(&last);
+            restored = restored.max(from_topic.len());
+            pipeline.restore(from_topic);
+        }
+        drop(previous);
+        if restored > 0 {
+            tracing::info!(rois = pipeline.tracker.rois().count(), journal = %journal_path.display(), "restored ROIs");
+        }
+        Ok(Self {
+            detections,
+            states,
+            planner,
+            rois,
+            storage_out,
+            storage,
+            journal,
+            revision,
+            last_stamp: 0,
+            publish_needed: restored > 0,
+            journalled_key: pipeline.journal_key(),
+            journalled_ns: 0,
+            pipeline,
+        })
+    }
 }
 
 impl Node for TrackerNode {
@@ -179,5 +184,83 @@ impl Node for TrackerNode {
             self.publish_needed = false;
         }
         Ok(Flow::Continue)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sar_interfaces::config::{InferenceConfig, TrackerConfig};
+    use sar_interfaces::node::{Mode, Rig};
+    use sar_tracker::recording::{self, Entry, GOLDEN_EXPECTED, GOLDEN_RECORDING, GoldenRoi};
+
+    fn repo_file(path: &str) -> String {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        std::fs::read_to_string(root.join(path)).unwrap()
+    }
+
+    /// The golden recording through the node on a bus, one recorded message a turn: the
+    /// last snapshot it publishes is the golden output, in either mode.
+    #[test]
+    fn the_node_on_the_bus_gives_the_golden_output_in_both_modes() {
+        let (h, entries) = recording::read(&repo_file(GOLDEN_RECORDING)).unwrap();
+        let expected: Vec<GoldenRoi> = serde_json::from_str(&repo_file(GOLDEN_EXPECTED)).unwrap();
+        for mode in Mode::BOTH {
+            let rig = Rig::new("tracker", mode).unwrap();
+            let journal =
+                std::env::temp_dir().join(format!("sar-tracker-node-{}-{mode:?}.json", std::process::id()));
+            let _ = std::fs::remove_file(&journal);
+            let pipeline = Pipeline::new(
+                TrackerConfig::default(),
+                &InferenceConfig::default().person_classes,
+                h.hfov_deg,
+                h.mount_pitch_deg,
+            );
+            let mut node = TrackerNode::open(&rig.node_bus, pipeline, &journal).unwrap();
+            let states = rig.peer.publisher::<VehicleState>().unwrap();
+            let detections = rig.peer.publisher::<Detections>().unwrap();
+            let rois = rig.peer.subscriber::<RoiArray>().unwrap();
+            let (mut last, mut published, mut now) = (None, 0, 0);
+            for e in &entries {
+                // The mission clock: a state's stamp; detections arrive after their capture.
+                match e {
+                    Entry::VehicleState(s) => {
+                        states.publish_copy(s).unwrap();
+                        now = s.stamp_ns;
+                    }
+                    Entry::Detections(d) => {
+                        detections.publish_copy(d).unwrap();
+                        now = now.max(d.capture_time_ns);
+                    }
+                }
+                assert_eq!(rig.turn(&mut node, now).unwrap(), Flow::Continue);
+                while let Some(r) = rois.try_recv().unwrap() {
+                    published += 1;
+                    assert_eq!(
+                        r.revision, published,
+                        "{mode:?}: one snapshot a change, none lost"
+                    );
+                    last = Some(GoldenRoi::of(&r));
+                }
+            }
+            assert_eq!(
+                last.as_ref(),
+                Some(&expected),
+                "{mode:?}: the node's last snapshot"
+            );
+            let mut fresh = Pipeline::new(
+                TrackerConfig::default(),
+                &InferenceConfig::default().person_classes,
+                h.hfov_deg,
+                h.mount_pitch_deg,
+            );
+            let (_, restored) = Journal::open(&journal, &mission_id(), &mut fresh);
+            assert_eq!(
+                restored,
+                expected.len(),
+                "{mode:?}: every confirmed ROI is in the journal"
+            );
+            let _ = std::fs::remove_file(&journal);
+        }
     }
 }

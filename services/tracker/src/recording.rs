@@ -1,7 +1,7 @@
 //! The tracker's recorded input: vehicle states and detections in time order, one JSON
 //! object a line, after a header naming the world they were made in.
 
-use sar_interfaces::messages::{Detections, VehicleState};
+use sar_interfaces::messages::{Detections, RoiArray, VehicleState};
 use sar_interfaces::scenario::Victim;
 use serde::{Deserialize, Serialize};
 
@@ -42,4 +42,32 @@ pub fn read(text: &str) -> Result<(Header, Vec<Entry>), String> {
         }
     }
     Ok((header, entries))
+}
+
+/// The golden recording and its expected output, relative to the repository's root.
+pub const GOLDEN_RECORDING: &str = "recordings/tracker/sweep-40m.jsonl";
+pub const GOLDEN_EXPECTED: &str = "recordings/tracker/sweep-40m.expected.json";
+
+/// An ROI as the golden file keeps it: id, position to the centimetre, hits.
+#[derive(Debug, Serialize, Deserialize, PartialEq)]
+pub struct GoldenRoi {
+    pub id: u32,
+    pub north: f64,
+    pub east: f64,
+    pub hits: u32,
+}
+
+impl GoldenRoi {
+    /// A snapshot's ROIs as the golden file keeps them.
+    pub fn of(rois: &RoiArray) -> Vec<Self> {
+        rois.items
+            .iter()
+            .map(|r| Self {
+                id: r.id,
+                north: (r.position_ned.north * 100.0).round() / 100.0,
+                east: (r.position_ned.east * 100.0).round() / 100.0,
+                hits: r.hits,
+            })
+            .collect()
+    }
 }

@@ -7,12 +7,10 @@ use sar_interfaces::config::TrackerConfig;
 use sar_interfaces::messages::RoiState;
 use sar_interfaces::score::{MATCH_RADIUS_M, score};
 use sar_tracker::pipeline::Pipeline;
-use sar_tracker::recording::{self, Entry, Header};
-use serde::{Deserialize, Serialize};
+use sar_tracker::recording::{
+    self, Entry, GOLDEN_EXPECTED as EXPECTED, GOLDEN_RECORDING as RECORDING, GoldenRoi, Header,
+};
 use std::path::PathBuf;
-
-const RECORDING: &str = "recordings/tracker/sweep-40m.jsonl";
-const EXPECTED: &str = "recordings/tracker/sweep-40m.expected.json";
 
 fn repo_root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..")
@@ -20,14 +18,6 @@ fn repo_root() -> PathBuf {
 
 fn load() -> (Header, Vec<Entry>) {
     recording::read(&std::fs::read_to_string(repo_root().join(RECORDING)).unwrap()).unwrap()
-}
-
-#[derive(Debug, Serialize, Deserialize, PartialEq)]
-struct ExpectedRoi {
-    id: u32,
-    north: f64,
-    east: f64,
-    hits: u32,
 }
 
 #[test]
@@ -86,21 +76,12 @@ fn golden_recording_gives_every_victim_once_within_3_m_rms_and_no_ghost() {
 
     // The exact output, as recorded when the tracker was last changed on purpose
     // (UPDATE_GOLDEN=1 rewrites it).
-    let got: Vec<ExpectedRoi> = rois
-        .items
-        .iter()
-        .map(|r| ExpectedRoi {
-            id: r.id,
-            north: (r.position_ned.north * 100.0).round() / 100.0,
-            east: (r.position_ned.east * 100.0).round() / 100.0,
-            hits: r.hits,
-        })
-        .collect();
+    let got = GoldenRoi::of(&rois);
     let path = repo_root().join(EXPECTED);
     if std::env::var_os("UPDATE_GOLDEN").is_some() {
         std::fs::write(&path, serde_json::to_string_pretty(&got).unwrap()).unwrap();
     }
-    let expected: Vec<ExpectedRoi> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let expected: Vec<GoldenRoi> = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     assert_eq!(
         got, expected,
         "tracker output changed (UPDATE_GOLDEN=1 to accept)"
