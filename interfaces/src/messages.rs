@@ -83,6 +83,20 @@ impl Ned {
     }
 }
 
+impl std::ops::Add for Ned {
+    type Output = Ned;
+    fn add(self, o: Ned) -> Ned {
+        Ned::new(self.north + o.north, self.east + o.east, self.down + o.down)
+    }
+}
+
+impl std::ops::Sub for Ned {
+    type Output = Ned;
+    fn sub(self, o: Ned) -> Ned {
+        Ned::new(self.north - o.north, self.east - o.east, self.down - o.down)
+    }
+}
+
 /// A WGS84 position: latitude and longitude in degrees, altitude above mean sea level in m.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema, ZeroCopySend)]

@@ -106,6 +106,11 @@ pub struct AutopilotModel {
     /// Seconds after boot before PX4 reports GNSS at all (no GPS message, no home, until
     /// the receiver has a fix). Default 2.
     pub gnss_start_s: f64,
+    /// Where PX4's estimator has the origin of its local frame, m north, east, down from
+    /// where the vehicle stands: PX4 takes it at its first fix and its height estimate
+    /// drifts (barometer) before take-off, so home, set at arming, is not at the origin.
+    /// PX4 SITL here reported home 1.5 m below it: default (0, 0, -1.5).
+    pub estimator_origin_m: [f64; 3],
     /// PX4 parameters as an operator left them (name = value), over PX4's defaults.
     pub params: std::collections::BTreeMap<String, f64>,
 }
@@ -116,6 +121,7 @@ impl Default for AutopilotModel {
             vehicle_home: None,
             gnss_wander_m: 0.7,
             gnss_start_s: 2.0,
+            estimator_origin_m: [0.0, 0.0, -1.5],
             params: Default::default(),
         }
     }
@@ -473,6 +479,16 @@ impl Scenario {
             return Err(format!(
                 "autopilot.gnss_wander_m: {} is out of range (0..10)",
                 a.gnss_wander_m
+            ));
+        }
+        if !a
+            .estimator_origin_m
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= 1000.0)
+        {
+            return Err(format!(
+                "autopilot.estimator_origin_m: {:?} must be finite and within 1000 m",
+                a.estimator_origin_m
             ));
         }
         if !(a.gnss_start_s.is_finite() && (0.0..=600.0).contains(&a.gnss_start_s)) {

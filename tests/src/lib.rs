@@ -425,6 +425,18 @@ impl SimRun {
         )
     }
 
+    /// The lowest and highest altitude above home while sweeping offboard, m.
+    pub fn sweep_altitude(&self) -> (f64, f64) {
+        let l = self
+            .line("sweep altitude (offboard): ")
+            .unwrap_or_else(|| panic!("no sweep altitude: {}", self.stdout));
+        let (lo, rest) = l.split_once(" to ").unwrap();
+        (
+            lo.parse().unwrap(),
+            rest.trim_end_matches(" m above home").parse().unwrap(),
+        )
+    }
+
     /// The bridge's time sync at the end: (synced, drift ppm, resets after converging).
     pub fn time_sync(&self) -> (bool, f64, u32) {
         let l = self

@@ -115,3 +115,135 @@ fn a_bridge_restarted_in_flight_says_gnss_unknown_before_px4s_gps_message_and_th
     );
     assert!(first.armed && first.landed_state != LandedState::OnGround);
 }
+
+/// The real order of events of a bridge SIGKILLed in flight on PX4 SITL: restarted by the
+/// supervisor in 0.1 s, it hears PX4 still in offboard (COM_OF_LOSS_T has not run out),
+/// PX4's local position before its home, and the planner's setpoint at once. PX4's local
+/// frame has its estimator's origin 3 m south, 2 m east and 1.5 m up of home. The new
+/// bridge holds in PX4's frame until home comes, then flies the planner's leg about home:
+/// the vehicle stays at the planned 40 m and on the leg (on PX4 SITL a bridge that kept its
+/// first point in the wrong frame flew the rest of the leg 1.5 m low).
+#[test]
+fn a_bridge_restarted_in_flight_before_px4s_offboard_loss_keeps_the_leg_and_its_altitude() {
+    use sar_interfaces::config::Px4BridgeConfig;
+    use sar_interfaces::messages::{
+        CommandKind, CommandSource, FailsafeState, Ned, Setpoint, VehicleCommand,
+    };
+    use sar_px4_bridge::bridge::Bridge;
+
+    let mut scenario = Scenario::paper_default();
+    scenario.autopilot.estimator_origin_m = [-3.0, 2.0, -1.5];
+    let mut ap = Autopilot::new(&scenario);
+    let px4 = mavlink::MavHeader {
+        system_id: 1,
+        component_id: 1,
+        sequence: 0,
+    };
+    let new_bridge = || {
+        Bridge::new(
+            Px4BridgeConfig::default(),
+            &FailsafePolicy::default(),
+            Some(scenario.fence()),
+        )
+    };
+    let leg = Setpoint {
+        position: Ned::new(20.0, 590.0, -40.0),
+        speed_m_s: 5.0,
+        ..Default::default()
+    };
+    // One 10 ms step of PX4 and, unless it is dead, the bridge with the planner and the
+    // failsafe beside it.
+    let step = |ap: &mut Autopilot, bridge: Option<&mut Bridge>| {
+        ap.step(DT);
+        let now = ns(ap);
+        let telemetry = ap.telemetry();
+        let Some(b) = bridge else { return };
+        for m in &telemetry {
+            b.on_mavlink(&px4, m, now);
+        }
+        b.on_failsafe(
+            &FailsafeState {
+                stamp_ns: now,
+                ..Default::default()
+            },
+            now,
+        );
+        b.on_setpoint(Setpoint { stamp_ns: now, ..leg }, now);
+        for m in b.tick(now) {
+            for reply in ap.handle(&m) {
+                b.on_mavlink(&px4, &reply, now);
+            }
+        }
+    };
+    run_up(&mut ap);
+    let mut bridge = new_bridge();
+    for _ in 0..(2.0 / DT) as usize {
+        step(&mut ap, Some(&mut bridge));
+    }
+    bridge.on_command(
+        VehicleCommand {
+            sequence: 1,
+            kind: CommandKind::StartOffboard,
+            source: CommandSource::Planner,
+            ..Default::default()
+        },
+        ns(&ap),
+    );
+    // The kill 0.35 s before a PX4 heartbeat (1 Hz, on the second), so the new bridge hears
+    // one 0.15 s after it starts, as on PX4 SITL (0.13 s). Until a heartbeat says it is
+    // PX4 nothing of it is believed and nothing is streamed: a later heartbeat leaves PX4's
+    // own offboard-loss fallback to hold it (the lock-step mission tests take that path).
+    while ap.t < 40.65 - DT / 2.0 {
+        step(&mut ap, Some(&mut bridge));
+    }
+    assert_eq!(ap.mode(), FlightMode::Offboard, "the first bridge flies the leg");
+    let east_at_kill = ap.body.position.east;
+    // SIGKILL; the supervisor's 0.1 s backoff and a process start.
+    drop(bridge);
+    for _ in 0..(0.2 / DT).round() as usize {
+        step(&mut ap, None);
+    }
+    let mut bridge = new_bridge();
+    let (mut low, mut high, mut off_leg) = (f64::MAX, f64::MIN, 0.0f64);
+    for _ in 0..(30.0 / DT) as usize {
+        step(&mut ap, Some(&mut bridge));
+        assert_eq!(
+            ap.mode(),
+            FlightMode::Offboard,
+            "PX4 never left offboard at {:.2} s",
+            ap.t
+        );
+        // Where the body is, about home (where it armed, at its boot place).
+        let p = ap.body.position;
+        low = low.min(-p.down);
+        high = high.max(-p.down);
+        // The leg runs from home, where the first bridge took offboard, to its end.
+        let (n, e) = (leg.position.north, leg.position.east);
+        off_leg = off_leg.max((p.north * e - p.east * n).abs() / n.hypot(e));
+    }
+    assert!(
+        low >= 39.5 && high <= 40.5,
+        "flew at {low:.2} to {high:.2} m after the restart, planned 40 m"
+    );
+    assert!(off_leg <= 1.0, "{off_leg:.2} m off the leg");
+    assert!(
+        ap.body.position.east - east_at_kill > 120.0,
+        "the leg went on: {:.0} m since the kill",
+        ap.body.position.east - east_at_kill
+    );
+}
+
+/// Boots, arms and takes off to 40 m above home, in Hold there.
+fn run_up(ap: &mut Autopilot) {
+    for _ in 0..(3.0 / DT) as usize {
+        ap.step(DT);
+        ap.telemetry();
+    }
+    command(ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0);
+    command(ap, MavCmd::MAV_CMD_NAV_TAKEOFF, f32::NAN, 528.0);
+    for _ in 0..(25.0 / DT) as usize {
+        ap.step(DT);
+        ap.telemetry();
+    }
+    assert_eq!(ap.mode(), FlightMode::Hold);
+}

@@ -57,12 +57,28 @@ fn a_pilots_return_during_a_failsafe_hold_is_kept_and_lands_at_home() {
 /// knowing who chose Hold, streams the vehicle's position, and PX4's fallback ends on it
 /// (the pilot chose nothing): PX4 is back in offboard by its own rule, and the mission goes
 /// on to the end. Nobody in the stack asked for offboard.
+///
+/// PX4's local frame has its estimator's origin 25 m south, 15 m east and 1.5 m up of home
+/// (its first fix where the vehicle was switched on, its height drifting before take-off):
+/// the new bridge hears PX4's local position before home and holds in PX4's frame, then
+/// moves what it keeps to the frame about home, so the sweep stays at its altitude (on
+/// PX4 SITL a bridge that did not flew the rest of the leg 1.5 m low).
 #[test]
 fn a_bridge_killed_in_flight_and_restarted_completes_the_mission() {
     let mut sim = SmallSim::new("synthetic");
     sim.args = vec!["--kill".into(), "px4-bridge@60".into()];
+    sim.scenario_extra = "[autopilot]\nestimator_origin_m = [-25.0, 15.0, -1.5]\n".into();
     let run = sim.run();
     let log = show(&run);
+    let (low, high) = run.sweep_altitude();
+    assert!(
+        (39.5..=40.5).contains(&low) && (39.5..=40.5).contains(&high),
+        "swept at {low:.2} to {high:.2} m, planned 40 m: {log}"
+    );
+    assert!(
+        run.stdout.contains("in the air outside the fence 0 time(s)"),
+        "{log}"
+    );
     assert!(run.stdout.contains("killed px4-bridge at 60.0 s"), "{log}");
     assert!(
         run.stderr

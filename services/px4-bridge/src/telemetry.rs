@@ -2,7 +2,10 @@
 //!
 //! Invariant: positions in the state are NED about *home* (from HOME_POSITION), computed
 //! from WGS84 through ECEF, whatever origin PX4's own local frame has; `px4_offset` is
-//! what must be added to a home-NED point to get PX4's local NED (for setpoints). Every
+//! what must be added to a home-NED point to get PX4's local NED (for setpoints). Until
+//! home is known, positions are PX4's local ones and `px4_offset` is zero; when home comes
+//! (or moves), [`TelemetryTracker::take_frame_shift`] says by how much a point kept from
+//! before must move to stay the same place. Every
 //! value in the state is finite and physically plausible: a message carrying a NaN, a zero
 //! quaternion or an absurd position is counted and dropped whole ([`implausible`]).
 
@@ -87,8 +90,14 @@ pub struct TelemetryTracker {
     frame: Option<LocalFrame>,
     /// Home in PX4's local frame (HOME_POSITION x, y, z).
     home_local: Ned,
+    /// What a point in the state's frame from before the last HOME_POSITION must add to be
+    /// the same place now (home first known, or moved), until taken.
+    frame_shift: Option<Ned>,
     /// A GLOBAL_POSITION_INT has arrived: `position_geo` is the vehicle's, not a default.
     have_geo: bool,
+    /// `position_ned` is the vehicle's (a local or, with home, a global position came),
+    /// not a default that would be PX4's origin on the ground.
+    have_position: bool,
     /// No heartbeat for longer than this (ns) means the link is lost.
     link_timeout_ns: u64,
     /// Our monotonic ns of the last frame from the autopilot.
@@ -126,7 +135,9 @@ impl TelemetryTracker {
             state: VehicleState::default(),
             frame: None,
             home_local: Ned::default(),
+            frame_shift: None,
             have_geo: false,
+            have_position: false,
             link_timeout_ns: (link_timeout_s * 1e9) as u64,
             last_rx_ns: None,
             last_heartbeat_rx_ns: None,
@@ -143,6 +154,18 @@ impl TelemetryTracker {
 
     pub fn home_frame(&self) -> Option<LocalFrame> {
         self.frame
+    }
+
+    /// Whether `state.position_ned` is where the vehicle is (any position message heard).
+    pub fn position_known(&self) -> bool {
+        self.have_position
+    }
+
+    /// How far points kept in the state's frame must move since the last call: the same
+    /// place in PX4's local frame (which never moves) is `home_local` away from home, and
+    /// before home was known the state's frame was PX4's own.
+    pub fn take_frame_shift(&mut self) -> Option<Ned> {
+        self.frame_shift.take()
     }
 
     /// Converts a point in NED about home to PX4's local NED.
@@ -227,6 +250,7 @@ impl TelemetryTracker {
                 self.have_geo = true;
                 if let Some(f) = &self.frame {
                     s.position_ned = f.to_ned(&s.position_geo);
+                    self.have_position = true;
                 }
             }
             MavMessage::LOCAL_POSITION_NED(l) => {
@@ -235,6 +259,7 @@ impl TelemetryTracker {
                 if self.frame.is_none() {
                     s.position_ned = Ned::new(l.x as f64, l.y as f64, l.z as f64);
                     s.position_stamp_ns = stamp(l.time_boot_ms);
+                    self.have_position = true;
                 }
                 s.velocity_ned = Ned::new(l.vx as f64, l.vy as f64, l.vz as f64);
             }
@@ -293,15 +318,24 @@ impl TelemetryTracker {
                     lon_deg: h.longitude as f64 * 1e-7,
                     alt_m: h.altitude as f64 * 1e-3,
                 };
-                self.home_local = Ned::new(h.x as f64, h.y as f64, h.z as f64);
+                let home_local = Ned::new(h.x as f64, h.y as f64, h.z as f64);
+                let shift = self.home_local - home_local;
+                if !s.home_valid || s.home != home || home_local != self.home_local {
+                    self.frame_shift = Some(self.frame_shift.unwrap_or_default() + shift);
+                }
+                self.home_local = home_local;
                 if !s.home_valid || s.home != home {
                     s.home = home;
                     s.home_valid = true;
                     let frame = LocalFrame::new(home);
-                    // Home before the first global position: keep PX4's local position
-                    // rather than put the vehicle at 0°N 0°E, thousands of km away.
+                    // Home before the first global position: PX4's local position moved to
+                    // about home, rather than the vehicle put at 0°N 0°E, thousands of km
+                    // away.
                     if self.have_geo {
                         s.position_ned = frame.to_ned(&s.position_geo);
+                        self.have_position = true;
+                    } else if self.have_position {
+                        s.position_ned = s.position_ned + shift;
                     }
                     self.frame = Some(frame);
                 }
@@ -401,6 +435,43 @@ mod tests {
             t.to_px4_local(&Ned::new(10.0, 10.0, -40.0)),
             Ned::new(11.0, 8.0, -39.5)
         );
+    }
+
+    /// A bridge started in flight hears PX4's local position before its home: a point it
+    /// keeps from then (the hold point) is in PX4's frame, and when home comes it must
+    /// move by home's local position to be the same place (PX4 SITL: home 1.5 m below the
+    /// estimator's origin, so a kept point flew the vehicle 1.5 m low for a whole leg).
+    #[test]
+    fn a_point_kept_from_before_home_moves_with_the_frame_and_stays_the_same_place() {
+        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        t.apply(1, 1, &px4_heartbeat(), 0);
+        t.apply(
+            1,
+            1,
+            &MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+                time_boot_ms: 1_000,
+                x: 20.0,
+                y: 370.0,
+                z: -38.5,
+                ..Default::default()
+            }),
+            1,
+        );
+        let kept = t.state.position_ned;
+        assert_eq!(kept, Ned::new(20.0, 370.0, -38.5), "PX4's own frame before home");
+        assert_eq!(t.to_px4_local(&kept), kept);
+        assert_eq!(t.take_frame_shift(), None);
+        t.apply(1, 1, &home_msg(), 2);
+        let shift = t.take_frame_shift().expect("home came: the frame moved");
+        assert_eq!(
+            t.to_px4_local(&(kept + shift)),
+            kept,
+            "the same place in PX4's frame"
+        );
+        assert_eq!(t.state.position_ned, kept + shift, "the vehicle, about home now");
+        assert_eq!(t.take_frame_shift(), None, "taken once");
+        t.apply(1, 1, &home_msg(), 3);
+        assert_eq!(t.take_frame_shift(), None, "the same home again moves nothing");
     }
 
     fn quat(q: [f32; 4]) -> MavMessage {
@@ -503,7 +574,7 @@ mod tests {
     }
 
     #[test]
-    fn home_before_any_global_position_leaves_the_local_position() {
+    fn home_before_any_global_position_moves_the_local_position_about_home() {
         let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
         t.apply(
             1,
@@ -518,7 +589,8 @@ mod tests {
         );
         t.apply(1, 1, &home_msg(), 0);
         assert!(t.state.home_valid);
-        assert_eq!(t.state.position_ned, Ned::new(1.0, -2.0, 0.5));
+        // Standing where PX4's home is (not at 0°N 0°E, nor at PX4's local origin).
+        assert_eq!(t.state.position_ned, Ned::new(0.0, 0.0, 0.0));
     }
 
     #[test]

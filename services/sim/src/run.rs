@@ -197,6 +197,8 @@ struct FlightLog {
     link_losses: u32,
     /// Horizontal speeds while the planner sweeps offboard, m/s.
     sweep_speeds: Vec<f64>,
+    /// Lowest and highest altitude above home while the planner sweeps offboard, m.
+    sweep_altitude_m: Option<(f64, f64)>,
 }
 
 /// Everything `sar sim` sees, and the checks it makes as it goes.
@@ -323,6 +325,11 @@ impl Watch {
         {
             f.sweep_speeds
                 .push(v.velocity_ned.north.hypot(v.velocity_ned.east));
+            if v.home_valid {
+                let alt = -v.position_ned.down;
+                let (lo, hi) = f.sweep_altitude_m.unwrap_or((alt, alt));
+                f.sweep_altitude_m = Some((lo.min(alt), hi.max(alt)));
+            }
         }
         f.last = Some(v);
     }
@@ -978,6 +985,9 @@ fn summary(
     speeds.sort_by(f64::total_cmp);
     if let (Some(median), Some(max)) = (speeds.get(speeds.len() / 2), speeds.last()) {
         println!("  sweep speed (offboard): median {median:.2} m/s, max {max:.2} m/s");
+    }
+    if let Some((lo, hi)) = w.flight.sweep_altitude_m {
+        println!("  sweep altitude (offboard): {lo:.2} to {hi:.2} m above home");
     }
     if let Some(l) = &w.link {
         println!(

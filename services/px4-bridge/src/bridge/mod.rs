@@ -296,6 +296,9 @@ impl Bridge {
             }
             self.reports.push(Report::Link(e));
         }
+        if let Some(shift) = self.telemetry.take_frame_shift() {
+            self.on_frame_shift(shift);
+        }
         match msg {
             MavMessage::STATUSTEXT(t) => {
                 // PX4 ends a text that has an event beside it with a tab; an empty one is
@@ -367,7 +370,8 @@ impl Bridge {
                         tracing::warn!(
                             "the autopilot is flying offboard: carrying on (holding until the planner speaks)"
                         );
-                        self.hold_point.get_or_insert(s.position_ned);
+                        // Where the vehicle is, once heard (the stream waits for it).
+                        self.hold_point = self.hold_point.or(self.here());
                         self.setpoint_ns = self.setpoint_ns.max(now_ns);
                         self.reference = None;
                         self.offboard = Offboard::Active;
@@ -546,7 +550,7 @@ impl Bridge {
             CommandKind::StartOffboard => {
                 self.stop_offboard(now_ns);
                 self.setpoint_ns = now_ns;
-                self.hold_point = Some(self.telemetry.state.position_ned);
+                self.hold_point = self.here();
                 self.offboard = Offboard::Priming {
                     since_ns: now_ns,
                     request: cmd,
@@ -598,7 +602,7 @@ impl Bridge {
             self.reports.push(Report::Link(e));
         }
         if self.offboard == Offboard::Adopting && self.setpoint.is_none() && self.telemetry.state.home_valid {
-            self.hold_point.get_or_insert(self.telemetry.state.position_ned);
+            self.hold_point = self.hold_point.or(self.here());
         }
         if let Offboard::Probing { until_ns } = self.offboard
             && now_ns >= until_ns
@@ -611,7 +615,11 @@ impl Bridge {
         }
         let adopting =
             self.offboard == Offboard::Adopting && (self.setpoint.is_some() || self.hold_point.is_some());
-        let streaming = !matches!(self.offboard, Offboard::Off | Offboard::Adopting) || adopting;
+        // Never a point before the vehicle's position is heard: the default one is PX4's
+        // origin, on the ground (a bridge restarted in flight hears PX4 within a few tens of
+        // milliseconds; until then PX4's own offboard-loss timer stands).
+        let streaming = (!matches!(self.offboard, Offboard::Off | Offboard::Adopting) || adopting)
+            && self.telemetry.position_known();
         if streaming && now_ns >= self.next_setpoint_ns {
             out.push(self.setpoint_message(now_ns));
             self.next_setpoint_ns = now_ns + self.setpoint_period_ns;

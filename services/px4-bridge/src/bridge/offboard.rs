@@ -7,12 +7,39 @@ use super::*;
 impl Bridge {
     /// Streams the hold point from here until PX4 says whose its mode is.
     pub(super) fn probe(&mut self, now_ns: u64) {
-        self.hold_point = Some(self.telemetry.state.position_ned);
+        self.hold_point = self.here();
         self.setpoint = None;
         self.reference = None;
         self.offboard = Offboard::Probing {
             until_ns: now_ns + PROBE_NS,
         };
+    }
+
+    /// Where the vehicle is, once any position of it was heard.
+    pub(super) fn here(&self) -> Option<Ned> {
+        self.telemetry
+            .position_known()
+            .then_some(self.telemetry.state.position_ned)
+    }
+
+    /// Home came or moved: the points the stream keeps (the hold point, the moving
+    /// reference) were in the state's old frame and move with it, so PX4 is sent the same
+    /// place in its own frame. (A bridge restarted in flight streams from PX4's local
+    /// position before it hears home; on PX4 SITL home was 1.5 m below the estimator's
+    /// origin, and a reference kept unmoved flew the vehicle 1.5 m low for the leg.)
+    pub(super) fn on_frame_shift(&mut self, shift: Ned) {
+        tracing::info!(
+            north = shift.north,
+            east = shift.east,
+            down = shift.down,
+            "home heard: the offboard stream's points move to the frame about home"
+        );
+        if let Some(p) = self.hold_point.as_mut() {
+            *p = *p + shift;
+        }
+        if let Some(r) = self.reference.as_mut() {
+            r.position = r.position + shift;
+        }
     }
 
     /// Takes the planner's newest setpoint; one with a non-finite value is dropped (and
@@ -69,10 +96,15 @@ impl Bridge {
     /// acceleration as feed-forward. The point starts from the vehicle, and starts again
     /// from it when the vehicle is found far from it (flown elsewhere meanwhile).
     pub(super) fn setpoint_message(&mut self, now_ns: u64) -> MavMessage {
+        // The planner's setpoints are about home: until PX4 says where home is in its frame
+        // they cannot be sent to it, and the stream holds where the vehicle is.
+        let home_known = self.telemetry.state.home_valid;
         let (target, yaw, speed) = match (&self.setpoint, self.failsafe_applied.overrides_planner()) {
-            (Some(sp), false) => (sp.position, sp.yaw_rad, sp.speed_m_s as f64),
+            (Some(sp), false) if home_known => (sp.position, sp.yaw_rad, sp.speed_m_s as f64),
+            // The stream runs only once the vehicle's position is heard: the hold point is
+            // taken from it then, never from a default.
             _ => (
-                self.hold_point.unwrap_or(self.telemetry.state.position_ned),
+                *self.hold_point.get_or_insert(self.telemetry.state.position_ned),
                 f32::NAN,
                 0.0,
             ),

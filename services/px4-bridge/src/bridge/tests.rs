@@ -50,10 +50,11 @@ fn unheard_bridge() -> Bridge {
     b
 }
 
-/// A bridge locked to a disarmed PX4 in Hold that has reported home.
+/// A bridge locked to a disarmed PX4 in Hold that has reported its position and home.
 fn bridge() -> Bridge {
     let mut b = unheard_bridge();
     b.on_mavlink(&px4(), &px4_heartbeat(false, 4), 0);
+    b.on_mavlink(&px4(), &local_position(Ned::default()), 0);
     let home = MavMessage::HOME_POSITION(HOME_POSITION_DATA {
         latitude: 473_977_420,
         longitude: 85_455_940,
@@ -61,6 +62,8 @@ fn bridge() -> Bridge {
         ..Default::default()
     });
     b.on_mavlink(&px4(), &home, 0);
+    // The tests move the offboard point by the mission clock: no autopilot stamps yet.
+    b.telemetry.autopilot_boot_ns = None;
     b
 }
 
@@ -445,30 +448,95 @@ fn ground_station_heartbeats_become_the_ground_link() {
 #[test]
 fn a_bridge_restarted_in_flight_keeps_pxs_offboard_with_the_planners_setpoints() {
     let mut b = unheard_bridge();
+    let planned = Ned::new(100.0, 100.0, -40.0);
     b.on_setpoint(
         Setpoint {
-            position: Ned::new(100.0, 100.0, -40.0),
+            position: planned,
+            speed_m_s: 5.0,
             ..Default::default()
         },
         0,
     );
-    // Before the first heartbeat: the fresh setpoint streams.
-    let out = b.tick(0);
-    assert!(
-        out.iter()
-            .any(|m| matches!(m, MavMessage::SET_POSITION_TARGET_LOCAL_NED(_)))
-    );
+    // Nothing is streamed before the vehicle's position is heard: the default point is
+    // PX4's origin, on the ground.
+    assert!(position_targets(&b.tick(0)).is_empty());
     b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 10 * MS);
     assert!(b.offboard_streaming(), "offboard carried on");
     assert!(
         longs(&b.tick(20 * MS)).is_empty(),
         "no mode request: it is already offboard"
     );
+    // PX4's local position first (home, as on PX4 SITL, 1.5 m below the estimator's
+    // origin, and here 1.5 m north and 3 m east of it): the vehicle is held where it is in
+    // PX4's frame; the planner's setpoint is about a home not heard yet, so not sent.
+    let home_local = Ned::new(1.5, 3.0, 1.5);
+    let vehicle_local = Ned::new(21.5, 373.0, -38.4);
+    b.on_mavlink(&px4(), &local_position(vehicle_local), 30 * MS);
+    let held = position_targets(&b.tick(100 * MS));
+    assert_eq!(held.len(), 1);
+    assert_eq!(
+        (held[0].x, held[0].y, held[0].z),
+        (21.5, 373.0, -38.4),
+        "held in PX4's frame"
+    );
+    let home = MavMessage::HOME_POSITION(HOME_POSITION_DATA {
+        latitude: 473_977_420,
+        longitude: 85_455_940,
+        altitude: 488_000,
+        x: home_local.north as f32,
+        y: home_local.east as f32,
+        z: home_local.down as f32,
+        ..Default::default()
+    });
+    b.on_mavlink(&px4(), &home, 120 * MS);
+    // Home heard: the stream goes on from the same place in PX4's frame, then to the
+    // planner's point, sent in PX4's frame (PX4 follows the point closely).
+    let mut sent = Vec::new();
+    for t in (150..20_000).step_by(50) {
+        b.on_failsafe(&FailsafeState::default(), t * MS);
+        b.on_setpoint(
+            Setpoint {
+                position: planned,
+                speed_m_s: 5.0,
+                ..Default::default()
+            },
+            t * MS,
+        );
+        // PX4's clock, which the point moves in, as its stamped messages bring it.
+        b.telemetry.autopilot_boot_ns = Some(t * MS);
+        let out = b.tick(t * MS);
+        if let Some(p) = position_targets(&out).pop() {
+            b.telemetry.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64) - home_local;
+            sent.push(p);
+        }
+    }
+    let first = &sent[0];
+    assert!(
+        (first.x - 21.5).abs() < 0.3 && (first.y - 373.0).abs() < 0.3 && (first.z + 38.4).abs() < 0.05,
+        "the same place after home: {first:?}"
+    );
+    let last = sent.last().unwrap();
+    let want = b.telemetry.to_px4_local(&planned);
+    assert_eq!(want, planned + home_local);
+    // Home-NED -38.4 is 0.1 m above the plan: never more than that from it (a point kept in
+    // PX4's frame and read about home would be 1.5 m low, as on PX4 SITL).
+    let worst = sent
+        .iter()
+        .map(|p| (p.z as f64 - want.down).abs())
+        .fold(0.0, f64::max);
+    assert!(worst <= 0.1 + 1e-3, "{worst:.2} m from the planned altitude");
+    let to_go =
+        |p: &SET_POSITION_TARGET_LOCAL_NED_DATA| (p.x as f64 - want.north).hypot(p.y as f64 - want.east);
+    assert!(
+        to_go(first) - to_go(last) > 80.0,
+        "on its way to the planned point at about 5 m/s for 20 s: {last:?}"
+    );
     // Restarted with the vehicle in another mode: who chose it is unknown here, so the
     // vehicle's own position streams for PROBE_NS (PX4 ignores it unless its
     // offboard-loss fallback holds), never the planner's target, and no mode is asked.
     let mut b = unheard_bridge();
     b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Hold), 0);
+    b.on_mavlink(&px4(), &local_position(Ned::new(0.3, -0.2, -40.0)), 0);
     b.on_setpoint(
         Setpoint {
             position: Ned::new(100.0, 100.0, -40.0),
@@ -575,6 +643,35 @@ fn under_a_failsafe_land_a_ground_station_may_land_but_not_hold_or_return() {
 }
 
 /// PX4 accepts every command in `out`.
+fn local_position(p: Ned) -> MavMessage {
+    MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
+        x: p.north as f32,
+        y: p.east as f32,
+        z: p.down as f32,
+        ..Default::default()
+    })
+}
+
+/// Restarted in flight with the planner silent, the bridge hears PX4's heartbeat
+/// (offboard) before any position: it holds where the vehicle is once heard, never at the
+/// default point, which is PX4's origin on the ground.
+#[test]
+fn a_restarted_bridge_never_holds_at_px4s_origin() {
+    let mut b = unheard_bridge();
+    b.on_mavlink(&px4(), &armed_heartbeat(FlightMode::Offboard), 0);
+    for t in (0..500).step_by(50) {
+        assert!(
+            position_targets(&b.tick(t * MS)).is_empty(),
+            "nothing before a position"
+        );
+    }
+    let here = Ned::new(40.0, 120.0, -41.5);
+    b.on_mavlink(&px4(), &local_position(here), 500 * MS);
+    let held = position_targets(&b.tick(600 * MS));
+    assert_eq!(held.len(), 1);
+    assert_eq!((held[0].x, held[0].y, held[0].z), (40.0, 120.0, -41.5));
+}
+
 fn accept_all(b: &mut Bridge, out: &[MavMessage], now_ns: u64) {
     for c in longs(out) {
         let ack = MavMessage::COMMAND_ACK(COMMAND_ACK_DATA {

@@ -72,6 +72,10 @@ pub struct Autopilot {
     frame: LocalFrame,
     /// PX4's home, in the local frame; `None` before GNSS starts.
     home: Option<Ned>,
+    /// The estimator's origin from where the vehicle booted: what PX4 calls its local
+    /// frame (LOCAL_POSITION_NED, HOME_POSITION's x/y/z, offboard targets) is the body's
+    /// position less this.
+    origin: Ned,
     pub body: Body,
     limits: Limits,
     rtl_down: f64,
@@ -135,6 +139,10 @@ impl Autopilot {
             t: 0.0,
             frame: LocalFrame::new(scenario.autopilot.vehicle_home.unwrap_or(scenario.home)),
             home: None,
+            origin: {
+                let [n, e, d] = scenario.autopilot.estimator_origin_m;
+                Ned::new(n, e, d)
+            },
             body: Body::default(),
             limits: Limits::new(cruise),
             rtl_down: -scenario.flight.rtl_altitude_m,
@@ -242,7 +250,9 @@ impl Autopilot {
                 ts1: ts.ts1,
             })],
             MavMessage::SET_POSITION_TARGET_LOCAL_NED(sp) => {
-                if let Some(target) = offboard_target(sp) {
+                if let Some(mut target) = offboard_target(sp) {
+                    // PX4's local frame to where the body flies.
+                    target.position = target.position.map(|p| p + self.origin);
                     self.setpoint = Some((self.t, target));
                 }
                 vec![]
@@ -627,6 +637,46 @@ mod tests {
         assert!(!ap.armed, "disarmed after landing at home");
         assert!(ap.body.position.horizontal_distance(&Ned::default()) < 1.0);
         assert!(ap.body.on_ground());
+    }
+
+    /// PX4's local frame is its estimator's, whose origin is not home (its first fix, its
+    /// height drifting before take-off): LOCAL_POSITION_NED and HOME_POSITION's x/y/z are
+    /// in it, and an offboard point is flown to in it. A stack that took PX4's local frame
+    /// for one about home flies off by the difference.
+    #[test]
+    fn px4s_local_frame_has_the_estimators_origin_not_home() {
+        let mut scenario = Scenario::paper_default();
+        scenario.autopilot.gnss_wander_m = 0.0;
+        scenario.autopilot.estimator_origin_m = [25.0, -15.0, -1.5];
+        let mut ap = Autopilot::new(&scenario);
+        run(&mut ap, 3.0);
+        ap.handle(&long(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [1.0, 0., 0., 0., 0., 0., 0.],
+        ));
+        let (mut local, mut home) = (None, None);
+        for _ in 0..300 {
+            run(&mut ap, 0.01);
+            for m in ap.telemetry() {
+                match m {
+                    MavMessage::LOCAL_POSITION_NED(l) => local = Some((l.x, l.y, l.z)),
+                    MavMessage::HOME_POSITION(h) => home = Some((h.x, h.y, h.z)),
+                    _ => {}
+                }
+            }
+        }
+        assert_eq!(
+            local,
+            Some((-25.0, 15.0, 1.5)),
+            "standing at home, seen from the origin"
+        );
+        assert_eq!(home, Some((-25.0, 15.0, 1.5)));
+        setpoint(&mut ap, Ned::new(-25.0, 15.0, 1.0));
+        assert_eq!(
+            ap.setpoint.map(|(_, t)| t.position),
+            Some(Some(Ned::new(0.0, 0.0, -0.5))),
+            "half a metre above home, where the body flies"
+        );
     }
 
     #[test]

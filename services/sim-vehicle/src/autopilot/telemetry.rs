@@ -129,11 +129,12 @@ impl Autopilot {
         }
         let gnss = self.gnss_reporting();
         if self.schedule.local.due(t) && gnss {
+            let local = b.position - self.origin;
             out.push(MavMessage::LOCAL_POSITION_NED(LOCAL_POSITION_NED_DATA {
                 time_boot_ms: ms,
-                x: b.position.north as f32,
-                y: b.position.east as f32,
-                z: b.position.down as f32,
+                x: local.north as f32,
+                y: local.east as f32,
+                z: local.down as f32,
                 vx: b.velocity.north as f32,
                 vy: b.velocity.east as f32,
                 vz: b.velocity.down as f32,
@@ -242,6 +243,7 @@ impl Autopilot {
             && self.schedule.home.due(t)
         {
             let g = self.home_geo();
+            let home = home - self.origin;
             out.push(MavMessage::HOME_POSITION(HOME_POSITION_DATA {
                 latitude: (g.lat_deg * 1e7).round() as i32,
                 longitude: (g.lon_deg * 1e7).round() as i32,
