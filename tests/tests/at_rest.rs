@@ -1,7 +1,7 @@
-//! The simulated PX4's telemetry folded by the bridge's own tracker, in process, against
-//! the planner's pre-flight check and the failsafe: what a real PX4 showed at rest on the
-//! fence's corner (GNSS wandering across the line) and to a bridge restarted in flight
-//! (its state before its GPS message).
+//! The simulated PX4 and the bridge's own code, in process, against the planner's
+//! pre-flight check and the failsafe: what a real PX4 showed at rest on the fence's corner
+//! (GNSS wandering across the line) and to a bridge restarted in flight (its state before
+//! its GPS message; its offboard stream before PX4's home, in PX4's order of events).
 
 use sar_failsafe::Failsafe;
 use sar_interfaces::config::{FailsafePolicy, PlannerConfig};

@@ -262,95 +262,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         git_revision: option_env!("SAR_GIT_REVISION").unwrap_or("unknown").into(),
     };
     let bus = Bus::new("recorder")?;
-    let mut taps = Vec::new();
-    // What the graph gives the recorder is what it records (every topic but the runtime's
-    // clock and acknowledgements, a unit test of the graph says).
-    let recorded = &graph().node("recorder").expect("the graph's recorder").inputs;
-    for name in recorded.iter().filter(|n| *n != topics::FRAMES) {
-        taps.push(with_message_type!(name.as_str(), T => tap::<T>(&bus)).expect("a message topic")?);
-    }
-    let frames = (cfg.frame_rate_hz > 0.0)
-        .then(|| -> anyhow::Result<Frames> {
-            Ok(Frames {
-                sub: bus.frame_subscriber()?,
-                // 10 % short of the period: a camera at the recording's own rate, a
-                // little early now and then, is recorded whole (a strict timer lost one
-                // frame in a hundred to that).
-                min_gap_ns: (0.9e9 / cfg.frame_rate_hz) as u64,
-                last_ns: None,
-                quality: cfg.jpeg_quality,
-                raw: cfg.raw_frames,
-                refused: 0,
-            })
-        })
-        .transpose()?;
-    let status_pub: Publisher<RecorderStatus> = bus.publisher()?;
-    let storage_pub: Publisher<StorageStatus> = bus.publisher()?;
-    let storage = StorageWatch::new("recorder", StorageKind::Recording);
-    let views = Views {
-        class_names: config.inference.class_names.clone().unwrap_or_default(),
-        ..Default::default()
-    };
-    let files = 1u32;
-    let mut status = RecorderStatus::default();
-    // A recording that cannot be written (a full disk, a folder that cannot be made) costs
-    // the record, never the flight: the recorder says so once, closes what it has, and
-    // goes on taking its turns (lock-step waits for it) without writing.
-    let created = match no_folder {
-        Some(e) => Err(e),
-        None => Recording::create(&first, &info, cfg.flush_ms),
-    };
-    let rec = match created {
-        Ok(r) => Some(r),
-        Err(e) => {
-            stop_recording(&mut status, None, &e);
-            None
-        }
-    };
-    tracing::info!(
-        path = %first.display(),
-        topics = taps.len(),
-        budget_mb_per_min = format!("{:.1}", budget_mb_per_minute(&cfg)),
-        frame_rate_hz = cfg.frame_rate_hz,
-        "recording"
-    );
-    let mut node = RecorderNode {
-        fence: scenario.fence(),
-        fence_drawn: false,
-        status_every: Every::hz(1.0),
-        frames_paused: false,
-        idle: Duration::from_millis(cfg.flush_ms.min(50)),
-        cfg,
-        first,
-        info,
-        taps,
-        frames,
-        status_pub,
-        storage_pub,
-        storage,
-        views,
-        files,
-        status,
-        rec,
-    };
+    let mut node = RecorderNode::open(&bus, &config, &scenario, first, no_folder, info)?;
     run_node(&bus, &mut node)?;
-    let RecorderNode {
-        rec,
-        mut status,
-        status_pub,
-        ..
-    } = node;
-    if let Some(rec) = rec {
-        let path = rec.close()?;
-        let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
-        // The last word: the file under its final name, complete.
-        status.set_path(&path.display().to_string());
-        status.bytes = bytes;
-        status_pub.publish_copy(&status)?;
-        tracing::info!(path = %path.display(), messages = status.messages, frames = status.frames, bytes, "recording closed");
-    } else {
-        tracing::warn!(messages = status.messages, reason = %status.stopped_reason, "stopped; the recording ended early");
-    }
+    node.close()?;
     Ok(())
 }
 
@@ -375,6 +289,116 @@ struct RecorderNode {
     status_every: Every,
     frames_paused: bool,
     idle: Duration,
+}
+
+impl RecorderNode {
+    /// The node on `bus`: a tap on every topic the graph gives the recorder, the frames
+    /// at `[recorder] frame_rate_hz`, and the recording at `first` (none, said once, if
+    /// `no_folder` or the file cannot be made: the flight goes on without a record).
+    fn open(
+        bus: &Bus,
+        config: &SarConfig,
+        scenario: &sar_interfaces::scenario::Scenario,
+        first: PathBuf,
+        no_folder: Option<anyhow::Error>,
+        info: RunInfo,
+    ) -> anyhow::Result<Self> {
+        let cfg = config.recorder.clone();
+        let mut taps = Vec::new();
+        // What the graph gives the recorder is what it records (every topic but the runtime's
+        // clock and acknowledgements, a unit test of the graph says).
+        let recorded = &graph().node("recorder").expect("the graph's recorder").inputs;
+        for name in recorded.iter().filter(|n| *n != topics::FRAMES) {
+            taps.push(with_message_type!(name.as_str(), T => tap::<T>(bus)).expect("a message topic")?);
+        }
+        let frames = (cfg.frame_rate_hz > 0.0)
+            .then(|| -> anyhow::Result<Frames> {
+                Ok(Frames {
+                    sub: bus.frame_subscriber()?,
+                    // 10 % short of the period: a camera at the recording's own rate, a
+                    // little early now and then, is recorded whole (a strict timer lost one
+                    // frame in a hundred to that).
+                    min_gap_ns: (0.9e9 / cfg.frame_rate_hz) as u64,
+                    last_ns: None,
+                    quality: cfg.jpeg_quality,
+                    raw: cfg.raw_frames,
+                    refused: 0,
+                })
+            })
+            .transpose()?;
+        let status_pub: Publisher<RecorderStatus> = bus.publisher()?;
+        let storage_pub: Publisher<StorageStatus> = bus.publisher()?;
+        let storage = StorageWatch::new("recorder", StorageKind::Recording);
+        let views = Views {
+            class_names: config.inference.class_names.clone().unwrap_or_default(),
+            ..Default::default()
+        };
+        let files = 1u32;
+        let mut status = RecorderStatus::default();
+        // A recording that cannot be written (a full disk, a folder that cannot be made) costs
+        // the record, never the flight: the recorder says so once, closes what it has, and
+        // goes on taking its turns (lock-step waits for it) without writing.
+        let created = match no_folder {
+            Some(e) => Err(e),
+            None => Recording::create(&first, &info, cfg.flush_ms),
+        };
+        let rec = match created {
+            Ok(r) => Some(r),
+            Err(e) => {
+                stop_recording(&mut status, None, &e);
+                None
+            }
+        };
+        tracing::info!(
+            path = %first.display(),
+            topics = taps.len(),
+            budget_mb_per_min = format!("{:.1}", budget_mb_per_minute(&cfg)),
+            frame_rate_hz = cfg.frame_rate_hz,
+            "recording"
+        );
+        Ok(RecorderNode {
+            fence: scenario.fence(),
+            fence_drawn: false,
+            status_every: Every::hz(1.0),
+            frames_paused: false,
+            idle: Duration::from_millis(cfg.flush_ms.min(50)),
+            cfg,
+            first,
+            info,
+            taps,
+            frames,
+            status_pub,
+            storage_pub,
+            storage,
+            views,
+            files,
+            status,
+            rec,
+        })
+    }
+
+    /// Closes the recording (its summary and index written, its final name) and says so
+    /// on the bus, the recorder's last word.
+    fn close(self) -> anyhow::Result<()> {
+        let RecorderNode {
+            rec,
+            mut status,
+            status_pub,
+            ..
+        } = self;
+        if let Some(rec) = rec {
+            let path = rec.close()?;
+            let bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+            // The last word: the file under its final name, complete.
+            status.set_path(&path.display().to_string());
+            status.bytes = bytes;
+            status_pub.publish_copy(&status)?;
+            tracing::info!(path = %path.display(), messages = status.messages, frames = status.frames, bytes, "recording closed");
+        } else {
+            tracing::warn!(messages = status.messages, reason = %status.stopped_reason, "stopped; the recording ended early");
+        }
+        Ok(())
+    }
 }
 
 impl Node for RecorderNode {
@@ -485,5 +509,122 @@ impl Node for RecorderNode {
             storage_pub.publish_copy(&s)?;
         }
         Ok(Flow::Continue)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sar_interfaces::node::{Mode, Rig};
+
+    const MS: u64 = 1_000_000;
+
+    /// 3 s of a flight through the node on a bus (a vehicle state every 100 ms turn, the
+    /// planner's status every other, the failsafe's every fifth), then closed: what the
+    /// file holds, (topic, log time) in order, and the recorder's last word.
+    fn record(mode: Mode) -> (Vec<(String, u64)>, RecorderStatus) {
+        let mut config = SarConfig::default();
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        config.mission.scenario = root.join(&config.mission.scenario);
+        config.recorder.frame_rate_hz = 0.0;
+        let dir = std::env::temp_dir().join(format!("sar-recorder-node-{}-{mode:?}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let scenario = config.scenario().unwrap();
+        let info = RunInfo {
+            mission_id: "node-test".into(),
+            scenario_name: scenario.name.clone(),
+            config_toml: String::new(),
+            scenario_toml: String::new(),
+            git_revision: "test".into(),
+        };
+        let rig = Rig::new("recorder", mode).unwrap();
+        let mut node = RecorderNode::open(
+            &rig.node_bus,
+            &config,
+            &scenario,
+            dir.join("run.mcap"),
+            None,
+            info,
+        )
+        .unwrap();
+        let states = rig.peer.publisher::<VehicleState>().unwrap();
+        let statuses = rig.peer.publisher::<PlannerStatus>().unwrap();
+        let failsafe = rig.peer.publisher::<FailsafeState>().unwrap();
+        let said = rig.peer.subscriber::<RecorderStatus>().unwrap();
+        for step in 1..=30u64 {
+            let now = step * 100 * MS;
+            states
+                .publish_copy(&VehicleState {
+                    stamp_ns: now,
+                    ..Default::default()
+                })
+                .unwrap();
+            if step % 2 == 0 {
+                statuses
+                    .publish_copy(&PlannerStatus {
+                        stamp_ns: now,
+                        ..Default::default()
+                    })
+                    .unwrap();
+            }
+            if step % 5 == 0 {
+                failsafe
+                    .publish_copy(&FailsafeState {
+                        stamp_ns: now,
+                        ..Default::default()
+                    })
+                    .unwrap();
+            }
+            assert_eq!(rig.turn(&mut node, now).unwrap(), Flow::Continue);
+        }
+        node.close().unwrap();
+        let mut last = None;
+        while let Some(s) = said.try_recv().unwrap() {
+            last = Some(*s);
+        }
+        let bytes = std::fs::read(dir.join("run.mcap")).expect("closed under its final name");
+        let (messages, damage) = sar_recorder::read::messages(&bytes);
+        assert_eq!(damage, None, "{mode:?}: a whole file");
+        let ours = [
+            topics::VEHICLE_STATE,
+            topics::PLANNER_STATUS,
+            topics::FAILSAFE_STATE,
+        ];
+        let got = messages
+            .iter()
+            .filter(|m| ours.contains(&m.channel.topic.as_str()))
+            .map(|m| (m.channel.topic.clone(), m.log_time))
+            .collect();
+        let _ = std::fs::remove_dir_all(&dir);
+        (got, last.expect("the recorder said how it stands"))
+    }
+
+    #[test]
+    fn the_node_records_every_message_at_its_turns_time_alike_in_both_modes() {
+        let (lockstep, status) = record(Mode::Lockstep);
+        let count = |t: &str| lockstep.iter().filter(|(topic, _)| topic == t).count();
+        assert_eq!(
+            (
+                count(topics::VEHICLE_STATE),
+                count(topics::PLANNER_STATUS),
+                count(topics::FAILSAFE_STATE)
+            ),
+            (30, 15, 6),
+            "every message, none twice"
+        );
+        // Each at the mission time of the turn that took it.
+        let states: Vec<u64> = lockstep
+            .iter()
+            .filter(|(t, _)| t == topics::VEHICLE_STATE)
+            .map(|(_, at)| *at)
+            .collect();
+        assert_eq!(states, (1..=30).map(|s| s * 100 * MS).collect::<Vec<_>>());
+        assert!(status.messages >= 51 && !status.stopped, "{status:?}");
+        assert!(
+            status.path.to_string().ends_with("run.mcap"),
+            "the closed file: {status:?}"
+        );
+        assert_eq!(record(Mode::Free).0, lockstep);
     }
 }
