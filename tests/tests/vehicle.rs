@@ -147,7 +147,21 @@ fn the_vehicle_manifest_flies_in_real_time_with_every_service_up_and_the_flight_
     // Fly until the sweep is two legs in, watching the cruise speed.
     let deadline = Instant::now() + Duration::from_secs(240);
     let (mut max_speed, mut swept, mut offboard) = (0.0f64, false, false);
+    // The drift the bridge measures, from every report once synced: it fits the last 1.5 s
+    // (SIH's clock wanders within seconds), so one report may be off by a few ms over that
+    // when this machine stalls a process; the median is the measurement.
+    let mut drifts = Vec::new();
+    let mut last_link = None;
+    let mut take_links = |drifts: &mut Vec<f64>| {
+        while let Some(l) = links.try_recv().unwrap() {
+            if l.clock_synced {
+                drifts.push(f64::from(l.clock_drift_ppm));
+            }
+            last_link = Some(*l);
+        }
+    };
     while Instant::now() < deadline && !swept {
+        take_links(&mut drifts);
         if let Some(s) = states.recv_timeout(Duration::from_millis(100)).unwrap() {
             offboard |= s.flight_mode == FlightMode::Offboard;
             if s.flight_mode == FlightMode::Offboard {
@@ -164,19 +178,20 @@ fn the_vehicle_manifest_flies_in_real_time_with_every_service_up_and_the_flight_
         "PX4 flew the sweep at {max_speed:.1} m/s, not about the planned 5"
     );
 
-    // The 2 % fast clock held from the first sync on, and PX4's texts reached the bus.
-    let mut last_link = None;
-    while let Some(l) = links.try_recv().unwrap() {
-        last_link = Some(*l);
-    }
+    // The 2 % fast clock (its rate wandering by 2,000 ppm) held from the first sync on, and
+    // PX4's texts reached the bus.
+    take_links(&mut drifts);
     let last_link = last_link.expect("link reports");
     assert!(
         last_link.clock_synced && last_link.clock_resets == 0,
         "{last_link:?}"
     );
+    drifts.sort_by(f64::total_cmp);
+    let median = drifts[drifts.len() / 2];
     assert!(
-        (last_link.clock_drift_ppm - 20_000.0).abs() < 5_000.0,
-        "{last_link:?}"
+        drifts.len() >= 10 && (median - 20_000.0).abs() < 5_000.0,
+        "drift median {median:.0} ppm of {} reports: {drifts:?}",
+        drifts.len()
     );
     assert!(
         wait_for(&texts, Duration::from_millis(1), |_| true).is_some(),
