@@ -3,14 +3,14 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use sar_mavlink::codec::Decoder;
-use sar_px4_bridge::telemetry::TelemetryTracker;
+use sar_px4_bridge::vehicle_state::VehicleStateTracker;
 
 fuzz_target!(|data: &[u8]| {
     let mut decoder = Decoder::datagram();
-    let mut telemetry = TelemetryTracker::new(1, 1, 3.0, 1_000_000_000);
+    let mut telemetry = VehicleStateTracker::new(1, 1, 3.0, 1_000_000_000);
     for (k, datagram) in sar_fuzz_inputs::chunks(data).into_iter().enumerate() {
         for (header, msg) in decoder.decode(datagram) {
-            if sar_px4_bridge::telemetry::implausible(&msg).is_err() {
+            if sar_px4_bridge::vehicle_state::implausible(&msg).is_err() {
                 continue;
             }
             telemetry.apply(

@@ -4,16 +4,16 @@
 #![no_main]
 use libfuzzer_sys::fuzz_target;
 use sar_mavlink::codec::Decoder;
-use sar_px4_bridge::telemetry::TelemetryTracker;
+use sar_px4_bridge::vehicle_state::VehicleStateTracker;
 
 fuzz_target!(|data: &[u8]| {
     let mut decoder = Decoder::stream();
-    let mut telemetry = TelemetryTracker::new(1, 1, 3.0, 1_000_000_000);
+    let mut telemetry = VehicleStateTracker::new(1, 1, 3.0, 1_000_000_000);
     let mut now = 0u64;
     for chunk in sar_fuzz_inputs::chunks(data) {
         now += 10_000_000;
         for (header, msg) in decoder.decode(chunk) {
-            if sar_px4_bridge::telemetry::implausible(&msg).is_err() {
+            if sar_px4_bridge::vehicle_state::implausible(&msg).is_err() {
                 continue;
             }
             telemetry.apply(header.system_id as u32, header.component_id, &msg, now);

@@ -6,6 +6,7 @@
 //! the graph; every topic of [`topics::ALL`] is in it. So the file is the one place a
 //! topic's producers and consumers are named, and it cannot drift from the code.
 
+use crate::config::FailsafePolicy;
 use crate::messages::LockstepStage;
 use crate::topics;
 use serde::Deserialize;
@@ -53,6 +54,64 @@ pub struct Node {
     pub about: String,
     pub inputs: Vec<String>,
     pub outputs: Vec<String>,
+    /// Inputs whose silence the node acts on, each with how old its newest sample may be
+    /// before the producer counts as gone ([`Deadline`]).
+    #[serde(default)]
+    pub deadlines: BTreeMap<String, Deadline>,
+}
+
+/// An input's deadline: seconds, or the safety policy's value that sets it
+/// (`failsafe.failsafe_heartbeat_s`), so a deadline the operator may tune is tuned in one
+/// place and every node that watches the input uses the same.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum Deadline {
+    Seconds(f64),
+    Policy(String),
+}
+
+impl Deadline {
+    /// The deadline in seconds under `policy`, or why it has none.
+    pub fn seconds(&self, policy: &FailsafePolicy) -> Result<f64, String> {
+        let s = match self {
+            Deadline::Seconds(s) => *s,
+            Deadline::Policy(key) => {
+                let field = key
+                    .strip_prefix("failsafe.")
+                    .ok_or_else(|| format!("`{key}` is no safety policy value (failsafe.NAME)"))?;
+                let values = serde_json::to_value(policy).map_err(|e| e.to_string())?;
+                values
+                    .get(field)
+                    .and_then(serde_json::Value::as_f64)
+                    .ok_or_else(|| format!("`{key}` is no number of [failsafe]"))?
+            }
+        };
+        if s.is_finite() && s > 0.0 {
+            Ok(s)
+        } else {
+            Err(format!(
+                "{self:?} is {s} s: a deadline is a positive, finite time"
+            ))
+        }
+    }
+}
+
+/// A node's input deadlines under one safety policy, in nanoseconds.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Deadlines {
+    by_topic: BTreeMap<String, u64>,
+}
+
+impl Deadlines {
+    /// The deadline of `topic`, ns; an input the graph gives none never goes stale.
+    pub fn of(&self, topic: &str) -> u64 {
+        self.by_topic.get(topic).copied().unwrap_or(u64::MAX)
+    }
+
+    /// Whether a sample of `topic` taken at `heard_ns` still counts at `now_ns`.
+    pub fn fresh(&self, topic: &str, heard_ns: Option<u64>, now_ns: u64) -> bool {
+        heard_ns.is_some_and(|t| now_ns.saturating_sub(t) <= self.of(topic))
+    }
 }
 
 impl Node {
@@ -118,6 +177,16 @@ impl Graph {
                 (None, None) => {}
                 _ => return Err(format!("node `{}`: `stage` and `turn` go together", n.name)),
             }
+            for (t, d) in &n.deadlines {
+                if !n.inputs.contains(t) {
+                    return Err(format!(
+                        "node `{}`: deadline of `{t}`, which is no input of it",
+                        n.name
+                    ));
+                }
+                d.seconds(&FailsafePolicy::default())
+                    .map_err(|e| format!("node `{}`: deadline of `{t}`: {e}", n.name))?;
+            }
             for (list, what) in [(&n.inputs, "input"), (&n.outputs, "output")] {
                 let mut seen = BTreeSet::new();
                 for t in list {
@@ -151,6 +220,22 @@ impl Graph {
             }
         }
         Ok(())
+    }
+
+    /// The input deadlines of node `name` under `policy` (none for a node the graph lacks).
+    /// A policy value out of range is refused when the configuration loads, so every
+    /// deadline of a loaded policy resolves; one that would not is left out and logged.
+    pub fn deadlines(&self, name: &str, policy: &FailsafePolicy) -> Deadlines {
+        let mut by_topic = BTreeMap::new();
+        for (t, d) in self.node(name).map(|n| &n.deadlines).into_iter().flatten() {
+            match d.seconds(policy) {
+                Ok(s) => {
+                    by_topic.insert(t.clone(), (s * 1e9) as u64);
+                }
+                Err(e) => tracing::error!(node = name, topic = %t, "{PATH}: {e}"),
+            }
+        }
+        Deadlines { by_topic }
     }
 
     pub fn node(&self, name: &str) -> Option<&Node> {
@@ -264,6 +349,33 @@ mod tests {
     }
 
     #[test]
+    fn input_deadlines_come_from_the_graph_and_the_policy_values_it_names() {
+        let g = graph();
+        let mut policy = FailsafePolicy::default();
+        let planner = g.deadlines("planner", &policy);
+        let bridge = g.deadlines("px4-bridge", &policy);
+        // One deadline for the failsafe's heartbeat, whoever watches it.
+        let heartbeat = (policy.failsafe_heartbeat_s * 1e9) as u64;
+        assert_eq!(planner.of(topics::FAILSAFE_STATE), heartbeat);
+        assert_eq!(bridge.of(topics::FAILSAFE_STATE), heartbeat);
+        assert_eq!(
+            bridge.of(topics::SETPOINT),
+            (policy.setpoint_stale_s * 1e9) as u64
+        );
+        assert_eq!(planner.of(topics::DETECTIONS), 2_000_000_000);
+        assert!(planner.fresh(topics::FAILSAFE_STATE, Some(1), 1 + heartbeat));
+        assert!(!planner.fresh(topics::FAILSAFE_STATE, Some(1), 2 + heartbeat));
+        assert!(!planner.fresh(topics::FAILSAFE_STATE, None, 0));
+        // An input without one never goes stale; the operator's value is the one used.
+        assert_eq!(planner.of(topics::ROIS), u64::MAX);
+        policy.failsafe_heartbeat_s = 0.25;
+        assert_eq!(
+            g.deadlines("px4-bridge", &policy).of(topics::FAILSAFE_STATE),
+            250_000_000
+        );
+    }
+
+    #[test]
     fn a_node_may_open_only_what_the_graph_gives_it() {
         let g = graph();
         assert!(g.allows("tracker", topics::DETECTIONS, Port::Input).is_ok());
@@ -304,10 +416,35 @@ mod tests {
                 "[[node]]\nname = \"a\"\nbinary = \"a\"\nabout = \"\"\ninputs = []\noutputs = []\n",
                 "has no producer",
             ),
+            (
+                "[[node]]\nname = \"a\"\nbinary = \"a\"\nabout = \"\"\ninputs = []\noutputs = []\ndeadlines = { \"sar/sim/clock/v2\" = 1.0 }\n",
+                "which is no input of it",
+            ),
         ];
         for (node, want) in cases {
             let e = Graph::parse(&base(node)).unwrap_err();
             assert!(e.contains(want), "{e} (wanted: {want})");
+        }
+        // Deadlines that are no time, or name no policy value, in the real file.
+        for (bad, want) in [
+            ("\"failsafe.failsafe_heartbeat_s\"", ""),
+            ("\"failsafe.no_such_s\"", "is no number of [failsafe]"),
+            ("\"planner.speed\"", "is no safety policy value"),
+            ("inf", "positive, finite"),
+            ("0.0", "positive, finite"),
+        ] {
+            let text = SOURCE.replacen(
+                "\"sar/failsafe/state/v2\" = \"failsafe.failsafe_heartbeat_s\"",
+                &format!("\"sar/failsafe/state/v2\" = {bad}"),
+                1,
+            );
+            match Graph::parse(&text) {
+                Ok(_) => assert!(want.is_empty(), "{bad} accepted"),
+                Err(e) => assert!(
+                    !want.is_empty() && e.contains(want) && e.contains("deadline"),
+                    "{bad}: {e}"
+                ),
+            }
         }
         // The real file with the planner's setpoints taken out: the failsafe takes them.
         let cut = SOURCE.replacen("    \"sar/planner/setpoint/v1\",\n    \"sar/planner/status/v2\",\n    \"sar/vehicle/command/v1\",", "    \"sar/planner/status/v2\",\n    \"sar/vehicle/command/v1\",", 1);

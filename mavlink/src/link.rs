@@ -207,6 +207,32 @@ impl Link {
         }
     }
 
+    /// Everything the link delivers now, each with its sender, onto `into`: waits up to
+    /// `within` for the first bytes (zero: not at all), then takes whatever else is already
+    /// waiting. A node's wait and its turn both read this way, so what woke it and what
+    /// came with it are taken together.
+    pub fn take(
+        &mut self,
+        within: Duration,
+        into: &mut Vec<(Vec<u8>, Option<SocketAddr>)>,
+    ) -> io::Result<()> {
+        let mut buf = [0u8; 4096];
+        if !within.is_zero() {
+            let n = self.recv(&mut buf, within)?;
+            if n == 0 {
+                return Ok(());
+            }
+            into.push((buf[..n].to_vec(), self.last_source));
+        }
+        loop {
+            let n = self.try_recv(&mut buf)?;
+            if n == 0 {
+                return Ok(());
+            }
+            into.push((buf[..n].to_vec(), self.last_source));
+        }
+    }
+
     /// What is already waiting, without blocking (0: nothing). Lock-step uses it to take
     /// exactly what the other side sent before it said it was done.
     pub fn try_recv(&mut self, buf: &mut [u8]) -> io::Result<usize> {

@@ -8,7 +8,7 @@ use sar_interfaces::config::{FailsafePolicy, PlannerConfig};
 use sar_interfaces::messages::{FailsafeAction, FailsafeReason, FlightMode, GroundLinkVia, LandedState};
 use sar_interfaces::scenario::Scenario;
 use sar_planner::mission::{Mission, Progress};
-use sar_px4_bridge::telemetry::TelemetryTracker;
+use sar_px4_bridge::vehicle_state::VehicleStateTracker;
 use sar_sim_vehicle::autopilot::Autopilot;
 
 use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd, MavMessage};
@@ -37,12 +37,12 @@ fn a_vehicle_at_rest_on_the_fence_corner_passes_the_geofence_check_wherever_gnss
     let scenario = Scenario::paper_default();
     let fence = scenario.fence();
     let mut ap = Autopilot::new(&scenario);
-    let mut bridge = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+    let mut bridge = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
     let mut mission = Mission::new(&scenario, PlannerConfig::default(), Progress::default());
     let (mut outside, mut checked) = (0, 0);
     for k in 0..(180.0 / DT) as u64 {
         ap.step(DT);
-        for m in ap.telemetry() {
+        for m in ap.streams_due() {
             bridge.apply(1, 1, &m, ns(&ap));
         }
         let v = bridge.state;
@@ -74,7 +74,7 @@ fn a_bridge_restarted_in_flight_says_gnss_unknown_before_px4s_gps_message_and_th
     let run = |ap: &mut Autopilot, seconds: f64| {
         for _ in 0..(seconds / DT) as usize {
             ap.step(DT);
-            ap.telemetry();
+            ap.streams_due();
         }
     };
     run(&mut ap, 3.0);
@@ -84,14 +84,14 @@ fn a_bridge_restarted_in_flight_says_gnss_unknown_before_px4s_gps_message_and_th
     let until_just_before_a_heartbeat = 26.0 - DT - ap.t;
     run(&mut ap, until_just_before_a_heartbeat);
     assert_eq!(ap.mode(), FlightMode::Hold);
-    let mut bridge = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+    let mut bridge = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
     let mut failsafe = Failsafe::new(FailsafePolicy::default(), scenario.fence());
     let mut first_state = None;
     for _ in 0..(2.0 / DT) as usize {
         ap.step(DT);
         let now = ns(&ap);
         // The bridge publishes a state after each datagram once it heard a heartbeat.
-        for m in ap.telemetry() {
+        for m in ap.streams_due() {
             bridge.apply(1, 1, &m, now);
             let s = bridge.state;
             if s.flight_mode == FlightMode::Unknown {
@@ -156,7 +156,7 @@ fn a_bridge_restarted_in_flight_before_px4s_offboard_loss_keeps_the_leg_and_its_
     let step = |ap: &mut Autopilot, bridge: Option<&mut Bridge>| {
         ap.step(DT);
         let now = ns(ap);
-        let telemetry = ap.telemetry();
+        let telemetry = ap.streams_due();
         let Some(b) = bridge else { return };
         for m in &telemetry {
             b.on_mavlink(&px4, m, now);
@@ -237,13 +237,13 @@ fn a_bridge_restarted_in_flight_before_px4s_offboard_loss_keeps_the_leg_and_its_
 fn run_up(ap: &mut Autopilot) {
     for _ in 0..(3.0 / DT) as usize {
         ap.step(DT);
-        ap.telemetry();
+        ap.streams_due();
     }
     command(ap, MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, 1.0, 0.0);
     command(ap, MavCmd::MAV_CMD_NAV_TAKEOFF, f32::NAN, 528.0);
     for _ in 0..(25.0 / DT) as usize {
         ap.step(DT);
-        ap.telemetry();
+        ap.streams_due();
     }
     assert_eq!(ap.mode(), FlightMode::Hold);
 }

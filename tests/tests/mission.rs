@@ -349,7 +349,7 @@ fn the_mission_benchmark_compares_routers_with_the_oracle_and_the_bound() {
             "--runs",
             "2",
             "--routers",
-            "lig,ours",
+            "lig,insertion",
             "--json",
         ])
         .output()
@@ -376,7 +376,7 @@ fn the_mission_benchmark_compares_routers_with_the_oracle_and_the_bound() {
         );
         assert!(run["found"].as_u64() <= run["seeable"].as_u64(), "{run}");
         assert!(run["localisation_mean_m"].as_f64().unwrap() < 3.0, "{run}");
-        if run["router"] == "ours" {
+        if run["router"] == "insertion" {
             let to_oracle = t / oracle["mission_s"].as_f64().unwrap();
             assert!(
                 (to_oracle - 1.0).abs() <= 0.02,

@@ -157,6 +157,14 @@ impl SarConfig {
         Ok(())
     }
 
+    /// The built-in defaults with the mission's scenario found under `root` (a checkout),
+    /// for tests and tools that run from another directory.
+    pub fn defaults_under(root: &std::path::Path) -> Self {
+        let mut c = Self::default();
+        c.mission.scenario = root.join(&c.mission.scenario);
+        c
+    }
+
     /// The mission's scenario (`[mission] scenario`), with the field named on failure, and
     /// checked against this configuration: a mission that cannot fly under its safety policy
     /// (an altitude above the ceiling) is refused here, before any service starts on it.
@@ -233,6 +241,15 @@ mod tests {
     fn the_shipped_file_loads() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/sar.toml");
         SarConfig::load(&path).unwrap();
+    }
+
+    #[test]
+    fn the_insertion_router_loads_by_its_name_and_by_its_old_one() {
+        for name in ["insertion", "ours"] {
+            let c = parse(&format!("[planner]\nrouter = \"{name}\"\n")).unwrap();
+            assert_eq!(c.planner.router, RouterKind::Insertion, "{name}");
+        }
+        assert!(SarConfig::defaults_toml().contains("router = \"insertion\""));
     }
 
     #[test]

@@ -12,16 +12,18 @@ pub enum RouterKind {
     Nn,
     /// The paper's LIG (Algorithm 1).
     Lig,
-    /// Incremental insertion plus local search (near-optimal).
+    /// Incremental insertion plus local search (near-optimal); `ours` in configurations
+    /// written before it had a name.
     #[default]
-    Ours,
+    #[serde(alias = "ours")]
+    Insertion,
 }
 
 section! {
     /// `[planner]`: the planner service.
     pub struct PlannerConfig {
-        /// `nn`, `lig` or `ours`.
-        pub router: RouterKind = RouterKind::Ours,
+        /// `nn`, `lig` or `insertion`.
+        pub router: RouterKind = RouterKind::Insertion,
         /// A waypoint or ROI counts as reached within this horizontal distance, m.
         pub acceptance_radius_m: f64 = 2.0,
         /// Sweep legs stop this far short of the fence, m.

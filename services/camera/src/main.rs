@@ -362,11 +362,7 @@ mod tests {
     /// received and the turn the node stopped at.
     /// The defaults, with the paper scenario found from the test's directory.
     fn config() -> SarConfig {
-        let mut c = SarConfig::default();
-        c.mission.scenario = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../..")
-            .join(&c.mission.scenario);
-        c
+        SarConfig::defaults_under(&std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../.."))
     }
 
     fn film(mode: Mode) -> (Vec<Seen>, u64, Vec<VehicleState>) {

@@ -7,14 +7,14 @@ use sar_interfaces::scenario::Scenario;
 use sar_sim::effectiveness::{MissionOutcome, ScenarioResult, evaluate, generated};
 use serde::Serialize;
 
-/// `--routers lig,ours`.
+/// `--routers lig,insertion`.
 pub fn parse_routers(list: &str) -> anyhow::Result<Vec<RouterKind>> {
     list.split(',')
         .map(|r| match r.trim() {
             "nn" => Ok(RouterKind::Nn),
             "lig" => Ok(RouterKind::Lig),
-            "ours" => Ok(RouterKind::Ours),
-            other => anyhow::bail!("--routers: `{other}` is no router (use nn, lig, ours)"),
+            "insertion" | "ours" => Ok(RouterKind::Insertion),
+            other => anyhow::bail!("--routers: `{other}` is no router (use nn, lig, insertion)"),
         })
         .collect()
 }

@@ -763,5 +763,27 @@ impl Failsafe {
     }
 }
 
+/// States the rules' tests and the node's share.
+pub mod fixtures {
+    use sar_interfaces::messages::{FlightMode, GpsFix, LandedState, Ned, VehicleState};
+
+    /// A vehicle sweeping at 40 m, armed in offboard with a 3-D fix and 80 % battery, at
+    /// (`north`, `east`) flying north at `v_north` m/s.
+    pub fn flying(north: f64, east: f64, v_north: f64) -> VehicleState {
+        VehicleState {
+            position_ned: Ned::new(north, east, -40.0),
+            velocity_ned: Ned::new(v_north, 0.0, 0.0),
+            battery_percent: 80.0,
+            battery_voltage: 15.8,
+            armed: true,
+            home_valid: true,
+            flight_mode: FlightMode::Offboard,
+            landed_state: LandedState::InAir,
+            gps_fix: GpsFix::Fix3d,
+            ..Default::default()
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests;

@@ -144,9 +144,7 @@ mod tests {
     use super::*;
     use sar_interfaces::Vector;
     use sar_interfaces::geo::Polygon;
-    use sar_interfaces::messages::{
-        FailsafeReason, FlightMode, GpsFix, GroundLinkVia, GroundPeer, LandedState, Ned, PlannerMode,
-    };
+    use sar_interfaces::messages::{FailsafeReason, GroundLinkVia, GroundPeer, PlannerMode};
     use sar_interfaces::node::{Mode, Rig};
 
     const MS: u64 = 1_000_000;
@@ -192,15 +190,7 @@ mod tests {
             states
                 .publish_copy(&VehicleState {
                     stamp_ns: now,
-                    position_ned: Ned::new(100.0, 100.0, -40.0),
-                    battery_percent: 80.0,
-                    battery_voltage: 15.8,
-                    armed: true,
-                    home_valid: true,
-                    flight_mode: FlightMode::Offboard,
-                    landed_state: LandedState::InAir,
-                    gps_fix: GpsFix::Fix3d,
-                    ..Default::default()
+                    ..sar_failsafe::fixtures::flying(100.0, 100.0, 0.0)
                 })
                 .unwrap();
             assert_eq!(rig.turn(&mut node, now).unwrap(), Flow::Continue);

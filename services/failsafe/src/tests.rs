@@ -2,6 +2,7 @@
 //! PX4's `failsafe_test.cpp` does).
 
 use super::*;
+use crate::fixtures::flying;
 use sar_interfaces::Vector;
 use sar_interfaces::messages::{Ned, ServiceHealth};
 
@@ -9,21 +10,6 @@ const MS: u64 = 1_000_000;
 
 fn fence() -> Polygon {
     Polygon::new(vec![[0.0, 0.0], [200.0, 0.0], [200.0, 200.0], [0.0, 200.0]])
-}
-
-fn flying(north: f64, east: f64, v_north: f64) -> VehicleState {
-    VehicleState {
-        position_ned: Ned::new(north, east, -40.0),
-        velocity_ned: Ned::new(v_north, 0.0, 0.0),
-        battery_percent: 80.0,
-        battery_voltage: 15.8,
-        armed: true,
-        home_valid: true,
-        flight_mode: FlightMode::Offboard,
-        landed_state: LandedState::InAir,
-        gps_fix: GpsFix::Fix3d,
-        ..Default::default()
-    }
 }
 
 /// A failsafe with the vehicle sweeping at (100, 100), planner and ground link alive.

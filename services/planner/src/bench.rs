@@ -5,7 +5,7 @@
 
 use crate::coverage::CoverageParams;
 use crate::mission::{Mission, Progress};
-use crate::route::{BestKnown, Instance, Lig, NearestNeighbour, Ours, Router};
+use crate::route::{BestKnown, Insertion, Instance, Lig, NearestNeighbour, Router};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sar_interfaces::Vector;
@@ -59,7 +59,7 @@ pub fn router_name(r: RouterKind) -> &'static str {
     match r {
         RouterKind::Nn => "nn",
         RouterKind::Lig => "lig",
-        RouterKind::Ours => "ours",
+        RouterKind::Insertion => "insertion",
     }
 }
 
@@ -67,7 +67,7 @@ fn routers() -> Vec<Box<dyn Router>> {
     vec![
         Box::new(NearestNeighbour),
         Box::new(Lig::default()),
-        Box::new(Ours::default()),
+        Box::new(Insertion::default()),
         Box::new(BestKnown::default()),
     ]
 }
@@ -217,7 +217,7 @@ pub fn dynamic_mission(router: RouterKind, victims: &[Point2]) -> (f64, usize, V
 }
 
 pub fn dynamic_case(seeds: u64, n: usize, mut progress: impl FnMut(u64)) -> Vec<DynamicRow> {
-    [RouterKind::Nn, RouterKind::Lig, RouterKind::Ours]
+    [RouterKind::Nn, RouterKind::Lig, RouterKind::Insertion]
         .into_iter()
         .map(|r| {
             let mut times = Vec::new();
@@ -257,8 +257,8 @@ pub fn scaling(sizes: &[usize], trials: usize) -> Vec<ScalingRow> {
         for t in 0..trials {
             let pts = uniform_points(9000 + t as u64 * 31 + n as u64, n + 1);
             let resume = Some([BOX_NORTH_M / 2.0, BOX_EAST_M]);
-            // Ours: a route of n, then the (n+1)-th appears.
-            let mut ours = Ours::default();
+            // Insertion: a route of n, then the (n+1)-th appears.
+            let mut ours = Insertion::default();
             let ids: Vec<u64> = (0..n as u64).collect();
             let inst = Instance::euclidean([0.0, 0.0], &pts[..n], resume);
             ours.replan(&inst, &ids);
@@ -276,7 +276,7 @@ pub fn scaling(sizes: &[usize], trials: usize) -> Vec<ScalingRow> {
             NearestNeighbour.route(&inst1);
             lat[0].push(t0.elapsed().as_secs_f64() * 1e6);
         }
-        for (k, name) in ["nn", "lig", "ours"].iter().enumerate() {
+        for (k, name) in ["nn", "lig", "insertion"].iter().enumerate() {
             rows.push(ScalingRow {
                 router: (*name).into(),
                 pending: n,
@@ -329,10 +329,10 @@ mod tests {
     #[test]
     fn dynamic_missions_visit_every_victim_and_end() {
         let victims = uniform_points(3, 10);
-        let sweep_only = dynamic_mission(RouterKind::Ours, &[]).0;
+        let sweep_only = dynamic_mission(RouterKind::Insertion, &[]).0;
         // The sweep alone is about 10 legs of 600 m: over 1200 s at 5 m/s.
         assert!(sweep_only > 1200.0 && sweep_only < 1500.0, "{sweep_only} s");
-        for r in [RouterKind::Nn, RouterKind::Lig, RouterKind::Ours] {
+        for r in [RouterKind::Nn, RouterKind::Lig, RouterKind::Insertion] {
             let (t, replans, lat) = dynamic_mission(r, &victims);
             // Diversions to 10 victims cost time, but not another sweep.
             assert!(t > sweep_only && t < sweep_only + 600.0, "{r:?}: {t} s");

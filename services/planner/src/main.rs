@@ -58,7 +58,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             Restored::Fresh | Restored::Discarded(_) => Progress::default(),
         }
     };
-    let mission = Mission::new(&scenario, config.planner.clone(), progress);
+    let mission = Mission::new(&scenario, config.planner.clone(), progress).with_policy(&config.failsafe);
     tracing::info!(
         scenario = %scenario.name,
         waypoints = mission.sweep().len(),

@@ -13,11 +13,11 @@ use sar_interfaces::messages::{
 use sar_interfaces::node::{Flow, Node, Turn, run as run_node};
 use sar_mavlink::codec::{Decoder, Encoder, Signing};
 use sar_mavlink::link::{Link, LinkAddress};
-use sar_px4_bridge::autopilot::{Admission, StreamRequests};
+use sar_px4_bridge::admission::{Admission, StreamRequests};
 use sar_px4_bridge::bridge::{Bridge, GROUND_RELAY_COMPONENT, Report};
 use sar_px4_bridge::gcs::{GroundFrame, RelayLimit, classify};
 use sar_px4_bridge::params::ParamReport;
-use sar_px4_bridge::telemetry::LinkEvent;
+use sar_px4_bridge::vehicle_state::LinkEvent;
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -64,70 +64,10 @@ fn run(args: Args) -> anyhow::Result<()> {
         }
         None => None,
     };
-    let mut decoder = if link.is_stream() {
-        Decoder::stream()
-    } else {
-        Decoder::datagram()
-    };
-    let mut encoder = Encoder::new(cfg.system_id, cfg.component_id);
-    // The heartbeat the bridge sends for the ground station (`relay_ground_heartbeat`).
-    let mut ground_encoder = Encoder::new(cfg.system_id, GROUND_RELAY_COMPONENT);
-    if let Some(path) = &cfg.signing_key_file {
-        let key = Signing::read_key(path)
-            .map_err(anyhow::Error::msg)
-            .context("px4_bridge.signing_key_file")?;
-        let signing = Signing::new(key, 0, cfg.signing_accept_unsigned);
-        decoder = decoder.with_signing(signing.clone());
-        ground_encoder = ground_encoder.with_signing(signing.clone());
-        encoder = encoder.with_signing(signing);
-        tracing::info!(
-            accept_unsigned = cfg.signing_accept_unsigned,
-            "MAVLink 2 signing on the autopilot link"
-        );
-    }
-    let gcs_decoder = Decoder::datagram();
-
     let bus = Bus::new("px4-bridge")?;
     tracing::info!(link = %address, "bridging");
     let fence = config.scenario().map_err(anyhow::Error::msg)?.fence();
-    let bridge = Bridge::new(cfg.clone(), &config.failsafe, Some(fence));
-    let mut node = BridgeNode {
-        state_pub: bus.publisher()?,
-        result_pub: bus.publisher()?,
-        link_pub: bus.publisher()?,
-        text_pub: bus.publisher()?,
-        ground_pub: bus.publisher()?,
-        mission_pub: bus.publisher()?,
-        commands: bus.subscriber()?,
-        setpoints: bus.subscriber()?,
-        failsafe: bus.subscriber()?,
-        ground_links: bus.subscriber()?,
-        reported_params: bridge.param_summary(),
-        bridge,
-        cfg,
-        link,
-        gcs,
-        decoder,
-        encoder,
-        ground_encoder,
-        gcs_decoder,
-        gcs_refused: 0,
-        relay_limit: RelayLimit::default(),
-        next_relay_warning_ns: 0,
-        next_gcs_warning_ns: 0,
-        mission_switches: 0,
-        frames_out: 0,
-        next_state_ns: 0,
-        next_link_report_ns: 0,
-        state_dirty: false,
-        last_garbage: 0,
-        next_garbage_warning_ns: 0,
-        last_implausible: 0,
-        next_implausible_warning_ns: 0,
-        was_synced: false,
-        reported_resets: 0,
-        chunks: Vec::new(),
-    };
+    let mut node = BridgeNode::open(&bus, cfg, &config.failsafe, Some(fence), link, gcs)?;
     run_node(&bus, &mut node)?;
     tracing::info!("stopped");
     Ok(())
@@ -177,19 +117,77 @@ struct BridgeNode {
 }
 
 impl BridgeNode {
-    /// Takes what the link already has, without blocking.
-    fn take_waiting(&mut self) -> anyhow::Result<()> {
-        let mut buf = [0u8; 4096];
-        loop {
-            let n = self
-                .link
-                .try_recv(&mut buf)
-                .context("reading the autopilot link")?;
-            if n == 0 {
-                return Ok(());
-            }
-            self.chunks.push((buf[..n].to_vec(), self.link.last_source()));
+    /// The bridge between `link` (to PX4) and `bus`, with the ground station's forward
+    /// `gcs` if any, wired as the process is.
+    fn open(
+        bus: &Bus,
+        cfg: sar_interfaces::config::Px4BridgeConfig,
+        policy: &sar_interfaces::config::FailsafePolicy,
+        fence: Option<sar_interfaces::geo::Polygon>,
+        link: Link,
+        gcs: Option<Link>,
+    ) -> anyhow::Result<Self> {
+        let mut decoder = if link.is_stream() {
+            Decoder::stream()
+        } else {
+            Decoder::datagram()
+        };
+        let mut encoder = Encoder::new(cfg.system_id, cfg.component_id);
+        // The heartbeat the bridge sends for the ground station (`relay_ground_heartbeat`).
+        let mut ground_encoder = Encoder::new(cfg.system_id, GROUND_RELAY_COMPONENT);
+        if let Some(path) = &cfg.signing_key_file {
+            let key = Signing::read_key(path)
+                .map_err(anyhow::Error::msg)
+                .context("px4_bridge.signing_key_file")?;
+            let signing = Signing::new(key, 0, cfg.signing_accept_unsigned);
+            decoder = decoder.with_signing(signing.clone());
+            ground_encoder = ground_encoder.with_signing(signing.clone());
+            encoder = encoder.with_signing(signing);
+            tracing::info!(
+                accept_unsigned = cfg.signing_accept_unsigned,
+                "MAVLink 2 signing on the autopilot link"
+            );
         }
+        let gcs_decoder = Decoder::datagram();
+
+        let bridge = Bridge::new(cfg.clone(), policy, fence);
+        Ok(BridgeNode {
+            state_pub: bus.publisher()?,
+            result_pub: bus.publisher()?,
+            link_pub: bus.publisher()?,
+            text_pub: bus.publisher()?,
+            ground_pub: bus.publisher()?,
+            mission_pub: bus.publisher()?,
+            commands: bus.subscriber()?,
+            setpoints: bus.subscriber()?,
+            failsafe: bus.subscriber()?,
+            ground_links: bus.subscriber()?,
+            reported_params: bridge.param_summary(),
+            bridge,
+            cfg,
+            link,
+            gcs,
+            decoder,
+            encoder,
+            ground_encoder,
+            gcs_decoder,
+            gcs_refused: 0,
+            relay_limit: RelayLimit::default(),
+            next_relay_warning_ns: 0,
+            next_gcs_warning_ns: 0,
+            mission_switches: 0,
+            frames_out: 0,
+            next_state_ns: 0,
+            next_link_report_ns: 0,
+            state_dirty: false,
+            last_garbage: 0,
+            next_garbage_warning_ns: 0,
+            last_implausible: 0,
+            next_implausible_warning_ns: 0,
+            was_synced: false,
+            reported_resets: 0,
+            chunks: Vec::new(),
+        })
     }
 }
 
@@ -212,19 +210,16 @@ impl Node for BridgeNode {
         if !bus.wait(Duration::ZERO) {
             return Ok(false);
         }
-        let mut buf = [0u8; 4096];
-        let n = self
-            .link
-            .recv(&mut buf, LINK_WAIT)
+        self.link
+            .take(LINK_WAIT, &mut self.chunks)
             .context("reading the autopilot link")?;
-        if n > 0 {
-            self.chunks.push((buf[..n].to_vec(), self.link.last_source()));
-        }
         Ok(true)
     }
 
     fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
-        self.take_waiting()?;
+        self.link
+            .take(Duration::ZERO, &mut self.chunks)
+            .context("reading the autopilot link")?;
         let now = turn.now_ns;
         let received_ns = turn.arrived_ns();
         let chunks = std::mem::take(&mut self.chunks);
@@ -286,15 +281,14 @@ impl Node for BridgeNode {
                 );
                 self.last_garbage = decoder.stats.garbage_bytes;
             }
-            if bridge.telemetry.implausible > self.last_implausible && now >= self.next_implausible_warning_ns
-            {
+            if bridge.vehicle.implausible > self.last_implausible && now >= self.next_implausible_warning_ns {
                 self.next_implausible_warning_ns = now + 5_000_000_000;
                 tracing::warn!(
-                    implausible = bridge.telemetry.implausible,
-                    last = bridge.telemetry.last_implausible.as_deref().unwrap_or(""),
+                    implausible = bridge.vehicle.implausible,
+                    last = bridge.vehicle.last_implausible.as_deref().unwrap_or(""),
                     "dropped telemetry with values that are not finite or not plausible (reported at most every 5 s)"
                 );
-                self.last_implausible = bridge.telemetry.implausible;
+                self.last_implausible = bridge.vehicle.implausible;
             }
         }
         if let Some(g) = gcs.as_mut() {
@@ -433,9 +427,9 @@ impl Node for BridgeNode {
         }
         // Nothing is said of the vehicle before its first heartbeat (armed? which mode?):
         // a restarted bridge must not tell the stack "disarmed, mode unknown" mid-flight.
-        let heard = bridge.telemetry.state.flight_mode != sar_interfaces::messages::FlightMode::Unknown;
+        let heard = bridge.vehicle.state.flight_mode != sar_interfaces::messages::FlightMode::Unknown;
         if heard && ((self.state_dirty && now >= self.next_state_ns) || link_changed) {
-            state_pub.publish_copy(&bridge.telemetry.state)?;
+            state_pub.publish_copy(&bridge.vehicle.state)?;
             self.next_state_ns = now + STATE_PERIOD_NS;
             self.state_dirty = false;
         }
@@ -443,7 +437,7 @@ impl Node for BridgeNode {
         let params_changed = bridge.param_summary() != self.reported_params;
         if now >= self.next_link_report_ns || link_changed || params_changed {
             let s = decoder.stats;
-            let sync = bridge.telemetry.timesync.status;
+            let sync = bridge.vehicle.timesync.status;
             if sync.synced && !self.was_synced {
                 tracing::info!(
                     offset_ms = sync.offset_ns as f64 / 1e6,
@@ -465,15 +459,15 @@ impl Node for BridgeNode {
             let (px4_params, px4_params_bad) = self.reported_params;
             link_pub.publish_copy(&LinkReport {
                 stamp_ns: now,
-                status: bridge.telemetry.state.link,
-                losses: bridge.telemetry.losses,
+                status: bridge.vehicle.state.link,
+                losses: bridge.vehicle.losses,
                 frames_in: s.frames,
                 frames_out: self.frames_out,
                 bytes_in: s.bytes_in,
                 garbage_bytes: s.garbage_bytes,
                 malformed_chunks: s.malformed_chunks,
-                implausible_messages: bridge.telemetry.implausible,
-                silence_ms: bridge.telemetry.silence_ms(now),
+                implausible_messages: bridge.vehicle.implausible,
+                silence_ms: bridge.vehicle.silence_ms(now),
                 clock_synced: sync.synced,
                 clock_offset_ns: sync.offset_ns,
                 clock_rtt_ns: sync.rtt_ns,
@@ -492,5 +486,164 @@ impl Node for BridgeNode {
         self.chunks = chunks;
         self.chunks.clear();
         Ok(Flow::Continue)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The bridge's process under the rig, the project's simulated PX4 behind a loopback
+    //! socket: nothing said of the vehicle before PX4's heartbeat, the planner's command
+    //! carried to PX4 and its answer back, in both modes.
+    use super::*;
+    use mavlink::dialects::common::MavMessage;
+    use sar_interfaces::config::{FailsafePolicy, Px4BridgeConfig};
+    use sar_interfaces::messages::{CommandKind, CommandOutcome, FlightMode, LinkStatus};
+    use sar_interfaces::node::{Mode, Rig};
+    use sar_interfaces::scenario::Scenario;
+    use sar_sim_vehicle::autopilot::Autopilot;
+
+    /// 5 ms turns: free-running, a time-sync round trip is the time between two turns,
+    /// and PX4 (and the bridge) drop samples slower than 10 ms.
+    const STEP_NS: u64 = 5_000_000;
+    const TURNS: u32 = 1200;
+    /// At 4 s, PX4 has had its GNSS fix for a second.
+    const ARM_TURN: u32 = 800;
+
+    /// PX4 on its side of the link: physics, its streams, its answers.
+    struct Px4 {
+        ap: Autopilot,
+        link: Link,
+        encoder: Encoder,
+        decoder: Decoder,
+        first_heartbeat_turn: Option<u32>,
+    }
+
+    impl Px4 {
+        fn advance_to(&mut self, t: f64, turn: u32) {
+            while self.ap.t + 1e-9 < t {
+                self.ap.step((t - self.ap.t).min(0.005));
+                for m in self.ap.streams_due() {
+                    if matches!(m, MavMessage::HEARTBEAT(_)) {
+                        self.first_heartbeat_turn.get_or_insert(turn);
+                    }
+                    self.link.send(&self.encoder.encode(&m)).unwrap();
+                }
+            }
+        }
+
+        fn answer(&mut self) {
+            let mut buf = [0u8; 4096];
+            while let n @ 1.. = self.link.try_recv(&mut buf).unwrap() {
+                for (_, msg) in self.decoder.decode(&buf[..n]) {
+                    for reply in self.ap.handle(&msg) {
+                        self.link.send(&self.encoder.encode(&reply)).unwrap();
+                    }
+                }
+            }
+        }
+    }
+
+    /// (turn, armed, mode, link) of each state; (turn, kind, outcome) of each result; the
+    /// last link report; the turn of PX4's first heartbeat.
+    type Flown = (
+        Vec<(u32, bool, FlightMode, LinkStatus)>,
+        Vec<(u32, CommandKind, CommandOutcome)>,
+        LinkReport,
+        u32,
+    );
+
+    fn fly(mode: Mode) -> Flown {
+        let rig = Rig::new("px4-bridge", mode).unwrap();
+        let scenario = Scenario::paper_default();
+        let link = Link::open(&"udpin:127.0.0.1:0".parse().unwrap()).unwrap();
+        let to = link.local_addr().unwrap();
+        let mut px4 = Px4 {
+            ap: Autopilot::new(&scenario),
+            link: Link::open(&format!("udp:127.0.0.1:0->{to}").parse().unwrap()).unwrap(),
+            encoder: Encoder::new(1, 1),
+            decoder: Decoder::datagram(),
+            first_heartbeat_turn: None,
+        };
+        let mut node = BridgeNode::open(
+            &rig.node_bus,
+            Px4BridgeConfig::default(),
+            &FailsafePolicy::default(),
+            Some(scenario.fence()),
+            link,
+            None,
+        )
+        .unwrap();
+        let states = rig.peer.subscriber::<VehicleState>().unwrap();
+        let results = rig.peer.subscriber::<CommandResult>().unwrap();
+        let reports = rig.peer.subscriber::<LinkReport>().unwrap();
+        let commands = rig.peer.publisher::<VehicleCommand>().unwrap();
+        let failsafe = rig.peer.publisher::<FailsafeState>().unwrap();
+        let mut flown: Flown = (Vec::new(), Vec::new(), LinkReport::default(), 0);
+        for k in 1..=TURNS {
+            let now = u64::from(k) * STEP_NS;
+            px4.advance_to(now as f64 / 1e9, k);
+            if k % 20 == 0 {
+                failsafe.publish(|m| m.stamp_ns = now).unwrap();
+            }
+            if k == ARM_TURN {
+                commands
+                    .publish_copy(&VehicleCommand {
+                        stamp_ns: now,
+                        sequence: 1,
+                        kind: CommandKind::Arm,
+                        source: CommandSource::Planner,
+                        altitude_m: 0.0,
+                    })
+                    .unwrap();
+            }
+            assert_eq!(rig.turn(&mut node, now).unwrap(), Flow::Continue);
+            px4.answer();
+            while let Some(s) = states.try_recv().unwrap() {
+                flown.0.push((k, s.armed, s.flight_mode, s.link));
+            }
+            while let Some(r) = results.try_recv().unwrap() {
+                flown.1.push((k, r.kind, r.outcome));
+            }
+            while let Some(r) = reports.try_recv().unwrap() {
+                flown.2 = *r;
+            }
+        }
+        flown.3 = px4.first_heartbeat_turn.unwrap();
+        flown
+    }
+
+    #[test]
+    fn the_bridge_tells_nothing_before_px4s_heartbeat_and_carries_a_command_both_ways_in_both_modes() {
+        let flown = Mode::BOTH.map(fly);
+        for (mode, (states, results, report, heartbeat)) in Mode::BOTH.into_iter().zip(flown.clone()) {
+            // PX4's first heartbeat went out before turn `heartbeat`: no state before it.
+            assert!(
+                states.first().is_some_and(|s| s.0 == heartbeat),
+                "{mode:?}: first state {:?}, heartbeat before turn {heartbeat}",
+                states.first()
+            );
+            assert!(states.iter().all(|s| s.3 == LinkStatus::Connected), "{mode:?}");
+            // At most one state a turn (50 Hz), and the stream keeps up.
+            assert!(states.windows(2).all(|w| w[0].0 < w[1].0), "{mode:?}");
+            assert!(states.len() > 250, "{mode:?}: {} states in 6 s", states.len());
+            // The planner's Arm: sent in its turn, PX4's answer read in the next.
+            assert_eq!(
+                results,
+                vec![(ARM_TURN + 1, CommandKind::Arm, CommandOutcome::Accepted)],
+                "{mode:?}"
+            );
+            // Armed from PX4's first word after the answer on, never before the command.
+            let armed = states.iter().position(|s| s.1).expect("armed");
+            assert!(
+                states[armed].0 > ARM_TURN && states[armed..].iter().all(|s| s.1),
+                "{mode:?}"
+            );
+            assert_eq!(report.status, LinkStatus::Connected, "{mode:?}");
+            assert!(report.clock_synced, "{mode:?}: time-synced in 6 s");
+            assert_eq!(report.garbage_bytes + report.foreign_datagrams, 0, "{mode:?}");
+        }
+        // The vehicle as the stack sees it is the same in both modes.
+        let [lockstep, free] = flown;
+        assert_eq!((lockstep.0, lockstep.1), (free.0, free.1));
     }
 }

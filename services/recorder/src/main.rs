@@ -523,9 +523,7 @@ mod tests {
     /// planner's status every other, the failsafe's every fifth), then closed: what the
     /// file holds, (topic, log time) in order, and the recorder's last word.
     fn record(mode: Mode) -> (Vec<(String, u64)>, RecorderStatus) {
-        let mut config = SarConfig::default();
-        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-        config.mission.scenario = root.join(&config.mission.scenario);
+        let mut config = SarConfig::defaults_under(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../.."));
         config.recorder.frame_rate_hz = 0.0;
         let dir = std::env::temp_dir().join(format!("sar-recorder-node-{}-{mode:?}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);

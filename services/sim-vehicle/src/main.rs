@@ -71,43 +71,19 @@ fn run(args: Args) -> anyhow::Result<()> {
         unknown.join(", ")
     );
     let link = Link::open(&address).with_context(|| format!("opening {address}"))?;
-    let mut ap = Autopilot::new(&scenario);
-    let faults = FaultClock::new(&scenario.faults);
-    if faults.has_radio() {
-        // Sticks centred, every switch low.
-        ap.rc = Some(std::array::from_fn(|i| if i < 4 { 1500 } else { 1000 }));
-    }
     tracing::info!(scenario = %scenario.name, link = %address, time_scale = args.time_scale, "simulating");
-
     // The simulator owns the clock: in lock-step it moves only when the conductor says,
     // otherwise with the wall clock times `--time-scale`; free-running it is published so
     // every service can run on simulated time (`SAR_CLOCK=sim`).
     let bus = Bus::new("sim-vehicle")?;
-    let clock = (!lockstep_from_env())
-        .then(|| bus.publisher::<SimClock>())
-        .transpose()?;
-    let sim = Sim {
-        link,
-        decoder: Decoder::datagram(),
-        encoder: Encoder::new(args.system_id, 1),
-        ground_encoder: Encoder::new(GROUND_SYSTEM_ID, 190),
-        ground_period: (scenario.ground_station.heartbeat_hz > 0.0)
-            .then(|| 1.0 / scenario.ground_station.heartbeat_hz),
-        next_ground_s: 0.0,
-        ground_was_down: false,
-        ap,
-        faults,
-        link_was_down: false,
-        system_id: args.system_id,
+    let clock = if lockstep_from_env() {
+        ClockRole::Follows
+    } else {
+        ClockRole::Publishes
     };
-    let mut node = VehicleNode {
-        sim,
-        clock,
-        start: Instant::now(),
-        time_scale: args.time_scale,
-        duration: args.duration,
-        arrived: Vec::new(),
-    };
+    let mut node = VehicleNode::open(&bus, &scenario, link, args.system_id, clock)?;
+    node.time_scale = args.time_scale;
+    node.duration = args.duration;
     run_node(&bus, &mut node)?;
     tracing::info!(
         t = node.sim.ap.t,
@@ -128,7 +104,60 @@ struct VehicleNode {
     time_scale: f64,
     duration: Option<f64>,
     /// Datagrams the wait read, for the next turn.
-    arrived: Vec<Vec<u8>>,
+    arrived: Vec<(Vec<u8>, Option<std::net::SocketAddr>)>,
+}
+
+/// Whether the vehicle publishes the mission clock (free-running: it is the clock) or
+/// follows a conductor's (lock-step: the conductor publishes it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum ClockRole {
+    Publishes,
+    Follows,
+}
+
+impl VehicleNode {
+    /// The vehicle of `scenario` behind `link`, at time scale 1 and with no end, wired to
+    /// `bus` as the process is.
+    fn open(
+        bus: &Bus,
+        scenario: &Scenario,
+        link: Link,
+        system_id: u8,
+        clock: ClockRole,
+    ) -> anyhow::Result<Self> {
+        let mut ap = Autopilot::new(scenario);
+        let faults = FaultClock::new(&scenario.faults);
+        if faults.has_radio() {
+            // Sticks centred, every switch low.
+            ap.rc = Some(std::array::from_fn(|i| if i < 4 { 1500 } else { 1000 }));
+        }
+        let clock = match clock {
+            ClockRole::Publishes => Some(bus.publisher::<SimClock>()?),
+            ClockRole::Follows => None,
+        };
+        let sim = Sim {
+            link,
+            decoder: Decoder::datagram(),
+            encoder: Encoder::new(system_id, 1),
+            ground_encoder: Encoder::new(GROUND_SYSTEM_ID, 190),
+            ground_period: (scenario.ground_station.heartbeat_hz > 0.0)
+                .then(|| 1.0 / scenario.ground_station.heartbeat_hz),
+            next_ground_s: 0.0,
+            ground_was_down: false,
+            ap,
+            faults,
+            link_was_down: false,
+            system_id,
+        };
+        Ok(Self {
+            sim,
+            clock,
+            start: Instant::now(),
+            time_scale: 1.0,
+            duration: None,
+            arrived: Vec::new(),
+        })
+    }
 }
 
 impl Node for VehicleNode {
@@ -150,11 +179,7 @@ impl Node for VehicleNode {
         if !bus.wait(Duration::ZERO) {
             return Ok(false);
         }
-        let mut buf = [0u8; 2048];
-        let n = self.sim.link.recv(&mut buf, TICK)?;
-        if n > 0 {
-            self.arrived.push(buf[..n].to_vec());
-        }
+        self.sim.link.take(TICK, &mut self.arrived)?;
         Ok(true)
     }
 
@@ -164,10 +189,10 @@ impl Node for VehicleNode {
 
     fn turn(&mut self, turn: &Turn) -> anyhow::Result<Flow> {
         // What the companion sent since the last turn, then physics up to now.
-        for bytes in std::mem::take(&mut self.arrived) {
+        self.sim.link.take(Duration::ZERO, &mut self.arrived)?;
+        for (bytes, _) in std::mem::take(&mut self.arrived) {
             self.sim.handle(&bytes)?;
         }
-        self.sim.receive_all()?;
         self.sim.advance_to(turn.now_ns as f64 / 1e9)?;
         if let Some(c) = &self.clock {
             let now_ns = (self.sim.ap.t * 1e9) as u64;
@@ -267,7 +292,7 @@ impl Sim {
                 );
                 self.link_was_down = down;
             }
-            for msg in ap.telemetry() {
+            for msg in ap.streams_due() {
                 if !down {
                     self.link.send(&self.encoder.encode(&msg))?;
                 }
@@ -293,18 +318,6 @@ impl Sim {
         Ok(())
     }
 
-    /// Handles every datagram already waiting, without blocking.
-    fn receive_all(&mut self) -> anyhow::Result<()> {
-        let mut buf = [0u8; 2048];
-        loop {
-            let n = self.link.try_recv(&mut buf)?;
-            if n == 0 {
-                return Ok(());
-            }
-            self.handle(&buf[..n])?;
-        }
-    }
-
     fn handle(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
         if bytes.is_empty() || self.faults.link_down(self.ap.t) {
             return Ok(());
@@ -318,5 +331,113 @@ impl Sim {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The vehicle's process under the rig, a companion on a loopback socket: the same
+    //! MAVLink in both modes, its clock published only when it is the clock.
+    use super::*;
+    use mavlink::Message;
+    use mavlink::dialects::common::{COMMAND_LONG_DATA, MavCmd, MavMessage, MavModeFlag, MavResult};
+    use sar_interfaces::node::{Mode, Rig};
+
+    /// What the companion heard: (turn, message name, armed flag of a heartbeat, the ack's
+    /// result).
+    type Heard = Vec<(u32, &'static str, Option<bool>, Option<MavResult>)>;
+
+    fn fly(mode: Mode) -> (Heard, Vec<u64>) {
+        let rig = Rig::new("sim-vehicle", mode).unwrap();
+        let mut companion = Link::open(&"udpin:127.0.0.1:0".parse().unwrap()).unwrap();
+        let at = companion.local_addr().unwrap();
+        let link = Link::open(&format!("udp:127.0.0.1:0->{at}").parse().unwrap()).unwrap();
+        let clock = match mode {
+            Mode::Lockstep => ClockRole::Follows,
+            Mode::Free => ClockRole::Publishes,
+        };
+        let mut node = VehicleNode::open(&rig.node_bus, &Scenario::paper_default(), link, 1, clock).unwrap();
+        let clock_sub = rig.peer.subscriber::<SimClock>().unwrap();
+        let (mut decoder, mut encoder) = (Decoder::datagram(), Encoder::new(1, 191));
+        let (mut heard, mut clocks) = (Heard::new(), Vec::new());
+        let mut buf = [0u8; 2048];
+        for k in 1..=200u32 {
+            if k == 150 {
+                // At 3 s, with the GNSS fix PX4 needs to arm.
+                let arm = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                    command: MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+                    param1: 1.0,
+                    target_system: 1,
+                    target_component: 1,
+                    ..Default::default()
+                });
+                assert!(companion.send(&encoder.encode(&arm)).unwrap());
+            }
+            assert_eq!(
+                rig.turn(&mut node, u64::from(k) * 20_000_000).unwrap(),
+                Flow::Continue
+            );
+            while let n @ 1.. = companion.try_recv(&mut buf).unwrap() {
+                if companion.peer().is_none() {
+                    companion.lock_peer(companion.last_source().unwrap());
+                }
+                for (header, msg) in decoder.decode(&buf[..n]) {
+                    if header.system_id != 1 {
+                        continue; // the simulated ground station's heartbeat, PX4 forwarding it
+                    }
+                    let (armed, result) = match &msg {
+                        MavMessage::HEARTBEAT(h) => (
+                            Some(h.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED)),
+                            None,
+                        ),
+                        MavMessage::COMMAND_ACK(a) => (None, Some(a.result)),
+                        _ => (None, None),
+                    };
+                    heard.push((k, msg.message_name(), armed, result));
+                }
+            }
+            while let Some(c) = clock_sub.try_recv().unwrap() {
+                clocks.push(c.now_ns);
+            }
+        }
+        (heard, clocks)
+    }
+
+    #[test]
+    fn the_vehicle_answers_its_companion_in_the_turn_and_streams_on_mission_time_in_both_modes() {
+        let (lockstep, no_clock) = fly(Mode::Lockstep);
+        let (free, clocks) = fly(Mode::Free);
+        assert_eq!(lockstep, free, "the same MAVLink, turn by turn, in both modes");
+        let beats: Vec<_> = lockstep.iter().filter(|h| h.1 == "HEARTBEAT").collect();
+        // PX4 beats at 1 Hz from its start: at 0, 1, 2, 3 and 4 s; armed from the one
+        // after the command (the turn takes the command before it steps).
+        assert_eq!(
+            beats.iter().map(|b| b.0).collect::<Vec<_>>(),
+            [1, 50, 100, 150, 200]
+        );
+        assert!(beats.iter().all(|b| b.2 == Some(b.0 >= 150)), "{beats:?}");
+        let acks: Vec<_> = lockstep.iter().filter(|h| h.1 == "COMMAND_ACK").collect();
+        assert_eq!(acks.len(), 1, "{acks:?}");
+        assert_eq!(
+            (acks[0].0, acks[0].3),
+            (150, Some(MavResult::MAV_RESULT_ACCEPTED))
+        );
+        // Position (once the estimate is valid) at PX4's 30 Hz: every step of the last
+        // second's 50 turns gives 0 or 1.
+        let positions = lockstep
+            .iter()
+            .filter(|h| h.1 == "LOCAL_POSITION_NED" && h.0 > 150)
+            .count();
+        assert!(
+            (29..=31).contains(&positions),
+            "{positions} positions in the last second"
+        );
+        // The clock: none from a follower, every turn's time from the vehicle that is it.
+        assert!(no_clock.is_empty());
+        // (The physics' time is a sum of float steps: within a microsecond of the turn's.)
+        assert_eq!(clocks.len(), 200);
+        for (k, c) in (1..=200u64).zip(&clocks) {
+            assert!(c.abs_diff(k * 20_000_000) < 1_000, "turn {k}: clock {c}");
+        }
     }
 }

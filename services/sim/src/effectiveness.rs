@@ -484,7 +484,7 @@ mod tests {
             [180.0, 230.0],
             [-20.0, 230.0],
         ]);
-        let r = evaluate(&s, &[RouterKind::Ours]);
+        let r = evaluate(&s, &[RouterKind::Insertion]);
         let (ours, oracle) = (&r.runs[0], &r.oracles[0]);
         assert_eq!(oracle.found, 6);
         assert_eq!(oracle.visited, 6);
@@ -502,7 +502,7 @@ mod tests {
         assert!(ours.localisation_max_m.unwrap() < MATCH_RADIUS_M);
         // Lock-step: the same outcome every time.
         assert_eq!(
-            serde_json::to_string(&fly(&s, RouterKind::Ours, Perception::Stack, s.seed)).unwrap(),
+            serde_json::to_string(&fly(&s, RouterKind::Insertion, Perception::Stack, s.seed)).unwrap(),
             serde_json::to_string(ours).unwrap()
         );
     }

@@ -168,40 +168,9 @@ fn run(args: Args) -> anyhow::Result<()> {
         cfg.mode == "peer" || !cfg.connect.is_empty(),
         "[telemetry] connect is empty: a client needs the ground station's router (e.g. connect = [\"tcp/192.168.10.1:7447\"])"
     );
-    let opening = open_in_background(zenoh_config(&cfg)?);
-    let ground: Option<Ground> = None;
-    let mut telemetry = Telemetry::new(&cfg.vehicle_id, &cfg);
-    let keys = telemetry.keys().clone();
     let scenario = config.scenario().map_err(anyhow::Error::msg)?;
-    let mission = telemetry.on_mission(&sar_telemetry::ground::MissionInfo {
-        fence: scenario.fence().vertices,
-        home: scenario.home,
-        scenario: scenario.name.clone(),
-    });
     let bus = Bus::new("telemetry")?;
-    let states = bus.subscriber::<VehicleState>()?;
-    let rois = bus.subscriber::<RoiArray>()?;
-    let statuses = bus.subscriber::<PlannerStatus>()?;
-    let failsafe = bus.subscriber::<FailsafeState>()?;
-    let links = bus.subscriber::<LinkReport>()?;
-    let health = bus.subscriber::<SupervisorHealth>()?;
-    let texts = bus.subscriber::<AutopilotText>()?;
-    let detections = bus.subscriber::<Detections>()?;
-    let storage = bus.subscriber::<StorageStatus>()?;
-    let frames = bus.frame_subscriber()?;
-    let thumbs =
-        sar_telemetry::thumbs::Thumbnails::new(scenario.camera.hfov_deg, scenario.camera.mount_pitch_deg);
-    let thumbed = std::collections::BTreeSet::new();
-    let ground_out = bus.publisher::<GroundLink>()?;
-    let vehicle_results = bus.subscriber::<CommandResult>()?;
-    let mission_results = bus.subscriber::<MissionCommandResult>()?;
-    let vehicle_commands = bus.publisher::<VehicleCommand>()?;
-    let mission_commands = bus.publisher::<MissionCommand>()?;
-    let pending = PendingCommands::new(COMMAND_TIMEOUT_S);
-    let command_limit = sar_telemetry::CommandLimit::default();
-    let query_budget = sar_telemetry::QueryBudget::default();
-    let waiting: HashMap<u64, zenoh::query::Query> = HashMap::new();
-
+    let mut node = TelemetryNode::open(&bus, &cfg, &scenario)?;
     // Subscribed to the bus: from here on nothing of it is missed (a readiness signal).
     tracing::info!(
         vehicle = %cfg.vehicle_id,
@@ -210,43 +179,6 @@ fn run(args: Args) -> anyhow::Result<()> {
         listen = ?cfg.listen,
         "telemetry up"
     );
-    let mut node = TelemetryNode {
-        opening,
-        ground,
-        telemetry,
-        keys,
-        mission,
-        home: scenario.home,
-        states,
-        rois,
-        statuses,
-        failsafe,
-        links,
-        health,
-        texts,
-        detections,
-        storage,
-        frames,
-        thumbs,
-        thumbed,
-        ground_out,
-        vehicle_results,
-        mission_results,
-        vehicle_commands,
-        mission_commands,
-        pending,
-        command_limit,
-        query_budget,
-        waiting,
-        failsafe_action: FailsafeAction::None,
-        stations: GroundStations::default(),
-        ground_every: Every::hz(1.0),
-        link_check: Every::hz(1.0),
-        link: LinkCount::default(),
-        sent: 0,
-        failed: 0,
-        unsent: 0,
-    };
     run_node(&bus, &mut node)?;
     let TelemetryNode {
         sent,
@@ -374,6 +306,86 @@ struct TelemetryNode {
     sent: u64,
     failed: u64,
     unsent: u64,
+}
+
+impl TelemetryNode {
+    /// Telemetry for `cfg`'s vehicle flying `scenario`, subscribed to `bus` (from its
+    /// return on, nothing of the bus is missed), its Zenoh session opening in the background.
+    fn open(
+        bus: &Bus,
+        cfg: &TelemetryConfig,
+        scenario: &sar_interfaces::scenario::Scenario,
+    ) -> anyhow::Result<Self> {
+        let opening = open_in_background(zenoh_config(cfg)?);
+        let ground: Option<Ground> = None;
+        let mut telemetry = Telemetry::new(&cfg.vehicle_id, cfg);
+        let keys = telemetry.keys().clone();
+        let mission = telemetry.on_mission(&sar_telemetry::ground::MissionInfo {
+            fence: scenario.fence().vertices,
+            home: scenario.home,
+            scenario: scenario.name.clone(),
+        });
+        let states = bus.subscriber::<VehicleState>()?;
+        let rois = bus.subscriber::<RoiArray>()?;
+        let statuses = bus.subscriber::<PlannerStatus>()?;
+        let failsafe = bus.subscriber::<FailsafeState>()?;
+        let links = bus.subscriber::<LinkReport>()?;
+        let health = bus.subscriber::<SupervisorHealth>()?;
+        let texts = bus.subscriber::<AutopilotText>()?;
+        let detections = bus.subscriber::<Detections>()?;
+        let storage = bus.subscriber::<StorageStatus>()?;
+        let frames = bus.frame_subscriber()?;
+        let thumbs =
+            sar_telemetry::thumbs::Thumbnails::new(scenario.camera.hfov_deg, scenario.camera.mount_pitch_deg);
+        let thumbed = std::collections::BTreeSet::new();
+        let ground_out = bus.publisher::<GroundLink>()?;
+        let vehicle_results = bus.subscriber::<CommandResult>()?;
+        let mission_results = bus.subscriber::<MissionCommandResult>()?;
+        let vehicle_commands = bus.publisher::<VehicleCommand>()?;
+        let mission_commands = bus.publisher::<MissionCommand>()?;
+        let pending = PendingCommands::new(COMMAND_TIMEOUT_S);
+        let command_limit = sar_telemetry::CommandLimit::default();
+        let query_budget = sar_telemetry::QueryBudget::default();
+        let waiting: HashMap<u64, zenoh::query::Query> = HashMap::new();
+
+        Ok(TelemetryNode {
+            opening,
+            ground,
+            telemetry,
+            keys,
+            mission,
+            home: scenario.home,
+            states,
+            rois,
+            statuses,
+            failsafe,
+            links,
+            health,
+            texts,
+            detections,
+            storage,
+            frames,
+            thumbs,
+            thumbed,
+            ground_out,
+            vehicle_results,
+            mission_results,
+            vehicle_commands,
+            mission_commands,
+            pending,
+            command_limit,
+            query_budget,
+            waiting,
+            failsafe_action: FailsafeAction::None,
+            stations: GroundStations::default(),
+            ground_every: Every::hz(1.0),
+            link_check: Every::hz(1.0),
+            link: LinkCount::default(),
+            sent: 0,
+            failed: 0,
+            unsent: 0,
+        })
+    }
 }
 
 impl Node for TelemetryNode {
@@ -616,5 +628,108 @@ impl Node for TelemetryNode {
             }
         }
         Ok(Flow::Continue)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! Telemetry's process under the rig against a real Zenoh ground station on loopback:
+    //! the vehicle's state goes to the ground, the station's heartbeat comes back to the
+    //! bus as the ground link, in both modes. Zenoh delivers on its own threads, so the
+    //! test turns the node until each thing has arrived (readiness, bounded only against
+    //! a hang), and asserts what arrived.
+    use super::*;
+    use sar_interfaces::node::{Mode, Rig};
+    use sar_interfaces::scenario::Scenario;
+    use std::time::Instant;
+
+    const STEP_NS: u64 = 100_000_000;
+    const HANG: Duration = Duration::from_secs(60);
+
+    fn station(port: u16) -> zenoh::Session {
+        let mut z = zenoh::Config::default();
+        for (k, v) in [
+            ("mode", "\"peer\"".to_string()),
+            ("scouting/multicast/enabled", "false".into()),
+            ("listen/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
+        ] {
+            z.insert_json5(k, &v).unwrap();
+        }
+        zenoh::open(z).wait().unwrap()
+    }
+
+    #[test]
+    fn the_state_goes_to_the_ground_and_the_stations_heartbeat_comes_back_as_the_ground_link_in_both_modes() {
+        for mode in Mode::BOTH {
+            let port = std::net::TcpListener::bind("127.0.0.1:0")
+                .unwrap()
+                .local_addr()
+                .unwrap()
+                .port();
+            let ground = station(port);
+            let state_sub = ground.declare_subscriber("sar/rig1/state").wait().unwrap();
+            let cfg = TelemetryConfig {
+                vehicle_id: "rig1".into(),
+                connect: vec![format!("tcp/127.0.0.1:{port}")],
+                ..Default::default()
+            };
+            let rig = Rig::new("telemetry", mode).unwrap();
+            let mut node = TelemetryNode::open(&rig.node_bus, &cfg, &Scenario::paper_default()).unwrap();
+            let states = rig.peer.publisher::<VehicleState>().unwrap();
+            let links = rig.peer.subscriber::<GroundLink>().unwrap();
+            let started = Instant::now();
+            let clock = std::cell::Cell::new(0);
+            let turn = |node: &mut TelemetryNode| {
+                assert!(started.elapsed() < HANG, "{mode:?}: hung");
+                clock.set(clock.get() + STEP_NS);
+                assert_eq!(rig.turn(node, clock.get()).unwrap(), Flow::Continue);
+                clock.get()
+            };
+            // Before the session: the ground link still says once a second that nobody is heard.
+            turn(&mut node);
+            let first = links
+                .try_recv()
+                .unwrap()
+                .expect("a ground link before the session");
+            assert!(first.peers.is_empty() && first.last_heard_ns().is_none());
+            while node.ground.is_none() {
+                turn(&mut node);
+            }
+            // A state a turn, each with its own north, until one is on the ground.
+            let sent_from = clock.get();
+            let got = loop {
+                let t = clock.get() + STEP_NS;
+                states
+                    .publish(|s| {
+                        s.stamp_ns = t;
+                        s.position_ned.north = t as f64 / 1e9;
+                    })
+                    .unwrap();
+                turn(&mut node);
+                if let Ok(Some(sample)) = state_sub.try_recv() {
+                    break serde_json::from_slice::<serde_json::Value>(&sample.payload().to_bytes()).unwrap();
+                }
+            };
+            let (stamp, north) = (
+                got["stamp_ns"].as_u64().unwrap(),
+                got["position_ned"]["north"].as_f64().unwrap(),
+            );
+            assert!(stamp > sent_from && stamp <= clock.get(), "{mode:?}: {got}");
+            assert_eq!(north, stamp as f64 / 1e9, "{mode:?}: the state as published");
+            // The station's heartbeat, until the bus hears of it.
+            let heard = loop {
+                ground.put("sar/ground/base/heartbeat", "{}").wait().unwrap();
+                let t = turn(&mut node);
+                if let Some(l) = std::iter::from_fn(|| links.try_recv().unwrap()).last()
+                    && let Some(h) = l.last_heard_ns()
+                {
+                    break (l, h, t);
+                }
+            };
+            let (link, heard_ns, at) = heard;
+            assert_eq!(link.peers.len(), 1, "{mode:?}: one station");
+            assert_eq!(heard_ns, at, "{mode:?}: heard in the turn that took it");
+            assert_eq!(link.via, GroundLinkVia::Zenoh, "{mode:?}");
+        }
     }
 }

@@ -14,7 +14,7 @@
 use crate::control::Control;
 use crate::coverage::{CoverageParams, lawn_mower};
 use crate::fence::Fence;
-use crate::route::Ours;
+use crate::route::Insertion;
 use sar_interfaces::config::PlannerConfig;
 use sar_interfaces::geo::Point2;
 use sar_interfaces::messages::*;
@@ -77,7 +77,7 @@ pub struct Mission {
     vehicle: Option<VehicleState>,
     /// Current service order (ROI ids); for LIG, the batch being flown.
     route: Vec<u32>,
-    ours: Ours,
+    insertion: Insertion,
     replan_us: f32,
     replans: u64,
     command_seq: u64,
@@ -94,6 +94,8 @@ pub struct Mission {
     /// Mission time of the newest failsafe state and detections, for the pre-flight checks.
     failsafe_heard_ns: Option<u64>,
     detections_heard_ns: Option<u64>,
+    /// How stale each watched input may be (`deploy/graph.toml`).
+    deadlines: sar_interfaces::graph::Deadlines,
     /// Where the newest detections' frames came from.
     detections_origin: FrameOrigin,
     /// The bridge's newest link report (its check of PX4's failsafe parameters).
@@ -139,7 +141,7 @@ impl Mission {
             step,
             vehicle: None,
             route: Vec::new(),
-            ours: Ours::default(),
+            insertion: Insertion::default(),
             replan_us: 0.0,
             replans: 0,
             command_seq: 0,
@@ -153,8 +155,16 @@ impl Mission {
             detections_heard_ns: None,
             detections_origin: FrameOrigin::Unknown,
             link: None,
+            deadlines: sar_interfaces::graph::graph().deadlines("planner", &Default::default()),
             cfg,
         }
+    }
+
+    /// The same mission judging its inputs' freshness by the deadlines the graph gives
+    /// the planner under `policy` (the operator's, as loaded; the default policy's until).
+    pub fn with_policy(mut self, policy: &sar_interfaces::config::FailsafePolicy) -> Self {
+        self.deadlines = sar_interfaces::graph::graph().deadlines("planner", policy);
+        self
     }
 
     pub fn sweep(&self) -> &[Point2] {

@@ -2,6 +2,7 @@
 //! named (an operator's start is refused with all of them).
 
 use super::*;
+use sar_interfaces::topics;
 
 /// A distance for a message: metres, or kilometres when far.
 fn distance_words(m: f64) -> String {
@@ -11,6 +12,11 @@ fn distance_words(m: f64) -> String {
         format!("{m:.1} m")
     }
 }
+/// A deadline for a message: "1.5 s".
+fn seconds_words(ns: u64) -> String {
+    format!("{} s", ns as f64 / 1e9)
+}
+
 impl Mission {
     /// What the vehicle lacks to start a mission now: every failing pre-flight check, named.
     pub fn preflight(&self, now_ns: u64) -> Vec<String> {
@@ -18,9 +24,8 @@ impl Mission {
         let Some(v) = self.vehicle else {
             return vec!["no vehicle state from the bridge".into()];
         };
-        let fresh = |t: Option<u64>, limit_s: f64| {
-            t.is_some_and(|t| now_ns.saturating_sub(t) as f64 <= limit_s * 1e9)
-        };
+        let fresh = |topic: &str, heard: Option<u64>| self.deadlines.fresh(topic, heard, now_ns);
+        let words = |topic: &str| seconds_words(self.deadlines.of(topic));
         if v.link != LinkStatus::Connected {
             failed.push(format!("autopilot link {:?}", v.link));
         }
@@ -74,14 +79,20 @@ impl Mission {
         if self.sweep.is_empty() {
             failed.push("the fence holds no sweep".into());
         }
-        if !fresh(self.failsafe_heard_ns, 1.0) {
-            failed.push("no failsafe state in the last second (is sar-failsafe running?)".into());
+        if !fresh(topics::FAILSAFE_STATE, self.failsafe_heard_ns) {
+            failed.push(format!(
+                "no failsafe state in the last {} (is sar-failsafe running?)",
+                words(topics::FAILSAFE_STATE)
+            ));
         } else if self.failsafe_action.overrides_planner() {
             failed.push("a failsafe action is in force".into());
         }
         if self.cfg.preflight_requires_detector {
-            if !fresh(self.detections_heard_ns, 2.0) {
-                failed.push("no detections in the last 2 s (camera and detector running?)".into());
+            if !fresh(topics::DETECTIONS, self.detections_heard_ns) {
+                failed.push(format!(
+                    "no detections in the last {} (camera and detector running?)",
+                    words(topics::DETECTIONS)
+                ));
             } else if !matches!(
                 self.detections_origin,
                 FrameOrigin::Camera | FrameOrigin::Rendered

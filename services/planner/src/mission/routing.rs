@@ -76,9 +76,9 @@ impl Mission {
         let order = match self.cfg.router {
             RouterKind::Nn => NearestNeighbour.route(&inst),
             RouterKind::Lig => Lig::batch(&inst, inst.start(), &(0..pending.len()).collect::<Vec<_>>(), 3),
-            RouterKind::Ours => {
+            RouterKind::Insertion => {
                 let ids: Vec<u64> = pending.iter().map(|&i| i as u64).collect();
-                self.ours.replan(&inst, &ids)
+                self.insertion.replan(&inst, &ids)
             }
         };
         self.replan_us = t0.elapsed().as_secs_f32() * 1e6;

@@ -8,7 +8,7 @@
 //! - [`HeldKarp`]: exact dynamic programme, for checking (up to 13 points).
 //! - [`BestKnown`]: a long iterated local search (many restarts of 2-opt + Or-opt with
 //!   double-bridge kicks); the benchmark's reference, labelled "best known".
-//! - [`Ours`]: incremental — new ROIs are put in by cheapest insertion into the current
+//! - [`Insertion`]: incremental — new ROIs are put in by cheapest insertion into the current
 //!   route, gone ones taken out, then 2-opt and Or-opt with neighbour lists and a fixed
 //!   number of kicks (a count, not a clock, so replays are bit-exact). Why this method:
 //!   insertion keeps most of the last route, so a replan costs about one local search
@@ -135,13 +135,13 @@ pub trait Router {
 }
 
 mod baselines;
-mod ours;
+mod insertion;
 mod reference;
 mod search;
 #[cfg(test)]
 mod tests;
 
 pub use baselines::{Lig, NearestNeighbour};
-pub use ours::Ours;
+pub use insertion::Insertion;
 pub use reference::{BestKnown, HELD_KARP_MAX, HeldKarp};
 pub use search::LocalSearch;

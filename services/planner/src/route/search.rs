@@ -1,5 +1,5 @@
 //! Local search on open paths (2-opt, Or-opt, double-bridge kicks, cheapest insertion):
-//! the machinery `Ours` and `BestKnown` share. Deterministic for a given seed.
+//! the machinery `Insertion` and `BestKnown` share. Deterministic for a given seed.
 
 use super::Instance;
 use rand::Rng;

@@ -77,7 +77,7 @@ fn every_router_returns_a_permutation() {
         Box::new(NearestNeighbour),
         Box::new(Lig::default()),
         Box::new(BestKnown::default()),
-        Box::new(Ours::default()),
+        Box::new(Insertion::default()),
     ];
     for mut r in routers {
         for (seed, n) in [(1, 0), (2, 1), (3, 2), (4, 25), (5, 60)] {
@@ -100,14 +100,14 @@ fn best_known_and_ours_reach_the_optimum_on_small_instances() {
             (reference - opt).abs() < 1e-6,
             "seed {seed}: reference {reference} vs optimum {opt}"
         );
-        let ours = inst.length(&Ours::default().route(&inst));
+        let ours = inst.length(&Insertion::default().route(&inst));
         assert!(ours <= opt * 1.02, "seed {seed}: ours {ours} vs optimum {opt}");
     }
 }
 
 #[test]
 fn ours_keeps_its_route_across_replans_and_never_loses_an_roi() {
-    let mut ours = Ours::default();
+    let mut ours = Insertion::default();
     let pts = random_points(42, 40);
     let mut pending: Vec<u64> = (0..20).collect();
     let route_ids =

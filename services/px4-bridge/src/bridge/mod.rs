@@ -16,12 +16,12 @@
 //! stream goes on for [`PROBE_NS`]: if that was PX4's offboard-loss fallback, PX4 returns
 //! to offboard by its own rule; a pilot's choice it ignores.
 
-use crate::autopilot::{Admission, AutopilotLock, StreamRequests};
+use crate::admission::{Admission, AutopilotLock, StreamRequests};
 use crate::commands::{CommandQueue, Finished, Outgoing};
 use crate::control::Arbiter;
 use crate::params::{ParamCheck, ParamReport, policy_params};
 use crate::rc::MissionSwitch;
-use crate::telemetry::{LinkEvent, TelemetryTracker};
+use crate::vehicle_state::{LinkEvent, VehicleStateTracker};
 use mavlink::MavHeader;
 use mavlink::dialects::common::{
     MavCmd, MavFrame, MavMessage, MavType, PositionTargetTypemask, SET_POSITION_TARGET_LOCAL_NED_DATA,
@@ -112,7 +112,7 @@ enum Offboard {
 
 pub struct Bridge {
     cfg: Px4BridgeConfig,
-    pub telemetry: TelemetryTracker,
+    pub vehicle: VehicleStateTracker,
     commands: CommandQueue,
     params: ParamCheck,
     setpoint: Option<Setpoint>,
@@ -121,6 +121,8 @@ pub struct Bridge {
     offboard: Offboard,
     failsafe_applied: FailsafeAction,
     policy: FailsafePolicy,
+    /// How stale the failsafe's heartbeat and the setpoints may be (`deploy/graph.toml`).
+    deadlines: sar_interfaces::graph::Deadlines,
     fence: Option<Polygon>,
     /// When the failsafe was last heard (its heartbeat).
     failsafe_heard_ns: Option<u64>,
@@ -175,7 +177,7 @@ mod watchdogs;
 impl Bridge {
     pub fn new(cfg: Px4BridgeConfig, policy: &FailsafePolicy, fence: Option<Polygon>) -> Self {
         Self {
-            telemetry: TelemetryTracker::new(
+            vehicle: VehicleStateTracker::new(
                 cfg.target_system,
                 cfg.target_component,
                 cfg.link_timeout_s,
@@ -213,6 +215,7 @@ impl Bridge {
             offboard: Offboard::Adopting,
             failsafe_applied: FailsafeAction::None,
             policy: policy.clone(),
+            deadlines: sar_interfaces::graph::graph().deadlines("px4-bridge", policy),
             fence,
             failsafe_heard_ns: None,
             watchdog: None,
@@ -252,7 +255,7 @@ impl Bridge {
     fn sync_control(&mut self) {
         self.arbiter
             .set_probing(matches!(self.offboard, Offboard::Probing { .. }));
-        self.telemetry.state.control = self.arbiter.state();
+        self.vehicle.state.control = self.arbiter.state();
     }
 
     /// Takes one frame from the autopilot link; says what was made of it (main locks a UDP
@@ -273,7 +276,7 @@ impl Bridge {
         }
         let from_autopilot = header.system_id == self.cfg.target_system as u32
             && header.component_id == self.cfg.target_component;
-        if from_autopilot && self.telemetry.silence_ms(now_ns) as f64 >= self.cfg.command_timeout_s * 1e3 {
+        if from_autopilot && self.vehicle.silence_ms(now_ns) as f64 >= self.cfg.command_timeout_s * 1e3 {
             self.heard_after_silence_ns = Some(now_ns);
         }
         if let Some((kind, source)) = self.resend_when_heard.take() {
@@ -288,7 +291,7 @@ impl Bridge {
         }
         self.streams.on_message(msg, now_ns);
         if let Some(e) = self
-            .telemetry
+            .vehicle
             .apply(header.system_id, header.component_id, msg, now_ns)
         {
             if matches!(e, LinkEvent::Connected | LinkEvent::Recovered) {
@@ -296,7 +299,7 @@ impl Bridge {
             }
             self.reports.push(Report::Link(e));
         }
-        if let Some(shift) = self.telemetry.take_frame_shift() {
+        if let Some(shift) = self.vehicle.take_frame_shift() {
             self.on_frame_shift(shift);
         }
         match msg {
@@ -344,7 +347,7 @@ impl Bridge {
                 self.reports.push(Report::MissionSwitch);
             }
             MavMessage::HEARTBEAT(_) => {
-                let s = &self.telemetry.state;
+                let s = &self.vehicle.state;
                 let (mode, armed) = (s.flight_mode, s.armed);
                 let in_air = s.landed_state != LandedState::OnGround;
                 // Whose the mode is, judged while the stream is as it was when PX4 chose it.
@@ -455,7 +458,7 @@ impl Bridge {
         // No answer while the link was down (silent now, or silent for a while since the
         // command was first sent: its attempts may never have reached PX4) is no refusal:
         // the command goes again when the autopilot is heard.
-        let silent_now = self.telemetry.silence_ms(r.stamp_ns) as f64 >= self.cfg.command_timeout_s * 1e3;
+        let silent_now = self.vehicle.silence_ms(r.stamp_ns) as f64 >= self.cfg.command_timeout_s * 1e3;
         let gap_since_sent = done
             .sent_ns
             .is_some_and(|sent| self.heard_after_silence_ns.is_some_and(|h| h >= sent));
@@ -538,7 +541,7 @@ impl Bridge {
             ),
             CommandKind::Disarm => (MavCmd::MAV_CMD_COMPONENT_ARM_DISARM, [0.0; 7]),
             CommandKind::Takeoff => {
-                let s = &self.telemetry.state;
+                let s = &self.vehicle.state;
                 if !s.home_valid {
                     self.refuse(&cmd, "the autopilot has not reported home yet", now_ns);
                     return;
@@ -592,16 +595,16 @@ impl Bridge {
             out.push(px4::peer_heartbeat(MavType::MAV_TYPE_ONBOARD_CONTROLLER));
             self.next_heartbeat_ns = now_ns + 1_000_000_000;
         }
-        if let Some(reply) = self.telemetry.timesync_reply.take() {
+        if let Some(reply) = self.vehicle.timesync_reply.take() {
             out.push(MavMessage::TIMESYNC(reply));
         }
-        if self.telemetry.state.link == LinkStatus::Connected && self.timesync_every.due(now_ns) {
+        if self.vehicle.state.link == LinkStatus::Connected && self.timesync_every.due(now_ns) {
             out.push(MavMessage::TIMESYNC(TimeSync::request(now_ns)));
         }
-        if let Some(e) = self.telemetry.tick(now_ns) {
+        if let Some(e) = self.vehicle.tick(now_ns) {
             self.reports.push(Report::Link(e));
         }
-        if self.offboard == Offboard::Adopting && self.setpoint.is_none() && self.telemetry.state.home_valid {
+        if self.offboard == Offboard::Adopting && self.setpoint.is_none() && self.vehicle.state.home_valid {
             self.hold_point = self.hold_point.or(self.here());
         }
         if let Offboard::Probing { until_ns } = self.offboard
@@ -609,7 +612,7 @@ impl Bridge {
         {
             tracing::info!(
                 "PX4 stayed in {:?}: not its offboard-loss fallback, the stream stops",
-                self.telemetry.state.flight_mode
+                self.vehicle.state.flight_mode
             );
             self.offboard = Offboard::Off;
         }
@@ -619,7 +622,7 @@ impl Bridge {
         // origin, on the ground (a bridge restarted in flight hears PX4 within a few tens of
         // milliseconds; until then PX4's own offboard-loss timer stands).
         let streaming = (!matches!(self.offboard, Offboard::Off | Offboard::Adopting) || adopting)
-            && self.telemetry.position_known();
+            && self.vehicle.position_known();
         if streaming && now_ns >= self.next_setpoint_ns {
             out.push(self.setpoint_message(now_ns));
             self.next_setpoint_ns = now_ns + self.setpoint_period_ns;
@@ -646,8 +649,8 @@ impl Bridge {
         }
         self.flush_reasonless(now_ns);
         self.sync_control();
-        if self.telemetry.state.link == LinkStatus::Connected {
-            let (msgs, reports) = self.params.poll(now_ns, !self.telemetry.state.armed);
+        if self.vehicle.state.link == LinkStatus::Connected {
+            let (msgs, reports) = self.params.poll(now_ns, !self.vehicle.state.armed);
             out.extend(msgs);
             self.reports.extend(reports.into_iter().map(Report::Param));
             out.extend(

@@ -17,9 +17,9 @@ impl Bridge {
 
     /// Where the vehicle is, once any position of it was heard.
     pub(super) fn here(&self) -> Option<Ned> {
-        self.telemetry
+        self.vehicle
             .position_known()
-            .then_some(self.telemetry.state.position_ned)
+            .then_some(self.vehicle.state.position_ned)
     }
 
     /// Home came or moved: the points the stream keeps (the hold point, the moving
@@ -98,13 +98,13 @@ impl Bridge {
     pub(super) fn setpoint_message(&mut self, now_ns: u64) -> MavMessage {
         // The planner's setpoints are about home: until PX4 says where home is in its frame
         // they cannot be sent to it, and the stream holds where the vehicle is.
-        let home_known = self.telemetry.state.home_valid;
+        let home_known = self.vehicle.state.home_valid;
         let (target, yaw, speed) = match (&self.setpoint, self.failsafe_applied.overrides_planner()) {
             (Some(sp), false) if home_known => (sp.position, sp.yaw_rad, sp.speed_m_s as f64),
             // The stream runs only once the vehicle's position is heard: the hold point is
             // taken from it then, never from a default.
             _ => (
-                *self.hold_point.get_or_insert(self.telemetry.state.position_ned),
+                *self.hold_point.get_or_insert(self.vehicle.state.position_ned),
                 f32::NAN,
                 0.0,
             ),
@@ -114,11 +114,11 @@ impl Bridge {
         } else {
             self.cfg.offboard_default_speed_m_s
         };
-        let s = &self.telemetry.state;
+        let s = &self.vehicle.state;
         let (vehicle, v) = (s.position_ned, s.velocity_ned);
         let lead_max = self.cfg.offboard_max_lead_m;
         let far = |r: &Along| r.position.horizontal_distance(&vehicle) > 2.0 * lead_max;
-        let boot = self.telemetry.autopilot_boot_ns;
+        let boot = self.vehicle.autopilot_boot_ns;
         let mut r = match self.reference.filter(|r| !far(r)) {
             Some(r) => r,
             None => {
@@ -161,7 +161,7 @@ impl Bridge {
             r.step(dt, target, &limits, pace);
         }
         self.reference = Some(r);
-        let local = self.telemetry.to_px4_local(&r.position);
+        let local = self.vehicle.to_px4_local(&r.position);
         let mut mask = PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE;
         if yaw.is_nan() {
             mask |= PositionTargetTypemask::POSITION_TARGET_TYPEMASK_YAW_IGNORE;

@@ -63,7 +63,7 @@ fn bridge() -> Bridge {
     });
     b.on_mavlink(&px4(), &home, 0);
     // The tests move the offboard point by the mission clock: no autopilot stamps yet.
-    b.telemetry.autopilot_boot_ns = None;
+    b.vehicle.autopilot_boot_ns = None;
     b
 }
 
@@ -442,7 +442,7 @@ fn ground_station_heartbeats_become_the_ground_link() {
     assert_eq!(link.last_heard_ns(), Some(123 * MS));
     assert_eq!(link.peers[0].id, 255);
     // And it is no autopilot heartbeat: the vehicle's state is untouched.
-    assert!(!b.telemetry.state.armed);
+    assert!(!b.vehicle.state.armed);
 }
 
 #[test]
@@ -503,10 +503,10 @@ fn a_bridge_restarted_in_flight_keeps_pxs_offboard_with_the_planners_setpoints()
             t * MS,
         );
         // PX4's clock, which the point moves in, as its stamped messages bring it.
-        b.telemetry.autopilot_boot_ns = Some(t * MS);
+        b.vehicle.autopilot_boot_ns = Some(t * MS);
         let out = b.tick(t * MS);
         if let Some(p) = position_targets(&out).pop() {
-            b.telemetry.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64) - home_local;
+            b.vehicle.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64) - home_local;
             sent.push(p);
         }
     }
@@ -516,7 +516,7 @@ fn a_bridge_restarted_in_flight_keeps_pxs_offboard_with_the_planners_setpoints()
         "the same place after home: {first:?}"
     );
     let last = sent.last().unwrap();
-    let want = b.telemetry.to_px4_local(&planned);
+    let want = b.vehicle.to_px4_local(&planned);
     assert_eq!(want, planned + home_local);
     // Home-NED -38.4 is 0.1 m above the plan: never more than that from it (a point kept in
     // PX4's frame and read about home would be 1.5 m low, as on PX4 SITL).
@@ -544,8 +544,8 @@ fn a_bridge_restarted_in_flight_keeps_pxs_offboard_with_the_planners_setpoints()
         },
         0,
     );
-    assert_eq!(b.telemetry.state.control.holder, ControlHolder::Px4);
-    assert!(b.telemetry.state.control.probing);
+    assert_eq!(b.vehicle.state.control.holder, ControlHolder::Px4);
+    assert!(b.vehicle.state.control.probing);
     let streamed = |b: &mut Bridge, t: u64| {
         let out = b.tick(t);
         assert!(longs(&out).is_empty(), "no mode request");
@@ -559,13 +559,13 @@ fn a_bridge_restarted_in_flight_keeps_pxs_offboard_with_the_planners_setpoints()
         "the probe ended"
     );
     assert!(!b.offboard_streaming());
-    assert!(!b.telemetry.state.control.probing);
+    assert!(!b.vehicle.state.control.probing);
 }
 
 #[test]
 fn a_refused_arm_carries_the_autopilots_reason_and_another_system_cannot_move_home() {
     let mut b = bridge();
-    let home = b.telemetry.state.home;
+    let home = b.vehicle.state.home;
     b.on_command(cmd(CommandKind::Arm, CommandSource::Planner, 5), 0);
     assert_eq!(longs(&b.tick(10 * MS)).len(), 1);
     let text = MavMessage::STATUSTEXT(STATUSTEXT_DATA {
@@ -613,8 +613,8 @@ fn a_refused_arm_carries_the_autopilots_reason_and_another_system_cannot_move_ho
         b.on_mavlink(&intruder, &armed_heartbeat(FlightMode::Offboard), 40 * MS),
         Admission::Dropped
     );
-    assert_eq!(b.telemetry.state.home, home);
-    assert!(!b.telemetry.state.armed);
+    assert_eq!(b.vehicle.state.home, home);
+    assert!(!b.vehicle.state.armed);
     assert_eq!(b.autopilot.foreign_frames, 2);
 }
 
@@ -712,7 +712,7 @@ fn the_offboard_stream_is_a_point_moving_to_the_target_at_the_planners_speed_wit
         let targets = position_targets(&out);
         // PX4 follows the point closely (its velocity feed-forward).
         if let Some(p) = targets.last() {
-            b.telemetry.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64);
+            b.vehicle.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64);
         }
         sent.extend(targets.into_iter().map(|p| (t, p)));
     }
@@ -923,7 +923,7 @@ fn a_failsafe_hold_lost_in_a_dropout_that_ended_before_it_gave_up_is_sent_again_
         .unwrap_or_else(|| panic!("the Hold was not sent again: {sent:?}"));
     // Given up at 2.1 s (4 attempts of 0.5 s from 0.1 s), sent again at the next frame.
     assert!((2_100..=2_200).contains(&first_again.0), "{sent:?}");
-    assert_eq!(b.telemetry.state.control.holder, ControlHolder::Failsafe);
+    assert_eq!(b.vehicle.state.control.holder, ControlHolder::Failsafe);
 }
 
 #[test]
@@ -968,7 +968,7 @@ fn the_offboard_point_moves_in_the_autopilots_own_time() {
         let out = b.tick(t * MS);
         accept_all(&mut b, &out, t * MS);
         if let Some(p) = position_targets(&out).pop() {
-            b.telemetry.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64);
+            b.vehicle.state.position_ned = Ned::new(p.x as f64, p.y as f64, p.z as f64);
             sent.push((t, boot_ms, p));
         }
     }
@@ -1004,7 +1004,7 @@ fn a_vehicle_trailing_the_point_by_a_metre_and_a_half_is_flown_at_the_full_plann
         let out = b.tick(t * MS);
         accept_all(&mut b, &out, t * MS);
         if let Some(p) = position_targets(&out).pop() {
-            b.telemetry.state.position_ned = Ned::new(p.x as f64 - 1.5, p.y as f64, p.z as f64);
+            b.vehicle.state.position_ned = Ned::new(p.x as f64 - 1.5, p.y as f64, p.z as f64);
             if let Some((t0, x0)) = last
                 && t > 10_000
             {

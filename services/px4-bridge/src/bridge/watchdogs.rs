@@ -2,6 +2,7 @@
 //! heard, setpoints stale or outside the fence), sent as the watchdog's.
 
 use super::*;
+use sar_interfaces::topics;
 
 impl Bridge {
     pub(super) fn watchdog_over(&mut self) {
@@ -11,8 +12,8 @@ impl Bridge {
     }
 
     pub(super) fn failsafe_alive(&self, now_ns: u64) -> bool {
-        self.failsafe_heard_ns
-            .is_some_and(|t| now_ns.saturating_sub(t) as f64 <= self.policy.failsafe_heartbeat_s * 1e9)
+        self.deadlines
+            .fresh(topics::FAILSAFE_STATE, self.failsafe_heard_ns, now_ns)
     }
 
     /// Obeys the failsafe: a new action cancels whatever was queued and is sent at once.
@@ -67,7 +68,7 @@ impl Bridge {
     /// the stack's own driving only: in any mode but offboard PX4 or a pilot flies (a
     /// return or landing under way is not replaced by a Hold).
     pub(super) fn watchdogs(&mut self, now_ns: u64) {
-        let s = &self.telemetry.state;
+        let s = &self.vehicle.state;
         if !s.armed
             || s.flight_mode != FlightMode::Offboard
             || self.failsafe_applied.overrides_planner()
@@ -78,13 +79,14 @@ impl Bridge {
         let why = if !self.failsafe_alive(now_ns) {
             // Before the first state, count from the bridge's start.
             let since = self.failsafe_heard_ns.or(self.boot_ns).unwrap_or(now_ns);
-            (now_ns.saturating_sub(since) as f64 > self.policy.failsafe_heartbeat_s * 1e9)
-                .then_some(FAILSAFE_SILENT)
+            (!self.deadlines.fresh(topics::FAILSAFE_STATE, Some(since), now_ns)).then_some(FAILSAFE_SILENT)
         } else {
             None
         };
         let stale = matches!(self.offboard, Offboard::Active | Offboard::Requested)
-            && now_ns.saturating_sub(self.setpoint_ns) as f64 > self.policy.setpoint_stale_s * 1e9;
+            && !self
+                .deadlines
+                .fresh(topics::SETPOINT, Some(self.setpoint_ns), now_ns);
         let outside = self.fence_refused_ns.is_some_and(|t| t > self.setpoint_ns);
         let why = why.or(stale.then_some(if outside {
             SETPOINTS_OUTSIDE

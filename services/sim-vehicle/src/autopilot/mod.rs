@@ -1,9 +1,9 @@
 //! A PX4-like autopilot around the point-mass body: PX4's modes and their transitions,
 //! arming checks, command acknowledgements, offboard rules, RTL, parameters, the texts PX4
 //! says, and the telemetry PX4 streams to a companion, at PX4-like rates. Pure: driven by
-//! `handle` (incoming MAVLink), `step` (sim time) and `telemetry` (what is due now). This
+//! `handle` (incoming MAVLink), `step` (sim time) and `streams_due` (what is due now). This
 //! file is the mode machine; COMMAND_LONG handling is in [`commands`], the parameter
-//! server in [`params`], the telemetry encoding and its rates in [`telemetry`].
+//! server in [`params`], the streams and their rates in [`streams`].
 //!
 //! Invariants (each PX4's, read from its source): offboard is refused unless setpoints
 //! arrived in the last 0.5 s, and flown by PX4's position controller (a far position-only
@@ -15,7 +15,7 @@
 
 mod commands;
 mod params;
-mod telemetry;
+mod streams;
 
 use crate::dynamics::{Battery, Body, Limits, OffboardTarget};
 use mavlink::dialects::common::*;
@@ -25,7 +25,7 @@ use sar_interfaces::messages::{FlightMode, GeoPoint, Ned};
 use sar_interfaces::scenario::{AutopilotClock, Scenario};
 use sar_mavlink::px4::ParamValue;
 use std::collections::BTreeMap;
-use telemetry::Schedule;
+use streams::Schedule;
 
 /// What the autopilot is doing, finer than the mode it reports.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -657,7 +657,7 @@ mod tests {
         let (mut local, mut home) = (None, None);
         for _ in 0..300 {
             run(&mut ap, 0.01);
-            for m in ap.telemetry() {
+            for m in ap.streams_due() {
                 match m {
                     MavMessage::LOCAL_POSITION_NED(l) => local = Some((l.x, l.y, l.z)),
                     MavMessage::HOME_POSITION(h) => home = Some((h.x, h.y, h.z)),
@@ -732,12 +732,12 @@ mod tests {
     }
 
     #[test]
-    fn telemetry_rates_follow_sim_time() {
+    fn streams_follow_sim_time() {
         let mut ap = Autopilot::new(&Scenario::paper_default());
         let mut counts = BTreeMap::new();
         for _ in 0..1000 {
             ap.step(0.01);
-            for m in ap.telemetry() {
+            for m in ap.streams_due() {
                 *counts.entry(m.message_name()).or_insert(0) += 1;
             }
         }
@@ -754,7 +754,7 @@ mod tests {
         let mut sent = Vec::new();
         for _ in 0..(seconds / 0.01) as usize {
             ap.step(0.01);
-            sent.extend(ap.telemetry().into_iter().map(|m| (ap.t, m)));
+            sent.extend(ap.streams_due().into_iter().map(|m| (ap.t, m)));
         }
         (ap, sent)
     }
@@ -951,7 +951,7 @@ mod tests {
         ap.ground_param_set("NAV_DLL_ACT", 2.0);
         let mut announced = Vec::new();
         let mut grab = |ap: &mut Autopilot| {
-            for m in ap.telemetry() {
+            for m in ap.streams_due() {
                 if let MavMessage::PARAM_VALUE(v) = m {
                     announced.push(sar_mavlink::px4::param_name(&v.param_id));
                 }
@@ -979,7 +979,7 @@ mod tests {
     }
 
     fn texts(ap: &mut Autopilot) -> Vec<String> {
-        ap.telemetry()
+        ap.streams_due()
             .into_iter()
             .filter_map(|m| match m {
                 MavMessage::STATUSTEXT(t) => {

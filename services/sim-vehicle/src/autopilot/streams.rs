@@ -89,7 +89,7 @@ impl Autopilot {
     }
 
     /// The telemetry due at the current sim time.
-    pub fn telemetry(&mut self) -> Vec<MavMessage> {
+    pub fn streams_due(&mut self) -> Vec<MavMessage> {
         let t = self.t;
         // Stamps on the autopilot's own boot clock, as PX4's are.
         let boot_ns = self.clock.boot_ns(t);

@@ -4,7 +4,7 @@
 //! from WGS84 through ECEF, whatever origin PX4's own local frame has; `px4_offset` is
 //! what must be added to a home-NED point to get PX4's local NED (for setpoints). Until
 //! home is known, positions are PX4's local ones and `px4_offset` is zero; when home comes
-//! (or moves), [`TelemetryTracker::take_frame_shift`] says by how much a point kept from
+//! (or moves), [`VehicleStateTracker::take_frame_shift`] says by how much a point kept from
 //! before must move to stay the same place. Every
 //! value in the state is finite and physically plausible: a message carrying a NaN, a zero
 //! quaternion or an absurd position is counted and dropped whole ([`implausible`]).
@@ -85,7 +85,7 @@ pub enum LinkEvent {
 }
 
 #[derive(Debug, Clone)]
-pub struct TelemetryTracker {
+pub struct VehicleStateTracker {
     pub state: VehicleState,
     frame: Option<LocalFrame>,
     /// Home in PX4's local frame (HOME_POSITION x, y, z).
@@ -124,7 +124,7 @@ fn ms_to_ns(ms: u64) -> u64 {
     ms * 1_000_000
 }
 
-impl TelemetryTracker {
+impl VehicleStateTracker {
     pub fn new(
         target_system: u8,
         target_component: u8,
@@ -402,7 +402,7 @@ mod tests {
 
     #[test]
     fn global_position_becomes_ned_about_home_and_setpoints_shift_to_px4_local() {
-        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        let mut t = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
         assert_eq!(t.apply(1, 1, &home_msg(), 0), None, "telemetry is no heartbeat");
         assert_eq!(t.apply(1, 1, &px4_heartbeat(), 0), Some(LinkEvent::Connected));
         let frame = t.home_frame().unwrap();
@@ -443,7 +443,7 @@ mod tests {
     /// estimator's origin, so a kept point flew the vehicle 1.5 m low for a whole leg).
     #[test]
     fn a_point_kept_from_before_home_moves_with_the_frame_and_stays_the_same_place() {
-        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        let mut t = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
         t.apply(1, 1, &px4_heartbeat(), 0);
         t.apply(
             1,
@@ -497,7 +497,7 @@ mod tests {
 
     #[test]
     fn non_finite_or_absurd_telemetry_is_counted_and_dropped_whole() {
-        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        let mut t = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
         t.apply(1, 1, &home_msg(), 0);
         t.apply(1, 1, &quat([0.0, 0.0, 0.0, 1.05]), 0);
         t.apply(1, 1, &local(3.0, -40.0, 1.0), 0);
@@ -543,7 +543,7 @@ mod tests {
 
     #[test]
     fn once_time_synced_autopilot_stamps_are_on_the_mission_clock() {
-        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        let mut t = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
         // The autopilot booted 2 h before the mission clock's zero.
         let boot = |mission_ns: u64| mission_ns + 7200 * S;
         for k in 1..=6u64 {
@@ -575,7 +575,7 @@ mod tests {
 
     #[test]
     fn home_before_any_global_position_moves_the_local_position_about_home() {
-        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        let mut t = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
         t.apply(
             1,
             1,
@@ -595,7 +595,7 @@ mod tests {
 
     #[test]
     fn heartbeat_decodes_armed_and_px4_mode() {
-        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        let mut t = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
         t.apply(
             1,
             1,
@@ -622,7 +622,7 @@ mod tests {
 
     #[test]
     fn heartbeats_once_a_second_never_flap_the_link_and_their_silence_is_reported_once() {
-        let mut t = TelemetryTracker::new(1, 1, 3.0, 10_000_000);
+        let mut t = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
         assert_eq!(t.tick(10 * S), None, "no link yet, nothing to lose");
         // An autopilot that sends only its 1 Hz heartbeat (nothing streamed yet), with
         // the tick between them at 50 Hz: connected once, never lost.

@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 
 /// Our router. It remembers the route it gave last (by the callers' ids), so a replan after
 /// new ROIs appear keeps the good part of it.
-pub struct Ours {
+pub struct Insertion {
     /// Work per replan, in kicks times points: `kick_work / n` kicks of the iterated
     /// local search (so latency stays about flat as the route grows) up to `full_limit`
     /// points; past that, only a local search in a window around each inserted point
@@ -19,7 +19,7 @@ pub struct Ours {
     rng: ChaCha8Rng,
 }
 
-impl Default for Ours {
+impl Default for Insertion {
     fn default() -> Self {
         Self {
             kick_work: 700,
@@ -68,7 +68,7 @@ fn improve_window(inst: &Instance, order: &mut [usize], lo: usize, hi: usize) {
     }
 }
 
-impl Ours {
+impl Insertion {
     /// Replans for points with stable ids `ids` (parallel to the instance's points).
     pub fn replan(&mut self, inst: &Instance, ids: &[u64]) -> Vec<usize> {
         assert_eq!(ids.len(), inst.len());
@@ -113,9 +113,9 @@ impl Ours {
     }
 }
 
-impl Router for Ours {
+impl Router for Insertion {
     fn name(&self) -> &'static str {
-        "ours"
+        "insertion"
     }
     fn route(&mut self, inst: &Instance) -> Vec<usize> {
         self.reset();
