@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Makes the `sar` Debian package (cargo-deb; the layout is in services/cli/Cargo.toml) from
+# Makes the `sar` Debian package (cargo-deb; the layout is in ground/cli/Cargo.toml) from
 # binaries already built, into target/debian/sar_<version>-1_<arch>.deb.
 #
 #   tools/package.sh                                   # x86-64 (after cargo build --release)
@@ -42,7 +42,7 @@ done
 make_deb() {
     local args=(-p sar-cli --no-build --output target/debian/ --profile "${2:-release}" "${fast[@]}") deb
     # Cross-built for the vehicle: the base package; for this machine: the `ground`
-    # variant, which adds sar-rerun (services/cli/Cargo.toml).
+    # variant, which adds sar-rerun (ground/cli/Cargo.toml).
     if [ -n "$1" ]; then args+=(--target "$1"); else args+=(--variant ground); fi
     deb="$(cargo deb --quiet "${args[@]}" | tail -1)"
     [ -f "$deb" ] || die "cargo deb made no package"
@@ -65,7 +65,7 @@ fi
 arm="$(make_deb aarch64-unknown-linux-gnu emulated)"
 [ "$(dpkg-deb --field "$arm" Architecture)" = arm64 ] || die "$arm: not an arm64 package"
 contents="$(dpkg-deb --contents "$arm")"
-for f in $(sed -n 's|^ *\["target/release/\([^"]*\)".*|usr/bin/\1|p' services/cli/Cargo.toml) \
+for f in $(sed -n 's|^ *\["target/release/\([^"]*\)".*|usr/bin/\1|p' ground/cli/Cargo.toml) \
     etc/sar/sar.toml etc/sar/launch.toml etc/sar/scenarios/paper.toml \
     usr/share/sar/models/yolov8n-sar/model.ncnn.param usr/share/sar/models/yolov8n-sar/model.ncnn.bin \
     usr/share/sar/models/yolov8n-sar/metadata.yaml usr/lib/systemd/system/sar.service; do

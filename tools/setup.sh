@@ -34,7 +34,7 @@ if ((${#need_apt[@]})); then
 fi
 # Independent test peers from PyPI (pinned): pymavlink speaks MAVLink from outside our code;
 # mcap reads our recordings and jsonschema checks their messages against their schemas;
-# rerun-sdk (the version services/rerun writes with) reads the .rrd files; eclipse-zenoh
+# rerun-sdk (the version ground/rerun writes with) reads the .rrd files; eclipse-zenoh
 # (the version of the zenoh crate) plays a ground station for the telemetry.
 python_peers=("pymavlink==2.4.50" "mcap==1.6.0" "jsonschema==4.26.0" "rerun-sdk==0.36.3" "eclipse-zenoh==1.10.2")
 missing_py=()
