@@ -6,7 +6,7 @@ use sar_interfaces::messages::{Detections, RoiArray, VehicleState};
 use sar_interfaces::score::{MATCH_RADIUS_M, score};
 use sar_system_tests::*;
 use sar_tracker::recording::{self, Entry, Header};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 const RECORDING: &str = "recordings/tracker/sweep-40m.jsonl";
 
@@ -84,11 +84,25 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
             latest = s.payload().clone();
         }
     }
-    let end = Instant::now();
-    while end.elapsed() < Duration::from_secs(1) {
-        if let Some(s) = rois.recv_timeout(Duration::from_millis(100)).unwrap() {
-            latest = s.payload().clone();
-        }
+    // Every state taken (the frames that waited for them located, the snapshot of it
+    // published before the log line): a readiness signal, not a wait of some seconds.
+    let last_state = entries
+        .iter()
+        .rev()
+        .find_map(|e| match e {
+            Entry::VehicleState(s) => Some(s.stamp_ns),
+            _ => None,
+        })
+        .unwrap();
+    let taken = format!("state_ns={last_state} ");
+    assert!(
+        tracker
+            .saw_stderr(&["states taken", &taken], Duration::from_secs(30))
+            .is_some(),
+        "the tracker did not take the last state"
+    );
+    while let Some(s) = rois.try_recv().unwrap() {
+        latest = s.payload().clone();
     }
     let ids: Vec<u32> = latest.items.iter().map(|r| r.id).collect();
     for id in &confirmed_before_kill {

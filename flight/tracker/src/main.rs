@@ -135,9 +135,11 @@ impl Node for TrackerNode {
         let pipeline = &mut self.pipeline;
         // States first, so the pose history covers the detections that follow.
         let mut outcomes = Vec::new();
+        let mut took_states = false;
         while let Some(s) = self.states.try_recv()? {
             outcomes.extend(pipeline.on_vehicle_state(&s));
             self.last_stamp = s.stamp_ns;
+            took_states = true;
         }
         while let Some(d) = self.detections.try_recv()? {
             outcomes.extend(pipeline.on_detections(&d));
@@ -182,6 +184,15 @@ impl Node for TrackerNode {
             let snapshot = pipeline.snapshot(self.last_stamp, self.revision);
             self.rois.publish(|m| m.clone_from(&snapshot))?;
             self.publish_needed = false;
+        }
+        if took_states {
+            // At debug, after the snapshot: a test feeding a recording waits on the last
+            // state's stamp here, then finds every outcome of it on the topic.
+            tracing::debug!(
+                state_ns = self.last_stamp,
+                waiting = self.pipeline.waiting(),
+                "states taken"
+            );
         }
         Ok(Flow::Continue)
     }
