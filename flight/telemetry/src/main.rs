@@ -687,10 +687,9 @@ mod tests {
             };
             // Before the session: the ground link still says once a second that nobody is heard.
             turn(&mut node);
-            let first = links
-                .try_recv()
-                .unwrap()
-                .expect("a ground link before the session");
+            // Samples are copied out: a subscriber may hold only two borrowed at once.
+            let received = || links.try_recv().unwrap().map(|s| (*s).clone());
+            let first = received().expect("a ground link before the session");
             assert!(first.peers.is_empty() && first.last_heard_ns().is_none());
             while node.ground.is_none() {
                 turn(&mut node);
@@ -720,7 +719,7 @@ mod tests {
             let heard = loop {
                 ground.put("sar/ground/base/heartbeat", "{}").wait().unwrap();
                 let t = turn(&mut node);
-                if let Some(l) = std::iter::from_fn(|| links.try_recv().unwrap()).last()
+                if let Some(l) = std::iter::from_fn(received).last()
                     && let Some(h) = l.last_heard_ns()
                 {
                     break (l, h, t);
