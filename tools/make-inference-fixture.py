@@ -5,7 +5,7 @@ for the test that checks the Rust decode against them (tests/tests/inference.rs)
     python3 tools/make-inference-fixture.py [MODEL_DIR] [FRAMES_DIR]
 
 MODEL_DIR defaults to models/yolov8n-sar; FRAMES_DIR to a set rendered with
-`sar-camera dataset --world-seed 301 --seed 302` (the held-out world). Needs the
+`sar dataset --world-seed 301 --seed 302` (the held-out world). Needs the
 `ultralytics` and `ncnn` PyPI packages; Ultralytics runs the NCNN files itself, with the
 same score threshold (0.25) and NMS IoU (0.45) as the service's defaults.
 """

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Trains the victim detector (YOLOv8n from yolov8n.yaml, no pretrained weights) on frames
-# rendered by `sar-camera dataset`, exports it to NCNN and writes its evaluation on a
+# rendered by `sar dataset`, exports it to NCNN and writes its evaluation on a
 # held-out set rendered from worlds it never saw. Not part of CI (about an hour on 2 cores).
 #
 #   tools/train-detector.sh [OUT_DIR]      # default models/yolov8n-sar
@@ -41,8 +41,8 @@ work="${WORKDIR:-/tmp/sar-train}"
 export YOLO_OFFLINE=1 YOLO_AUTOINSTALL=False YOLO_CONFIG_DIR="$work/yolo-config"
 mkdir -p "$work" "$YOLO_CONFIG_DIR"
 
-cargo build --release -p sar-camera --quiet
-cam=./target/release/sar-camera
+cargo build --release -p sar-cli --quiet
+sar=./target/release/sar
 # Training worlds: the paper scenario's own (seed 7) and six others; validation and test
 # each on a world of its own.
 train_worlds=(7 101 102 103 104 105 106)
@@ -50,13 +50,13 @@ varied_n=$(( per_world * 5 / 7 )); plain_n=$(( per_world - varied_n ))
 rm -rf "$work/data"
 for w in "${train_worlds[@]}"; do
     echo "rendering world $w: $varied_n varied and $plain_n plain tiles"
-    "$cam" dataset --out "$work/data/train-$w" --n "$varied_n" --seed "$((w + render_seed))" --world-seed "$w" --crop "$tile" --varied >/dev/null
-    "$cam" dataset --out "$work/data/train-$w-plain" --n "$plain_n" --seed "$((w + 5000 + render_seed))" --world-seed "$w" --crop "$tile" >/dev/null
+    "$sar" dataset --out "$work/data/train-$w" --n "$varied_n" --seed "$((w + render_seed))" --world-seed "$w" --crop "$tile" --varied >/dev/null
+    "$sar" dataset --out "$work/data/train-$w-plain" --n "$plain_n" --seed "$((w + 5000 + render_seed))" --world-seed "$w" --crop "$tile" >/dev/null
 done
-"$cam" dataset --out "$work/data/train-pattern" --pattern 60 --seed "$((11 + render_seed))" >/dev/null
-"$cam" dataset --out "$work/data/val" --n 80 --seed 201 --world-seed 201 --crop "$tile" >/dev/null
-"$cam" dataset --out "$work/data/test" --n 80 --seed 301 --world-seed 301 >/dev/null
-"$cam" dataset --out "$work/data/negatives-test" --pattern 20 --seed 99 >/dev/null
+"$sar" dataset --out "$work/data/train-pattern" --pattern 60 --seed "$((11 + render_seed))" >/dev/null
+"$sar" dataset --out "$work/data/val" --n 80 --seed 201 --world-seed 201 --crop "$tile" >/dev/null
+"$sar" dataset --out "$work/data/test" --n 80 --seed 301 --world-seed 301 >/dev/null
+"$sar" dataset --out "$work/data/negatives-test" --pattern 20 --seed 99 >/dev/null
 
 python3 - "$work" "$out" "$epochs" "$tile" "$imgsz" "$init" "$model_yaml" "$names" "$negatives" "$render_seed" "${train_worlds[@]}" <<'PY'
 import json, shutil, sys, time, pathlib, random, os

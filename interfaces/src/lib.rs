@@ -16,7 +16,6 @@ pub mod node;
 pub mod optics;
 pub mod rate;
 pub mod scenario;
-pub mod score;
 pub mod state;
 pub mod stats;
 pub mod time;

@@ -2,13 +2,13 @@
 //! camera renders in another process, the Rust decode against Ultralytics' own output on
 //! the same frame, and clear refusals of broken model files.
 
-use sar_camera::world::{MIN_VISIBLE, World};
+use sar_eval::detector::{Evaluation, Truth};
 use sar_inference::agreement::{Agreement, DetectOutput};
 use sar_inference::decode::Candidate;
-use sar_inference::eval::{Evaluation, Truth};
 use sar_interfaces::messages::{Detections, Ned, Quaternion, VehicleState};
 use sar_interfaces::optics::{Camera, Pose, victim_box};
 use sar_interfaces::scenario::Scenario;
+use sar_sim_world::render::{MIN_VISIBLE, World};
 use sar_system_tests::*;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};

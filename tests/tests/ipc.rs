@@ -300,9 +300,9 @@ fn topics_lists_live_services_with_their_ports_and_nodes() {
 
 #[test]
 fn the_synthetic_camera_renders_from_the_vehicle_pose_across_processes() {
-    use sar_camera::world::World;
     use sar_interfaces::messages::{Quaternion, VehicleState};
     use sar_interfaces::optics::{Camera, Pose};
+    use sar_sim_world::render::World;
     let ns = namespace();
     let dir = scratch(&ns);
     let config = dir.join("sar.toml");

@@ -3,7 +3,7 @@
 
 use sar_interfaces::ipc::Bus;
 use sar_interfaces::messages::{Detections, RoiArray, VehicleState};
-use sar_interfaces::score::{MATCH_RADIUS_M, score};
+use sar_sim_world::score::{MATCH_RADIUS_M, score};
 use sar_system_tests::*;
 use sar_tracker::recording::{self, Entry, Header};
 use std::time::Duration;

@@ -4,15 +4,14 @@
 //! (shared memory, loaned by the publisher), so frames are rendered once, in place, and
 //! never copied on their way to subscribers.
 
-pub mod dataset;
 pub mod libcamera;
 pub mod v4l2;
-pub mod world;
 pub mod yuv;
 
 use sar_interfaces::messages::PixelFormat;
 use sar_interfaces::optics::{Camera, Pose};
 use sar_interfaces::scenario::Scenario;
+use sar_sim_world::render::World;
 
 /// Something that produces frames.
 pub trait FrameSource {
@@ -103,7 +102,7 @@ impl FrameSource for TestPattern {
 /// What a camera on the vehicle would see over the scenario's world, rendered from the
 /// pose given before each frame (the vehicle state at the capture time).
 pub struct SyntheticCamera {
-    world: world::World,
+    world: World,
     camera: Camera,
     width: u32,
     height: u32,
@@ -113,7 +112,7 @@ pub struct SyntheticCamera {
 impl SyntheticCamera {
     pub fn new(scenario: &Scenario, width: u32, height: u32) -> Self {
         Self {
-            world: world::World::new(scenario),
+            world: World::new(scenario),
             camera: Camera::new(
                 width,
                 height,

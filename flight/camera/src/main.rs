@@ -19,10 +19,8 @@ use std::time::{Duration, Instant};
     about = "Publishes camera frames through iceoryx2 shared memory"
 )]
 struct Args {
-    #[command(subcommand)]
-    command: Option<Command>,
     /// Configuration file (default: $SAR_CONFIG, else built-in defaults).
-    #[arg(long, global = true)]
+    #[arg(long)]
     config: Option<PathBuf>,
     /// Override `camera.fps`.
     #[arg(long)]
@@ -35,86 +33,9 @@ struct Args {
     count: Option<u64>,
 }
 
-#[derive(clap::Subcommand)]
-enum Command {
-    /// Write rendered frames with YOLO labels (training and evaluation data).
-    Dataset {
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value_t = 200)]
-        n: usize,
-        /// Seed of the poses.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Render another world (terrain, victims) than the scenario's by replacing its
-        /// seed: held-out evaluation sets use worlds the detector was not trained on.
-        #[arg(long)]
-        world_seed: Option<u64>,
-        /// Write `N x N` tiles of the frames at full resolution instead of whole frames.
-        #[arg(long, value_name = "N")]
-        crop: Option<u32>,
-        /// Vary the look (palette, sun, clothes), the pose and the camera (exposure,
-        /// noise, blur) per image: for training sets.
-        #[arg(long)]
-        varied: bool,
-        /// Write N frames of the test pattern with empty labels instead (negatives).
-        #[arg(long, value_name = "N", conflicts_with_all = ["crop", "varied", "world_seed"])]
-        pattern: Option<usize>,
-    },
-}
-
 fn main() {
     sar_interfaces::logging::init("camera");
     let args = Args::parse();
-    if let Some(Command::Dataset {
-        out,
-        n,
-        seed,
-        world_seed,
-        crop,
-        varied,
-        pattern,
-    }) = &args.command
-    {
-        let result = SarConfig::load_or_default(args.config.as_deref())
-            .map_err(anyhow::Error::from)
-            .and_then(|c| {
-                let mut scenario = c.scenario().map_err(anyhow::Error::msg)?;
-                if let Some(w) = world_seed {
-                    scenario.seed = *w;
-                }
-                if let Some(count) = pattern {
-                    let images = sar_camera::dataset::export_pattern(
-                        out,
-                        *count,
-                        c.camera.width,
-                        c.camera.height,
-                        *seed,
-                    )?;
-                    println!(
-                        "wrote {images} test-pattern images (no labels) to {}",
-                        out.display()
-                    );
-                    return Ok(());
-                }
-                let spec = sar_camera::dataset::DatasetSpec {
-                    n: *n,
-                    width: c.camera.width,
-                    height: c.camera.height,
-                    seed: *seed,
-                    crop: *crop,
-                    varied: *varied,
-                };
-                let (images, labels) = sar_camera::dataset::export(&scenario, out, &spec)?;
-                println!("wrote {images} images with {labels} labels to {}", out.display());
-                Ok(())
-            });
-        if let Err(e) = result {
-            tracing::error!("{e:#}");
-            std::process::exit(1);
-        }
-        return;
-    }
     if let Err(e) = run(args) {
         tracing::error!("{e:#}");
         std::process::exit(1);

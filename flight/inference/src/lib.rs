@@ -6,7 +6,6 @@
 pub mod agreement;
 pub mod decode;
 pub mod detector;
-pub mod eval;
 pub mod image;
 pub mod model;
 pub mod ncnn;

@@ -1,8 +1,6 @@
 //! The planner's logic: fence geometry ([`fence`]), the lawn-mower sweep ([`coverage`]),
-//! the routers ([`route`]), who drives ([`control`]), the mission executive ([`mission`]) and
-//! the benchmark that compares the routers ([`bench`]).
+//! the routers ([`route`]), who drives ([`control`]) and the mission executive ([`mission`]).
 
-pub mod bench;
 pub mod control;
 pub mod coverage;
 pub mod fence;

@@ -6,5 +6,4 @@ pub mod journal;
 pub mod pipeline;
 pub mod projection;
 pub mod recording;
-pub mod synth;
 pub mod tracks;

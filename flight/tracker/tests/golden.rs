@@ -5,7 +5,7 @@
 
 use sar_interfaces::config::TrackerConfig;
 use sar_interfaces::messages::RoiState;
-use sar_interfaces::score::{MATCH_RADIUS_M, score};
+use sar_sim_world::score::{MATCH_RADIUS_M, score};
 use sar_tracker::pipeline::Pipeline;
 use sar_tracker::recording::{
     self, Entry, GOLDEN_EXPECTED as EXPECTED, GOLDEN_RECORDING as RECORDING, GoldenRoi, Header,

@@ -7,8 +7,8 @@
 //! a world the committed model was not trained on (mAP50, recall), and false positives on
 //! images with no person seen from above (`--negatives-dir`).
 
+use sar_eval::detector::{Evaluation, Summary, dataset_images, read_conditions, read_labels};
 use sar_inference::Decoding;
-use sar_inference::eval::{Evaluation, Summary, dataset_images, read_conditions, read_labels};
 use sar_inference::preprocess::InputTensor;
 use sar_interfaces::config::InferenceConfig;
 use sar_interfaces::stats::LatencyStats;
@@ -226,7 +226,7 @@ pub fn run(
             );
             let mut world = scenario.clone();
             world.seed = HELD_OUT_WORLD;
-            let spec = sar_camera::dataset::DatasetSpec {
+            let spec = sar_eval::dataset::DatasetSpec {
                 n: b.eval_frames.max(1),
                 width,
                 height,
@@ -234,7 +234,7 @@ pub fn run(
                 crop: None,
                 varied: false,
             };
-            sar_camera::dataset::export(&world, &tmp, &spec)?;
+            sar_eval::dataset::export(&world, &tmp, &spec)?;
             tmp.clone()
         }
     };

@@ -1,6 +1,6 @@
-//! `sar bench planner`: prints the planner benchmark (see `sar_planner::bench`).
+//! `sar bench planner`: prints the planner benchmark (see `sar_eval::planner`).
 
-use sar_planner::bench::{self, PAPER};
+use sar_eval::planner::{self as bench, PAPER};
 use std::path::Path;
 
 pub fn run(seeds: u64, json: bool, instance: Option<&Path>) -> anyhow::Result<()> {

@@ -11,8 +11,8 @@ use anyhow::Context;
 use plotters::prelude::*;
 use sar_interfaces::messages::*;
 use sar_interfaces::scenario::Scenario;
-use sar_interfaces::score::{MATCH_RADIUS_M, score};
 use sar_interfaces::topics;
+use sar_sim_world::score::{MATCH_RADIUS_M, score};
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -105,7 +105,7 @@ pub fn mission(messages: &[mcap::Message<'_>], metadata: &BTreeMap<String, Strin
         let victims = s.victims();
         let matched = score(&victims, last_rois.items.iter(), MATCH_RADIUS_M);
         // Hidden as `sar sim` judges it: too little of the body visible from above.
-        let world = sar_camera::world::World::new(&s);
+        let world = sar_sim_world::render::World::new(&s);
         m.victims = victims.iter().map(|v| v.position).collect();
         m.found = matched
             .per_victim
@@ -114,7 +114,7 @@ pub fn mission(messages: &[mcap::Message<'_>], metadata: &BTreeMap<String, Strin
             .map(|(i, ids)| {
                 match (
                     ids.is_empty(),
-                    world.visible_fraction(&victims[i]) < sar_camera::world::MIN_VISIBLE,
+                    world.visible_fraction(&victims[i]) < sar_sim_world::render::MIN_VISIBLE,
                 ) {
                     (false, _) => Some(true),
                     (true, true) => None,

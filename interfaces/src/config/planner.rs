@@ -19,6 +19,17 @@ pub enum RouterKind {
     Insertion,
 }
 
+impl RouterKind {
+    /// The name a configuration and the benchmarks' tables give it.
+    pub fn name(self) -> &'static str {
+        match self {
+            RouterKind::Nn => "nn",
+            RouterKind::Lig => "lig",
+            RouterKind::Insertion => "insertion",
+        }
+    }
+}
+
 section! {
     /// `[planner]`: the planner service.
     pub struct PlannerConfig {

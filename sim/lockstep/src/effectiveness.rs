@@ -15,7 +15,6 @@
 
 use nalgebra::{Quaternion as NaQuaternion, UnitQuaternion};
 use rand::{Rng, SeedableRng};
-use sar_camera::world::{MIN_VISIBLE, World};
 use sar_failsafe::Failsafe;
 use sar_interfaces::Vector;
 use sar_interfaces::config::{FailsafePolicy, InferenceConfig, PlannerConfig, RouterKind, TrackerConfig};
@@ -23,15 +22,15 @@ use sar_interfaces::geo::Point2;
 use sar_interfaces::messages::*;
 use sar_interfaces::optics::{Camera, Pose, victim_box};
 use sar_interfaces::scenario::{Scenario, Victim};
-use sar_interfaces::score::{MATCH_RADIUS_M, score};
 use sar_interfaces::stats::standard_normal;
-use sar_planner::bench::router_name;
 use sar_planner::fence::Fence;
 use sar_planner::mission::{Mission, Progress};
 use sar_planner::route::{BestKnown, Instance, Router};
 use sar_sim_vehicle::dynamics::{Body, Limits};
+use sar_sim_world::detector::SyntheticDetector;
+use sar_sim_world::render::{MIN_VISIBLE, World};
+use sar_sim_world::score::{MATCH_RADIUS_M, score};
 use sar_tracker::pipeline::Pipeline;
-use sar_tracker::synth::SyntheticDetector;
 use serde::Serialize;
 
 /// Simulated time per lock-step step; the camera runs at one frame a step (10 Hz, as
@@ -350,7 +349,7 @@ pub fn fly(
         .filter_map(|i| Some((visited_at[i]? as f64 - first_in_view[i]? as f64) / 1e9))
         .collect();
     MissionOutcome {
-        router: router_name(router).into(),
+        router: router.name().into(),
         perception,
         victims: victims.len(),
         seeable: seeable.len(),

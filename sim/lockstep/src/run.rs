@@ -24,9 +24,9 @@ use sar_interfaces::ipc::{Bus, FrameSample, FrameSubscriber, Publisher, Subscrib
 use sar_interfaces::messages::*;
 use sar_interfaces::optics::{Camera, Pose};
 use sar_interfaces::scenario::{Scenario, Victim};
-use sar_interfaces::score::{MATCH_RADIUS_M, score};
 use sar_interfaces::stats::LatencyStats;
 use sar_interfaces::time::monotonic_ns;
+use sar_sim_world::score::{MATCH_RADIUS_M, score};
 use sar_supervisor::manifest::Manifest;
 use sar_supervisor::run::{FinalState, run};
 use sar_supervisor::up::{MissionStart, install_stop_flag};
@@ -203,7 +203,7 @@ struct FlightLog {
 
 /// Everything `sar sim` sees, and the checks it makes as it goes.
 struct Watch {
-    world: sar_camera::world::World,
+    world: sar_sim_world::render::World,
     optics: Camera,
     pattern: TestPattern,
     expected: Vec<u8>,
@@ -409,7 +409,7 @@ impl Ports {
     /// Plays the detector for state `v`: one frame's detections while flying.
     fn detect_synthetic(
         &self,
-        det: &mut sar_tracker::synth::SyntheticDetector,
+        det: &mut sar_sim_world::detector::SyntheticDetector,
         v: &VehicleState,
         frames: &mut u64,
     ) -> anyhow::Result<()> {
@@ -557,7 +557,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         links: bus.subscriber::<LinkReport>()?,
     };
     let mut watch = Watch {
-        world: sar_camera::world::World::new(&scenario),
+        world: sar_sim_world::render::World::new(&scenario),
         optics: Camera::new(
             config.camera.width,
             config.camera.height,
@@ -588,7 +588,7 @@ pub fn sim(opts: &SimOptions) -> anyhow::Result<()> {
         link: None,
     };
     let mut synthetic = (opts.detector == DetectorChoice::Synthetic).then(|| {
-        sar_tracker::synth::SyntheticDetector::new(
+        sar_sim_world::detector::SyntheticDetector::new(
             config.camera.width,
             config.camera.height,
             scenario.camera.hfov_deg,
@@ -745,7 +745,7 @@ fn lockstep(
     w: &mut Watch,
     conductor: &mut Conductor,
     stages: &[LockstepStage],
-    mut synthetic: Option<&mut sar_tracker::synth::SyntheticDetector>,
+    mut synthetic: Option<&mut sar_sim_world::detector::SyntheticDetector>,
     detection_frames: &mut u64,
     kills: &[(String, f64)],
     step_ns: u64,
@@ -812,7 +812,7 @@ fn realtime(
     bus: &Bus,
     ports: &Ports,
     w: &mut Watch,
-    mut synthetic: Option<&mut sar_tracker::synth::SyntheticDetector>,
+    mut synthetic: Option<&mut sar_sim_world::detector::SyntheticDetector>,
     detection_frames: &mut u64,
     kills: &[(String, f64)],
     max_ns: Option<u64>,
@@ -908,7 +908,7 @@ fn summary(
     let hidden: Vec<bool> = w
         .victims
         .iter()
-        .map(|v| w.world.visible_fraction(v) < sar_camera::world::MIN_VISIBLE)
+        .map(|v| w.world.visible_fraction(v) < sar_sim_world::render::MIN_VISIBLE)
         .collect();
     let visible_missed = s
         .per_victim

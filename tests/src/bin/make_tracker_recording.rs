@@ -13,9 +13,9 @@ use sar_interfaces::scenario::Scenario;
 use sar_planner::coverage::{CoverageParams, lawn_mower};
 use sar_planner::fence::Fence;
 use sar_sim_vehicle::dynamics::{Body, Limits};
+use sar_sim_world::detector::SyntheticDetector;
 use sar_tracker::projection::Pose;
 use sar_tracker::recording::{Entry, Header};
-use sar_tracker::synth::SyntheticDetector;
 use std::io::Write;
 
 fn main() {

@@ -219,7 +219,7 @@ fn rois(recorded: &[RoiArray], live: &[RoiArray], tol: &Tolerance) -> Vec<Differ
     for (i, a) in r.items.iter().enumerate() {
         for (j, b) in l.items.iter().enumerate() {
             let d = distance(a, b);
-            if d <= sar_interfaces::score::MATCH_RADIUS_M {
+            if d <= sar_sim_world::score::MATCH_RADIUS_M {
                 pairs.push((d, i, j));
             }
         }

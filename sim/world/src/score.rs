@@ -4,8 +4,8 @@
 //! Invariant: each ROI belongs to at most one victim, its nearest within the radius (an
 //! ROI near no victim is a ghost); a victim is found when exactly one ROI belongs to it.
 
-use crate::messages::Roi;
-use crate::scenario::Victim;
+use sar_interfaces::messages::Roi;
+use sar_interfaces::scenario::Victim;
 
 /// The radius within which an ROI counts as locating a victim, m.
 pub const MATCH_RADIUS_M: f64 = 8.0;
@@ -83,7 +83,7 @@ pub fn score<'a>(victims: &[Victim], rois: impl IntoIterator<Item = &'a Roi>, ra
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::messages::Ned;
+    use sar_interfaces::messages::Ned;
 
     fn victim(id: u32, n: f64, e: f64) -> Victim {
         Victim {

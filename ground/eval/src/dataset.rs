@@ -1,4 +1,4 @@
-//! `sar-camera dataset`: rendered frames with YOLO labels from the renderer's ground truth,
+//! `sar dataset`: rendered frames with YOLO labels from the renderer's ground truth,
 //! for training and evaluating the detector. Poses are drawn over the scenario's fence
 //! (most near a victim, some anywhere), altitude 25-55 m, any heading, a few degrees of
 //! tilt, as a sweeping multicopter sees the ground.
@@ -19,12 +19,12 @@
 //! `DIR/meta/NNNNNN.txt` with `altitude_m visible_fraction` for each label line (the
 //! evaluation's per-condition recall; Ultralytics reads only labels/), and `DIR/data.yaml`.
 
-use crate::world::{Look, MIN_VISIBLE, World};
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use sar_interfaces::messages::BoundingBox;
 use sar_interfaces::optics::{Camera, Pose, victim_box};
 use sar_interfaces::scenario::Scenario;
+use sar_sim_world::render::{Look, MIN_VISIBLE, World};
 use std::io::Write;
 use std::path::Path;
 
@@ -175,7 +175,7 @@ pub fn export(scenario: &Scenario, dir: &Path, spec: &DatasetSpec) -> anyhow::Re
     std::fs::write(
         dir.join("data.yaml"),
         format!(
-            "# Rendered by sar-camera dataset from scenario {} (seed {seed})\npath: {}\ntrain: images\nval: images\nnames:\n  0: {}\n  1: {}\n",
+            "# Rendered by sar dataset from scenario {} (seed {seed})\npath: {}\ntrain: images\nval: images\nnames:\n  0: {}\n  1: {}\n",
             scenario.name,
             dir.canonicalize()?.display(),
             CLASS_NAMES[0],
@@ -286,7 +286,7 @@ fn blur(rgb: &mut [u8], width: usize, height: usize, taps: &[(i64, i64)]) {
 pub fn export_pattern(dir: &Path, n: usize, width: u32, height: u32, seed: u64) -> anyhow::Result<usize> {
     std::fs::create_dir_all(dir.join("images"))?;
     std::fs::create_dir_all(dir.join("labels"))?;
-    let pattern = crate::TestPattern::new(width, height);
+    let pattern = sar_camera::TestPattern::new(width, height);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut pixels = vec![0u8; (width * height * 3) as usize];
     for i in 0..n {

@@ -3,9 +3,6 @@
 //! latency as the pending list grows. Latencies are measured here, on this machine, in
 //! the same run for every router.
 
-use crate::coverage::CoverageParams;
-use crate::mission::{Mission, Progress};
-use crate::route::{BestKnown, Insertion, Instance, Lig, NearestNeighbour, Router};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sar_interfaces::Vector;
@@ -13,6 +10,9 @@ use sar_interfaces::config::{PlannerConfig, RouterKind};
 use sar_interfaces::geo::Point2;
 use sar_interfaces::messages::*;
 use sar_interfaces::scenario::Scenario;
+use sar_planner::coverage::CoverageParams;
+use sar_planner::mission::{Mission, Progress};
+use sar_planner::route::{BestKnown, Insertion, Instance, Lig, NearestNeighbour, Router};
 use serde::Serialize;
 use std::time::Instant;
 
@@ -52,14 +52,6 @@ fn mean(v: &[f64]) -> f64 {
         0.0
     } else {
         v.iter().sum::<f64>() / v.len() as f64
-    }
-}
-
-pub fn router_name(r: RouterKind) -> &'static str {
-    match r {
-        RouterKind::Nn => "nn",
-        RouterKind::Lig => "lig",
-        RouterKind::Insertion => "insertion",
     }
 }
 
@@ -231,7 +223,7 @@ pub fn dynamic_case(seeds: u64, n: usize, mut progress: impl FnMut(u64)) -> Vec<
                 lat.extend(l);
             }
             DynamicRow {
-                router: router_name(r).into(),
+                router: r.name().into(),
                 mean_mission_s: mean(&times),
                 mean_replans: mean(&replans),
                 replan_mean_us: mean(&lat),

@@ -1,10 +1,10 @@
 //! Detector evaluation on a YOLO-format set (`images/*.png`, `labels/*.txt`, as
-//! `sar-camera dataset` writes): precision and recall at the operating threshold, AP at
+//! `sar dataset` writes): precision and recall at the operating threshold, AP at
 //! IoU 0.5 per class and its mean (computed as Ultralytics does).
 //! Matching: best score first, each ground-truth box taken by at most one detection of its
 //! class with IoU >= 0.5.
 
-use crate::decode::Candidate;
+use sar_inference::decode::Candidate;
 use sar_interfaces::messages::BoundingBox;
 use std::path::{Path, PathBuf};
 
@@ -104,7 +104,7 @@ pub fn dataset_images(dir: &Path) -> anyhow::Result<Vec<(PathBuf, PathBuf)>> {
     Ok(out)
 }
 
-/// Reads the conditions `sar-camera dataset` writes beside a label file
+/// Reads the conditions `sar dataset` writes beside a label file
 /// (`meta/NNNNNN.txt`: `altitude_m visible_fraction` per label line), as tags for
 /// per-condition recall: the altitude band and whether the victim is partly under a
 /// canopy. A set without them (not rendered here) has none.
