@@ -38,7 +38,12 @@ fn a_vehicle_at_rest_on_the_fence_corner_passes_the_geofence_check_wherever_gnss
     let fence = scenario.fence();
     let mut ap = Autopilot::new(&scenario);
     let mut bridge = VehicleStateTracker::new(1, 1, 3.0, 10_000_000);
-    let mut mission = Mission::new(&scenario, PlannerConfig::default(), Progress::default());
+    let mut mission = Mission::new(
+        &scenario,
+        PlannerConfig::default(),
+        &Default::default(),
+        Progress::default(),
+    );
     let (mut outside, mut checked) = (0, 0);
     for k in 0..(180.0 / DT) as u64 {
         ap.step(DT);

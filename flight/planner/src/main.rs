@@ -39,7 +39,12 @@ fn run(args: Args) -> anyhow::Result<()> {
         .clone()
         .unwrap_or_else(|| state_dir().join("planner.json"));
     let mission_id = mission_id();
-    let fresh = Mission::new(&scenario, config.planner.clone(), Progress::default());
+    let fresh = Mission::new(
+        &scenario,
+        config.planner.clone(),
+        &config.failsafe,
+        Progress::default(),
+    );
     let progress = if args.fresh {
         Progress::default()
     } else {
@@ -58,7 +63,7 @@ fn run(args: Args) -> anyhow::Result<()> {
             Restored::Fresh | Restored::Discarded(_) => Progress::default(),
         }
     };
-    let mission = Mission::new(&scenario, config.planner.clone(), progress).with_policy(&config.failsafe);
+    let mission = Mission::new(&scenario, config.planner.clone(), &config.failsafe, progress);
     tracing::info!(
         scenario = %scenario.name,
         waypoints = mission.sweep().len(),
@@ -250,7 +255,7 @@ mod tests {
         let path =
             std::env::temp_dir().join(format!("sar-planner-node-{}-{mode:?}.json", std::process::id()));
         let _ = std::fs::remove_file(&path);
-        let mission = Mission::new(&scenario, config, Progress::default());
+        let mission = Mission::new(&scenario, config, &Default::default(), Progress::default());
         let mut node =
             PlannerNode::open(&rig.node_bus, mission, StateFile::new(path.clone(), "node-test")).unwrap();
         let states = rig.peer.publisher::<VehicleState>().unwrap();

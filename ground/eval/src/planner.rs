@@ -147,7 +147,7 @@ pub fn dynamic_mission(router: RouterKind, victims: &[Point2]) -> (f64, usize, V
     .footprint_m()
         / 2.0;
     let step_m = scenario.flight.speed_m_s * DT_NS as f64 / 1e9;
-    let mut mission = Mission::new(&scenario, cfg, Progress::default());
+    let mut mission = Mission::new(&scenario, cfg, &Default::default(), Progress::default());
     let mut pos: Point2 = [0.0, 0.0];
     let mut known = RoiArray::default();
     let mut latencies = Vec::new();

@@ -196,7 +196,8 @@ pub fn fly(
         router,
         ..Default::default()
     };
-    let mut mission = Mission::new(scenario, cfg, Progress::default());
+    let policy = FailsafePolicy::default();
+    let mut mission = Mission::new(scenario, cfg, &policy, Progress::default());
     let limits = Limits::new(scenario.flight.speed_m_s);
     let altitude = scenario.flight.altitude_m;
     let mut body = Body::at(Ned::new(0.0, 0.0, -altitude));
@@ -211,7 +212,7 @@ pub fn fly(
     // Serviced ROIs already matched to a victim (the status lists every one, each time).
     let mut credited = std::collections::BTreeSet::new();
     let mut estimator = Estimator::new(detector_seed ^ 0xE57);
-    let mut failsafe = Failsafe::new(FailsafePolicy::default(), scenario.fence());
+    let mut failsafe = Failsafe::new(policy, scenario.fence());
     let mut failsafe_action = None;
     let dt = STEP_NS as f64 / 1e9;
     let mut now = 0u64;

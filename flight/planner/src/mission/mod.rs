@@ -15,7 +15,7 @@ use crate::control::Control;
 use crate::coverage::{CoverageParams, lawn_mower};
 use crate::fence::Fence;
 use crate::route::Insertion;
-use sar_interfaces::config::PlannerConfig;
+use sar_interfaces::config::{FailsafePolicy, PlannerConfig};
 use sar_interfaces::geo::Point2;
 use sar_interfaces::messages::*;
 use sar_interfaces::scenario::Scenario;
@@ -113,7 +113,10 @@ mod status;
 mod tests;
 
 impl Mission {
-    pub fn new(scenario: &Scenario, cfg: PlannerConfig, progress: Progress) -> Self {
+    /// The mission over `scenario`, judging its inputs' freshness by the deadlines the graph
+    /// gives the planner under `policy` (the operator's failsafe policy, as loaded), from
+    /// `progress` (a new mission's default, or what was saved).
+    pub fn new(scenario: &Scenario, cfg: PlannerConfig, policy: &FailsafePolicy, progress: Progress) -> Self {
         let fence = Fence::with_clearance(scenario.fence(), cfg.fence_margin_m);
         let params = CoverageParams {
             altitude_m: scenario.flight.altitude_m,
@@ -155,16 +158,9 @@ impl Mission {
             detections_heard_ns: None,
             detections_origin: FrameOrigin::Unknown,
             link: None,
-            deadlines: sar_interfaces::graph::graph().deadlines("planner", &Default::default()),
+            deadlines: sar_interfaces::graph::graph().deadlines("planner", policy),
             cfg,
         }
-    }
-
-    /// The same mission judging its inputs' freshness by the deadlines the graph gives
-    /// the planner under `policy` (the operator's, as loaded; the default policy's until).
-    pub fn with_policy(mut self, policy: &sar_interfaces::config::FailsafePolicy) -> Self {
-        self.deadlines = sar_interfaces::graph::graph().deadlines("planner", policy);
-        self
     }
 
     pub fn sweep(&self) -> &[Point2] {

@@ -85,7 +85,7 @@ fn in_a_concave_fence_every_leg_to_an_roi_and_back_stays_inside_and_off_the_corn
     ];
     s.geofence.polygon = Some(ell.clone());
     s.geofence.latlon = None;
-    let mut m = Mission::new(&s, auto(), Progress::default());
+    let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
     let mut sps = fly(&mut m, 300);
     // The vehicle is in the east arm by now; a victim appears in the north arm.
     assert!(m.on_rois(&rois(&[(1, 200.0, 40.0), (2, 60.0, 330.0)])).is_empty());
@@ -120,7 +120,7 @@ fn in_a_concave_fence_every_leg_to_an_roi_and_back_stays_inside_and_off_the_corn
 #[test]
 fn an_roi_just_outside_the_fence_is_flown_to_from_inside_it() {
     let s = Scenario::paper_default();
-    let mut m = Mission::new(&s, auto(), Progress::default());
+    let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
     // The fence's south edge is north = 0: a victim on it, placed a metre outside.
     let notes = m.on_rois(&rois(&[(1, -1.2, 300.0), (2, -6.0, 200.0)]));
     assert!(
@@ -147,7 +147,7 @@ fn an_roi_just_outside_the_fence_is_flown_to_from_inside_it() {
 #[test]
 fn sweeps_services_rois_and_resumes_the_sweep_then_returns() {
     let s = Scenario::paper_default();
-    let mut m = Mission::new(&s, auto(), Progress::default());
+    let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
     assert!(
         m.on_rois(&rois(&[(1, 100.0, 300.0), (2, 110.0, 320.0)]))
             .is_empty()
@@ -196,7 +196,7 @@ fn sweeps_services_rois_and_resumes_the_sweep_then_returns() {
 #[test]
 fn the_sweep_is_resumed_on_its_leg_not_where_px4_drifted_past_the_fence() {
     let s = Scenario::paper_default();
-    let mut m = Mission::new(&s, auto(), Progress::default());
+    let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
     let corner = m.sweep[2];
     let mut t = 0u64;
     let mut pos = [0.0, 0.0];
@@ -251,7 +251,7 @@ fn a_command_without_a_result_is_given_up_and_sent_again() {
         command_timeout_s: 3.0,
         ..auto()
     };
-    let mut m = Mission::new(&s, cfg, Progress::default());
+    let mut m = Mission::new(&s, cfg, &Default::default(), Progress::default());
     let on_ground = |t: u64| VehicleState {
         armed: false,
         flight_mode: FlightMode::Hold,
@@ -291,7 +291,7 @@ fn a_restarted_planner_carries_on_from_its_progress() {
         serviced: BTreeSet::from([1]),
         ..Default::default()
     };
-    let mut m = Mission::new(&s, auto(), progress);
+    let mut m = Mission::new(&s, auto(), &Default::default(), progress);
     m.on_rois(&rois(&[(1, 100.0, 300.0), (2, 50.0, 50.0)]));
     m.on_vehicle(&vehicle(0.0, 0.0, FlightMode::Offboard, 0));
     let out = m.step();
@@ -311,7 +311,7 @@ fn a_restarted_planner_carries_on_from_its_progress() {
 #[test]
 fn arms_takes_off_and_starts_offboard_in_order() {
     let s = Scenario::paper_default();
-    let mut m = Mission::new(&s, auto(), Progress::default());
+    let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
     let mut v = vehicle(0.0, 0.0, FlightMode::Hold, 0);
     v.armed = false;
     v.position_ned.down = 0.0;
@@ -344,7 +344,7 @@ fn arms_takes_off_and_starts_offboard_in_order() {
 /// A mission flying its sweep in offboard, at t = 1 s.
 fn flying_mission() -> Mission {
     let s = Scenario::paper_default();
-    let mut m = Mission::new(&s, auto(), Progress::default());
+    let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
     m.on_failsafe(&nominal(), 0);
     m.on_vehicle(&held_by(ControlHolder::Planner, FlightMode::Offboard, 1));
     assert!(m.step().setpoint.is_some());
@@ -583,7 +583,7 @@ fn a_restarted_planner_takes_back_the_stacks_hold_and_not_a_pilots() {
         (held_by(Operator, FlightMode::Hold, 45), false),
     ] {
         let s = Scenario::paper_default();
-        let mut m = Mission::new(&s, auto(), Progress::default());
+        let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
         m.on_failsafe(&nominal(), 45_000_000_000);
         let mut t = steps(&mut m, 45, 1, first);
         t.extend(steps(&mut m, 46, 3, released(first)));
@@ -622,7 +622,12 @@ fn landed_by_the_failsafe_the_mission_ends() {
 fn a_launch_point_on_the_fence_edge_starts_and_a_px4_home_on_another_field_does_not() {
     let s = Scenario::paper_default();
     let m = |v: &VehicleState| {
-        let mut m = Mission::new(&s, PlannerConfig::default(), Progress::default());
+        let mut m = Mission::new(
+            &s,
+            PlannerConfig::default(),
+            &Default::default(),
+            Progress::default(),
+        );
         m.on_vehicle(v);
         m.preflight(0)
     };
@@ -671,7 +676,12 @@ fn a_launch_point_on_the_fence_edge_starts_and_a_px4_home_on_another_field_does_
 #[test]
 fn without_auto_start_only_an_operator_starts_and_failing_checks_are_named() {
     let s = Scenario::paper_default();
-    let mut m = Mission::new(&s, PlannerConfig::default(), Progress::default());
+    let mut m = Mission::new(
+        &s,
+        PlannerConfig::default(),
+        &Default::default(),
+        Progress::default(),
+    );
     let mut v = vehicle(0.0, 0.0, FlightMode::Hold, 0);
     v.armed = false;
     v.landed_state = LandedState::OnGround;
@@ -738,7 +748,7 @@ fn add(m: &mut Mission, north: f64, east: f64) -> MissionCommandResult {
 #[test]
 fn the_ground_adds_an_roi_inside_the_fence_and_one_outside_is_refused() {
     let s = Scenario::paper_default();
-    let mut m = Mission::new(&s, auto(), Progress::default());
+    let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
     let r = add(&mut m, 100.0, 100.0);
     assert!(r.accepted, "{r:?}");
     assert_eq!((r.sequence, r.source), (7, CommandSource::Ground));
@@ -758,7 +768,7 @@ fn the_ground_adds_an_roi_inside_the_fence_and_one_outside_is_refused() {
 #[test]
 fn an_operator_roi_at_the_fence_is_flown_to_inside_it_and_their_number_is_capped() {
     let s = Scenario::paper_default();
-    let mut m = Mission::new(&s, auto(), Progress::default());
+    let mut m = Mission::new(&s, auto(), &Default::default(), Progress::default());
     // 0.05 m inside the north edge (400 m): flown to fence_margin_m inside it.
     let r = add(&mut m, 399.95, 300.0);
     assert!(
