@@ -47,8 +47,12 @@ if $test; then
     # Unit tests of every crate (the pure logic, no processes), then the detector on the
     # Ultralytics fixture frames against the stored x86-64 run. Both with the same crates,
     # so that cargo resolves the same features and builds nothing twice.
-    echo "build-pi: unit tests under qemu-aarch64"
-    cargo test --profile "$profile" "${crates[@]}" --locked --target "$target" --lib --bins --no-fail-fast
+    # The inference node's two tests (frames in through the bus, detections out) run
+    # natively only: they make seven forward passes, about a minute each under qemu (398 s
+    # of CI), and what the detector computes on aarch64 is the check below.
+    echo "build-pi: unit tests under qemu-aarch64 (the inference node's natively only)"
+    cargo test --profile "$profile" "${crates[@]}" --locked --target "$target" --lib --bins --no-fail-fast \
+        -- --skip tests::in_lockstep_the_node_takes_every_frame --skip tests::free_running_the_node_skips_to_the_newest_frame
     echo "build-pi: the detector on the fixture frames under qemu-aarch64"
     cargo test --profile "$profile" "${crates[@]}" --locked --target "$target" --test across_cpus -- --nocapture
     echo "build-pi: tests under emulation passed in $((SECONDS - start)) s"
