@@ -27,6 +27,7 @@ fuzz_target!(|data: &[u8]| {
         let mut m = sar_planner::mission::Mission::new(
             &Scenario::paper_default(),
             PlannerConfig::default(),
+            &Default::default(),
             progress,
         );
         m.on_vehicle(&VehicleState::default());
