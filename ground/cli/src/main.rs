@@ -118,27 +118,8 @@ enum Cmd {
     /// Write rendered frames with YOLO labels from the renderer's ground truth (training
     /// and evaluation data for the detector).
     Dataset {
-        #[arg(long)]
-        out: PathBuf,
-        #[arg(long, default_value_t = 200)]
-        n: usize,
-        /// Seed of the poses.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// Render another world (terrain, victims) than the scenario's by replacing its
-        /// seed: held-out evaluation sets use worlds the detector was not trained on.
-        #[arg(long)]
-        world_seed: Option<u64>,
-        /// Write `N x N` tiles of the frames at full resolution instead of whole frames.
-        #[arg(long, value_name = "N")]
-        crop: Option<u32>,
-        /// Vary the look (palette, sun, clothes), the pose and the camera (exposure,
-        /// noise, blur) per image: for training sets.
-        #[arg(long)]
-        varied: bool,
-        /// Write N frames of the test pattern with empty labels instead (negatives).
-        #[arg(long, value_name = "N", conflicts_with_all = ["crop", "varied", "world_seed"])]
-        pattern: Option<usize>,
+        #[command(flatten)]
+        what: dataset::DatasetArgs,
         #[arg(long)]
         config: Option<PathBuf>,
     },
@@ -514,27 +495,7 @@ fn main() {
         } => SarConfig::load_or_default(config.as_deref())
             .map_err(Into::into)
             .and_then(|c| detect::detect(&c.inference, model.as_deref(), &images, json)),
-        Cmd::Dataset {
-            out,
-            n,
-            seed,
-            world_seed,
-            crop,
-            varied,
-            pattern,
-            config,
-        } => dataset::run(
-            config.as_deref(),
-            &dataset::DatasetArgs {
-                out: &out,
-                n,
-                seed,
-                world_seed,
-                crop,
-                varied,
-                pattern,
-            },
-        ),
+        Cmd::Dataset { what, config } => dataset::run(config.as_deref(), &what),
         Cmd::Bench {
             which:
                 BenchCmd::Inference {
