@@ -32,6 +32,23 @@ fn telemetry(ns: &str, port: u16, vehicle: &str, sim_clock: bool) -> Proc {
     p
 }
 
+/// Returns once the telemetry has begun a whole pass after this call: it drains every input
+/// at the start of a pass and publishes the ground link at its end, so the second link
+/// published after everything queued now is read was published by a pass that began after
+/// this call (what the test published before it was taken). Events from two topics are
+/// numbered in the order the telemetry takes them, which is the order of its passes, not
+/// of the publishes: without this a pass can read an empty ROI topic, then a failsafe
+/// change published after the ROIs.
+fn after_a_whole_pass(ground_link: &sar_interfaces::ipc::Subscriber<GroundLink>) {
+    while ground_link.try_recv().unwrap().is_some() {}
+    for _ in 0..2 {
+        assert!(
+            wait_for(ground_link, Duration::from_secs(30), |_| true).is_some(),
+            "the telemetry published no ground link"
+        );
+    }
+}
+
 /// Answers `c` as the planner does when it pauses.
 fn planner_accepts(results: &Publisher<MissionCommandResult>, c: &MissionCommand) {
     results
@@ -110,6 +127,7 @@ fn the_ground_gets_state_at_five_hz_events_in_order_and_answers_to_late_joiners(
             .unwrap();
     }
     rois.publish_copy(&roi_list(1, 5)).unwrap();
+    after_a_whole_pass(&ground_link);
     failsafe
         .publish_copy(&FailsafeState {
             stamp_ns: 7,
@@ -175,6 +193,7 @@ fn events_made_while_the_ground_is_away_reach_it_in_order_when_it_comes() {
     for (i, id) in [3u32, 4, 9].into_iter().enumerate() {
         rois.publish_copy(&roi_list(i as u64 + 1, id)).unwrap();
     }
+    after_a_whole_pass(&ground_link);
     failsafe
         .publish_copy(&FailsafeState {
             action: FailsafeAction::ReturnToLaunch,
@@ -182,11 +201,7 @@ fn events_made_while_the_ground_is_away_reach_it_in_order_when_it_comes() {
             ..Default::default()
         })
         .unwrap();
-    // The telemetry took them once it published a ground link after them (it drains its
-    // inputs first in every pass).
-    let _ = ground_link.try_recv();
-    assert!(wait_for(&ground_link, Duration::from_secs(30), |_| true).is_some());
-    assert!(wait_for(&ground_link, Duration::from_secs(30), |_| true).is_some());
+    after_a_whole_pass(&ground_link);
     // The station asks for the events until its query is answered with all four.
     let g = ground(port, "t2", &["--wait-queried", "4", "--since", "0"]);
     let s = summary(g);
