@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Stores Ultralytics' own predictions of the committed model on a few held-out frames,
-for the test that checks the Rust decode against them (tests/tests/inference.rs).
+for the test that checks the Rust decode against them (tests/tests/system/inference.rs).
 
     python3 tools/make-inference-fixture.py [MODEL_DIR] [FRAMES_DIR]
 
