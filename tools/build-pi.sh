@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Cross-builds the stack for the Raspberry Pi 5 (aarch64-unknown-linux-gnu) on an x86-64
-# Debian machine, and with --test runs the unit tests of every crate and the inference
-# check on the committed model under qemu-user. tools/setup.sh installs what it needs
+# Debian machine, and with --test runs the libraries' unit tests and the inference check
+# on the committed model under qemu-user. tools/setup.sh installs what it needs
 # (the rustup target, Debian's aarch64 cross compiler and sysroot, qemu-user); the linker,
 # the C compilers, bindgen's sysroot and the qemu runner are set in .cargo/config.toml.
 #
@@ -44,15 +44,15 @@ file "${CARGO_TARGET_DIR:-target}/$target/$profile/sar" 2>/dev/null | sed 's/^/b
 
 if $test; then
     start=$SECONDS
-    # Unit tests of every crate (the pure logic, no processes), then the detector on the
-    # Ultralytics fixture frames against the stored x86-64 run. Both with the same crates,
-    # so that cargo resolves the same features and builds nothing twice.
-    # The inference node's two tests (frames in through the bus, detections out) run
-    # natively only: they make seven forward passes, about a minute each under qemu (398 s
-    # of CI), and what the detector computes on aarch64 is the check below.
-    echo "build-pi: unit tests under qemu-aarch64 (the inference node's natively only)"
-    cargo test --profile "$profile" "${crates[@]}" --locked --target "$target" --lib --bins --no-fail-fast \
-        -- --skip tests::in_lockstep_the_node_takes_every_frame --skip tests::free_running_the_node_skips_to_the_newest_frame
+    # The libraries' unit tests (the pure logic: what float maths and the target's
+    # alignment could change), then the detector on the Ultralytics fixture frames against
+    # the stored x86-64 run. Both with the same crates, so that cargo resolves the same
+    # features and builds nothing twice. The node tests in each service's main.rs (the same
+    # logic behind the bus, in both modes) run natively only: they check wiring, not
+    # arithmetic, and building and running nine more test binaries under emulation was
+    # about a fifth of CI (the inference node's alone made seven forward passes, 398 s).
+    echo "build-pi: the libraries' unit tests under qemu-aarch64"
+    cargo test --profile "$profile" "${crates[@]}" --locked --target "$target" --lib --no-fail-fast
     echo "build-pi: the detector on the fixture frames under qemu-aarch64"
     cargo test --profile "$profile" "${crates[@]}" --locked --target "$target" --test across_cpus -- --nocapture
     echo "build-pi: tests under emulation passed in $((SECONDS - start)) s"
