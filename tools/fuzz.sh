@@ -7,7 +7,7 @@
 #
 #   tools/fuzz.sh [--seconds N | --runs N] [TARGET...]
 #
-# --seconds N: each target for N seconds (CI: 20). --runs N: each target for N inputs (the
+# --seconds N: each target for N seconds (CI: 5, a pass over the seeds and past them). --runs N: each target for N inputs (the
 # figures in the README: 1000000). Default: --seconds 60. Needs the nightly toolchain and
 # cargo-fuzz (tools/setup.sh installs both); builds into $FUZZ_TARGET_DIR (default
 # target/fuzz, a build of its own: other flags than the main one).
