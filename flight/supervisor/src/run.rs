@@ -79,11 +79,30 @@ fn forward_lines(name: String, stream: impl Read + Send + 'static) {
     });
 }
 
+/// The OpenMP wait policy every child gets unless its manifest entry or the supervisor's
+/// own environment sets one. NCNN's OpenMP threads (libgomp) otherwise spin for a while
+/// after every parallel region, and with more threads than free cores they take the cores
+/// the bridge, the failsafe and the camera need: two detectors at two threads each on two
+/// cores took 105 s of wall clock spinning against 36 s passive (`sar bench inference`,
+/// twice at once), for 10-20 % on one forward pass with the cores to itself. libgomp reads
+/// it once, when it is loaded, so it can only be set before the process starts.
+pub const OPENMP_WAIT_POLICY: (&str, &str) = ("OMP_WAIT_POLICY", "passive");
+
+/// The environment a service is started with, beyond the supervisor's own.
+pub fn child_env(spec: &ServiceSpec, inherited: impl Fn(&str) -> bool) -> Vec<(String, String)> {
+    let mut env: Vec<(String, String)> = spec.env.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let (key, value) = OPENMP_WAIT_POLICY;
+    if !spec.env.contains_key(key) && !inherited(key) {
+        env.push((key.into(), value.into()));
+    }
+    env.push(("SAR_SERVICE_NAME".into(), spec.name.clone()));
+    env
+}
+
 fn spawn(spec: &ServiceSpec) -> std::io::Result<Child> {
     let mut cmd = Command::new(resolve_binary(&spec.binary));
     cmd.args(&spec.args)
-        .envs(&spec.env)
-        .env("SAR_SERVICE_NAME", &spec.name)
+        .envs(child_env(spec, |k| std::env::var_os(k).is_some()))
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -334,4 +353,39 @@ pub fn run(manifest: &Manifest, stop: Arc<AtomicBool>) -> Vec<ServiceReport> {
         slot.stop(manifest.grace_period());
     }
     slots.iter().map(Slot::report).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(env: &[(&str, &str)]) -> ServiceSpec {
+        let text = format!(
+            "[[service]]\nname = \"inference\"\nbinary = \"sar-inference\"\nenv = {{ {} }}\n",
+            env.iter()
+                .map(|(k, v)| format!("{k} = \"{v}\""))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        Manifest::parse(&text).unwrap().services.remove(0)
+    }
+
+    fn value(env: &[(String, String)], key: &str) -> Option<String> {
+        env.iter().find(|(k, _)| k == key).map(|(_, v)| v.clone())
+    }
+
+    #[test]
+    fn children_wait_passively_unless_the_manifest_or_the_supervisors_environment_says_otherwise() {
+        let nothing_inherited = |_: &str| false;
+        let env = child_env(&spec(&[("RUST_LOG", "debug")]), nothing_inherited);
+        assert_eq!(value(&env, "OMP_WAIT_POLICY").as_deref(), Some("passive"));
+        assert_eq!(value(&env, "RUST_LOG").as_deref(), Some("debug"));
+        assert_eq!(value(&env, "SAR_SERVICE_NAME").as_deref(), Some("inference"));
+        let active = child_env(&spec(&[("OMP_WAIT_POLICY", "active")]), nothing_inherited);
+        assert_eq!(value(&active, "OMP_WAIT_POLICY").as_deref(), Some("active"));
+        assert_eq!(active.iter().filter(|(k, _)| k == "OMP_WAIT_POLICY").count(), 1);
+        // Set where `sar up` was started: inherited as it is, not overridden.
+        let inherited = child_env(&spec(&[]), |k| k == "OMP_WAIT_POLICY");
+        assert_eq!(value(&inherited, "OMP_WAIT_POLICY"), None);
+    }
 }
