@@ -133,15 +133,21 @@ impl Node for TrackerNode {
 
     fn turn(&mut self, _turn: &Turn) -> anyhow::Result<Flow> {
         let pipeline = &mut self.pipeline;
-        // States first, so the pose history covers the detections that follow.
+        // States first, so the pose history covers the detections that follow, and again
+        // before every frame: frames arriving as fast as they are taken (a recording fed
+        // back, the detector catching up) would otherwise keep this loop on detections,
+        // the poses that came meanwhile unread, until frames past MAX_WAITING are given up.
         let mut outcomes = Vec::new();
         let mut took_states = false;
-        while let Some(s) = self.states.try_recv()? {
-            outcomes.extend(pipeline.on_vehicle_state(&s));
-            self.last_stamp = s.stamp_ns;
-            took_states = true;
-        }
-        while let Some(d) = self.detections.try_recv()? {
+        loop {
+            while let Some(s) = self.states.try_recv()? {
+                outcomes.extend(pipeline.on_vehicle_state(&s));
+                self.last_stamp = s.stamp_ns;
+                took_states = true;
+            }
+            let Some(d) = self.detections.try_recv()? else {
+                break;
+            };
             outcomes.extend(pipeline.on_detections(&d));
             // Per-frame progress, at debug: what a test feeding a recording waits on.
             tracing::debug!(

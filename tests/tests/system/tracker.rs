@@ -14,6 +14,27 @@ fn load() -> (Header, Vec<Entry>) {
     recording::read(&std::fs::read_to_string(repo_root().join(RECORDING)).unwrap()).unwrap()
 }
 
+/// The stamp of the last vehicle state in `entries`.
+fn last_state_ns(entries: &[Entry]) -> Option<u64> {
+    entries.iter().rev().find_map(|e| match e {
+        Entry::VehicleState(s) => Some(s.stamp_ns),
+        _ => None,
+    })
+}
+
+/// Waits until the tracker has taken the state stamped `stamp` (the frames that waited for
+/// it located, the snapshot of it published, the journal written, before the log line): a
+/// readiness signal, not a wait of some seconds.
+fn took_state(tracker: &Proc, stamp: u64) {
+    let taken = format!("state_ns={stamp} ");
+    assert!(
+        tracker
+            .saw_stderr(&["states taken", &taken], Duration::from_secs(30))
+            .is_some(),
+        "the tracker did not take the state at {stamp} ns"
+    );
+}
+
 #[test]
 fn a_sigkilled_tracker_loses_no_confirmed_roi() {
     let ns = namespace();
@@ -44,6 +65,16 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
     let half = entries.len() / 2;
     for (k, e) in entries.iter().enumerate() {
         if k == half {
+            // The kill comes once the tracker has taken every input published so far: the
+            // states after the last frame are not paced by the frame waits, and a frame
+            // located by one of them can confirm an ROI (journalled before the line).
+            // Killed before that, what it journalled hung on the scheduler.
+            if let Some(stamp) = last_state_ns(&entries[..half]) {
+                took_state(&tracker, stamp);
+            }
+            while let Some(s) = rois.try_recv().unwrap() {
+                latest = s.payload().clone();
+            }
             confirmed_before_kill = latest.items.iter().map(|r| r.id).collect();
             assert!(
                 !confirmed_before_kill.is_empty(),
@@ -86,21 +117,7 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
     }
     // Every state taken (the frames that waited for them located, the snapshot of it
     // published before the log line): a readiness signal, not a wait of some seconds.
-    let last_state = entries
-        .iter()
-        .rev()
-        .find_map(|e| match e {
-            Entry::VehicleState(s) => Some(s.stamp_ns),
-            _ => None,
-        })
-        .unwrap();
-    let taken = format!("state_ns={last_state} ");
-    assert!(
-        tracker
-            .saw_stderr(&["states taken", &taken], Duration::from_secs(30))
-            .is_some(),
-        "the tracker did not take the last state"
-    );
+    took_state(&tracker, last_state_ns(&entries).unwrap());
     while let Some(s) = rois.try_recv().unwrap() {
         latest = s.payload().clone();
     }
