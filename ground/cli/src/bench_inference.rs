@@ -300,9 +300,10 @@ pub fn run(
     // The services run with OpenMP's threads sleeping when idle (the supervisor's
     // default); a shell's default is libgomp's spinning, which is faster alone and far
     // slower beside other busy processes.
-    let wait_policy = std::env::var("OMP_WAIT_POLICY").unwrap_or_else(|_| "unset (libgomp spins)".into());
+    let policy_key = sar_supervisor::run::OPENMP_WAIT_POLICY.0;
+    let wait_policy = std::env::var(policy_key).unwrap_or_else(|_| "unset (libgomp spins)".into());
     println!(
-        "inference on a {}x{} frame, {} frames each, raw NCNN and the service path interleaved, OMP_WAIT_POLICY {wait_policy}:",
+        "inference on a {}x{} frame, {} frames each, raw NCNN and the service path interleaved, {policy_key} {wait_policy}:",
         frame.width, frame.height, b.frames
     );
     println!(

@@ -1,7 +1,7 @@
 //! The tracker process surviving a SIGKILL mid-run, fed its golden recording over the bus
 //! (the recording's own test is the tracker crate's `tests/golden.rs`).
 
-use sar_interfaces::ipc::Bus;
+use sar_interfaces::ipc::{Bus, Subscriber};
 use sar_interfaces::messages::{Detections, RoiArray, VehicleState};
 use sar_sim_world::score::{MATCH_RADIUS_M, score};
 use sar_system_tests::*;
@@ -20,6 +20,13 @@ fn last_state_ns(entries: &[Entry]) -> Option<u64> {
         Entry::VehicleState(s) => Some(s.stamp_ns),
         _ => None,
     })
+}
+
+/// Takes every snapshot queued on `rois`, keeping the newest in `latest`.
+fn newest(rois: &Subscriber<RoiArray>, latest: &mut RoiArray) {
+    while let Some(s) = rois.try_recv().unwrap() {
+        *latest = s.payload().clone();
+    }
 }
 
 /// Waits until the tracker has taken the state stamped `stamp` (the frames that waited for
@@ -72,9 +79,7 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
             if let Some(stamp) = last_state_ns(&entries[..half]) {
                 took_state(&tracker, stamp);
             }
-            while let Some(s) = rois.try_recv().unwrap() {
-                latest = s.payload().clone();
-            }
+            newest(&rois, &mut latest);
             confirmed_before_kill = latest.items.iter().map(|r| r.id).collect();
             assert!(
                 !confirmed_before_kill.is_empty(),
@@ -111,16 +116,12 @@ fn a_sigkilled_tracker_loses_no_confirmed_roi() {
                 );
             }
         }
-        while let Some(s) = rois.try_recv().unwrap() {
-            latest = s.payload().clone();
-        }
+        newest(&rois, &mut latest);
     }
     // Every state taken (the frames that waited for them located, the snapshot of it
     // published before the log line): a readiness signal, not a wait of some seconds.
     took_state(&tracker, last_state_ns(&entries).unwrap());
-    while let Some(s) = rois.try_recv().unwrap() {
-        latest = s.payload().clone();
-    }
+    newest(&rois, &mut latest);
     let ids: Vec<u32> = latest.items.iter().map(|r| r.id).collect();
     for id in &confirmed_before_kill {
         assert!(
