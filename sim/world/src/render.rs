@@ -432,9 +432,43 @@ impl World {
 
     /// Renders what `cam` sees from `pose` into `out` (RGB8, `cam.width * 3` a row): one
     /// ray per pixel onto flat ground; sky above the horizon.
+    ///
+    /// The rows are split in bands, one per core, rendered at once: every pixel is a pure
+    /// function of its ray, so the frame is the same byte for byte as rendered in one band
+    /// (the camera's frame was most of a lock-step mission's wall clock, on one core).
     pub fn render(&self, cam: &Camera, pose: &Pose, out: &mut [u8]) {
+        let row_bytes = cam.width as usize * 3;
+        let rows = out.len() / row_bytes.max(1);
+        let bands = std::thread::available_parallelism()
+            .map_or(1, |n| n.get())
+            .clamp(1, rows.max(1));
+        self.render_in_bands(cam, pose, out, bands);
+    }
+
+    fn render_in_bands(&self, cam: &Camera, pose: &Pose, out: &mut [u8], bands: usize) {
+        let row_bytes = cam.width as usize * 3;
+        if bands <= 1 || row_bytes == 0 {
+            return self.render_rows(cam, pose, 0, out);
+        }
+        let band_rows = (out.len() / row_bytes).div_ceil(bands);
+        std::thread::scope(|s| {
+            let mut rest = out.chunks_mut(band_rows * row_bytes).enumerate();
+            let first = rest.next();
+            for (i, band) in rest {
+                s.spawn(move || self.render_rows(cam, pose, i * band_rows, band));
+            }
+            // The first band on this thread: one thread fewer to start per frame.
+            if let Some((_, band)) = first {
+                self.render_rows(cam, pose, 0, band);
+            }
+        });
+    }
+
+    /// Renders the rows from `first_row` on into `out` (whole rows).
+    fn render_rows(&self, cam: &Camera, pose: &Pose, first_row: usize, out: &mut [u8]) {
         let w = cam.width as usize;
-        for (y, row) in out.chunks_exact_mut(w * 3).enumerate() {
+        for (row_index, row) in out.chunks_exact_mut(w * 3).enumerate() {
+            let y = first_row + row_index;
             for (x, px) in row.chunks_exact_mut(3).enumerate() {
                 let d = cam.ray(pose, x as f64 + 0.5, y as f64 + 0.5);
                 let rgb = if d.z <= 1e-6 {
@@ -476,6 +510,13 @@ mod tests {
         world.render(&cam, &pose, &mut a);
         world.render(&cam, &pose, &mut b);
         assert_eq!(a, b);
+        // In bands, as on any number of cores (one that does not divide the rows too),
+        // the frame is the one rendered in one.
+        for bands in [1, 2, 7] {
+            let mut c = vec![2u8; 640 * 480 * 3];
+            world.render_in_bands(&cam, &pose, &mut c, bands);
+            assert!(c == a, "{bands} bands render another frame");
+        }
         // The victim's box differs from the same box rendered with no victim there.
         let (bx, _) = victim_box(&cam, &pose, v).expect("victim in view");
         let mut no_victims = scenario();

@@ -911,21 +911,21 @@ fn a_link_cut_at_the_router_loses_no_roi_event_and_the_station_gets_them_in_orde
 #[test]
 fn the_zenoh_ground_heartbeat_stopping_triggers_the_link_loss_failsafe() {
     let port = free_tcp_port();
-    // Beating every 50 ms of wall clock, against a lock-step mission held to at most twice
-    // real time (`--max-speed 2`), with the vehicle's link-loss time for a ground station
-    // (2.5 s, as deploy/sar.toml; the simulation's 0.8 s is for PX4's 4 Hz station): the
-    // station may stall up to 1.25 s of wall clock, whatever the detector's pace, and a
-    // loaded machine can only slow the mission. (At 3x with 0.8 s, a 0.27 s stall of the
-    // station under CI's load lost the link at 3 s.)
+    // Beating every 50 ms of wall clock, against a lock-step mission held to at most four
+    // times real time (`--max-speed 4`), with a link-loss time of 5 s: the station may
+    // stall up to 1.25 s of wall clock, whatever the machine's pace, and a loaded machine
+    // can only slow the mission. (At 3x with 0.8 s, a 0.27 s stall of the station under
+    // CI's load lost the link at 3 s.) The synthetic detector: the link, not the detector,
+    // is under test, and the first ROI it confirms is the station's cue to go.
     let g = ground(
         port,
         "sar1",
         &["--wait-events", "1", "--timeout", "600", "--beat-s", "0.05"],
     );
-    let mut sim = SmallSim::new("ncnn");
-    sim.args.extend(["--max-speed".into(), "2".into()]);
+    let mut sim = SmallSim::new("synthetic");
+    sim.args.extend(["--max-speed".into(), "4".into()]);
     sim.config_edits
-        .push(("link_loss_s = 0.8".into(), "link_loss_s = 2.5".into()));
+        .push(("link_loss_s = 0.8".into(), "link_loss_s = 5.0".into()));
     sim.telemetry_port = Some(port);
     // PX4's forwarded ground station is silent the whole flight: Zenoh is the only ground link.
     sim.scenario_extra = "[[fault]]\nkind = \"ground_link_loss\"\nstart_s = 0.0\nend_s = 5000.0\n".into();
