@@ -6,6 +6,8 @@
 //!
 //! Invariant: `colour_at` never allocates; it is called once per pixel.
 
+use std::sync::OnceLock;
+
 use sar_interfaces::optics::{Camera, Pose};
 use sar_interfaces::scenario::{Scenario, Victim};
 
@@ -437,20 +439,20 @@ impl World {
     /// function of its ray, so the frame is the same byte for byte as rendered in one band
     /// (the camera's frame was most of a lock-step mission's wall clock, on one core).
     pub fn render(&self, cam: &Camera, pose: &Pose, out: &mut [u8]) {
-        let row_bytes = cam.width as usize * 3;
-        let rows = out.len() / row_bytes.max(1);
-        let bands = std::thread::available_parallelism()
-            .map_or(1, |n| n.get())
-            .clamp(1, rows.max(1));
-        self.render_in_bands(cam, pose, out, bands);
+        // Asked once a process: on Linux it reads the cgroup's CPU quota from files.
+        static CORES: OnceLock<usize> = OnceLock::new();
+        let cores = *CORES.get_or_init(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+        self.render_in_bands(cam, pose, out, cores);
     }
 
+    /// As [`World::render`] in at most `bands` bands (never more bands than rows).
     fn render_in_bands(&self, cam: &Camera, pose: &Pose, out: &mut [u8], bands: usize) {
         let row_bytes = cam.width as usize * 3;
-        if bands <= 1 || row_bytes == 0 {
+        let rows = out.len() / row_bytes.max(1);
+        if bands <= 1 || rows <= 1 || row_bytes == 0 {
             return self.render_rows(cam, pose, 0, out);
         }
-        let band_rows = (out.len() / row_bytes).div_ceil(bands);
+        let band_rows = rows.div_ceil(bands).max(1);
         std::thread::scope(|s| {
             let mut rest = out.chunks_mut(band_rows * row_bytes).enumerate();
             let first = rest.next();
@@ -517,6 +519,11 @@ mod tests {
             world.render_in_bands(&cam, &pose, &mut c, bands);
             assert!(c == a, "{bands} bands render another frame");
         }
+        // More bands than rows, or no rows at all, is one band (no empty chunk).
+        let mut one_row = vec![0u8; 640 * 3];
+        world.render_in_bands(&cam, &pose, &mut one_row, 4);
+        assert_eq!(one_row[..], a[..640 * 3]);
+        world.render_in_bands(&cam, &pose, &mut [], 4);
         // The victim's box differs from the same box rendered with no victim there.
         let (bx, _) = victim_box(&cam, &pose, v).expect("victim in view");
         let mut no_victims = scenario();
