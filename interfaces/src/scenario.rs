@@ -215,6 +215,13 @@ pub struct BatteryModel {
     pub cells: u32,
 }
 
+impl BatteryModel {
+    /// Drain at `horizontal_speed_m_s`, % per second.
+    pub fn drain_percent_per_s(&self, horizontal_speed_m_s: f64) -> f64 {
+        (self.hover_drain_pct_per_min + self.speed_drain_pct_per_min_per_m_s * horizontal_speed_m_s) / 60.0
+    }
+}
+
 impl Default for BatteryModel {
     fn default() -> Self {
         Self {

@@ -9,6 +9,7 @@
 
 use crate::fence::Fence;
 use sar_interfaces::geo::Point2;
+use sar_interfaces::scenario::Scenario;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct CoverageParams {
@@ -22,6 +23,18 @@ pub struct CoverageParams {
 }
 
 impl CoverageParams {
+    /// The sweep `scenario`'s vehicle flies (its altitude and camera), legs `margin_m` short
+    /// of the fence, along its longest edge.
+    pub fn of(scenario: &Scenario, margin_m: f64) -> Self {
+        Self {
+            altitude_m: scenario.flight.altitude_m,
+            hfov_deg: scenario.camera.hfov_deg,
+            side_overlap: scenario.camera.side_overlap,
+            angle_rad: None,
+            margin_m,
+        }
+    }
+
     /// Width of the ground strip the camera sees at `altitude_m`.
     pub fn footprint_m(&self) -> f64 {
         2.0 * self.altitude_m * (self.hfov_deg.to_radians() / 2.0).tan()

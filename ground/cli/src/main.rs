@@ -123,14 +123,11 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
     },
-    /// An operator's word to the mission: `start` (after the pre-flight checks), `resume`
-    /// (take control back after PX4 or the pilot took it), `pause` (hold where it is).
+    /// An operator's word to the mission (`start`, `resume`, `pause`), or the plan of a
+    /// search area before the flight (`plan AREA`).
     Mission {
-        #[arg(value_enum)]
-        action: MissionAction,
-        /// Seconds to wait for the planner, and then for its answer.
-        #[arg(long, default_value_t = 10.0)]
-        wait: f64,
+        #[command(subcommand)]
+        action: MissionCmd,
     },
     /// Publish a recording's bus messages back into iceoryx2 with their recorded timing.
     Replay {
@@ -216,11 +213,38 @@ enum Cmd {
     },
 }
 
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum MissionAction {
-    Start,
-    Resume,
-    Pause,
+#[derive(Subcommand)]
+enum MissionCmd {
+    /// Start the mission (after the pre-flight checks).
+    Start(MissionWait),
+    /// Take control back after PX4 or the pilot took it.
+    Resume(MissionWait),
+    /// Hold where it is.
+    Pause(MissionWait),
+    /// Plan a search area (QGroundControl `.plan`, GeoJSON or KML): the sweep, its length,
+    /// time and battery; refused if the battery does not cover it.
+    Plan {
+        area: PathBuf,
+        /// Home, LAT,LON in degrees (where the vehicle will arm; default: the middle of
+        /// the area).
+        #[arg(long, value_parser = sar_cli::plan::parse_home)]
+        home: Option<sar_interfaces::messages::GeoPoint>,
+        /// Configuration whose scenario gives the vehicle (altitude, speed, camera,
+        /// battery) and whose `[planner]` and `[failsafe]` the plan follows (default:
+        /// $SAR_CONFIG, else built-in defaults).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Draw the sweep into this PNG.
+        #[arg(long, short)]
+        output: Option<PathBuf>,
+    },
+}
+
+#[derive(clap::Args)]
+struct MissionWait {
+    /// Seconds to wait for the planner, and then for its answer.
+    #[arg(long, default_value_t = 10.0)]
+    wait: f64,
 }
 
 #[derive(Subcommand)]
@@ -386,14 +410,17 @@ fn main() {
             kills: kill,
             max_sim_s: max_sim_time,
         }),
-        Cmd::Mission { action, wait } => introspect::mission(
-            match action {
-                MissionAction::Start => MissionCommandKind::Start,
-                MissionAction::Resume => MissionCommandKind::Resume,
-                MissionAction::Pause => MissionCommandKind::Pause,
-            },
-            wait,
-        ),
+        Cmd::Mission { action } => match action {
+            MissionCmd::Start(w) => introspect::mission(MissionCommandKind::Start, w.wait),
+            MissionCmd::Resume(w) => introspect::mission(MissionCommandKind::Resume, w.wait),
+            MissionCmd::Pause(w) => introspect::mission(MissionCommandKind::Pause, w.wait),
+            MissionCmd::Plan {
+                area,
+                home,
+                config,
+                output,
+            } => sar_cli::plan::run(&area, home, config.as_deref(), output.as_deref()).map(|_| ()),
+        },
         Cmd::Replay {
             file,
             speed,

@@ -16,6 +16,9 @@ use sar_sim_world::score::{MATCH_RADIUS_M, score};
 use std::collections::BTreeMap;
 use std::path::Path;
 
+const BLUE_LINE: RGBColor = RGBColor(40, 110, 230);
+const GREEN_LINE: RGBColor = RGBColor(30, 170, 60);
+
 /// Where the font is looked for, in order (`$SAR_FONT` first).
 const FONTS: &[&str] = &[
     "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
@@ -155,21 +158,6 @@ pub fn draw(m: &Mission, out: &Path, (width, height): (u32, u32)) -> anyhow::Res
     let root = BitMapBackend::new(out, (width, height)).into_drawing_area();
     root.fill(&WHITE).map_err(e)?;
     let (map_area, plots) = root.split_horizontally(height.min(width * 5 / 8));
-    // The map to scale: the same metres a pixel across and up.
-    let mut pts: Vec<[f64; 2]> = m
-        .fence
-        .iter()
-        .chain(&m.track)
-        .chain(&m.victims)
-        .copied()
-        .collect();
-    pts.push([0.0, 0.0]);
-    let (mut n0, mut n1, mut e0, mut e1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
-    for p in &pts {
-        (n0, n1, e0, e1) = (n0.min(p[0]), n1.max(p[0]), e0.min(p[1]), e1.max(p[1]));
-    }
-    let side = (n1 - n0).max(e1 - e0).max(10.0) * 1.08;
-    let (nc, ec) = ((n0 + n1) / 2.0, (e0 + e1) / 2.0);
     let found = m.found.iter().filter(|f| **f == Some(true)).count();
     let expected = m.found.iter().filter(|f| f.is_some()).count();
     let caption = format!(
@@ -179,97 +167,8 @@ pub fn draw(m: &Mission, out: &Path, (width, height): (u32, u32)) -> anyhow::Res
         expected,
         m.rois.len()
     );
-    let mut map = ChartBuilder::on(&map_area)
-        .caption(caption, ("sans-serif", 22))
-        .margin(15)
-        .x_label_area_size(35)
-        .y_label_area_size(50)
-        .build_cartesian_2d(
-            (ec - side / 2.0)..(ec + side / 2.0),
-            (nc - side / 2.0)..(nc + side / 2.0),
-        )
-        .map_err(e)?;
-    map.configure_mesh()
-        .x_desc("east of home, m")
-        .y_desc("north of home, m")
-        .light_line_style(WHITE)
-        .draw()
-        .map_err(e)?;
-    let ne = |p: &[f64; 2]| (p[1], p[0]);
-    if !m.fence.is_empty() {
-        let mut fence: Vec<(f64, f64)> = m.fence.iter().map(ne).collect();
-        fence.push(fence[0]);
-        map.draw_series(LineSeries::new(fence, RED.stroke_width(3)))
-            .map_err(e)?
-            .label("fence")
-            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED.stroke_width(3)));
-    }
-    let grey = RGBColor(150, 150, 150);
-    if !m.sweep.is_empty() {
-        map.draw_series(LineSeries::new(m.sweep.iter().map(ne), grey.stroke_width(1)))
-            .map_err(e)?
-            .label("sweep (as planned)")
-            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], grey));
-    }
-    let blue = RGBColor(40, 110, 230);
-    map.draw_series(LineSeries::new(m.track.iter().map(ne), blue.stroke_width(2)))
-        .map_err(e)?
-        .label("flown")
-        .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], blue.stroke_width(2)));
-    let green = RGBColor(30, 170, 60);
-    for (label, want, style) in [
-        ("victim found", Some(true), green.filled()),
-        ("victim MISSED", Some(false), RED.filled()),
-        ("victim under a tree", None, grey.filled()),
-    ] {
-        let these: Vec<(f64, f64)> = m
-            .victims
-            .iter()
-            .zip(&m.found)
-            .filter(|(_, f)| **f == want)
-            .map(|(p, _)| ne(p))
-            .collect();
-        if these.is_empty() {
-            continue;
-        }
-        map.draw_series(these.into_iter().map(|p| Circle::new(p, 7, style)))
-            .map_err(e)?
-            .label(label)
-            .legend(move |(x, y)| Circle::new((x + 10, y), 5, style));
-    }
-    let orange = RGBColor(255, 130, 0);
-    map.draw_series(
-        m.rois
-            .iter()
-            .map(|(p, _)| Cross::new(ne(p), 6, orange.stroke_width(2))),
-    )
-    .map_err(e)?
-    .label("ROI")
-    .legend(move |(x, y)| Cross::new((x + 10, y), 5, orange.stroke_width(2)));
-    map.draw_series(m.rois.iter().map(|(p, id)| {
-        Text::new(
-            format!("{id}"),
-            (p[1] + side * 0.01, p[0] + side * 0.01),
-            ("sans-serif", 14),
-        )
-    }))
-    .map_err(e)?;
-    map.draw_series(std::iter::once(TriangleMarker::new(
-        (0.0, 0.0),
-        8,
-        BLACK.filled(),
-    )))
-    .map_err(e)?
-    .label("home")
-    .legend(|(x, y)| TriangleMarker::new((x + 10, y), 5, BLACK.filled()));
-    map.configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(e)?;
-
+    draw_map(&map_area, m, caption, out)?;
+    let (blue, green) = (BLUE_LINE, GREEN_LINE);
     // Altitude and battery over mission time.
     let (alt_area, batt_area) = plots.split_vertically(height / 2);
     let span = m.span_s.max(1.0);
@@ -324,6 +223,142 @@ pub fn draw(m: &Mission, out: &Path, (width, height): (u32, u32)) -> anyhow::Res
         green,
         105.0,
     )?;
+    root.present().map_err(e)?;
+    Ok(())
+}
+
+/// The map of `m` into `area`: north up and to scale, under `caption`.
+fn draw_map(
+    area: &DrawingArea<BitMapBackend, plotters::coord::Shift>,
+    m: &Mission,
+    caption: String,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let e = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing {}: {e}", out.display());
+    // The map to scale: the same metres a pixel across and up.
+    let mut pts: Vec<[f64; 2]> = m
+        .fence
+        .iter()
+        .chain(&m.track)
+        .chain(&m.victims)
+        .copied()
+        .collect();
+    pts.push([0.0, 0.0]);
+    let (mut n0, mut n1, mut e0, mut e1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+    for p in &pts {
+        (n0, n1, e0, e1) = (n0.min(p[0]), n1.max(p[0]), e0.min(p[1]), e1.max(p[1]));
+    }
+    let side = (n1 - n0).max(e1 - e0).max(10.0) * 1.08;
+    let (nc, ec) = ((n0 + n1) / 2.0, (e0 + e1) / 2.0);
+    let mut map = ChartBuilder::on(area)
+        .caption(caption, ("sans-serif", 22))
+        .margin(15)
+        .x_label_area_size(35)
+        .y_label_area_size(50)
+        .build_cartesian_2d(
+            (ec - side / 2.0)..(ec + side / 2.0),
+            (nc - side / 2.0)..(nc + side / 2.0),
+        )
+        .map_err(e)?;
+    map.configure_mesh()
+        .x_desc("east of home, m")
+        .y_desc("north of home, m")
+        .light_line_style(WHITE)
+        .draw()
+        .map_err(e)?;
+    let ne = |p: &[f64; 2]| (p[1], p[0]);
+    if !m.fence.is_empty() {
+        let mut fence: Vec<(f64, f64)> = m.fence.iter().map(ne).collect();
+        fence.push(fence[0]);
+        map.draw_series(LineSeries::new(fence, RED.stroke_width(3)))
+            .map_err(e)?
+            .label("fence")
+            .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED.stroke_width(3)));
+    }
+    let grey = RGBColor(150, 150, 150);
+    if !m.sweep.is_empty() {
+        map.draw_series(LineSeries::new(m.sweep.iter().map(ne), grey.stroke_width(1)))
+            .map_err(e)?
+            .label("sweep (as planned)")
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], grey));
+    }
+    if !m.track.is_empty() {
+        map.draw_series(LineSeries::new(m.track.iter().map(ne), BLUE_LINE.stroke_width(2)))
+            .map_err(e)?
+            .label("flown")
+            .legend(move |(x, y)| PathElement::new([(x, y), (x + 20, y)], BLUE_LINE.stroke_width(2)));
+    }
+    let green = GREEN_LINE;
+    for (label, want, style) in [
+        ("victim found", Some(true), green.filled()),
+        ("victim MISSED", Some(false), RED.filled()),
+        ("victim under a tree", None, grey.filled()),
+    ] {
+        let these: Vec<(f64, f64)> = m
+            .victims
+            .iter()
+            .zip(&m.found)
+            .filter(|(_, f)| **f == want)
+            .map(|(p, _)| ne(p))
+            .collect();
+        if these.is_empty() {
+            continue;
+        }
+        map.draw_series(these.into_iter().map(|p| Circle::new(p, 7, style)))
+            .map_err(e)?
+            .label(label)
+            .legend(move |(x, y)| Circle::new((x + 10, y), 5, style));
+    }
+    let orange = RGBColor(255, 130, 0);
+    if !m.rois.is_empty() {
+        map.draw_series(
+            m.rois
+                .iter()
+                .map(|(p, _)| Cross::new(ne(p), 6, orange.stroke_width(2))),
+        )
+        .map_err(e)?
+        .label("ROI")
+        .legend(move |(x, y)| Cross::new((x + 10, y), 5, orange.stroke_width(2)));
+    }
+    map.draw_series(m.rois.iter().map(|(p, id)| {
+        Text::new(
+            format!("{id}"),
+            (p[1] + side * 0.01, p[0] + side * 0.01),
+            ("sans-serif", 14),
+        )
+    }))
+    .map_err(e)?;
+    map.draw_series(std::iter::once(TriangleMarker::new(
+        (0.0, 0.0),
+        8,
+        BLACK.filled(),
+    )))
+    .map_err(e)?
+    .label("home")
+    .legend(|(x, y)| TriangleMarker::new((x + 10, y), 5, BLACK.filled()));
+    map.configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .label_font(("sans-serif", 14))
+        .draw()
+        .map_err(e)?;
+
+    Ok(())
+}
+
+/// Draws the map of `m` alone (a planned sweep: fence and sweep) into a PNG at `out`.
+pub fn draw_map_file(
+    m: &Mission,
+    caption: String,
+    out: &Path,
+    (width, height): (u32, u32),
+) -> anyhow::Result<()> {
+    load_font()?;
+    let e = |e: DrawingAreaErrorKind<_>| anyhow::anyhow!("drawing {}: {e}", out.display());
+    let root = BitMapBackend::new(out, (width, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(e)?;
+    draw_map(&root, m, caption, out)?;
     root.present().map_err(e)?;
     Ok(())
 }

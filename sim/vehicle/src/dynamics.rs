@@ -275,9 +275,7 @@ impl Battery {
     }
 
     pub fn drain(&mut self, dt: f64, horizontal_speed: f64) {
-        let per_min = self.model.hover_drain_pct_per_min
-            + self.model.speed_drain_pct_per_min_per_m_s * horizontal_speed;
-        self.percent = (self.percent - per_min * dt / 60.0).max(0.0);
+        self.percent = (self.percent - self.model.drain_percent_per_s(horizontal_speed) * dt).max(0.0);
     }
 
     pub fn lose(&mut self, percent: f64) {

@@ -118,14 +118,12 @@ impl Mission {
     /// `progress` (a new mission's default, or what was saved).
     pub fn new(scenario: &Scenario, cfg: PlannerConfig, policy: &FailsafePolicy, progress: Progress) -> Self {
         let fence = Fence::with_clearance(scenario.fence(), cfg.fence_margin_m);
-        let params = CoverageParams {
-            altitude_m: scenario.flight.altitude_m,
-            hfov_deg: scenario.camera.hfov_deg,
-            side_overlap: scenario.camera.side_overlap,
-            angle_rad: None,
-            margin_m: cfg.fence_margin_m,
-        };
-        let sweep = lawn_mower(&fence, &params, [0.0, 0.0]).waypoints;
+        let sweep = lawn_mower(
+            &fence,
+            &CoverageParams::of(scenario, cfg.fence_margin_m),
+            [0.0, 0.0],
+        )
+        .waypoints;
         let step = if progress.returning {
             Step::Return
         } else {

@@ -1,0 +1,195 @@
+//! `sar mission plan AREA`: a search area as a team draws it (a QGroundControl `.plan`,
+//! GeoJSON or KML, in latitude and longitude) planned as the vehicle would fly it: the
+//! sweep, its length and time and the battery it needs, drawn to a PNG; an area the
+//! battery cannot cover is refused, saying how much of it it can.
+//!
+//! Invariant: the sweep printed is the planner's own (`sar_planner::plan`), over the
+//! area projected about the given home (PX4 sets home where it arms).
+
+use anyhow::{Context, bail};
+use sar_interfaces::config::SarConfig;
+use sar_interfaces::messages::GeoPoint;
+use sar_planner::plan::{SweepPlan, plan_sweep};
+use std::path::Path;
+
+/// Parses `LAT,LON` in degrees.
+pub fn parse_home(text: &str) -> Result<GeoPoint, String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [lat, lon] = parts[..] else {
+        return Err(format!("--home {text:?}: expected LAT,LON in degrees"));
+    };
+    let number = |s: &str, what: &str, limit: f64| -> Result<f64, String> {
+        match s.parse::<f64>() {
+            Ok(v) if v.is_finite() && v.abs() <= limit => Ok(v),
+            _ => Err(format!(
+                "--home {text:?}: the {what} {s:?} is not a number within ±{limit}"
+            )),
+        }
+    };
+    Ok(GeoPoint {
+        lat_deg: number(lat, "latitude", 90.0)?,
+        lon_deg: number(lon, "longitude", 180.0)?,
+        alt_m: 0.0,
+    })
+}
+
+/// Plans `area_file` for the vehicle of `config` from `home` (default: the mean of the
+/// first inclusion zone's vertices), prints the plan, draws it to `png` if given; an
+/// error if the area is refused or the battery does not cover it.
+pub fn run(
+    area_file: &Path,
+    home: Option<GeoPoint>,
+    config: Option<&Path>,
+    png: Option<&Path>,
+) -> anyhow::Result<SweepPlan> {
+    let cfg = SarConfig::load_or_default(config)?;
+    let scenario = cfg.scenario().map_err(anyhow::Error::msg)?;
+    let area = sar_area::read(area_file)?;
+    if area.include.len() > 1 {
+        bail!(
+            "{}: {} inclusion zones ({}): a mission sweeps one; split the area into one file each",
+            area_file.display(),
+            area.include.len(),
+            area.include
+                .iter()
+                .map(|z| z.source.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let home = home.unwrap_or_else(|| {
+        let ring = &area.include[0].ring;
+        let n = ring.len() as f64;
+        GeoPoint {
+            lat_deg: ring.iter().map(|p| p[0]).sum::<f64>() / n,
+            lon_deg: ring.iter().map(|p| p[1]).sum::<f64>() / n,
+            alt_m: 0.0,
+        }
+    });
+    let local = area.local(home);
+    let plan = plan_sweep(
+        &local.include[0],
+        &local.exclude,
+        &scenario,
+        &cfg.planner,
+        &cfg.failsafe,
+    )
+    .with_context(|| {
+        format!(
+            "{} from home {:.6}, {:.6}",
+            area_file.display(),
+            home.lat_deg,
+            home.lon_deg
+        )
+    })?;
+    println!(
+        "{} ({}): home {:.6}, {:.6}; {} m up at {} m/s",
+        area_file.display(),
+        area.include[0].source,
+        home.lat_deg,
+        home.lon_deg,
+        scenario.flight.altitude_m,
+        scenario.flight.speed_m_s
+    );
+    println!("{plan}");
+    if let Some(png) = png {
+        let m = sar_report::Mission {
+            name: area_file.display().to_string(),
+            fence: local.include[0].vertices.clone(),
+            sweep: plan.sweep.waypoints.clone(),
+            ..Default::default()
+        };
+        let caption = format!(
+            "{:.1} ha: {:.1} km, {:.0} min, {:.0} % of {:.0} %",
+            plan.area_m2 / 1e4,
+            plan.sweep.length() / 1e3,
+            plan.flight_s / 60.0,
+            plan.needed_percent,
+            plan.usable_percent
+        );
+        sar_report::draw_map_file(&m, caption, png, (1000, 1000))?;
+        println!("drawn to {}", png.display());
+    }
+    if !plan.fits() {
+        bail!(
+            "{}: the battery does not cover this area: the sweep needs {:.1} % of charge and {:.1} % is usable above the {} % auto-land and {} % reserve; it can cover about {:.2} ha of the {:.2} ha ({:.0} %)",
+            area_file.display(),
+            plan.needed_percent,
+            plan.usable_percent,
+            cfg.failsafe.battery_land_percent,
+            cfg.failsafe.home_reserve_percent,
+            plan.coverable_m2 / 1e4,
+            plan.area_m2 / 1e4,
+            100.0 * plan.coverable_m2 / plan.area_m2
+        );
+    }
+    Ok(plan)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::PathBuf;
+
+    fn area(name: &str) -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../tests/fixtures/areas")
+            .join(name)
+    }
+
+    #[test]
+    fn the_same_field_from_qgroundcontrol_geojson_and_kml_gives_the_same_sweep() {
+        let home = parse_home("47.3977, 8.5456").unwrap();
+        let plans: Vec<SweepPlan> = ["field.plan", "field.geojson", "field.kml"]
+            .iter()
+            .map(|f| run(&area(f), Some(home), None, None).unwrap_or_else(|e| panic!("{f}: {e:#}")))
+            .collect();
+        let first = &plans[0];
+        assert!(first.fits() && first.sweep.legs.len() > 3, "{first}");
+        // About 400 m by 300 m.
+        assert!((first.area_m2 / 1.2e5 - 1.0).abs() < 0.05, "{first}");
+        for p in &plans[1..] {
+            assert_eq!(p.sweep.waypoints.len(), first.sweep.waypoints.len());
+            for (a, b) in p.sweep.waypoints.iter().zip(&first.sweep.waypoints) {
+                assert!(
+                    (a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6,
+                    "{a:?} against {b:?}"
+                );
+            }
+        }
+        // Drawn: a PNG file.
+        let png = std::env::temp_dir().join(format!("sar-plan-{}.png", std::process::id()));
+        run(&area("field.kml"), Some(home), None, Some(&png)).unwrap();
+        let bytes = std::fs::read(&png).unwrap();
+        std::fs::remove_file(&png).ok();
+        assert_eq!(&bytes[1..4], b"PNG");
+    }
+
+    #[test]
+    fn an_area_the_battery_cannot_cover_is_refused_naming_what_it_can_cover() {
+        let e = format!(
+            "{:#}",
+            run(&area("valley.geojson"), None, None, None).unwrap_err()
+        );
+        assert!(e.contains("the battery does not cover this area"), "{e}");
+        assert!(e.contains("it can cover about"), "{e}");
+    }
+
+    #[test]
+    fn home_outside_the_area_and_a_bad_home_are_refused() {
+        let away = parse_home("47.40, 8.60").unwrap();
+        let e = format!(
+            "{:#}",
+            run(&area("field.geojson"), Some(away), None, None).unwrap_err()
+        );
+        assert!(e.contains("home is outside"), "{e}");
+        assert!(parse_home("47.39").unwrap_err().contains("LAT,LON"));
+        assert!(parse_home("91, 8").unwrap_err().contains("latitude"));
+        assert!(parse_home("47, inf").unwrap_err().contains("longitude"));
+        let e = format!(
+            "{:#}",
+            run(&area("field-with-pond.geojson"), None, None, None).unwrap_err()
+        );
+        assert!(e.contains("exclusion zone"), "{e}");
+    }
+}
