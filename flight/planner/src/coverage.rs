@@ -137,12 +137,46 @@ fn intersect(a: &[(f64, f64)], b: &[(f64, f64)]) -> Vec<(f64, f64)> {
     out
 }
 
-/// The sweep of `fence`, starting at the end nearest `start`.
+/// The parts of `a` outside every interval of `b` (both sorted, disjoint).
+fn subtract(a: &[(f64, f64)], b: &[(f64, f64)]) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    for &(mut lo, hi) in a {
+        for &(b0, b1) in b {
+            if b1 <= lo || b0 >= hi {
+                continue;
+            }
+            if b0 > lo {
+                out.push((lo, b0));
+            }
+            lo = lo.max(b1);
+        }
+        if hi > lo {
+            out.push((lo, hi));
+        }
+    }
+    out
+}
+
+/// Intervals of the line v = `v` inside the rotated fence `rot` and outside the rotated
+/// exclusion zones `holes`.
+fn free_intervals(rot: &[Point2], holes: &[Vec<Point2>], v: f64) -> Vec<(f64, f64)> {
+    holes
+        .iter()
+        .fold(intervals(rot, v), |free, h| subtract(&free, &intervals(h, v)))
+}
+
+/// The sweep of `fence`, starting at the end nearest `start`: legs round its exclusion
+/// zones as round its sides.
 pub fn lawn_mower(fence: &Fence, params: &CoverageParams, start: Point2) -> LawnMower {
     let angle = params
         .angle_rad
         .unwrap_or_else(|| longest_edge_angle(&fence.polygon.vertices));
     let rot: Vec<Point2> = fence.polygon.vertices.iter().map(|p| rotate(*p, angle)).collect();
+    let rot_holes: Vec<Vec<Point2>> = fence
+        .holes
+        .iter()
+        .map(|h| h.vertices.iter().map(|p| rotate(*p, angle)).collect())
+        .collect();
     let (vmin, vmax) = rot
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
@@ -158,8 +192,11 @@ pub fn lawn_mower(fence: &Fence, params: &CoverageParams, start: Point2) -> Lawn
     let mut rows: Vec<Vec<(f64, f64)>> = (0..lines)
         .map(|k| {
             let v = vmin + (k as f64 + 0.5) * step;
-            let here = intervals(&rot, v);
-            let near = intersect(&intervals(&rot, v - across), &intervals(&rot, v + across));
+            let here = free_intervals(&rot, &rot_holes, v);
+            let near = intersect(
+                &free_intervals(&rot, &rot_holes, v - across),
+                &free_intervals(&rot, &rot_holes, v + across),
+            );
             intersect(&here, &near)
                 .into_iter()
                 .filter(|(u0, u1)| u1 > u0)
@@ -247,17 +284,21 @@ pub fn lawn_mower(fence: &Fence, params: &CoverageParams, start: Point2) -> Lawn
     }
     // Points of the fence that the legs may leave uncovered: its corners and its sides,
     // sampled every eighth of a spacing (on a slanted side the legs' ends fall short).
-    let v = &fence.polygon.vertices;
     let mut exposed: Vec<Point2> = Vec::new();
-    for i in 0..v.len() {
-        let (a, b) = (v[i], v[(i + 1) % v.len()]);
-        let samples = (((b[0] - a[0]).hypot(b[1] - a[1])) / (spacing / 8.0))
-            .ceil()
-            .max(1.0) as usize;
-        exposed.extend((0..samples).map(|k| {
-            let t = k as f64 / samples as f64;
-            [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]
-        }));
+    for v in std::iter::once(&fence.polygon)
+        .chain(&fence.holes)
+        .map(|p| &p.vertices)
+    {
+        for i in 0..v.len() {
+            let (a, b) = (v[i], v[(i + 1) % v.len()]);
+            let samples = (((b[0] - a[0]).hypot(b[1] - a[1])) / (spacing / 8.0))
+                .ceil()
+                .max(1.0) as usize;
+            exposed.extend((0..samples).map(|k| {
+                let t = k as f64 / samples as f64;
+                [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])]
+            }));
+        }
     }
     add_spurs(
         fence,
@@ -309,7 +350,7 @@ fn add_spurs(fence: &Fence, waypoints: &mut Vec<Point2>, exposed: &[Point2], rea
                 corner[1] + s * (q[1] - corner[1]),
             ]
         };
-        let clear = |s: f64| fence.polygon.distance_to_boundary(at(s)) >= margin;
+        let clear = |s: f64| fence.distance_to_boundary(at(s)) >= margin;
         // `margin` back along the spur, or further where it meets the fence slanted.
         let (mut lo, mut hi) = (margin / back, 1.0);
         if !clear(lo) {
@@ -339,7 +380,13 @@ mod tests {
     }
 
     fn check(poly: Polygon, margin: f64) -> LawnMower {
-        let fence = Fence::with_clearance(poly.clone(), margin);
+        check_with_holes(poly, vec![], margin)
+    }
+
+    /// The sweep of `poly` less `holes`: inside, `margin` clear of every side where the
+    /// sides run along or across the legs, and every free point near the path.
+    fn check_with_holes(poly: Polygon, holes: Vec<Polygon>, margin: f64) -> LawnMower {
+        let fence = Fence::with_holes(poly.clone(), holes.clone(), margin);
         let lm = lawn_mower(&fence, &params(margin), [0.0, 0.0]);
         assert!(!lm.waypoints.is_empty());
         for p in &lm.waypoints {
@@ -348,9 +395,11 @@ mod tests {
         // In a fence whose sides all run along or across the legs, nothing of the path
         // comes nearer the fence line than the margin (a slanted side takes a leg's end
         // `margin` along the leg, less square to the side).
-        let square = (0..poly.vertices.len()).all(|i| {
-            let (a, b) = (poly.vertices[i], poly.vertices[(i + 1) % poly.vertices.len()]);
-            (a[0] - b[0]).abs() < 1e-9 || (a[1] - b[1]).abs() < 1e-9
+        let square = std::iter::once(&poly).chain(&holes).all(|ring| {
+            (0..ring.vertices.len()).all(|i| {
+                let (a, b) = (ring.vertices[i], ring.vertices[(i + 1) % ring.vertices.len()]);
+                (a[0] - b[0]).abs() < 1e-9 || (a[1] - b[1]).abs() < 1e-9
+            })
         });
         if square {
             for w in lm.waypoints.windows(2) {
@@ -361,9 +410,9 @@ mod tests {
                         w[0][1] + t * (w[1][1] - w[0][1]),
                     ];
                     assert!(
-                        poly.distance_to_boundary(p) >= margin - 1e-6,
+                        fence.distance_to_boundary(p) >= margin - 1e-6,
                         "{p:?} on {w:?} is {:.2} m from the fence (margin {margin})",
-                        poly.distance_to_boundary(p)
+                        fence.distance_to_boundary(p)
                     );
                 }
             }
@@ -382,7 +431,7 @@ mod tests {
                     lo[0] + (hi[0] - lo[0]) * i as f64 / 80.0,
                     lo[1] + (hi[1] - lo[1]) * j as f64 / 80.0,
                 ];
-                if !poly.contains(p) {
+                if !fence.contains(p) {
                     continue;
                 }
                 let d = lm
@@ -402,6 +451,43 @@ mod tests {
             lm.waypoints
         );
         lm
+    }
+
+    #[test]
+    fn exclusion_zones_are_swept_round_never_across() {
+        let field = Polygon::new(vec![[0.0, 0.0], [0.0, 600.0], [400.0, 600.0], [400.0, 0.0]]);
+        // A pond square to the legs, and a slanted lake (a diamond) with a corner on a leg's
+        // line, where a corner-to-corner chord crosses no edge.
+        let pond = Polygon::new(vec![
+            [100.0, 100.0],
+            [100.0, 200.0],
+            [180.0, 200.0],
+            [180.0, 100.0],
+        ]);
+        let lake = Polygon::new(vec![
+            [300.0, 400.0],
+            [250.0, 450.0],
+            [300.0, 500.0],
+            [350.0, 450.0],
+        ]);
+        let holed = check_with_holes(field.clone(), vec![pond.clone(), lake.clone()], 2.0);
+        let whole = check(field, 2.0);
+        // Rows through the zones split in two: more legs, and none inside a zone.
+        assert!(
+            holed.legs.len() > whole.legs.len(),
+            "{} against {}",
+            holed.legs.len(),
+            whole.legs.len()
+        );
+        for (a, b) in &holed.legs {
+            let mid = [(a[0] + b[0]) / 2.0, (a[1] + b[1]) / 2.0];
+            for z in [&pond, &lake] {
+                assert!(
+                    !z.contains(mid) || z.distance_to_boundary(mid) < 1e-3,
+                    "leg {a:?}-{b:?}"
+                );
+            }
+        }
     }
 
     #[test]

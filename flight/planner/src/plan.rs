@@ -9,7 +9,7 @@
 //! come on top of it (they depend on what is found).
 
 use crate::coverage::{CoverageParams, LawnMower, lawn_mower};
-use crate::fence::Fence;
+use crate::fence::{Fence, check_holes};
 use sar_interfaces::config::{FailsafePolicy, PlannerConfig};
 use sar_interfaces::geo::Polygon;
 use sar_interfaces::scenario::Scenario;
@@ -69,7 +69,8 @@ impl fmt::Display for PlanError {
 
 impl std::error::Error for PlanError {}
 
-/// The sweep of `include` (metres north and east of home, which must be inside it) by
+/// The sweep of `include` less the exclusion zones `exclude` (metres north and east of
+/// home, which must be in the area) by
 /// `scenario`'s vehicle (altitude, speed, camera, battery model) under the planner's
 /// `cfg` and the failsafe's `policy`. Climbing and landing are counted at the policy's
 /// `descent_speed_m_s`, the way home at its `return_speed_m_s` (as the energy rule does).
@@ -83,18 +84,13 @@ pub fn plan_sweep(
     include
         .validate()
         .map_err(|e| PlanError(format!("the search area: {e}")))?;
-    if !exclude.is_empty() {
-        return Err(PlanError(format!(
-            "the area has {} exclusion zone(s): the sweep does not route round exclusion zones yet; remove them or split the area",
-            exclude.len()
-        )));
-    }
-    if !include.contains([0.0, 0.0]) {
+    check_holes(include, exclude).map_err(|e| PlanError(format!("the search area: {e}")))?;
+    let fence = Fence::with_holes(include.clone(), exclude.to_vec(), cfg.fence_margin_m);
+    if !fence.contains([0.0, 0.0]) {
         return Err(PlanError(
-            "home is outside the search area (PX4 sets home where it arms: it must be inside)".into(),
+            "home is outside the search area or in an exclusion zone (PX4 sets home where it arms: it must be in the area)".into(),
         ));
     }
-    let fence = Fence::with_clearance(include.clone(), cfg.fence_margin_m);
     let sweep = lawn_mower(
         &fence,
         &CoverageParams::of(scenario, cfg.fence_margin_m),
@@ -123,7 +119,7 @@ pub fn plan_sweep(
         + battery.drain_percent_per_s(policy.return_speed_m_s) * home_s;
     let sweeping = battery.drain_percent_per_s(speed) * sweep_s;
     let usable = battery.initial_percent - policy.battery_land_percent - policy.home_reserve_percent;
-    let area_m2 = include.area().abs();
+    let area_m2 = include.area().abs() - exclude.iter().map(|h| h.area().abs()).sum::<f64>();
     // The sweep's length grows with the area it covers: what the charge left after the
     // fixed part pays for, in proportion.
     let coverable_m2 = if sweeping > 0.0 {
@@ -183,6 +179,39 @@ mod tests {
     }
 
     #[test]
+    fn an_exclusion_zone_takes_its_area_off_and_the_sweep_keeps_out_of_it() {
+        let pond = Polygon::new(vec![[60.0, 60.0], [120.0, 60.0], [120.0, 120.0], [60.0, 120.0]]);
+        let (whole, holed) = (
+            plan(200.0).unwrap(),
+            plan_sweep(
+                &square(200.0),
+                std::slice::from_ref(&pond),
+                &Scenario::paper_default(),
+                &PlannerConfig::default(),
+                &FailsafePolicy::default(),
+            )
+            .unwrap(),
+        );
+        assert!((whole.area_m2 - holed.area_m2 - 3_600.0).abs() < 1e-6);
+        let fence = Fence::with_holes(square(200.0), vec![pond.clone()], 2.0);
+        for w in holed.sweep.waypoints.windows(2) {
+            assert!(
+                fence.visible(w[0], w[1]),
+                "{:?} to {:?} enters the pond",
+                w[0],
+                w[1]
+            );
+        }
+        assert!(
+            holed
+                .sweep
+                .waypoints
+                .iter()
+                .all(|p| pond.distance_to_boundary(*p) >= 1.99 || !pond.contains(*p))
+        );
+    }
+
+    #[test]
     fn an_area_beyond_the_battery_does_not_fit_and_says_what_it_can_cover() {
         // 2 km a side: hours of sweeping at 5 m/s.
         let p = plan(2_000.0).unwrap();
@@ -201,7 +230,7 @@ mod tests {
     }
 
     #[test]
-    fn home_outside_exclusion_zones_and_a_degenerate_area_are_refused_by_name() {
+    fn home_outside_or_excluded_a_zone_outside_and_a_degenerate_area_are_refused_by_name() {
         let scenario = Scenario::paper_default();
         let (cfg, policy) = (PlannerConfig::default(), FailsafePolicy::default());
         let away = Polygon::new(vec![
@@ -213,7 +242,13 @@ mod tests {
         let e = plan_sweep(&away, &[], &scenario, &cfg, &policy).unwrap_err();
         assert!(e.0.contains("home is outside"), "{e}");
         let e = plan_sweep(&square(200.0), &[away], &scenario, &cfg, &policy).unwrap_err();
-        assert!(e.0.contains("exclusion zone"), "{e}");
+        assert!(
+            e.0.contains("exclusion zone 0") && e.0.contains("outside the fence"),
+            "{e}"
+        );
+        let over_home = Polygon::new(vec![[-5.0, -5.0], [5.0, -5.0], [5.0, 5.0], [-5.0, 5.0]]);
+        let e = plan_sweep(&square(200.0), &[over_home], &scenario, &cfg, &policy).unwrap_err();
+        assert!(e.0.contains("in an exclusion zone"), "{e}");
         let flat = Polygon::new(vec![[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]);
         let e = plan_sweep(&flat, &[], &scenario, &cfg, &policy).unwrap_err();
         assert!(e.0.starts_with("the search area"), "{e}");

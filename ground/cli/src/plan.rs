@@ -96,6 +96,7 @@ pub fn run(
         let m = sar_report::Mission {
             name: area_file.display().to_string(),
             fence: local.include[0].vertices.clone(),
+            exclusions: local.exclude.iter().map(|z| z.vertices.clone()).collect(),
             sweep: plan.sweep.waypoints.clone(),
             ..Default::default()
         };
@@ -137,26 +138,62 @@ mod tests {
             .join(name)
     }
 
-    #[test]
-    fn the_same_field_from_qgroundcontrol_geojson_and_kml_gives_the_same_sweep() {
-        let home = parse_home("47.3977, 8.5456").unwrap();
-        let plans: Vec<SweepPlan> = ["field.plan", "field.geojson", "field.kml"]
+    /// The same area planned from each tool's file: the same sweep, to rounding.
+    fn same_sweep(files: [&str; 3], home: GeoPoint) -> Vec<SweepPlan> {
+        let plans: Vec<SweepPlan> = files
             .iter()
             .map(|f| run(&area(f), Some(home), None, None).unwrap_or_else(|e| panic!("{f}: {e:#}")))
             .collect();
-        let first = &plans[0];
-        assert!(first.fits() && first.sweep.legs.len() > 3, "{first}");
-        // About 400 m by 300 m.
-        assert!((first.area_m2 / 1.2e5 - 1.0).abs() < 0.05, "{first}");
         for p in &plans[1..] {
-            assert_eq!(p.sweep.waypoints.len(), first.sweep.waypoints.len());
-            for (a, b) in p.sweep.waypoints.iter().zip(&first.sweep.waypoints) {
+            assert_eq!(p.sweep.waypoints.len(), plans[0].sweep.waypoints.len());
+            for (a, b) in p.sweep.waypoints.iter().zip(&plans[0].sweep.waypoints) {
                 assert!(
                     (a[0] - b[0]).abs() < 1e-6 && (a[1] - b[1]).abs() < 1e-6,
                     "{a:?} against {b:?}"
                 );
             }
         }
+        plans
+    }
+
+    #[test]
+    fn a_field_with_a_pond_from_each_tool_is_swept_alike_and_never_over_the_pond() {
+        let home = parse_home("47.3977, 8.5456").unwrap();
+        let plans = same_sweep(
+            [
+                "field-with-pond.plan",
+                "field-with-pond.geojson",
+                "field-with-pond.kml",
+            ],
+            home,
+        );
+        let whole = run(&area("field.geojson"), Some(home), None, None).unwrap();
+        let p = &plans[0];
+        // The pond, about 56 m by 60 m, is off the area; rows through it split in two.
+        let pond_m2 = whole.area_m2 - p.area_m2;
+        assert!((3_000.0..3_700.0).contains(&pond_m2), "{pond_m2}");
+        assert!(p.sweep.legs.len() > whole.sweep.legs.len(), "{p}");
+        let local = sar_area::read(&area("field-with-pond.kml")).unwrap().local(home);
+        let fence =
+            sar_planner::fence::Fence::with_holes(local.include[0].clone(), local.exclude.clone(), 0.0);
+        for w in p.sweep.waypoints.windows(2) {
+            assert!(
+                fence.visible(w[0], w[1]),
+                "{:?} to {:?} crosses the pond",
+                w[0],
+                w[1]
+            );
+        }
+    }
+
+    #[test]
+    fn the_same_field_from_qgroundcontrol_geojson_and_kml_gives_the_same_sweep() {
+        let home = parse_home("47.3977, 8.5456").unwrap();
+        let plans = same_sweep(["field.plan", "field.geojson", "field.kml"], home);
+        let first = &plans[0];
+        assert!(first.fits() && first.sweep.legs.len() > 3, "{first}");
+        // About 400 m by 300 m.
+        assert!((first.area_m2 / 1.2e5 - 1.0).abs() < 0.05, "{first}");
         // Drawn: a PNG file.
         let png = std::env::temp_dir().join(format!("sar-plan-{}.png", std::process::id()));
         run(&area("field.kml"), Some(home), None, Some(&png)).unwrap();
@@ -176,7 +213,7 @@ mod tests {
     }
 
     #[test]
-    fn home_outside_the_area_and_a_bad_home_are_refused() {
+    fn home_outside_the_area_or_in_a_pond_and_a_bad_home_are_refused() {
         let away = parse_home("47.40, 8.60").unwrap();
         let e = format!(
             "{:#}",
@@ -186,10 +223,12 @@ mod tests {
         assert!(parse_home("47.39").unwrap_err().contains("LAT,LON"));
         assert!(parse_home("91, 8").unwrap_err().contains("latitude"));
         assert!(parse_home("47, inf").unwrap_err().contains("longitude"));
+        // Home in the pond.
+        let wet = parse_home("47.39825, 8.5464").unwrap();
         let e = format!(
             "{:#}",
-            run(&area("field-with-pond.geojson"), None, None, None).unwrap_err()
+            run(&area("field-with-pond.geojson"), Some(wet), None, None).unwrap_err()
         );
-        assert!(e.contains("exclusion zone"), "{e}");
+        assert!(e.contains("in an exclusion zone"), "{e}");
     }
 }

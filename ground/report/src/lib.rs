@@ -30,6 +30,8 @@ const FONTS: &[&str] = &[
 pub struct Mission {
     pub name: String,
     pub fence: Vec<[f64; 2]>,
+    /// No-fly zones inside the fence, each a ring (north, east).
+    pub exclusions: Vec<Vec<[f64; 2]>>,
     pub victims: Vec<[f64; 2]>,
     /// Per victim: found by an ROI (`Some(true)`), missed (`Some(false)`); `None` when it
     /// lies hidden under a tree (not expected to be found).
@@ -274,6 +276,24 @@ fn draw_map(
             .map_err(e)?
             .label("fence")
             .legend(|(x, y)| PathElement::new([(x, y), (x + 20, y)], RED.stroke_width(3)));
+    }
+    let dark_red = RGBColor(140, 0, 0);
+    for (i, zone) in m.exclusions.iter().filter(|z| !z.is_empty()).enumerate() {
+        let mut ring: Vec<(f64, f64)> = zone.iter().map(ne).collect();
+        ring.push(ring[0]);
+        let drawn = map
+            .draw_series(std::iter::once(Polygon::new(
+                ring.clone(),
+                dark_red.mix(0.25).filled(),
+            )))
+            .map_err(e)?;
+        if i == 0 {
+            drawn.label("exclusion zone").legend(move |(x, y)| {
+                Rectangle::new([(x, y - 5), (x + 20, y + 5)], dark_red.mix(0.25).filled())
+            });
+        }
+        map.draw_series(LineSeries::new(ring, dark_red.stroke_width(2)))
+            .map_err(e)?;
     }
     let grey = RGBColor(150, 150, 150);
     if !m.sweep.is_empty() {
