@@ -42,7 +42,16 @@ pub fn run(
     config: Option<&Path>,
     png: Option<&Path>,
 ) -> anyhow::Result<SweepPlan> {
-    let cfg = SarConfig::load_or_default(config)?;
+    plan_file(area_file, home, &SarConfig::load_or_default(config)?, png)
+}
+
+/// As [`run`], with the configuration loaded.
+pub fn plan_file(
+    area_file: &Path,
+    home: Option<GeoPoint>,
+    cfg: &SarConfig,
+    png: Option<&Path>,
+) -> anyhow::Result<SweepPlan> {
     let scenario = cfg.scenario().map_err(anyhow::Error::msg)?;
     let area = sar_area::read(area_file)?;
     if area.include.len() > 1 {
@@ -132,6 +141,20 @@ mod tests {
     use super::*;
     use std::path::PathBuf;
 
+    /// The built-in defaults, the scenario found from here (the tests' working directory
+    /// is the crate's, the defaults' path is the repository root's).
+    fn config() -> SarConfig {
+        let mut c = SarConfig::default();
+        c.mission.scenario = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../..")
+            .join(&c.mission.scenario);
+        c
+    }
+
+    fn plan(area_file: &Path, home: Option<GeoPoint>, png: Option<&Path>) -> anyhow::Result<SweepPlan> {
+        plan_file(area_file, home, &config(), png)
+    }
+
     fn area(name: &str) -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../tests/fixtures/areas")
@@ -142,7 +165,7 @@ mod tests {
     fn same_sweep(files: [&str; 3], home: GeoPoint) -> Vec<SweepPlan> {
         let plans: Vec<SweepPlan> = files
             .iter()
-            .map(|f| run(&area(f), Some(home), None, None).unwrap_or_else(|e| panic!("{f}: {e:#}")))
+            .map(|f| plan(&area(f), Some(home), None).unwrap_or_else(|e| panic!("{f}: {e:#}")))
             .collect();
         for p in &plans[1..] {
             assert_eq!(p.sweep.waypoints.len(), plans[0].sweep.waypoints.len());
@@ -167,7 +190,7 @@ mod tests {
             ],
             home,
         );
-        let whole = run(&area("field.geojson"), Some(home), None, None).unwrap();
+        let whole = plan(&area("field.geojson"), Some(home), None).unwrap();
         let p = &plans[0];
         // The pond, about 56 m by 60 m, is off the area; rows through it split in two.
         let pond_m2 = whole.area_m2 - p.area_m2;
@@ -196,7 +219,7 @@ mod tests {
         assert!((first.area_m2 / 1.2e5 - 1.0).abs() < 0.05, "{first}");
         // Drawn: a PNG file.
         let png = std::env::temp_dir().join(format!("sar-plan-{}.png", std::process::id()));
-        run(&area("field.kml"), Some(home), None, Some(&png)).unwrap();
+        plan(&area("field.kml"), Some(home), Some(&png)).unwrap();
         let bytes = std::fs::read(&png).unwrap();
         std::fs::remove_file(&png).ok();
         assert_eq!(&bytes[1..4], b"PNG");
@@ -204,10 +227,7 @@ mod tests {
 
     #[test]
     fn an_area_the_battery_cannot_cover_is_refused_naming_what_it_can_cover() {
-        let e = format!(
-            "{:#}",
-            run(&area("valley.geojson"), None, None, None).unwrap_err()
-        );
+        let e = format!("{:#}", plan(&area("valley.geojson"), None, None).unwrap_err());
         assert!(e.contains("the battery does not cover this area"), "{e}");
         assert!(e.contains("it can cover about"), "{e}");
     }
@@ -217,7 +237,7 @@ mod tests {
         let away = parse_home("47.40, 8.60").unwrap();
         let e = format!(
             "{:#}",
-            run(&area("field.geojson"), Some(away), None, None).unwrap_err()
+            plan(&area("field.geojson"), Some(away), None).unwrap_err()
         );
         assert!(e.contains("home is outside"), "{e}");
         assert!(parse_home("47.39").unwrap_err().contains("LAT,LON"));
@@ -227,7 +247,7 @@ mod tests {
         let wet = parse_home("47.39825, 8.5464").unwrap();
         let e = format!(
             "{:#}",
-            run(&area("field-with-pond.geojson"), Some(wet), None, None).unwrap_err()
+            plan(&area("field-with-pond.geojson"), Some(wet), None).unwrap_err()
         );
         assert!(e.contains("in an exclusion zone"), "{e}");
     }
