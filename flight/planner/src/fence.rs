@@ -56,17 +56,9 @@ impl Fence {
         let v = &polygon.vertices;
         let n = v.len();
         let orientation = polygon.area().signum();
-        // The inward unit normal of the side from a to b.
-        let inward = |a: Point2, b: Point2| {
-            let l = dist(a, b).max(1e-12);
-            [-orientation * (b[1] - a[1]) / l, orientation * (b[0] - a[0]) / l]
-        };
+        let inward = |a: Point2, b: Point2| inward_normal(a, b, orientation);
         let reflex: Vec<usize> = (0..n)
-            .filter(|&i| {
-                let (a, b, c) = (v[(i + n - 1) % n], v[i], v[(i + 1) % n]);
-                let cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
-                cross * orientation < -1e-9
-            })
+            .filter(|&i| turn(v[(i + n - 1) % n], v[i], v[(i + 1) % n]) * orientation < -1e-9)
             .collect();
         // Each bend: a corner and the unit normals, into the free space, of its two sides.
         let mut bends: Vec<(Point2, Point2, Point2)> = reflex
@@ -80,15 +72,12 @@ impl Fence {
         // on the side away from the hole.
         for h in &holes {
             let (hv, m) = (&h.vertices, h.vertices.len());
-            let turn = h.area().signum();
-            let outward = |a: Point2, b: Point2| {
-                let l = dist(a, b).max(1e-12);
-                [turn * (b[1] - a[1]) / l, -turn * (b[0] - a[0]) / l]
-            };
+            // Away from the hole: the normal into a ring of the other orientation.
+            let hole_orientation = h.area().signum();
+            let outward = |a: Point2, b: Point2| inward_normal(a, b, -hole_orientation);
             for i in 0..m {
                 let (a, b, c) = (hv[(i + m - 1) % m], hv[i], hv[(i + 1) % m]);
-                let cross = (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0]);
-                if cross * turn > 1e-9 {
+                if turn(a, b, c) * hole_orientation > 1e-9 {
                     bends.push((b, outward(a, b), outward(b, c)));
                 }
             }
@@ -245,6 +234,18 @@ impl Fence {
         out.push(b);
         out
     }
+}
+
+/// The unit normal of the side from a to b into a ring of `orientation` (the sign of its
+/// area).
+fn inward_normal(a: Point2, b: Point2, orientation: f64) -> Point2 {
+    let l = dist(a, b).max(1e-12);
+    [-orientation * (b[1] - a[1]) / l, orientation * (b[0] - a[0]) / l]
+}
+
+/// How the path a, b, c turns at b: positive anticlockwise (in (north, east)).
+fn turn(a: Point2, b: Point2, c: Point2) -> f64 {
+    (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
 }
 
 /// In the hole's interior (its boundary, within a millimetre, is not).
